@@ -1,0 +1,200 @@
+"""The wire contract: topic names, self-describing array layouts, encode/decode with validation.
+
+Every measurement and command travels as ``std_msgs/Float64MultiArray`` with one layout dimension:
+
+    data          = [t_s, sample, x_1, ..., x_n]
+    layout.dim[0] = MultiArrayDimension(label="t_s,sample,<label x_1>,...,<label x_n>",
+                                        size=n + 2, stride=n + 2)
+    layout.data_offset = 0
+
+``t_s`` is the simulation time (s) of the sample the message belongs to, ``sample`` its index k
+(an integer stored as a double). A command repeats the ``t_s``/``sample`` of the measurement it
+answers. The comma-separated label names every element in order, with its unit, so that a bag can
+be read without this code. Machine and TCSC numbers in labels are 1-based, as in the case file.
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+HEADER_LABELS = ('t_s', 'sample')
+LABEL_SEPARATOR = ','
+
+
+class MalformedMessage(ValueError):
+    """A message does not follow the layout of its topic (size, labels, non-finite values)."""
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """One topic of the contract.
+
+    ``item_labels`` are the label templates of one item (machine or TCSC); ``{i}`` is the item's
+    1-based number. A message carries any number (>= 1) of items, in increasing item order.
+    """
+
+    name: str
+    kind: str
+    item_labels: tuple[str, ...]
+    description: str
+
+    @property
+    def width(self) -> int:
+        return len(self.item_labels)
+
+    def labels(self, item_ids: Sequence[int]) -> list[str]:
+        return [t.format(i=i) for i in item_ids for t in self.item_labels]
+
+
+ROTOR_ANGLES = TopicSpec(
+    'grid/rotor_angles', 'rotor_angles', ('delta_{i}_rad',),
+    'Rotor angle of each participating machine i relative to the reference machine (rad).')
+ROTOR_SPEEDS = TopicSpec(
+    'grid/rotor_speeds', 'rotor_speeds', ('omega_{i}_pu',),
+    'Rotor speed of every machine i, reference included (p.u., 1.0 = synchronous).')
+TCSC_PHASORS = TopicSpec(
+    'grid/tcsc_phasors', 'tcsc_phasors',
+    ('tcsc{i}_v_from_pu', 'tcsc{i}_theta_from_rad', 'tcsc{i}_v_to_pu', 'tcsc{i}_theta_to_rad'),
+    'Voltage magnitude (p.u.) and angle (rad, relative to the reference machine) of both buses of '
+    'TCSC i, "from" and "to" as the TCSC\'s line is given in the case.')
+SUSCEPTANCE_CMD = TopicSpec(
+    'tcsc/susceptance_cmd', 'susceptance_cmd', ('u_{i}_pu',),
+    'Incremental series susceptance command of TCSC i (p.u.); 0 = nominal compensation.')
+GRID_EVENTS = TopicSpec(
+    'grid/events', 'events', ('event{i}_code', 'event{i}_bus_from', 'event{i}_bus_to'),
+    'A discrete event of the scenario: code (see EVENT_CODES) and the bus or line it concerns '
+    '(0 when not applicable). Usually one event (item 1) per message.')
+
+TOPICS: dict[str, TopicSpec] = {s.name: s for s in
+                                (ROTOR_ANGLES, ROTOR_SPEEDS, TCSC_PHASORS, SUSCEPTANCE_CMD, GRID_EVENTS)}
+
+CLOCK_TOPIC = '/clock'
+DIAGNOSTICS_TOPIC = '/diagnostics'
+
+EVENT_CODES: dict[str, int] = {
+    'fault_applied': 1,
+    'fault_cleared': 2,
+    'line_tripped': 3,
+    'lost_synchronism': 4,
+    'scenario_end': 5,
+    'watchdog_nominal': 6,
+}
+EVENT_NAMES: dict[int, str] = {v: k for k, v in EVENT_CODES.items()}
+
+
+@dataclass(frozen=True)
+class LabelledArray:
+    """A decoded message: sample time and index, item numbers and values (items × width)."""
+
+    topic: str
+    t_s: float
+    sample: int
+    item_ids: tuple[int, ...]
+    values: np.ndarray
+
+    @property
+    def flat(self) -> np.ndarray:
+        return self.values.reshape(-1)
+
+
+def encode(spec: TopicSpec, t_s: float, sample: int, values: Sequence[float] | np.ndarray,
+           item_ids: Sequence[int] | None = None) -> Float64MultiArray:
+    """Build the message of ``spec`` for sample ``sample`` at time ``t_s``.
+
+    ``values`` has ``len(item_ids) * spec.width`` elements (flat, item-major) or shape (items, width).
+    Default item ids are 1..items. Raises MalformedMessage for wrong sizes or non-finite values:
+    a node never publishes what its peers would reject.
+    """
+    flat = np.asarray(values, dtype=float).reshape(-1)
+    if flat.size == 0 or flat.size % spec.width:
+        raise MalformedMessage(
+            f'{spec.name}: {flat.size} values is not a positive multiple of {spec.width} per item')
+    n_items = flat.size // spec.width
+    ids = list(range(1, n_items + 1)) if item_ids is None else [int(i) for i in item_ids]
+    if len(ids) != n_items:
+        raise MalformedMessage(f'{spec.name}: {len(ids)} item ids for {n_items} items')
+    if not (math.isfinite(t_s) and np.all(np.isfinite(flat))):
+        raise MalformedMessage(f'{spec.name}: refusing to encode non-finite values')
+    labels = list(HEADER_LABELS) + spec.labels(ids)
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=LABEL_SEPARATOR.join(labels),
+                                          size=len(labels), stride=len(labels))]
+    msg.layout.data_offset = 0
+    msg.data = [float(t_s), float(sample)] + flat.tolist()
+    return msg
+
+
+def _item_pattern(spec: TopicSpec) -> re.Pattern[str]:
+    return re.compile('^' + re.escape(spec.item_labels[0]).replace(r'\{i\}', r'([1-9][0-9]*)') + '$')
+
+
+_PATTERNS = {name: _item_pattern(s) for name, s in TOPICS.items()}
+
+
+def decode(spec: TopicSpec, msg: Float64MultiArray, expected_items: int | None = None) -> LabelledArray:
+    """Validate ``msg`` against the layout of ``spec`` and return its content.
+
+    Checks: one layout dimension whose size and stride equal the data length, zero data offset,
+    the header labels, the item labels (same template, increasing item numbers), the item count
+    (when ``expected_items`` is given), an integral non-negative sample index and finite data.
+    Raises MalformedMessage naming the first violation.
+    """
+    dims = list(msg.layout.dim)
+    data = msg.data
+    n = len(data)
+    if len(dims) != 1:
+        raise MalformedMessage(f'{spec.name}: expected 1 layout dimension, got {len(dims)}')
+    dim = dims[0]
+    if msg.layout.data_offset != 0:
+        raise MalformedMessage(f'{spec.name}: data_offset must be 0, got {msg.layout.data_offset}')
+    if dim.size != n or dim.stride != n:
+        raise MalformedMessage(
+            f'{spec.name}: layout size/stride {dim.size}/{dim.stride} do not match {n} data elements')
+    labels = dim.label.split(LABEL_SEPARATOR)
+    if len(labels) != n:
+        raise MalformedMessage(f'{spec.name}: {len(labels)} labels for {n} data elements')
+    if tuple(labels[:2]) != HEADER_LABELS:
+        raise MalformedMessage(f'{spec.name}: header labels must be {HEADER_LABELS}, got {tuple(labels[:2])}')
+    body = labels[2:]
+    if not body or len(body) % spec.width:
+        raise MalformedMessage(
+            f'{spec.name}: {len(body)} values is not a positive multiple of {spec.width} per item')
+    n_items = len(body) // spec.width
+    if expected_items is not None and n_items != expected_items:
+        raise MalformedMessage(f'{spec.name}: expected {expected_items} items, got {n_items}')
+    ids: list[int] = []
+    pattern = _PATTERNS.get(spec.name) or _item_pattern(spec)
+    for j in range(n_items):
+        m = pattern.match(body[j * spec.width])
+        if not m:
+            raise MalformedMessage(
+                f'{spec.name}: label {body[j * spec.width]!r} does not match {spec.item_labels[0]!r}')
+        item = int(m.group(1))
+        if body[j * spec.width:(j + 1) * spec.width] != spec.labels([item]):
+            raise MalformedMessage(
+                f'{spec.name}: labels of item {item} must be {spec.labels([item])}')
+        if ids and item <= ids[-1]:
+            raise MalformedMessage(f'{spec.name}: item numbers must increase, got {ids[-1]} then {item}')
+        ids.append(item)
+    arr = np.asarray(data, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        bad = [labels[i] for i in np.flatnonzero(~np.isfinite(arr))[:3]]
+        raise MalformedMessage(f'{spec.name}: non-finite value(s) in {bad}')
+    sample = arr[1]
+    if sample < 0 or sample != math.floor(sample):
+        raise MalformedMessage(f'{spec.name}: sample index must be a non-negative integer, got {sample}')
+    return LabelledArray(spec.name, float(arr[0]), int(sample), tuple(ids),
+                         arr[2:].reshape(n_items, spec.width))
+
+
+def decode_any(msg: Float64MultiArray, topic: str, expected_items: int | None = None) -> LabelledArray:
+    """Decode ``msg`` received on ``topic`` (a contract topic name, optionally namespaced)."""
+    for name, spec in TOPICS.items():
+        if topic == name or topic.endswith('/' + name):
+            return decode(spec, msg, expected_items)
+    raise MalformedMessage(f'{topic!r} is not a topic of the contract ({sorted(TOPICS)})')

@@ -1,0 +1,72 @@
+"""ament_python setup for tcsc_wac (also installable with plain pip)."""
+import os
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'tcsc_wac'
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def read_requirements(path: str) -> tuple[list[str], dict[str, list[str]]]:
+    """Runtime requirements and extras from the one pinned list (requirements.txt)."""
+    runtime: list[str] = []
+    extras: dict[str, list[str]] = {}
+    current = runtime
+    with open(path, encoding='utf-8') as fh:
+        for raw in fh:
+            line = raw.split('#', 1)[0].strip()
+            if not line:
+                continue
+            if line.startswith('[') and line.endswith(']'):
+                current = extras.setdefault(line[1:-1], [])
+                continue
+            current.append(line)
+    return runtime, extras
+
+
+RUNTIME, EXTRAS = read_requirements(os.path.join(HERE, 'requirements.txt'))
+if os.environ.get('AMENT_PREFIX_PATH') and not os.environ.get('TCSC_WAC_PIP_DEPS'):
+    # Inside a sourced ROS 2 installation rosdep provides rclpy & co (package.xml);
+    # only the pip-only dependency is declared.
+    RUNTIME = [r for r in RUNTIME if r.startswith('rosbags')]
+
+# (package-relative source glob, install dir under share/tcsc_wac)
+DATA_DIRS = [
+    ('tcsc_sim/cases/*.yaml', 'cases'),
+    ('tcsc_sim/params/*.yaml', 'params'),
+]
+
+data_files = [
+    ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+    ('share/' + PACKAGE, ['package.xml']),
+]
+for pattern, dest in DATA_DIRS:
+    files = sorted(glob(pattern))
+    if files:
+        data_files.append((os.path.join('share', PACKAGE, dest), files))
+
+CONSOLE_SCRIPTS = [
+    'tcsc_study = tcsc_control.study.cli:main',
+]
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    package_data={
+        'tcsc_sim': ['cases/*.yaml', 'params/*.yaml'],
+        'msg_defs': ['README.md'],
+    },
+    data_files=data_files,
+    install_requires=RUNTIME,
+    extras_require=EXTRAS,
+    python_requires='>=3.11',
+    zip_safe=False,
+    maintainer='tcsc_wac maintainers',
+    maintainer_email='tcsc-wac@example.org',
+    description='Wide-area stabilizing control of power grids with a TCSC over ROS 2',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={'console_scripts': CONSOLE_SCRIPTS},
+)

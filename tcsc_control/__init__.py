@@ -1,0 +1,1 @@
+"""tcsc_control: controllers (NMPC, LQR, coordinated, DFL, bilinear STC) and studies (no ROS)."""

@@ -1,0 +1,1 @@
+"""Offline studies behind the ``tcsc_study`` command (one module per subcommand group)."""

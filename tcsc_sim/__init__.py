@@ -1,0 +1,1 @@
+"""tcsc_sim: grid models, network, events and the simulator step API (no ROS)."""

@@ -1,0 +1,58 @@
+"""Test-wide setup: network safety first, then rclpy fixtures (own Context per test)."""
+from __future__ import annotations
+
+import os
+import time
+from typing import Callable, Iterator
+
+import pytest
+
+# Before anything can import rclpy: stay on loopback, in the suite's own domain.
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+os.environ.setdefault('ROS_DOMAIN_ID', os.environ.get('TCSC_WAC_TEST_DOMAIN_ID', '87'))
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+os.environ.setdefault('MPLBACKEND', 'Agg')
+
+
+@pytest.fixture
+def ros_context() -> Iterator[object]:
+    """A fresh, initialized rclpy Context, shut down after the test."""
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        yield ctx
+    finally:
+        if ctx.ok():
+            rclpy.shutdown(context=ctx)
+
+
+@pytest.fixture
+def executor(ros_context):
+    """A SingleThreadedExecutor on the test's context (always spun with a finite timeout)."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    ex = SingleThreadedExecutor(context=ros_context)
+    try:
+        yield ex
+    finally:
+        ex.shutdown(timeout_sec=1.0)
+
+
+def spin_until(executor, predicate: Callable[[], bool], timeout: float = 5.0,
+               step: float = 0.01) -> bool:
+    """Spin ``executor`` (finite timeouts only) until ``predicate()`` is true or ``timeout`` s pass."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        executor.spin_once(timeout_sec=step)
+    return bool(predicate())
+
+
+@pytest.fixture
+def spin():
+    """The spin_until helper as a fixture."""
+    return spin_until
