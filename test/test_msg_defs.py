@@ -1,0 +1,144 @@
+"""The wire contract: layouts round-trip over real rclpy pub/sub; malformed arrays are rejected."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+import msg_defs
+from msg_defs import MalformedMessage, decode, encode
+from msg_defs.qos import COMMAND_QOS, EVENT_QOS, MEASUREMENT_QOS
+
+CASES = [
+    (msg_defs.ROTOR_ANGLES, np.array([-1.218, -0.981, -1.513]), (2, 3, 4)),
+    (msg_defs.ROTOR_SPEEDS, np.array([1.0, 1.001, 0.999, 1.002]), (1, 2, 3, 4)),
+    (msg_defs.TCSC_PHASORS, np.array([[0.977, -1.03, 0.933, -1.26]]), (1,)),
+    (msg_defs.SUSCEPTANCE_CMD, np.array([0.25, -0.5]), (1, 2)),
+    (msg_defs.GRID_EVENTS, np.array([1.0, 3.0, 0.0]), (1,)),
+]
+
+
+@pytest.mark.parametrize('spec,values,ids', CASES, ids=[c[0].kind for c in CASES])
+def test_encode_decode_roundtrip(spec, values, ids):
+    msg = encode(spec, 0.05, 3, values, ids)
+    out = decode(spec, msg, expected_items=len(ids))
+    assert out.t_s == 0.05 and out.sample == 3 and out.item_ids == ids
+    np.testing.assert_array_equal(out.flat, values.reshape(-1))
+    assert msg.layout.dim[0].label.split(',')[:2] == ['t_s', 'sample']
+
+
+def test_labels_name_every_element():
+    msg = encode(msg_defs.TCSC_PHASORS, 0.0, 0, np.zeros((2, 4)))
+    assert msg.layout.dim[0].label.split(',') == [
+        't_s', 'sample',
+        'tcsc1_v_from_pu', 'tcsc1_theta_from_rad', 'tcsc1_v_to_pu', 'tcsc1_theta_to_rad',
+        'tcsc2_v_from_pu', 'tcsc2_theta_from_rad', 'tcsc2_v_to_pu', 'tcsc2_theta_to_rad']
+
+
+def _good() -> Float64MultiArray:
+    return encode(msg_defs.ROTOR_ANGLES, 0.1, 6, [0.1, 0.2, 0.3], (2, 3, 4))
+
+
+def _mutations():
+    def wrong_length(m):
+        m.data = list(m.data) + [1.0]
+
+    def wrong_label(m):
+        m.layout.dim[0].label = m.layout.dim[0].label.replace('delta_3_rad', 'omega_3_pu')
+
+    def nan(m):
+        d = list(m.data); d[3] = math.nan; m.data = d
+
+    def inf(m):
+        d = list(m.data); d[4] = math.inf; m.data = d
+
+    def empty(m):
+        m.data = []
+        m.layout.dim = []
+
+    def header_only(m):
+        m.data = [0.1, 6.0]
+        m.layout.dim = [MultiArrayDimension(label='t_s,sample', size=2, stride=2)]
+
+    def two_dims(m):
+        m.layout.dim = list(m.layout.dim) + [MultiArrayDimension(label='x', size=1, stride=1)]
+
+    def fractional_sample(m):
+        d = list(m.data); d[1] = 6.5; m.data = d
+
+    def decreasing_ids(m):
+        m.layout.dim[0].label = 't_s,sample,delta_3_rad,delta_2_rad,delta_4_rad'
+
+    def offset(m):
+        m.layout.data_offset = 1
+
+    return {f.__name__: f for f in (wrong_length, wrong_label, nan, inf, empty, header_only,
+                                     two_dims, fractional_sample, decreasing_ids, offset)}
+
+
+@pytest.mark.parametrize('name', sorted(_mutations()))
+def test_malformed_rejected(name):
+    msg = _good()
+    _mutations()[name](msg)
+    with pytest.raises(MalformedMessage):
+        decode(msg_defs.ROTOR_ANGLES, msg)
+
+
+def test_wrong_item_count_and_wrong_topic_rejected():
+    with pytest.raises(MalformedMessage, match='expected 4 items'):
+        decode(msg_defs.ROTOR_ANGLES, _good(), expected_items=4)
+    with pytest.raises(MalformedMessage, match='does not match'):
+        decode(msg_defs.SUSCEPTANCE_CMD, _good())
+    with pytest.raises(MalformedMessage, match='not a topic'):
+        msg_defs.decode_any(_good(), 'grid/unknown')
+    assert msg_defs.decode_any(_good(), '/ns/grid/rotor_angles').item_ids == (2, 3, 4)
+
+
+def test_encode_refuses_bad_values():
+    with pytest.raises(MalformedMessage):
+        encode(msg_defs.SUSCEPTANCE_CMD, 0.0, 0, [math.nan])
+    with pytest.raises(MalformedMessage):
+        encode(msg_defs.TCSC_PHASORS, 0.0, 0, [1.0, 2.0, 3.0])
+
+
+def test_topic_names_are_relative():
+    for name in msg_defs.TOPICS:
+        assert not name.startswith('/'), name
+
+
+@pytest.mark.ros
+def test_every_layout_roundtrips_over_rclpy(ros_context, executor, spin):
+    """Real publisher -> subscription in one process: values, labels and sample time preserved."""
+    import rclpy
+
+    node = rclpy.create_node('contract_roundtrip', context=ros_context)
+    executor.add_node(node)
+    received: dict[str, list] = {spec.name: [] for spec, _, _ in CASES}
+    pubs = {}
+    for spec, _, _ in CASES:
+        qos = EVENT_QOS if spec is msg_defs.GRID_EVENTS else (
+            COMMAND_QOS if spec is msg_defs.SUSCEPTANCE_CMD else MEASUREMENT_QOS)
+        node.create_subscription(Float64MultiArray, spec.name,
+                                 lambda m, n=spec.name: received[n].append(m), qos)
+        pubs[spec.name] = node.create_publisher(Float64MultiArray, spec.name, qos)
+    assert spin(executor, lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 5.0)
+    for spec, values, ids in CASES:
+        pubs[spec.name].publish(encode(spec, 1.25, 75, values, ids))
+    assert spin(executor, lambda: all(received.values()), 5.0)
+    for spec, values, ids in CASES:
+        out = decode(spec, received[spec.name][0], expected_items=len(ids))
+        assert (out.t_s, out.sample, out.item_ids) == (1.25, 75, ids)
+        np.testing.assert_array_equal(out.flat, values.reshape(-1))
+    node.destroy_node()
+
+
+def test_network_defaults_respect_user_settings():
+    env = {'ROS_DOMAIN_ID': '5'}
+    msg_defs.apply_network_defaults(env=env)
+    assert env['ROS_DOMAIN_ID'] == '5' and env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
+    msg_defs.apply_network_defaults(domain_id=9, env=env)
+    assert env == {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'ROS_DOMAIN_ID': '9',
+                   'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
