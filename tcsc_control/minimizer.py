@@ -1,0 +1,335 @@
+"""The shared minimizer: complementary DFP with an inexact line search and bound constraints.
+
+SPEC §4.8 (dissertation Sec 4.7), used by the Chapter 3, 4 and 5 predictive controllers.
+
+* Search direction d = -H g, with H an approximation of the inverse Hessian, H = I at the start
+  (or the caller's ``H0``, e.g. the previous sample's H for a warm start).
+* (4.61) complementary DFP update, which is the BFGS update of the inverse Hessian::
+
+      H+ = H - (σγᵀH + Hγσᵀ)/(γᵀσ) + [1 + γᵀHγ/(γᵀσ)] σσᵀ/(γᵀσ)
+
+  The update is skipped when the curvature γᵀσ is not positive (the inexact line search (4.62)
+  does not enforce the Wolfe curvature condition, so this can happen on non-convex functions).
+  The first update after starting/restarting from the identity rescales H by γᵀσ/γᵀγ
+  (Shanno–Phua); this is not in the text but makes H = I usable on badly scaled problems such as
+  the GPC criteria, whose Hessians are O(1e-2) in p.u. susceptance.
+* (4.62) inexact line search: λ = 1, ω, ω², ... is accepted when Δf/(gᵀσ) ≥ μ (σ = λd), i.e. the
+  Armijo condition. μ = 1e-4, ω = 0.1 as in the text.
+* Restart with H = I whenever dᵀg ≥ 0 (not a descent direction), or when the line search fails
+  with a non-identity H.
+* Bounds lower ≤ u ≤ upper by active-set projection (4.63)-(4.72): with C = [I, -I] and
+  b = [lower; -upper] (b is 2M×1, SPEC [A]), the projected matrix (4.67)-(4.68)
+  H_q = H - H C_q (C_qᵀ H C_q)⁻¹ C_qᵀ H has zero rows/columns on the active bounds; a new bound met
+  by a step is added with (4.66); the multipliers are (4.69) L = (C_qᵀC_q)⁻¹C_qᵀ g (for bounds:
+  L = g_i at a lower bound, -g_i at an upper bound) and only the most negative one is released,
+  with (4.70)-(4.71), which for a bound reduces to H ← H_q + e_r e_rᵀ. A bound is released when
+  the search on the current face has converged, or earlier when its multiplier dominates the free
+  gradient (|L_r| ≥ ‖g_free‖∞, a standard anti-stalling rule; the text does not say when).
+
+Stopping: converged when ‖d‖∞ ≤ tol or ‖σ‖∞ ≤ tol (Algorithm 4.2 step 7) and no multiplier is
+negative (status 'converged'); also when even the steepest-descent step cannot decrease f
+because the predicted decrease -gᵀd is below 1e-12·max(1, |f|), i.e. f's round-off
+(status 'precision_limit', converged=True). Other statuses: 'max_iter', 'line_search_failed',
+'stalled' (bound additions/releases cycling without a step). ``max_iter`` counts accepted steps (the text uses ~10 per control sample).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+__all__ = ['MinimizerError', 'MinimizeResult', 'minimize_cdfp']
+
+ObjectiveFn = Callable[[np.ndarray], tuple[float, np.ndarray]]
+
+
+class MinimizerError(ValueError):
+    """Invalid arguments to the minimizer, or an objective that is not finite at the start."""
+
+
+@dataclass
+class MinimizeResult:
+    """Outcome of :func:`minimize_cdfp`. ``H`` is the final (projected) inverse-Hessian estimate,
+    useful as the next sample's ``H0``."""
+
+    u: np.ndarray
+    f: float
+    grad: np.ndarray
+    iterations: int
+    evaluations: int
+    converged: bool
+    restarts: int
+    active_lower: np.ndarray
+    active_upper: np.ndarray
+    releases: int
+    status: str
+    H: np.ndarray | None = None
+
+
+def _as_bound(value, m: int, name: str, fill: float) -> np.ndarray:
+    if value is None:
+        return np.full(m, fill)
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(m, float(arr))
+    if arr.shape != (m,):
+        raise MinimizerError(f'{name} must be a scalar or have shape ({m},), got shape {arr.shape}')
+    if np.any(np.isnan(arr)):
+        raise MinimizerError(f'{name} must not contain NaN')
+    return arr.copy()
+
+
+def _check_positive(name: str, value: float, upper_open: float | None = None) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise MinimizerError(f'{name} must be a number, got {value!r}') from exc
+    if not math.isfinite(v) or v <= 0.0 or (upper_open is not None and v >= upper_open):
+        allowed = f'0 < {name} < {upper_open}' if upper_open is not None else f'{name} > 0'
+        raise MinimizerError(f'{name} = {value!r} is out of range; allowed: {allowed}')
+    return v
+
+
+def _evaluate(fun: ObjectiveFn, u: np.ndarray, m: int) -> tuple[float, np.ndarray] | None:
+    """Call the objective; None when the value or gradient is not finite or malformed."""
+    out = fun(u)
+    try:
+        f, g = out
+    except (TypeError, ValueError) as exc:
+        raise MinimizerError('fun(u) must return a pair (f, gradient)') from exc
+    f = float(f)
+    g = np.asarray(g, dtype=float)
+    if g.shape != (m,):
+        raise MinimizerError(f'the gradient returned by fun has shape {g.shape}, expected ({m},)')
+    if not math.isfinite(f) or not np.all(np.isfinite(g)):
+        return None
+    return f, g
+
+
+def _add_constraint(H: np.ndarray, i: int) -> None:
+    """(4.66) with c = ±e_i: H ← H - H e_i e_iᵀ H / H_ii, in place; row/column i become zero."""
+    hii = H[i, i]
+    if hii > 0.0:
+        col = H[:, i].copy()
+        H -= np.outer(col, col) / hii
+    H[i, :] = 0.0
+    H[:, i] = 0.0
+
+
+def _projected_identity(m: int, active: np.ndarray) -> np.ndarray:
+    H = np.eye(m)
+    H[active, active] = 0.0
+    return H
+
+
+def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int = 10,
+                  tol: float = 1e-8, mu: float = 1e-4, omega: float = 0.1,
+                  max_backtracks: int = 30, H0=None) -> MinimizeResult:
+    """Minimize ``fun`` (returning ``(f, gradient)``) from ``u0``, optionally within bounds.
+
+    ``lower``/``upper``: None (unbounded on that side), a scalar, or one value per variable.
+    With bounds, ``u0`` is first projected into the box and every iterate stays feasible.
+    ``H0``: symmetric positive-definite initial inverse Hessian (default I).
+    Raises :class:`MinimizerError` on invalid arguments or a non-finite objective at ``u0``.
+    """
+    u = np.array(u0, dtype=float, copy=True)
+    if u.ndim == 0:
+        u = u.reshape(1)
+    if u.ndim != 1 or u.size == 0:
+        raise MinimizerError(f'u0 must be a non-empty 1-D vector, got shape {np.shape(u0)}')
+    if not np.all(np.isfinite(u)):
+        raise MinimizerError('u0 must be finite')
+    m = u.size
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
+        raise MinimizerError(f'max_iter must be an integer >= 0, got {max_iter!r}')
+    if (isinstance(max_backtracks, bool) or not isinstance(max_backtracks, (int, np.integer))
+            or max_backtracks < 1):
+        raise MinimizerError(f'max_backtracks must be an integer >= 1, got {max_backtracks!r}')
+    tol = _check_positive('tol', tol)
+    mu = _check_positive('mu', mu, 1.0)
+    omega = _check_positive('omega', omega, 1.0)
+    lo = _as_bound(lower, m, 'lower', -math.inf)
+    up = _as_bound(upper, m, 'upper', math.inf)
+    if np.any(lo > up):
+        bad = int(np.argmax(lo > up))
+        raise MinimizerError(f'lower[{bad}] = {lo[bad]} > upper[{bad}] = {up[bad]}; '
+                             'need lower <= upper')
+    bounded = bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(up)))
+    if H0 is None:
+        H = np.eye(m)
+        fresh_identity = True
+    else:
+        H = np.array(H0, dtype=float, copy=True)
+        if H.shape != (m, m):
+            raise MinimizerError(f'H0 must have shape ({m}, {m}), got {H.shape}')
+        if not np.all(np.isfinite(H)) or not np.allclose(H, H.T, rtol=1e-10, atol=1e-12):
+            raise MinimizerError('H0 must be finite and symmetric')
+        try:
+            np.linalg.cholesky(H)
+        except np.linalg.LinAlgError as exc:
+            raise MinimizerError('H0 must be positive definite') from exc
+        fresh_identity = False
+
+    if bounded:
+        np.clip(u, lo, up, out=u)
+    first = _evaluate(fun, u, m)
+    if first is None:
+        raise MinimizerError('fun is not finite at the (projected) starting point')
+    f, g = first
+    evaluations = 1
+
+    # Initial active set: every bound met by (projected) u0; the release rule (4.69)-(4.71) then
+    # frees those whose multiplier is negative, most negative first.
+    act_lo = np.zeros(m, dtype=bool)
+    act_up = np.zeros(m, dtype=bool)
+    if bounded:
+        act_lo = u <= lo
+        act_up = (u >= up) & ~act_lo
+        for i in np.flatnonzero(act_lo | act_up):
+            _add_constraint(H, int(i))
+    active = act_lo | act_up
+
+    iterations = restarts = releases = 0
+    status = 'max_iter'
+    converged = False
+    stall_guard = 0  # releases/additions without a step, bounded to avoid cycling
+
+    def release_candidate() -> tuple[int, float]:
+        """(index, multiplier) of the most negative multiplier, or (-1, 0) when none < 0."""
+        if not active.any():
+            return -1, 0.0
+        mult = np.where(act_lo, g, np.where(act_up, -g, np.inf))
+        r = int(np.argmin(mult))
+        return (r, float(mult[r])) if mult[r] < 0.0 else (-1, 0.0)
+
+    def release(r: int) -> None:
+        nonlocal releases
+        act_lo[r] = act_up[r] = active[r] = False
+        H[r, r] += 1.0  # (4.70): H_q + P c_r c_rᵀ P/(c_rᵀ P c_r) = H_q + e_r e_rᵀ for bounds
+        releases += 1
+
+    while iterations < max_iter:
+        d = -(H @ g)
+        dnorm = float(np.max(np.abs(d)))
+        if bounded:
+            r, lr = release_candidate()
+            gfree = float(np.max(np.abs(g[~active]))) if not active.all() else 0.0
+            if r >= 0 and (dnorm <= tol or -lr >= gfree) and stall_guard < 4 * m + 4:
+                release(r)
+                stall_guard += 1
+                continue
+        if dnorm <= tol:
+            converged = True
+            status = 'converged'
+            break
+        gd = float(g @ d)
+        if gd >= 0.0:
+            if fresh_identity:  # H is the projected identity: d = -g_free, gd < 0 unless g_free=0
+                converged, status = True, 'converged'
+                break
+            H = _projected_identity(m, active)
+            fresh_identity = True
+            restarts += 1
+            continue
+        lam_max = math.inf
+        blocking = -1
+        if bounded:
+            with np.errstate(divide='ignore', invalid='ignore'):
+                ratio = np.where(d < 0.0, (lo - u) / d, np.where(d > 0.0, (up - u) / d, np.inf))
+            ratio[active] = np.inf
+            blocking = int(np.argmin(ratio))
+            lam_max = float(ratio[blocking])
+            if lam_max <= 0.0:
+                # A free variable sits on a bound and d points out of the box: activate it.
+                if d[blocking] < 0.0:
+                    act_lo[blocking] = True
+                else:
+                    act_up[blocking] = True
+                active[blocking] = True
+                _add_constraint(H, blocking)
+                stall_guard += 1
+                if stall_guard > 4 * m + 4:
+                    status = 'stalled'
+                    break
+                continue
+        # (4.62) inexact line search on λ = 1, ω, ω², ... (capped at the box).
+        lam = 1.0
+        accepted = False
+        hit = False
+        for _ in range(max_backtracks):
+            hit = lam >= lam_max
+            step = lam_max if hit else lam
+            u_new = u + step * d
+            if bounded:
+                np.clip(u_new, lo, up, out=u_new)
+                if hit:
+                    u_new[blocking] = lo[blocking] if d[blocking] < 0.0 else up[blocking]
+            sigma = u_new - u
+            gs = float(g @ sigma)
+            if gs < 0.0:
+                trial = _evaluate(fun, u_new, m)
+                evaluations += 1
+                if trial is not None and (trial[0] - f) / gs >= mu:
+                    accepted = True
+                    break
+            lam *= omega
+        if not accepted:
+            if not fresh_identity:
+                H = _projected_identity(m, active)
+                fresh_identity = True
+                restarts += 1
+                continue
+            # From the identity too: either the decrease is below round-off of f (a minimum to
+            # machine precision) or the objective is ill-behaved along -g.
+            if -gd <= 1e-12 * max(1.0, abs(f)):
+                converged, status = True, 'precision_limit'
+            else:
+                status = 'line_search_failed'
+            break
+        f_new, g_new = trial
+        gamma = g_new - g
+        u, f, g = u_new, f_new, g_new
+        iterations += 1
+        stall_guard = 0
+        gam_sig = float(gamma @ sigma)
+        if gam_sig > 1e-300:
+            if fresh_identity:
+                gg = float(gamma @ gamma)
+                if gg > 0.0:
+                    H *= gam_sig / gg
+                fresh_identity = False
+            hg = H @ gamma
+            ghg = float(gamma @ hg)
+            # (4.61), complementary DFP = BFGS inverse update.
+            H += ((1.0 + ghg / gam_sig) / gam_sig) * np.outer(sigma, sigma) \
+                - (np.outer(sigma, hg) + np.outer(hg, sigma)) / gam_sig
+            if active.any():  # keep the projection exact against round-off
+                H[active, :] = 0.0
+                H[:, active] = 0.0
+        if hit:
+            if d[blocking] < 0.0:
+                act_lo[blocking] = True
+            else:
+                act_up[blocking] = True
+            active[blocking] = True
+            _add_constraint(H, blocking)
+        if float(np.max(np.abs(sigma))) <= tol:
+            if bounded:
+                r, _ = release_candidate()
+                if r >= 0:
+                    release(r)
+                    continue
+            converged, status = True, 'converged'
+            break
+
+    if status == 'max_iter':
+        # Out of iterations: still report convergence if the last point satisfies the test.
+        d = -(H @ g)
+        if float(np.max(np.abs(d))) <= tol and (not bounded or release_candidate()[0] < 0):
+            converged, status = True, 'converged'
+
+    return MinimizeResult(u=u, f=f, grad=g, iterations=iterations, evaluations=evaluations,
+                          converged=converged, restarts=restarts, active_lower=act_lo.copy(),
+                          active_upper=act_up.copy(), releases=releases, status=status, H=H)
