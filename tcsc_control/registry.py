@@ -1,0 +1,57 @@
+"""Controller registry: one name -> factory(sim, **params) table used by studies and ROS nodes.
+
+Each entry is 'module:callable'; the callable is imported lazily and called as factory(sim, **params)
+(``sim`` is the Simulator it will drive: sizes, limits, case). Keep CONTROLLERS a flat dict literal,
+one entry per line.
+"""
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+import numpy as np
+
+from tcsc_control.interface import ControllerConfigError
+
+CONTROLLERS = {
+    'none': 'tcsc_control.registry:NoControl',
+}
+
+
+class NoControl:
+    """u = 0 for every TCSC (nominal compensation)."""
+
+    def __init__(self, sim=None, **params: Any) -> None:
+        if params:
+            raise ControllerConfigError(f'controller "none" takes no parameters, got {sorted(params)}')
+        self.n_tcsc = int(getattr(sim, 'n_tcsc', 1)) if sim is not None else 1
+
+    def reset(self) -> None:
+        pass
+
+    def compute(self, sample) -> np.ndarray:
+        return np.zeros(self.n_tcsc)
+
+    def diagnostics(self) -> dict[str, Any]:
+        return {}
+
+
+def available_controllers() -> list[str]:
+    return sorted(CONTROLLERS)
+
+
+def controller_factory(name: str):
+    if name not in CONTROLLERS:
+        raise ControllerConfigError(f'unknown controller {name!r}; available: {available_controllers()}')
+    module_name, _, attr = CONTROLLERS[name].partition(':')
+    try:
+        module = importlib.import_module(module_name)
+        return getattr(module, attr)
+    except (ImportError, AttributeError) as exc:
+        raise ControllerConfigError(f'controller {name!r} is registered as {CONTROLLERS[name]!r} '
+                                    f'but cannot be loaded: {exc}') from exc
+
+
+def make_controller(name: str, sim, **params: Any):
+    """Build controller ``name`` for simulator ``sim`` (ControllerConfigError if unknown)."""
+    return controller_factory(name)(sim, **params)

@@ -1,0 +1,479 @@
+"""Cases as data: YAML loading, validation and dispatch on the ``model:`` key (issue 3 item 1).
+
+``load_case(name_or_path)`` reads a built-in case (``tcsc_sim/cases/<name>.yaml``, found through
+importlib.resources so it works from a plain pip install) or a file, and hands the mapping to the
+class registered for its ``model`` in ``MODEL_TYPES`` (imported lazily). Every case class has
+``from_dict(data, source)`` (raising CaseError), attributes ``name`` and ``model`` and
+``make_simulator(scenario, h_s=1/60, **options)``.
+
+``MultimachineCase`` is the classical multimachine case (SPEC §1(d), §6); its YAML fields are
+documented in ``tcsc_sim/cases/four_machine.yaml``.
+"""
+from __future__ import annotations
+
+import importlib
+import importlib.resources
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+class CaseError(ValueError):
+    """A case file is malformed or physically inconsistent (the message names the field)."""
+
+
+MODEL_TYPES: dict[str, str] = {
+    'multimachine_classical': 'tcsc_sim.case:MultimachineCase',
+    'smib_classical': 'tcsc_sim.smib_classical:SmibClassicalCase',
+    'smib_detailed': 'tcsc_sim.detailed_smib:SmibDetailedCase',
+    'multimachine_detailed': 'tcsc_sim.detailed_multimachine:MultimachineDetailedCase',
+}
+
+CASES_PACKAGE = 'tcsc_sim.cases'
+
+
+def builtin_cases() -> list[str]:
+    """Names of the YAML cases shipped as package data."""
+    root = importlib.resources.files('tcsc_sim') / 'cases'
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith('.yaml'))
+
+
+def _read_yaml(name_or_path: str) -> tuple[dict, str]:
+    import yaml
+
+    text: str | None = None
+    source = name_or_path
+    root = importlib.resources.files('tcsc_sim') / 'cases'
+    candidate = root / f'{name_or_path}.yaml'
+    if os.sep not in name_or_path and '/' not in name_or_path and candidate.is_file():
+        text = candidate.read_text(encoding='utf-8')
+        source = f'builtin:{name_or_path}'
+    elif os.path.isfile(name_or_path):
+        with open(name_or_path, encoding='utf-8') as fh:
+            text = fh.read()
+    else:
+        raise CaseError(f'case {name_or_path!r} is neither a built-in case ({builtin_cases()}) '
+                        'nor an existing file')
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise CaseError(f'{source}: not valid YAML: {exc}') from None
+    if not isinstance(data, dict):
+        raise CaseError(f'{source}: the top level must be a mapping with a "model" key')
+    return data, source
+
+
+def case_class(model: str, source: str = '<dict>') -> type:
+    """The class registered for ``model`` (lazily imported)."""
+    if model not in MODEL_TYPES:
+        raise CaseError(f'{source}: model: unknown model {model!r}; known models: '
+                        f'{sorted(MODEL_TYPES)}')
+    module_name, _, attr = MODEL_TYPES[model].partition(':')
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name and module_name.startswith(exc.name) or exc.name == module_name:
+            available = [m for m, target in MODEL_TYPES.items()
+                         if importlib.util.find_spec(target.partition(':')[0]) is not None]
+            raise CaseError(f'{source}: model: {model!r} is registered but its module '
+                            f'{module_name} is not installed; available models: {available}') from None
+        raise
+    try:
+        return getattr(module, attr)
+    except AttributeError:
+        raise CaseError(f'{source}: model: {model!r}: {module_name} has no {attr}') from None
+
+
+def case_from_dict(data: dict, source: str = '<dict>') -> object:
+    if not isinstance(data, dict) or 'model' not in data:
+        raise CaseError(f'{source}: model: missing top-level "model" key; known models: '
+                        f'{sorted(MODEL_TYPES)}')
+    return case_class(data['model'], source).from_dict(data, source)
+
+
+def load_case(name_or_path: str) -> object:
+    """Load a built-in case by name, or a YAML file by path, validated (CaseError on bad input)."""
+    if not isinstance(name_or_path, str):
+        return name_or_path
+    data, source = _read_yaml(name_or_path)
+    return case_from_dict(data, source)
+
+
+# --------------------------------------------------------------------------------------------
+# Validation helpers
+
+def _num(source: str, where: str, value: Any, *, positive: bool = False,
+         nonneg: bool = False) -> float:
+    if isinstance(value, bool):
+        raise CaseError(f'{source}: {where} must be a number, got {value!r}')
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise CaseError(f'{source}: {where} must be a number, got {value!r}') from None
+    if not math.isfinite(v):
+        raise CaseError(f'{source}: {where} must be finite, got {value!r}')
+    if positive and v <= 0:
+        raise CaseError(f'{source}: {where} must be > 0, got {v}')
+    if nonneg and v < 0:
+        raise CaseError(f'{source}: {where} must be >= 0, got {v}')
+    return v
+
+
+def _int(source: str, where: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+        raise CaseError(f'{source}: {where} must be an integer, got {value!r}')
+    return int(value)
+
+
+def _keys(source: str, where: str, d: Any, required: set[str], optional: set[str]) -> dict:
+    if not isinstance(d, dict):
+        raise CaseError(f'{source}: {where} must be a mapping, got {d!r}')
+    missing = required - set(d)
+    if missing:
+        raise CaseError(f'{source}: {where}: missing field(s) {sorted(missing)}')
+    extra = set(d) - required - optional
+    if extra:
+        raise CaseError(f'{source}: {where}: unknown field(s) {sorted(extra)}; allowed: '
+                        f'{sorted(required | optional)}')
+    return d
+
+
+def _list(source: str, where: str, value: Any, *, allow_empty: bool = False) -> list:
+    if value is None and allow_empty:
+        return []
+    if not isinstance(value, list) or (not value and not allow_empty):
+        raise CaseError(f'{source}: {where} must be a non-empty list')
+    return value
+
+
+# --------------------------------------------------------------------------------------------
+# The classical multimachine case
+
+@dataclass(frozen=True)
+class Bus:
+    number: int
+    name: str = ''
+
+
+@dataclass(frozen=True)
+class Line:
+    from_bus: int
+    to_bus: int
+    r_pu: float
+    x_pu: float
+    b_pu: float = 0.0          # total line charging
+
+    @property
+    def key(self) -> tuple[int, int]:
+        return (min(self.from_bus, self.to_bus), max(self.from_bus, self.to_bus))
+
+
+@dataclass(frozen=True)
+class Load:
+    bus: int
+    p_pu: float                # consumed active power (at the initialization voltage)
+    q_pu: float                # consumed reactive power
+
+
+@dataclass(frozen=True)
+class Generator:
+    bus: int
+    M: float                   # inertia constant M = 2H (s), SPEC §6
+    D: float                   # damping (p.u. power per p.u. speed)
+    xd_prime: float            # transient reactance (p.u.)
+    p_pu: float | None = None  # scheduled active power (PV buses of the power flow)
+    v_pu: float = 1.0          # scheduled terminal voltage magnitude
+
+
+@dataclass(frozen=True)
+class Tcsc:
+    line: tuple[int, int]      # (from, to) of the line it sits in; "from"/"to" order of the phasors
+    u_min: float
+    u_max: float
+    nominal_compensation_pu: float = 0.0   # series capacitive reactance already in the line data
+
+
+@dataclass(frozen=True)
+class StabilityRegion:
+    """Omega_x: relative angles (deg) and speeds relative to the reference machine (p.u.)."""
+
+    rel_angle_deg: tuple[float, float] | None = None   # None: +-180 deg around the initial angles
+    speed_pu: tuple[float, float] = (0.95, 1.05)
+
+
+@dataclass
+class MultimachineCase:
+    """Classical multimachine case (SPEC §1(d), Appendix B / §6).
+
+    Generators are listed in case order; ``reference`` (0-based index into ``generators``) is the
+    reference machine (machine 1 by default). ``powerflow`` optionally holds a printed/solved
+    solution {bus: (V, angle_rad)} used to initialize E and Pm (``initialization: given``), else the
+    Newton-Raphson power flow of the schedule is used (``initialization: solved``).
+    """
+
+    name: str
+    buses: list[Bus]
+    lines: list[Line]
+    loads: list[Load]
+    generators: list[Generator]
+    tcscs: list[Tcsc]
+    reference: int = 0
+    slack_bus: int | None = None
+    powerflow: dict[int, tuple[float, float]] | None = None
+    initialization: str = 'given'
+    omega_b: float = 377.0
+    f_hz: float = 60.0
+    stability_region: StabilityRegion = field(default_factory=StabilityRegion)
+    description: str = ''
+    source: str = '<dict>'
+    model: str = 'multimachine_classical'
+
+    # ---- derived helpers
+    @property
+    def bus_numbers(self) -> list[int]:
+        return [b.number for b in self.buses]
+
+    @property
+    def bus_index(self) -> dict[int, int]:
+        return {b.number: i for i, b in enumerate(self.buses)}
+
+    @property
+    def n_gen(self) -> int:
+        return len(self.generators)
+
+    @property
+    def machine_ids(self) -> tuple[int, ...]:
+        """1-based machine numbers in case order (reference first by convention of the YAML)."""
+        return tuple(range(1, self.n_gen + 1))
+
+    def line(self, a: int, b: int) -> Line:
+        key = (min(a, b), max(a, b))
+        for ln in self.lines:
+            if ln.key == key:
+                return ln
+        raise CaseError(f'{self.source}: no line {a}-{b}; lines: '
+                        f'{[f"{l.from_bus}-{l.to_bus}" for l in self.lines]}')
+
+    def with_tcscs(self, tcscs: list[Tcsc]) -> 'MultimachineCase':
+        """A copy with another TCSC placement (validated)."""
+        import dataclasses
+        new = dataclasses.replace(self, tcscs=list(tcscs))
+        new._validate()
+        return new
+
+    # ---- construction
+    @classmethod
+    def from_dict(cls, data: dict, source: str = '<dict>') -> 'MultimachineCase':
+        top_req = {'model', 'buses', 'lines', 'generators'}
+        top_opt = {'name', 'description', 'loads', 'tcscs', 'reference_machine', 'slack_bus',
+                   'powerflow', 'initialization', 'omega_b', 'f_hz', 'stability_region'}
+        _keys(source, 'case', data, top_req, top_opt)
+        if data['model'] != 'multimachine_classical':
+            raise CaseError(f'{source}: model: expected multimachine_classical, got {data["model"]!r}')
+        name = str(data.get('name') or os.path.splitext(os.path.basename(source))[0])
+
+        buses = []
+        for i, b in enumerate(_list(source, 'buses', data['buses'])):
+            if isinstance(b, dict):
+                _keys(source, f'buses[{i}]', b, {'bus'}, {'name'})
+                buses.append(Bus(_int(source, f'buses[{i}].bus', b['bus']), str(b.get('name', ''))))
+            else:
+                buses.append(Bus(_int(source, f'buses[{i}]', b)))
+        seen: set[int] = set()
+        for i, b in enumerate(buses):
+            if b.number in seen:
+                raise CaseError(f'{source}: buses[{i}]: duplicate bus {b.number}')
+            seen.add(b.number)
+
+        lines = []
+        for i, ln in enumerate(_list(source, 'lines', data['lines'])):
+            w = f'lines[{i}]'
+            _keys(source, w, ln, {'from', 'to', 'x_pu'}, {'r_pu', 'b_pu'})
+            lines.append(Line(_int(source, f'{w}.from', ln['from']), _int(source, f'{w}.to', ln['to']),
+                              _num(source, f'{w}.r_pu', ln.get('r_pu', 0.0), nonneg=True),
+                              _num(source, f'{w}.x_pu', ln['x_pu']),
+                              _num(source, f'{w}.b_pu', ln.get('b_pu', 0.0))))
+
+        loads = []
+        for i, ld in enumerate(_list(source, 'loads', data.get('loads'), allow_empty=True)):
+            w = f'loads[{i}]'
+            _keys(source, w, ld, {'bus'}, {'p_pu', 'q_pu'})
+            loads.append(Load(_int(source, f'{w}.bus', ld['bus']),
+                              _num(source, f'{w}.p_pu', ld.get('p_pu', 0.0)),
+                              _num(source, f'{w}.q_pu', ld.get('q_pu', 0.0))))
+
+        gens = []
+        for i, g in enumerate(_list(source, 'generators', data['generators'])):
+            w = f'generators[{i}]'
+            _keys(source, w, g, {'bus', 'M', 'D', 'xd_prime'}, {'p_pu', 'v_pu', 'name'})
+            gens.append(Generator(_int(source, f'{w}.bus', g['bus']),
+                                  _num(source, f'{w}.M', g['M'], positive=True),
+                                  _num(source, f'{w}.D', g['D']),
+                                  _num(source, f'{w}.xd_prime', g['xd_prime'], positive=True),
+                                  None if g.get('p_pu') is None else _num(source, f'{w}.p_pu', g['p_pu']),
+                                  _num(source, f'{w}.v_pu', g.get('v_pu', 1.0), positive=True)))
+
+        tcscs = []
+        for i, t in enumerate(_list(source, 'tcscs', data.get('tcscs'), allow_empty=True)):
+            w = f'tcscs[{i}]'
+            _keys(source, w, t, {'line', 'u_min', 'u_max'}, {'nominal_compensation_pu'})
+            line = t['line']
+            if isinstance(line, str):
+                parts = line.replace('–', '-').split('-')
+                line = parts
+            if not isinstance(line, (list, tuple)) or len(line) != 2:
+                raise CaseError(f'{source}: {w}.line must be [from, to], got {t["line"]!r}')
+            tcscs.append(Tcsc((_int(source, f'{w}.line[0]', line[0]), _int(source, f'{w}.line[1]', line[1])),
+                              _num(source, f'{w}.u_min', t['u_min']),
+                              _num(source, f'{w}.u_max', t['u_max']),
+                              _num(source, f'{w}.nominal_compensation_pu',
+                                   t.get('nominal_compensation_pu', 0.0), nonneg=True)))
+
+        ref_machine = _int(source, 'reference_machine', data.get('reference_machine', 1))
+        if not 1 <= ref_machine <= len(gens):
+            raise CaseError(f'{source}: reference_machine must be in 1..{len(gens)}, got {ref_machine}')
+
+        pf = None
+        if data.get('powerflow') is not None:
+            pf = {}
+            for i, row in enumerate(_list(source, 'powerflow', data['powerflow'])):
+                w = f'powerflow[{i}]'
+                _keys(source, w, row, {'bus', 'v_pu', 'angle_deg'}, set())
+                bus = _int(source, f'{w}.bus', row['bus'])
+                if bus in pf:
+                    raise CaseError(f'{source}: {w}.bus: duplicate bus {bus}')
+                pf[bus] = (_num(source, f'{w}.v_pu', row['v_pu'], positive=True),
+                           math.radians(_num(source, f'{w}.angle_deg', row['angle_deg'])))
+        init = data.get('initialization', 'given' if pf is not None else 'solved')
+        if init not in ('given', 'solved'):
+            raise CaseError(f"{source}: initialization must be 'given' or 'solved', got {init!r}")
+        if init == 'given' and pf is None:
+            raise CaseError(f"{source}: initialization: 'given' needs a powerflow: section")
+
+        region = StabilityRegion()
+        if data.get('stability_region') is not None:
+            sr = _keys(source, 'stability_region', data['stability_region'], set(),
+                       {'rel_angle_deg', 'speed_pu'})
+            ra = sr.get('rel_angle_deg')
+            sp = sr.get('speed_pu', [0.95, 1.05])
+            for key, val in (('rel_angle_deg', ra), ('speed_pu', sp)):
+                if val is not None and (not isinstance(val, list) or len(val) != 2):
+                    raise CaseError(f'{source}: stability_region.{key} must be [low, high]')
+            region = StabilityRegion(
+                None if ra is None else (_num(source, 'stability_region.rel_angle_deg[0]', ra[0]),
+                                         _num(source, 'stability_region.rel_angle_deg[1]', ra[1])),
+                (_num(source, 'stability_region.speed_pu[0]', sp[0]),
+                 _num(source, 'stability_region.speed_pu[1]', sp[1])))
+
+        case = cls(name=name, buses=buses, lines=lines, loads=loads, generators=gens, tcscs=tcscs,
+                   reference=ref_machine - 1,
+                   slack_bus=None if data.get('slack_bus') is None
+                   else _int(source, 'slack_bus', data['slack_bus']),
+                   powerflow=pf, initialization=init,
+                   omega_b=_num(source, 'omega_b', data.get('omega_b', 377.0), positive=True),
+                   f_hz=_num(source, 'f_hz', data.get('f_hz', 60.0), positive=True),
+                   stability_region=region, description=str(data.get('description', '')),
+                   source=source)
+        case._validate()
+        return case
+
+    def _validate(self) -> None:
+        s = self.source
+        idx = self.bus_index
+        keys: dict[tuple[int, int], int] = {}
+        for i, ln in enumerate(self.lines):
+            for end, bus in (('from', ln.from_bus), ('to', ln.to_bus)):
+                if bus not in idx:
+                    raise CaseError(f'{s}: lines[{i}].{end}: unknown bus {bus}; buses: {self.bus_numbers}')
+            if ln.from_bus == ln.to_bus:
+                raise CaseError(f'{s}: lines[{i}]: from and to are the same bus {ln.from_bus}')
+            if ln.x_pu <= 0:
+                raise CaseError(f'{s}: lines[{i}].x_pu must be > 0 (inductive series reactance), '
+                                f'got {ln.x_pu}')
+            if ln.key in keys:
+                raise CaseError(f'{s}: lines[{i}]: duplicate line {ln.from_bus}-{ln.to_bus} '
+                                f'(also lines[{keys[ln.key]}]); merge parallel circuits into one')
+            keys[ln.key] = i
+        for i, ld in enumerate(self.loads):
+            if ld.bus not in idx:
+                raise CaseError(f'{s}: loads[{i}].bus: unknown bus {ld.bus}')
+        gen_buses: set[int] = set()
+        for i, g in enumerate(self.generators):
+            if g.bus not in idx:
+                raise CaseError(f'{s}: generators[{i}].bus: unknown bus {g.bus}')
+            if g.bus in gen_buses:
+                raise CaseError(f'{s}: generators[{i}].bus: a second generator on bus {g.bus}')
+            gen_buses.add(g.bus)
+        slack = self.slack_bus if self.slack_bus is not None else self.generators[self.reference].bus
+        if slack not in gen_buses:
+            raise CaseError(f'{s}: slack_bus: bus {slack} has no generator')
+        seen_t: set[tuple[int, int]] = set()
+        for i, t in enumerate(self.tcscs):
+            key = (min(t.line), max(t.line))
+            if key not in keys:
+                raise CaseError(f'{s}: tcscs[{i}].line: no line {t.line[0]}-{t.line[1]} in the case; '
+                                f'lines: {sorted(keys)}')
+            if key in seen_t:
+                raise CaseError(f'{s}: tcscs[{i}].line: a second TCSC on line {t.line[0]}-{t.line[1]}')
+            seen_t.add(key)
+            if not t.u_min <= t.u_max:
+                raise CaseError(f'{s}: tcscs[{i}]: u_min ({t.u_min}) must be <= u_max ({t.u_max})')
+            ln = self.lines[keys[key]]
+            if t.nominal_compensation_pu >= ln.x_pu:
+                raise CaseError(f'{s}: tcscs[{i}].nominal_compensation_pu ({t.nominal_compensation_pu}) '
+                                f'must be < the line reactance {ln.x_pu}')
+        if self.powerflow is not None:
+            for bus in self.powerflow:
+                if bus not in idx:
+                    raise CaseError(f'{s}: powerflow: unknown bus {bus}')
+            missing = set(idx) - set(self.powerflow)
+            if missing:
+                raise CaseError(f'{s}: powerflow: no solution for bus(es) {sorted(missing)}')
+        for i, g in enumerate(self.generators):
+            if g.p_pu is None and g.bus != slack and self.initialization == 'solved':
+                raise CaseError(f'{s}: generators[{i}].p_pu is needed (PV bus) for initialization: solved')
+        # connectivity and a nonsingular network
+        self._check_connected()
+
+    def _check_connected(self) -> None:
+        idx = self.bus_index
+        adj: dict[int, set[int]] = {b: set() for b in idx}
+        for ln in self.lines:
+            adj[ln.from_bus].add(ln.to_bus)
+            adj[ln.to_bus].add(ln.from_bus)
+        start = self.generators[self.reference].bus
+        seen = {start}
+        stack = [start]
+        while stack:
+            for nb in adj[stack.pop()]:
+                if nb not in seen:
+                    seen.add(nb)
+                    stack.append(nb)
+        if len(seen) != len(idx):
+            raise CaseError(f'{self.source}: singular network: bus(es) {sorted(set(idx) - seen)} are '
+                            'not connected to the reference machine')
+
+    # ---- simulator
+    def make_simulator(self, scenario=None, h_s: float = 1 / 60, **options):
+        from tcsc_sim.classical import ClassicalMultimachineSimulator
+
+        return ClassicalMultimachineSimulator(self, scenario, h_s=h_s, **options)
+
+    def tcsc_line_impedance(self, ln: Line) -> complex:
+        """Series impedance of a line in the network (nominal TCSC compensation subtracted)."""
+        xc = 0.0
+        for t in self.tcscs:
+            if (min(t.line), max(t.line)) == ln.key:
+                xc = t.nominal_compensation_pu
+        return complex(ln.r_pu, ln.x_pu - xc)
+
+    @property
+    def u_min(self) -> np.ndarray:
+        return np.array([t.u_min for t in self.tcscs], dtype=float)
+
+    @property
+    def u_max(self) -> np.ndarray:
+        return np.array([t.u_max for t in self.tcscs], dtype=float)
