@@ -1,0 +1,121 @@
+"""Small rclpy helpers shared by every node: the console-script main loop and diagnostics."""
+from __future__ import annotations
+
+import sys
+import time
+from collections import deque
+from typing import Any, Callable, Iterable, Sequence
+
+from msg_defs.ros_env import apply_network_defaults
+
+
+class NodeConfigError(ValueError):
+    """A node parameter is invalid at start-up (message says what is allowed)."""
+
+
+def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
+             done: Callable[[Any], bool] | None = None, spin_timeout_s: float = 0.05) -> int:
+    """Console-script main: network defaults, rclpy.init(args), spin until shutdown or ``done(node)``.
+
+    SIGINT and SIGTERM shut the context down (rclpy's default signal handlers); the node's
+    ``close()`` (if any) runs before it is destroyed, so files are flushed. A NodeConfigError while
+    building the node prints the message and returns 2 (no traceback).
+    """
+    apply_network_defaults()
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    rclpy.init(args=list(args) if args is not None else sys.argv)
+    node = None
+    code = 0
+    try:
+        node = make_node()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=spin_timeout_s)
+            if done is not None and done(node):
+                break
+    except NodeConfigError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, 'close', None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+class StepTimer:
+    """Keeps the last N step times (ms) for median / p99 / max reporting."""
+
+    def __init__(self, keep: int = 10000) -> None:
+        self._times: deque[float] = deque(maxlen=keep)
+        self.count = 0
+
+    def add(self, ms: float) -> None:
+        self._times.append(ms)
+        self.count += 1
+
+    def values(self) -> list[float]:
+        return list(self._times)
+
+    def stats(self) -> dict[str, float]:
+        if not self._times:
+            return {'last_ms': 0.0, 'median_ms': 0.0, 'p99_ms': 0.0, 'max_ms': 0.0, 'count': 0}
+        s = sorted(self._times)
+        return {'last_ms': self._times[-1], 'median_ms': s[len(s) // 2],
+                'p99_ms': s[min(len(s) - 1, int(0.99 * len(s)))], 'max_ms': s[-1],
+                'count': self.count}
+
+
+class Throttle:
+    """True at most once per ``period_s`` of wall time (for throttled logging)."""
+
+    def __init__(self, period_s: float = 2.0) -> None:
+        self.period_s = period_s
+        self._last = -float('inf')
+
+    def __call__(self) -> bool:
+        now = time.monotonic()
+        if now - self._last >= self.period_s:
+            self._last = now
+            return True
+        return False
+
+
+def diagnostic_array(stamp, name: str, hardware_id: str, values: dict[str, Any],
+                     level_warn: bool = False, message: str = 'ok'):
+    """A diagnostic_msgs/DiagnosticArray with one status carrying ``values`` as key/value strings."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    arr = DiagnosticArray()
+    arr.header.stamp = stamp
+    status = DiagnosticStatus()
+    status.level = DiagnosticStatus.WARN if level_warn else DiagnosticStatus.OK
+    status.name = name
+    status.hardware_id = hardware_id
+    status.message = message
+    status.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in values.items()]
+    arr.status = [status]
+    return arr
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f'{v:.6g}'
+    if isinstance(v, (list, tuple)):
+        return ','.join(_fmt(x) for x in v)
+    return str(v)
+
+
+def check_choice(name: str, value: str, allowed: Iterable[str]) -> str:
+    allowed = list(allowed)
+    if value not in allowed:
+        raise NodeConfigError(f'parameter {name}={value!r} is not one of {allowed}')
+    return value

@@ -1,0 +1,241 @@
+"""Controller nodes: measurements in (msg_defs), one core Controller call per sample, command out.
+
+The node assembles sample k from ``grid/rotor_angles``, ``grid/rotor_speeds`` and
+``grid/tcsc_phasors`` (all three carrying sample index k), calls ``controller.compute(sample)`` and
+publishes ``tcsc/susceptance_cmd`` tagged with the same t_s and k.
+
+Bad input and faults (documented behaviour):
+* a malformed or non-finite message is rejected by msg_defs.decode, counted and logged (throttled);
+  no command is produced for it (the simulator holds the last command until its deadline/watchdog);
+* a sample older than the last one computed is ignored and counted (``out_of_order``), a repeated
+  one too (``duplicates``);
+* an exception in the controller, a non-finite or wrongly sized command, or (when
+  ``step_budget_ms`` > 0) a step slower than the budget publishes the fallback: nominal
+  compensation u = 0, counted (``fallbacks``) and reported in diagnostics.
+The design data (case, post-fault topology) come from the same case/scenario parameters as the
+simulator's; the plant state only ever comes over the wire.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray
+
+import msg_defs
+from msg_defs import MalformedMessage, decode, encode
+from msg_defs.qos import COMMAND_QOS, DIAGNOSTICS_QOS, MEASUREMENT_QOS
+from msg_defs.runtime import NodeConfigError, StepTimer, Throttle, check_choice, diagnostic_array
+from tcsc_sim.sample import Sample
+from tcsc_sim.scenario_options import scenario_from_options
+
+_PARTS = ('angles', 'speeds', 'phasors')
+
+
+def float_param(text: str, lo: float, hi: float) -> ParameterDescriptor:
+    return ParameterDescriptor(description=text, floating_point_range=[
+        FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
+
+
+def int_param(text: str, lo: int, hi: int) -> ParameterDescriptor:
+    return ParameterDescriptor(description=text, integer_range=[IntegerRange(from_value=lo, to_value=hi, step=1)])
+
+
+class ControllerNode(Node):
+    """Generic controller node; subclasses declare their controller parameters.
+
+    ``policies`` are registry names (tcsc_control.registry) this node may run.
+    ``controller_params()`` maps the node's parameters to the factory's keyword arguments.
+    kwargs go to Node (context=, parameter_overrides=, ...).
+    """
+
+    policies: Sequence[str] = ('none',)
+    default_policy = 'none'
+
+    def __init__(self, node_name: str, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        d = ParameterDescriptor
+        self.declare_parameter('case', 'four_machine', d(description='built-in case name or YAML path'))
+        self.declare_parameter('policy', self.default_policy, d(description=f'one of {list(self.policies)}'))
+        self.declare_parameter('h_s', 0.0, float_param('control sample (s); 0 = the case default', 0.0, 1.0))
+        self.declare_parameter('scenario_file', '', d(description='YAML scenario (design: post-fault topology)'))
+        self.declare_parameter('fault_bus', 0, int_param('fault bus of the scenario (0 = none)', 0, 100000))
+        self.declare_parameter('fault_cycles', 0.0, float_param('fault duration (cycles)', 0.0, 1e4))
+        self.declare_parameter('fault_at_s', 0.0, float_param('fault time (s)', 0.0, 1e6))
+        self.declare_parameter('trip_line', '', d(description='line FROM-TO opened at clearing'))
+        self.declare_parameter('duration_s', 10.0, float_param('scenario duration (s)', 0.0, 1e6))
+        self.declare_parameter('step_budget_ms', 0.0,
+                               float_param('publish the fallback if a step takes longer (0 = no budget)', 0.0, 1e4))
+        self.declare_parameter('stats_out', '', d(description='write step-time statistics (JSON) here on close'))
+        self.declare_controller_parameters()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        p = self.get_parameter
+        self.policy = check_choice('policy', p('policy').value, self.policies)
+        self.step_budget_ms = float(p('step_budget_ms').value)
+        self.stats_out = p('stats_out').value
+        self.controller, self.design_sim = self._build_controller()
+        self.n_tcsc = int(self.design_sim.n_tcsc)
+        self.n_machines = len(self.design_sim.machine_ids)
+        self.u_min = np.asarray(self.design_sim.u_min, dtype=float)
+        self.u_max = np.asarray(self.design_sim.u_max, dtype=float)
+
+        self.pub_cmd = self.create_publisher(Float64MultiArray, msg_defs.SUSCEPTANCE_CMD.name, COMMAND_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, msg_defs.DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
+        self.create_subscription(Float64MultiArray, msg_defs.ROTOR_ANGLES.name,
+                                 lambda m: self._on_part('angles', msg_defs.ROTOR_ANGLES, m), MEASUREMENT_QOS)
+        self.create_subscription(Float64MultiArray, msg_defs.ROTOR_SPEEDS.name,
+                                 lambda m: self._on_part('speeds', msg_defs.ROTOR_SPEEDS, m), MEASUREMENT_QOS)
+        self.create_subscription(Float64MultiArray, msg_defs.TCSC_PHASORS.name,
+                                 lambda m: self._on_part('phasors', msg_defs.TCSC_PHASORS, m), MEASUREMENT_QOS)
+        self._expected = {'angles': self.n_machines - 1, 'speeds': self.n_machines, 'phasors': self.n_tcsc}
+        self._parts: dict[int, dict[str, msg_defs.LabelledArray]] = {}
+        self._last_k = -1
+        self._last_u = np.zeros(self.n_tcsc)
+        self.rejected = 0
+        self.out_of_order = 0
+        self.duplicates = 0
+        self.fallbacks = 0
+        self.over_budget = 0
+        self.last_fallback_reason = ''
+        self.timer = StepTimer()
+        self._log_throttle = Throttle(2.0)
+        self._last_diag: dict[str, Any] = {}
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.get_logger().info(f'policy {self.policy!r} on case {p("case").value!r}')
+
+    # -- subclass hooks ----------------------------------------------------------------------
+    def declare_controller_parameters(self) -> None:
+        """Declare the controller's own parameters (with descriptors and ranges)."""
+
+    def controller_params(self) -> dict[str, Any]:
+        """Keyword arguments for the registry factory of ``self.policy``."""
+        return {}
+
+    # -- construction ------------------------------------------------------------------------
+    def _build_controller(self):
+        from tcsc_control.registry import make_controller
+        from tcsc_sim.simulator import make_simulator
+
+        p = self.get_parameter
+        try:
+            scenario = scenario_from_options(
+                scenario_file=p('scenario_file').value, fault_bus=p('fault_bus').value,
+                fault_cycles=p('fault_cycles').value, fault_at_s=p('fault_at_s').value,
+                trip_line=p('trip_line').value, duration_s=p('duration_s').value)
+            h = p('h_s').value
+            design_sim = make_simulator(p('case').value, scenario, **({'h_s': h} if h > 0 else {}))
+            controller = make_controller(self.policy, design_sim, **self.controller_params())
+        except (ValueError, OSError) as exc:
+            raise NodeConfigError(str(exc)) from exc
+        controller.reset()
+        return controller, design_sim
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        if not hasattr(self, 'controller'):
+            return SetParametersResult(successful=True)
+        for prm in params:
+            if prm.name == 'step_budget_ms':
+                if not (isinstance(prm.value, float) and 0.0 <= prm.value <= 1e4):
+                    return SetParametersResult(successful=False, reason='step_budget_ms must be in [0, 1e4]')
+                continue
+            return SetParametersResult(successful=False,
+                                       reason=f'{prm.name} can only be set at start-up (restart the node)')
+        for prm in params:
+            self.step_budget_ms = float(prm.value)
+        return SetParametersResult(successful=True)
+
+    # -- measurement path --------------------------------------------------------------------
+    def _on_part(self, part: str, spec: msg_defs.TopicSpec, msg: Float64MultiArray) -> None:
+        try:
+            arr = decode(spec, msg, expected_items=self._expected[part])
+        except MalformedMessage as exc:
+            self.rejected += 1
+            if self._log_throttle():
+                self.get_logger().warning(f'rejected measurement ({self.rejected} so far): {exc}')
+            return
+        k = arr.sample
+        if k <= self._last_k:
+            if k == self._last_k:
+                self.duplicates += 1
+            else:
+                self.out_of_order += 1
+            return
+        parts = self._parts.setdefault(k, {})
+        if part in parts:
+            self.duplicates += 1
+            return
+        parts[part] = arr
+        if len(parts) == len(_PARTS):
+            # Older incomplete samples can never complete in order any more.
+            for old in [s for s in self._parts if s <= k]:
+                if old != k:
+                    self.out_of_order += 1
+                del self._parts[old]
+            self._compute(k, parts)
+        elif len(self._parts) > 64:
+            del self._parts[min(self._parts)]
+
+    def _compute(self, k: int, parts: dict[str, msg_defs.LabelledArray]) -> None:
+        t_s = parts['angles'].t_s
+        sample = Sample(k=k, t_s=t_s, rel_angles_rad=parts['angles'].flat.copy(),
+                        speeds_pu=parts['speeds'].flat.copy(), tcsc_phasors=parts['phasors'].values.copy(),
+                        u_pu=self._last_u.copy())
+        t0 = time.perf_counter()
+        reason = ''
+        try:
+            u = np.asarray(self.controller.compute(sample), dtype=float).reshape(-1)
+            if u.size != self.n_tcsc or not np.all(np.isfinite(u)):
+                reason = f'controller returned {u.tolist()} (need {self.n_tcsc} finite values)'
+        except Exception as exc:  # noqa: BLE001 — a node never dies on a controller step
+            reason = f'controller step failed: {type(exc).__name__}: {exc}'
+        ms = (time.perf_counter() - t0) * 1e3
+        self.timer.add(ms)
+        if not reason and self.step_budget_ms > 0 and ms > self.step_budget_ms:
+            self.over_budget += 1
+            reason = f'step took {ms:.2f} ms > budget {self.step_budget_ms:.2f} ms'
+        if reason:
+            self.fallbacks += 1
+            self.last_fallback_reason = reason
+            u = np.zeros(self.n_tcsc)
+            if self._log_throttle():
+                self.get_logger().warning(f'sample {k}: {reason}; publishing nominal compensation')
+        u = np.clip(u, self.u_min, self.u_max)
+        self._last_u = u
+        self._last_k = k
+        self.pub_cmd.publish(encode(msg_defs.SUSCEPTANCE_CMD, t_s, k, u))
+        try:
+            self._last_diag = dict(self.controller.diagnostics())
+        except Exception:  # noqa: BLE001
+            self._last_diag = {}
+
+    # -- reporting ---------------------------------------------------------------------------
+    def counters(self) -> dict[str, Any]:
+        out: dict[str, Any] = {'policy': self.policy, 'last_sample': self._last_k, 'rejected': self.rejected,
+                               'out_of_order': self.out_of_order, 'duplicates': self.duplicates,
+                               'fallbacks': self.fallbacks, 'over_budget': self.over_budget,
+                               'last_fallback_reason': self.last_fallback_reason}
+        out.update({f'step_{k}': v for k, v in self.timer.stats().items()})
+        for key, value in self._last_diag.items():
+            if isinstance(value, (int, float, str, bool)) and not (isinstance(value, float) and not math.isfinite(value)):
+                out[f'ctrl_{key}'] = value
+        return out
+
+    def _publish_diagnostics(self) -> None:
+        c = self.counters()
+        warn = bool(self.rejected or self.fallbacks)
+        self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(), self.get_name(),
+                                               self.get_fully_qualified_name(), c, level_warn=warn))
+
+    def close(self) -> None:
+        if self.stats_out:
+            path = Path(self.stats_out)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps({'counters': self.counters(), 'step_times_ms': self.timer.values()}))

@@ -1,0 +1,276 @@
+"""``tcsc_scenario``: run a closed-loop fault scenario over ROS 2 with separate node processes.
+
+Starts the recorder (rosbag2), the controller node and the simulator node as separate processes with
+their parameter files, waits for the scenario to end, stops the others with SIGINT, and writes into
+``--out DIR``: the parameter files, the bag, the simulator's trajectory (JSON), the controller's
+step-time statistics, a figure and ``summary.json``; prints the summary (``--json``: one object).
+Network defaults: localhost discovery and a private domain id unless the user has set them.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from msg_defs.ros_env import apply_network_defaults
+from tcsc_sim import metrics
+
+SETTLING_BAND_RAD = np.deg2rad(1.0)
+COORDINATED_POLICIES = ('coordinated', 'nmpc', 'lqr', 'coordinated-switch', 'none')
+STC_POLICIES = ('stc',)
+
+
+class ScenarioRunError(RuntimeError):
+    """A node process failed or the scenario did not finish."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog='tcsc_scenario', description=__doc__.splitlines()[0])
+    ap.add_argument('--case', default='four_machine')
+    ap.add_argument('--fault-bus', type=int, default=3)
+    ap.add_argument('--fault-cycles', type=float, default=3.0)
+    ap.add_argument('--fault-at', type=float, default=0.0, help='fault time (s)')
+    ap.add_argument('--trip-line', default='', help='line FROM-TO opened when the fault clears')
+    ap.add_argument('--controller', default='coordinated',
+                    help=f'policy: {", ".join(COORDINATED_POLICIES + STC_POLICIES)}')
+    ap.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep')
+    ap.add_argument('--duration', type=float, default=10.0, help='simulated time (s)')
+    ap.add_argument('--h', type=float, default=0.0, help='control sample (s); 0 = case default')
+    ap.add_argument('--out', default='out/scenario', help='output folder')
+    ap.add_argument('--no-record', action='store_true', help='do not start the recorder')
+    ap.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: private)')
+    ap.add_argument('--timeout', type=float, default=600.0, help='wall-clock limit (s)')
+    ap.add_argument('--json', action='store_true', help='print the summary as one JSON object')
+    return ap
+
+
+def _node_params(args: argparse.Namespace, out: Path) -> tuple[dict, dict, dict]:
+    common = {'case': args.case, 'fault_bus': args.fault_bus, 'fault_cycles': float(args.fault_cycles),
+              'fault_at_s': float(args.fault_at), 'trip_line': args.trip_line,
+              'duration_s': float(args.duration), 'h_s': float(args.h)}
+    sim = dict(common, mode=args.mode, trajectory_out=str(out / 'trajectory.json'))
+    ctrl = dict(common, policy=args.controller, use_sim_time=True,
+                stats_out=str(out / 'controller_stats.json'))
+    rec = {'output': str(out / 'bag'), 'overwrite': True, 'use_sim_time': True}
+    return sim, ctrl, rec
+
+
+def _write_params(path: Path, node: str, params: dict) -> Path:
+    path.write_text(yaml.safe_dump({node: {'ros__parameters': params}}, sort_keys=True))
+    return path
+
+
+def _recorder_available() -> bool:
+    try:
+        import tcsc_control.bag.recorder_node  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _spawn(module: str, params_file: Path, env: dict, log: Path) -> subprocess.Popen:
+    fh = open(log, 'w')
+    return subprocess.Popen([sys.executable, '-m', module, '--ros-args', '--params-file', str(params_file)],
+                            env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> int | None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=timeout_s)
+    return proc.returncode
+
+
+def summarize(trajectory: dict, controller_stats: dict | None, bag: str | None,
+              wall_time_s: float) -> dict[str, Any]:
+    """The run summary from the simulator's trajectory file (and the controller's statistics)."""
+    rows = trajectory['samples']
+    t = np.array([r['t_s'] for r in rows])
+    ang = np.array([r['rel_angles_rad'] for r in rows])
+    u = np.array([r['u_pu'] for r in rows])
+    h = float(trajectory['h_s'])
+    counters = trajectory['counters']
+    deg = np.rad2deg(ang)
+    stable = counters.get('lost_synchronism_at_s') is None
+    settling = metrics.settling_time(t, ang, ang[-1], SETTLING_BAND_RAD) if stable else None
+    step = {'median': None, 'p99': None}
+    if controller_stats and controller_stats.get('step_times_ms'):
+        s = sorted(controller_stats['step_times_ms'])
+        step = {'median': s[len(s) // 2], 'p99': s[min(len(s) - 1, int(0.99 * len(s)))]}
+    ctrl_counters = (controller_stats or {}).get('counters', {})
+    return {
+        'stable': stable,
+        'lost_synchronism_at_s': counters.get('lost_synchronism_at_s'),
+        'rel_angle_deg': {'min': deg.min(axis=0).tolist(), 'max': deg.max(axis=0).tolist(),
+                          'final': deg[-1].tolist()},
+        'peak_deviation_deg': np.rad2deg(metrics.peak_deviation(t, ang, ang[0])).tolist(),
+        'settling_s': settling,
+        'control_energy': metrics.control_energy(u[1:], h),
+        'time_at_limit_s': metrics.time_at_limit(u[1:], trajectory['u_min'], trajectory['u_max'], h),
+        'step_time_ms': step,
+        'rejected': int(counters.get('rejected', 0)) + int(ctrl_counters.get('rejected', 0)),
+        'missed': int(counters.get('missed', 0)),
+        'fallbacks': int(ctrl_counters.get('fallbacks', 0)),
+        'clamped': int(counters.get('clamped', 0)),
+        'watchdog_trips': int(counters.get('watchdog_trips', 0)),
+        'bag': bag,
+        'wall_time_s': wall_time_s,
+        'sim_time_s': float(t[-1]),
+        'samples': int(t.size),
+    }
+
+
+def plot_run(trajectory: dict, path: Path, title: str) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    rows = trajectory['samples']
+    t = np.array([r['t_s'] for r in rows])
+    ang = np.rad2deg(np.array([r['rel_angles_rad'] for r in rows]))
+    w = np.array([r['speeds_pu'] for r in rows])
+    u = np.array([r['u_pu'] for r in rows])
+    ids = trajectory['machine_ids']
+    fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
+    for j in range(ang.shape[1]):
+        axes[0].plot(t, ang[:, j], label=f'δ{ids[j + 1]} − δ{ids[0]}')
+    axes[0].set_ylabel('relative rotor angle (deg)')
+    for j in range(w.shape[1]):
+        axes[1].plot(t, w[:, j], label=f'ω{ids[j]}')
+    axes[1].set_ylabel('rotor speed (p.u.)')
+    for j in range(u.shape[1]):
+        axes[2].step(t, u[:, j], where='post', label=f'TCSC {j + 1}')
+    axes[2].set_ylabel('susceptance command u (p.u.)')
+    axes[2].set_xlabel('time (s)')
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc='upper right', fontsize=8)
+    axes[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in ('trajectory.json', 'controller_stats.json', 'summary.json'):
+        (out / stale).unlink(missing_ok=True)
+    env = dict(os.environ)
+    if args.domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(args.domain_id)
+    apply_network_defaults(domain_id=100 + os.getpid() % 100, env=env)
+    sim_p, ctrl_p, rec_p = _node_params(args, out)
+    ctrl_module = ('tcsc_control.nodes.stc_node' if args.controller in STC_POLICIES
+                   else 'tcsc_control.nodes.coordinated_node')
+    ctrl_name = 'tcsc_stc_controller' if args.controller in STC_POLICIES else 'tcsc_coordinated_controller'
+    procs: dict[str, subprocess.Popen] = {}
+    record = not args.no_record and _recorder_available()
+    t0 = time.monotonic()
+    try:
+        if record:
+            procs['recorder'] = _spawn('tcsc_control.bag.recorder_node',
+                                       _write_params(out / 'recorder.yaml', 'tcsc_recorder', rec_p),
+                                       env, out / 'recorder.log')
+        procs['controller'] = _spawn(ctrl_module, _write_params(out / 'controller.yaml', ctrl_name, ctrl_p),
+                                     env, out / 'controller.log')
+        procs['simulator'] = _spawn('tcsc_sim.nodes.simulator_node',
+                                    _write_params(out / 'simulator.yaml', 'tcsc_simulator', sim_p),
+                                    env, out / 'simulator.log')
+        deadline = t0 + args.timeout
+        while procs['simulator'].poll() is None:
+            for name in ('controller', 'recorder'):
+                if name in procs and procs[name].poll() is not None:
+                    raise ScenarioRunError(f'{name} exited early with code {procs[name].returncode}; '
+                                           f'see {out / (name + ".log")}')
+            if time.monotonic() > deadline:
+                raise ScenarioRunError(f'scenario did not finish within {args.timeout} s')
+            time.sleep(0.05)
+        if procs['simulator'].returncode != 0:
+            raise ScenarioRunError(f'simulator exited with code {procs["simulator"].returncode}; '
+                                   f'see {out / "simulator.log"}')
+        time.sleep(0.3)  # let the last command/diagnostics reach the recorder
+    finally:
+        for name in ('controller', 'recorder', 'simulator'):
+            if name in procs:
+                _stop(procs[name])
+    wall = time.monotonic() - t0
+    traj_path = out / 'trajectory.json'
+    if not traj_path.exists():
+        raise ScenarioRunError(f'the simulator wrote no trajectory; see {out / "simulator.log"}')
+    trajectory = json.loads(traj_path.read_text())
+    stats_path = out / 'controller_stats.json'
+    stats = json.loads(stats_path.read_text()) if stats_path.exists() else None
+    bag = str(out / 'bag') if record and (out / 'bag').exists() else None
+    summary = summarize(trajectory, stats, bag, wall)
+    summary.update({'case': args.case, 'controller': args.controller, 'mode': args.mode,
+                    'fault_bus': args.fault_bus, 'fault_cycles': args.fault_cycles,
+                    'out': str(out), 'figure': str(out / 'run.png')})
+    plot_run(trajectory, out / 'run.png',
+             f'{args.case}: {args.fault_cycles:g}-cycle fault at bus {args.fault_bus}, {args.controller}, {args.mode}')
+    if bag:
+        summary['bag_analysis'] = _analyze_bag(bag, out)
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _analyze_bag(bag: str, out: Path) -> dict[str, Any] | str:
+    try:
+        from tcsc_control.bag import analyze
+    except ImportError as exc:
+        return f'bag analysis unavailable: {exc}'
+    try:
+        return analyze.analyze_bags([bag], plot_dir=str(out / 'bag_plots'))
+    except Exception as exc:  # noqa: BLE001 — the run's own summary stays valid
+        return f'bag analysis failed: {type(exc).__name__}: {exc}'
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    step = s['step_time_ms']
+    fmt = (lambda v: 'n/a' if v is None else f'{v:.3f}')
+    lines = [
+        f"case {s['case']}, {s['fault_cycles']:g}-cycle fault at bus {s['fault_bus']}, "
+        f"controller {s['controller']}, {s['mode']}",
+        f"  stable: {s['stable']}" + ('' if s['stable'] else f" (lost synchronism at {s['lost_synchronism_at_s']:.3f} s)"),
+        '  relative rotor angles (deg): max ' + ', '.join(f'{v:.1f}' for v in s['rel_angle_deg']['max'])
+        + '; min ' + ', '.join(f'{v:.1f}' for v in s['rel_angle_deg']['min'])
+        + '; final ' + ', '.join(f'{v:.1f}' for v in s['rel_angle_deg']['final']),
+        '  first-swing peak deviation (deg): ' + ', '.join(f'{v:.1f}' for v in s['peak_deviation_deg']),
+        f"  settling time (±1°): {fmt(s['settling_s'])} s; control energy Σu²h: {s['control_energy']:.4f}; "
+        f"time at a limit: {s['time_at_limit_s']:.3f} s",
+        f"  controller step time: median {fmt(step['median'])} ms, p99 {fmt(step['p99'])} ms",
+        f"  messages rejected {s['rejected']}, commands missed {s['missed']}, fallbacks {s['fallbacks']}, "
+        f"watchdog trips {s['watchdog_trips']}",
+        f"  {s['samples']} samples, {s['sim_time_s']:.2f} s simulated in {s['wall_time_s']:.2f} s wall "
+        f"({s['sim_time_s'] / max(s['wall_time_s'], 1e-9):.1f}× real time)",
+        f"  outputs: {s['out']} (figure run.png, summary.json" + (', bag' if s['bag'] else '') + ')',
+    ]
+    return '\n'.join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        summary = run(args)
+    except ScenarioRunError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 1
+    print(json.dumps(summary) if args.json else format_summary(summary))
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,321 @@
+"""``tcsc_simulator``: the grid simulator as a ROS 2 node (thin: the physics is tcsc_sim's Simulator).
+
+Publishes every control sample on the msg_defs topics and ``/clock``; applies the susceptance command
+(zero-order hold, clamped to the TCSC range by the Simulator, clamps counted).
+
+Modes
+* ``lockstep``: publish sample k, wait for the command naming sample k (or until ``command_timeout_s``
+  of wall time, then hold the last valid command and count a miss), then advance. Deterministic.
+* ``realtime``: samples advance on the wall clock every h / ``realtime_factor``; the latest valid
+  command is applied when it arrives (a late command still applies, a stale one — older than the
+  last applied — is ignored and counted).
+Watchdog: after ``watchdog_samples`` consecutive samples without a valid command the TCSC returns to
+nominal compensation (u = 0); a ``watchdog_nominal`` event is published once.
+The run ends at the scenario duration with a ``scenario_end`` event; the node then reports done and
+its console script exits.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64MultiArray
+from diagnostic_msgs.msg import DiagnosticArray
+
+import msg_defs
+from msg_defs import MalformedMessage, decode, encode
+from msg_defs.qos import CLOCK_PUB_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENT_QOS, MEASUREMENT_QOS
+from msg_defs.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array, run_node
+from tcsc_sim.sample import Sample
+from tcsc_sim.scenario_options import scenario_from_options
+
+MODES = ('lockstep', 'realtime')
+
+
+def _fdesc(text: str, lo: float, hi: float) -> ParameterDescriptor:
+    return ParameterDescriptor(description=text, floating_point_range=[
+        FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
+
+
+def _idesc(text: str, lo: int, hi: int) -> ParameterDescriptor:
+    return ParameterDescriptor(description=text, integer_range=[IntegerRange(from_value=lo, to_value=hi, step=1)])
+
+
+class SimulatorNode(Node):
+    """The plant over ROS 2. kwargs go to Node (context=, parameter_overrides=, ...)."""
+
+    def __init__(self, node_name: str = 'tcsc_simulator', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        d = ParameterDescriptor
+        self.declare_parameter('case', 'four_machine', d(description='built-in case name or YAML path'))
+        self.declare_parameter('mode', 'lockstep', d(description='lockstep | realtime'))
+        self.declare_parameter('h_s', 0.0, _fdesc('control sample (s); 0 = the case default', 0.0, 1.0))
+        self.declare_parameter('duration_s', 10.0, _fdesc('simulated time after the start (s)', 0.0, 1e6))
+        self.declare_parameter('scenario_file', '', d(description='YAML scenario (Scenario.to_dict); '
+                                                              'overrides the fault_* parameters'))
+        self.declare_parameter('fault_bus', 0, _idesc('bus of a three-phase fault (0 = none)', 0, 100000))
+        self.declare_parameter('fault_cycles', 0.0, _fdesc('fault duration (cycles)', 0.0, 1e4))
+        self.declare_parameter('fault_at_s', 0.0, _fdesc('fault time (s)', 0.0, 1e6))
+        self.declare_parameter('trip_line', '', d(description='line FROM-TO opened at clearing ("" = none)'))
+        self.declare_parameter('command_timeout_s', 2.0,
+                               _fdesc('lockstep: wall time to wait for a command', 0.001, 60.0))
+        self.declare_parameter('watchdog_samples', 30,
+                               _idesc('samples without a valid command before nominal compensation', 1, 10**9))
+        self.declare_parameter('realtime_factor', 1.0, _fdesc('realtime: simulated/wall speed', 0.01, 100.0))
+        self.declare_parameter('start_timeout_s', 10.0,
+                               _fdesc('wait this long (wall) for a command publisher before starting', 0.0, 600.0))
+        self.declare_parameter('trajectory_out', '', d(description='write the run (JSON) here at the end'))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        p = self.get_parameter
+        self.mode = check_choice('mode', p('mode').value, MODES)
+        try:
+            scenario = scenario_from_options(
+                scenario_file=p('scenario_file').value, fault_bus=p('fault_bus').value,
+                fault_cycles=p('fault_cycles').value, fault_at_s=p('fault_at_s').value,
+                trip_line=p('trip_line').value, duration_s=p('duration_s').value)
+            from tcsc_sim.simulator import make_simulator
+            h = p('h_s').value
+            kwargs = {'h_s': h} if h > 0 else {}
+            self.sim = make_simulator(p('case').value, scenario, **kwargs)
+        except (ValueError, OSError) as exc:  # CaseError, ScenarioError are ValueErrors
+            raise NodeConfigError(str(exc)) from exc
+        self.scenario = scenario
+        self.duration_s = float(scenario.duration_s)
+        self.n_samples = int(round(self.duration_s / self.sim.h_s))
+        self.command_timeout_s = float(p('command_timeout_s').value)
+        self.watchdog_samples = int(p('watchdog_samples').value)
+        self.realtime_factor = float(p('realtime_factor').value)
+        self.start_timeout_s = float(p('start_timeout_s').value)
+        self.trajectory_out = p('trajectory_out').value
+        self.machine_ids = tuple(self.sim.machine_ids)
+        self.tcsc_ids = tuple(range(1, self.sim.n_tcsc + 1))
+
+        self.pub_angles = self.create_publisher(Float64MultiArray, msg_defs.ROTOR_ANGLES.name, MEASUREMENT_QOS)
+        self.pub_speeds = self.create_publisher(Float64MultiArray, msg_defs.ROTOR_SPEEDS.name, MEASUREMENT_QOS)
+        self.pub_phasors = self.create_publisher(Float64MultiArray, msg_defs.TCSC_PHASORS.name, MEASUREMENT_QOS)
+        self.pub_events = self.create_publisher(Float64MultiArray, msg_defs.GRID_EVENTS.name, EVENT_QOS)
+        self.pub_clock = self.create_publisher(Clock, msg_defs.CLOCK_TOPIC, CLOCK_PUB_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, msg_defs.DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
+        self.sub_cmd = self.create_subscription(Float64MultiArray, msg_defs.SUSCEPTANCE_CMD.name,
+                                                self._on_command, COMMAND_QOS)
+
+        # Counters reported in diagnostics and in the trajectory file.
+        self.rejected = 0
+        self.stale = 0
+        self.missed = 0
+        self.watchdog_trips = 0
+        self._log_throttle = Throttle(2.0)
+        self._held_u = np.zeros(self.sim.n_tcsc)
+        self._last_cmd_sample = -1
+        self._samples_without_cmd = 0
+        self._watchdog_active = False
+        self._pending_cmd: tuple[int, np.ndarray] | None = None
+        self.done = False
+        self.started = False
+        self._t_wall_start = time.monotonic()
+        self._t_wait = 0.0
+        self._history: list[dict[str, Any]] = []
+        self._lost_published = False
+        self.lost_synchronism_at_s: float | None = None
+
+        self.sample = self.sim.reset()
+        self._prev_fault_on = False
+        if self.mode == 'lockstep':
+            self._timer = self.create_timer(0.005, self._lockstep_tick)
+        else:
+            self._timer = self.create_timer(self.sim.h_s / self.realtime_factor, self._realtime_tick)
+        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+        self.get_logger().info(
+            f'{self.mode} simulation of {p("case").value!r}: {self.n_samples} samples of '
+            f'{self.sim.h_s * 1e3:.3f} ms, scenario {self.scenario.to_dict()}')
+
+    # -- parameters -------------------------------------------------------------------------
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        runtime = {'command_timeout_s', 'watchdog_samples'}
+        for prm in params:
+            if hasattr(self, 'sim') and prm.name not in runtime:
+                return SetParametersResult(successful=False,
+                                           reason=f'{prm.name} can only be set at start-up')
+            if prm.name == 'mode' and prm.value not in MODES:
+                return SetParametersResult(successful=False, reason=f'mode must be one of {MODES}')
+        for prm in params:
+            if prm.name == 'command_timeout_s' and hasattr(self, 'sim'):
+                self.command_timeout_s = float(prm.value)
+            elif prm.name == 'watchdog_samples' and hasattr(self, 'sim'):
+                self.watchdog_samples = int(prm.value)
+        return SetParametersResult(successful=True)
+
+    # -- command path ------------------------------------------------------------------------
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        try:
+            cmd = decode(msg_defs.SUSCEPTANCE_CMD, msg, expected_items=self.sim.n_tcsc)
+        except MalformedMessage as exc:
+            self.rejected += 1
+            if self._log_throttle():
+                self.get_logger().warning(f'rejected command ({self.rejected} so far): {exc}')
+            return
+        if cmd.sample <= self._last_cmd_sample:
+            self.stale += 1
+            return
+        self._pending_cmd = (cmd.sample, cmd.flat.copy())
+        if self.mode == 'lockstep' and self.started and not self.done and self._take_command(self.sample.k):
+            self._watchdog(True)
+            self._advance()
+
+    def _take_command(self, for_sample: int | None) -> bool:
+        """Adopt the pending command (lockstep: only if it names ``for_sample``)."""
+        if self._pending_cmd is None:
+            return False
+        k, u = self._pending_cmd
+        if for_sample is not None and k != for_sample:
+            if k < for_sample:
+                self.stale += 1
+                self._pending_cmd = None
+            return False
+        self._pending_cmd = None
+        self._last_cmd_sample = k
+        self._held_u = u
+        self._samples_without_cmd = 0
+        if self._watchdog_active:
+            self._watchdog_active = False
+            self.get_logger().info('valid commands again: watchdog released')
+        return True
+
+    def _watchdog(self, got_command: bool) -> None:
+        if got_command:
+            return
+        self._samples_without_cmd += 1
+        if self._samples_without_cmd >= self.watchdog_samples and not self._watchdog_active:
+            self._watchdog_active = True
+            self.watchdog_trips += 1
+            self._held_u = np.zeros(self.sim.n_tcsc)
+            self._publish_event('watchdog_nominal')
+            self.get_logger().warning(
+                f'no valid command for {self._samples_without_cmd} samples: nominal compensation (u = 0)')
+
+    # -- sample path -------------------------------------------------------------------------
+    def _publish_sample(self, s: Sample) -> None:
+        t, k = s.t_s, s.k
+        clock = Clock()
+        sec = math.floor(t)
+        clock.clock.sec = int(sec)
+        clock.clock.nanosec = min(int(round((t - sec) * 1e9)), 999_999_999)
+        self.pub_clock.publish(clock)
+        self.pub_angles.publish(encode(msg_defs.ROTOR_ANGLES, t, k, s.rel_angles_rad, self.machine_ids[1:]))
+        self.pub_speeds.publish(encode(msg_defs.ROTOR_SPEEDS, t, k, s.speeds_pu, self.machine_ids))
+        self.pub_phasors.publish(encode(msg_defs.TCSC_PHASORS, t, k, s.tcsc_phasors, self.tcsc_ids))
+        if s.fault_on != self._prev_fault_on:
+            self._publish_event('fault_applied' if s.fault_on else 'fault_cleared')
+            self._prev_fault_on = s.fault_on
+        if s.lost_synchronism and not self._lost_published:
+            self._lost_published = True
+            self.lost_synchronism_at_s = t
+            self._publish_event('lost_synchronism')
+        self._history.append({'k': k, 't_s': t, 'rel_angles_rad': s.rel_angles_rad.tolist(),
+                              'speeds_pu': s.speeds_pu.tolist(), 'u_pu': s.u_pu.tolist(),
+                              'tcsc_phasors': np.asarray(s.tcsc_phasors).tolist()})
+
+    def _publish_event(self, name: str, bus_from: int = 0, bus_to: int = 0) -> None:
+        self.pub_events.publish(encode(msg_defs.GRID_EVENTS, self.sample.t_s, self.sample.k,
+                                       [msg_defs.EVENT_CODES[name], bus_from, bus_to]))
+
+    def _ready_to_start(self) -> bool:
+        if self.pub_angles.get_subscription_count() > 0 and self.sub_cmd.get_publisher_count() > 0:
+            return True
+        return time.monotonic() - self._t_wall_start > self.start_timeout_s
+
+    def _start(self) -> None:
+        self.started = True
+        self._t_wall_start = time.monotonic()
+        self._publish_sample(self.sample)
+        self._t_wait = time.monotonic()
+
+    def _advance(self) -> None:
+        self.sample = self.sim.step(self._held_u)
+        if self.sample.k >= self.n_samples:
+            self._publish_sample(self.sample)
+            self._finish()
+            return
+        self._publish_sample(self.sample)
+        self._t_wait = time.monotonic()
+
+    def _lockstep_tick(self) -> None:
+        """Start-up and the command deadline; a timely command advances from _on_command."""
+        if self.done:
+            return
+        if not self.started:
+            if self._ready_to_start():
+                self._start()
+            return
+        if time.monotonic() - self._t_wait >= self.command_timeout_s:
+            self.missed += 1
+            if self._log_throttle():
+                self.get_logger().warning(
+                    f'no command for sample {self.sample.k} within {self.command_timeout_s} s '
+                    f'({self.missed} missed): holding the last command')
+            self._watchdog(False)
+            self._advance()
+
+    def _realtime_tick(self) -> None:
+        if self.done:
+            return
+        if not self.started:
+            if self._ready_to_start():
+                self._start()
+            return
+        got = self._take_command(None)
+        self._watchdog(got)
+        self._advance()
+
+    def _finish(self) -> None:
+        self.done = True
+        self._publish_event('scenario_end')
+        self._publish_diagnostics()
+        self.get_logger().info(
+            f'scenario finished at t = {self.sample.t_s:.3f} s after {time.monotonic() - self._t_wall_start:.2f} s '
+            f'wall; missed {self.missed}, rejected {self.rejected}, stale {self.stale}, '
+            f'clamped {self.sim.clamped_commands}, watchdog trips {self.watchdog_trips}')
+        self.write_trajectory()
+
+    def counters(self) -> dict[str, Any]:
+        return {'samples': self.sample.k, 'sim_time_s': self.sample.t_s, 'missed': self.missed,
+                'rejected': self.rejected, 'stale': self.stale,
+                'clamped': int(self.sim.clamped_commands), 'watchdog_trips': self.watchdog_trips,
+                'watchdog_active': self._watchdog_active, 'mode': self.mode,
+                'lost_synchronism_at_s': self.lost_synchronism_at_s,
+                'wall_time_s': time.monotonic() - self._t_wall_start}
+
+    def write_trajectory(self) -> None:
+        if not self.trajectory_out:
+            return
+        path = Path(self.trajectory_out)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        out = {'counters': self.counters(), 'h_s': self.sim.h_s, 'machine_ids': list(self.machine_ids),
+               'u_min': np.asarray(self.sim.u_min).tolist(), 'u_max': np.asarray(self.sim.u_max).tolist(),
+               'scenario': self.scenario.to_dict(), 'samples': self._history}
+        path.write_text(json.dumps(out))
+
+    def _publish_diagnostics(self) -> None:
+        c = self.counters()
+        warn = bool(c['missed'] or c['rejected'] or c['watchdog_active'])
+        self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(), 'tcsc_simulator',
+                                               self.get_fully_qualified_name(), c, level_warn=warn,
+                                               message='watchdog: nominal compensation'
+                                               if c['watchdog_active'] else 'ok'))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(lambda: SimulatorNode(), args, done=lambda n: n.done)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
