@@ -1,0 +1,1 @@
+"""Chapter 4: multimachine NMPC, LQR on the PSP design model, coordinated NMPC + LQR policies."""

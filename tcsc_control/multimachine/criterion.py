@@ -1,0 +1,312 @@
+"""Predictive-control criterion (4.19)/(4.56) and its gradient (4.28).
+
+    J(u) = Σ_{j=1}^{M} ½(Y_{k+j} - Yr_{k+j})ᵀ V (Y_{k+j} - Yr_{k+j})
+                     + ½(Y_{k+j} - Y_{k+j-1})ᵀ W (Y_{k+j} - Y_{k+j-1}) + (ρ/2)|u_{k+j-1}|²
+
+(the ½ factors as implied by (4.28); angles in rad). ``Criterion.cost_and_gradient`` is the
+reference implementation through the forward sensitivities Λ of (4.23); ``FastObjective`` is the
+hot path: the same J and the same gradient computed in reverse mode — the co-state recursion
+(4.36)-(4.39) — with plain Python floats (O(M) instead of O(M²) per evaluation; for four-machine
+sized vectors, scalar code beats numpy call overhead).
+"""
+from __future__ import annotations
+
+import cmath
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from tcsc_control.interface import ControllerConfigError
+from tcsc_control.multimachine.design_model import AbsorbedLQR, DesignModel
+
+
+@dataclass(frozen=True)
+class Weights:
+    """V = diag(v), W = diag(w) over the controlled machines, control penalty ρ."""
+
+    v: tuple[float, ...]
+    w: tuple[float, ...]
+    rho: float
+
+    def __post_init__(self) -> None:
+        if len(self.v) != len(self.w):
+            raise ControllerConfigError(f'v and w must have equal length, got {len(self.v)} and {len(self.w)}')
+        if any(not (x > 0 and math.isfinite(x)) for x in (*self.v, *self.w)):
+            raise ControllerConfigError('weights v, w must be finite and > 0 (V, W positive definite)')
+        if not (self.rho > 0 and math.isfinite(self.rho)):
+            raise ControllerConfigError(f'rho must be finite and > 0, got {self.rho}')
+
+
+#: The dissertation's settings (Sec 4.9): v = (1, 1, 10), w = (100, 100, 100), ρ = 0.025.
+DISSERTATION_WEIGHTS = Weights(v=(1.0, 1.0, 10.0), w=(100.0, 100.0, 100.0), rho=0.025)
+
+
+def state_weight(weights: Weights) -> np.ndarray:
+    """(4.31): Q for X = [Y_k; Y_{k-1}]: diag(v+w, w) with -w at (i, n+i) and (n+i, i)."""
+    v, w = np.asarray(weights.v), np.asarray(weights.w)
+    n = v.size
+    Q = np.zeros((2 * n, 2 * n))
+    Q[:n, :n] = np.diag(v + w)
+    Q[n:, n:] = np.diag(w)
+    Q[np.arange(n), n + np.arange(n)] = -w
+    Q[n + np.arange(n), np.arange(n)] = -w
+    return Q
+
+
+def check_reference(reference: np.ndarray, horizon: int, n: int) -> np.ndarray:
+    """Broadcast Yr to (M, n); a constant (n,) reference is repeated. Wrong sizes raise."""
+    r = np.asarray(reference, float)
+    if r.shape == (n,):
+        return np.broadcast_to(r, (horizon, n)).copy()
+    if r.shape == (horizon, n):
+        return r.copy()
+    raise ControllerConfigError(f'reference must have shape ({n},) or ({horizon}, {n}), got {r.shape}')
+
+
+class Criterion:
+    """(4.19) on a design model; ``lqr`` absorbs the LQR (4.54)-(4.56) (ρ then weighs uN only)."""
+
+    def __init__(self, model: DesignModel, weights: Weights) -> None:
+        if len(weights.v) != model.n:
+            raise ControllerConfigError(f'weights cover {len(weights.v)} machines, model has {model.n}')
+        self.model = model
+        self.weights = weights
+        self._v = np.asarray(weights.v)
+        self._w = np.asarray(weights.w)
+
+    def cost(self, delta_k, delta_km1, u_seq, reference, lqr: AbsorbedLQR | None = None) -> float:
+        U = np.asarray(u_seq, float).reshape(-1, self.model.m)
+        pred = self.model.predict(delta_k, delta_km1, U, lqr)
+        return self._cost(pred.delta, U, check_reference(reference, U.shape[0], self.model.n))
+
+    def _cost(self, delta: np.ndarray, U: np.ndarray, ref: np.ndarray) -> float:
+        e = delta[1:] - ref
+        de = delta[1:] - delta[:-1]
+        return float(0.5 * np.sum(self._v * e * e) + 0.5 * np.sum(self._w * de * de)
+                     + 0.5 * self.weights.rho * np.sum(U * U))
+
+    def cost_and_gradient(self, delta_k, delta_km1, u_seq, reference,
+                          lqr: AbsorbedLQR | None = None) -> tuple[float, np.ndarray]:
+        """J and (4.28): f_i = Σ_j Σ_n v_n e_n Λ + w_n Δδ_n (Λ_j - Λ_{j-1}) + ρ u_i."""
+        U = np.asarray(u_seq, float).reshape(-1, self.model.m)
+        Mh = U.shape[0]
+        ref = check_reference(reference, Mh, self.model.n)
+        pred, Lam = self.model.sensitivities(delta_k, delta_km1, U, lqr)
+        L = Lam.reshape(Mh + 1, self.model.n, Mh * self.model.m)
+        e = pred.delta[1:] - ref
+        de = pred.delta[1:] - pred.delta[:-1]
+        g = (np.einsum('jn,jnc->c', self._v * e, L[1:])
+             + np.einsum('jn,jnc->c', self._w * de, L[1:] - L[:-1])
+             + self.weights.rho * U.reshape(-1))
+        return self._cost(pred.delta, U, ref), g
+
+
+class FastObjective:
+    """J(u) and ∇J for one sample, scalar code, one TCSC (m = 1); reverse-mode (co-state) gradient.
+
+    Same model as ``DesignModel`` with the TCSC bus phasors eliminated in closed form: with
+    F = f fᵀ (rank one, f = [1, -1]) Sherman–Morrison gives the effective internal-node admittance
+    Yeff(u) = Y1 - Y2 Yr4(u)⁻¹ Yr3 = Yeff(0) + h(u) a bᵀ, h(u) = ju/(1 + jus), a = Y2 Y4⁻¹ f,
+    bᵀ = fᵀ Y4⁻¹ Yr3, s = fᵀ Y4⁻¹ f — the same direct linear solve of (4.21)-(4.22), done once
+    per design instead of once per predicted step. Then Pe_i = Σ_j E_i E_j [G_ij cos δ_ij +
+    B_ij sin δ_ij] and its exact derivatives need only n sines/cosines per step.
+
+    Call ``set_state(delta_k, delta_km1, reference)`` once per sample, then ``__call__(u)`` returns
+    (J, g) as the minimizer expects. Tested equal to ``Criterion`` to round-off.
+    """
+
+    def __init__(self, model: DesignModel, weights: Weights, lqr: AbsorbedLQR | None = None) -> None:
+        if model.m != 1:
+            raise ControllerConfigError('FastObjective supports one TCSC; use Criterion for m > 1')
+        if len(weights.v) != model.n:
+            raise ControllerConfigError(f'weights cover {len(weights.v)} machines, model has {model.n}')
+        F = model.F[0]
+        f = np.array([1.0, -1.0]) * np.sqrt(abs(F[0, 0]))
+        if not np.allclose(np.outer(f, f) * np.sign(F[0, 0]), F):
+            raise ControllerConfigError('FastObjective needs the series-branch incidence F = f fᵀ')
+        sgn = float(np.sign(F[0, 0]))
+        Y4i = np.linalg.inv(model.Y4_0)
+        Y0 = model.Y1 - model.Y2 @ Y4i @ model.Y3
+        a = model.Y2 @ Y4i @ f
+        b = f @ Y4i @ model.Y3
+        self.s = complex(sgn * (f @ Y4i @ f))
+        self.sgn = sgn
+        P = np.outer(a, b) * sgn
+        self.model = model
+        n = self.n = model.n
+        nG = n + 1
+        self.v = [float(x) for x in weights.v]
+        self.w = [float(x) for x in weights.w]
+        self.rho = float(weights.rho)
+        self.a1 = [float(x) for x in model.a1]
+        self.a2 = [float(x) for x in model.a2]
+        self.kap = [float(x) for x in model.kappa]
+        self.cc = [float(x) for x in model.c]
+        E = model.E
+        # rows: controlled machines i = 1..nG-1; columns: all machines j (reference j = 0)
+        self.Y0 = [[complex(Y0[i, j]) * E[i] * E[j] for j in range(nG)] for i in range(1, nG)]
+        self.P = [[complex(P[i, j]) * E[i] * E[j] for j in range(nG)] for i in range(1, nG)]
+        self.has_g = model.transconductances
+        # G = 0: Yeff = j(B0 + Im h(u) Pr) with real Pr and real 1 + jus = 1 + uσ
+        self.B0 = [[y.imag for y in row] for row in self.Y0]
+        self.Pr = [[p.real for p in row] for row in self.P]
+        self.sigma = float((1j * self.s).real)
+        if lqr is not None:
+            self.Fa = [float(x) for x in np.asarray(lqr.Fa).reshape(-1)]
+            self.Fb = [float(x) for x in np.asarray(lqr.Fb).reshape(-1)]
+            self.ys = [float(x) for x in np.asarray(lqr.ys).reshape(-1)]
+        else:
+            self.Fa = self.Fb = self.ys = None
+        self.dk: list[float] = [0.0] * n
+        self.dkm1: list[float] = [0.0] * n
+        self.ref: list[list[float]] = []
+        self.evaluations = 0
+
+    def set_state(self, delta_k, delta_km1, reference: np.ndarray) -> None:
+        """Measured δ_k, δ_{k-1} and the (M, n) reference for this sample."""
+        self.dk = [float(x) for x in delta_k]
+        self.dkm1 = [float(x) for x in delta_km1]
+        self.ref = [[float(x) for x in row] for row in np.asarray(reference, float)]
+
+    def lqr_command(self, d: list[float], dp: list[float]) -> float:
+        """uL = -Fa(Y - Ys) - Fb(Y_prev - Ys) (4.55)."""
+        Fa, Fb, ys = self.Fa, self.Fb, self.ys
+        return -sum(Fa[i] * (d[i] - ys[i]) + Fb[i] * (dp[i] - ys[i]) for i in range(self.n))
+
+    def __call__(self, u_seq) -> tuple[float, np.ndarray]:
+        self.evaluations += 1
+        n = self.n
+        nG = n + 1
+        Mh = len(self.ref)
+        if len(u_seq) != Mh:
+            raise ValueError(f'control sequence has {len(u_seq)} entries, horizon is {Mh}')
+        a1, a2, kap, cc = self.a1, self.a2, self.kap, self.cc
+        Y0, P, s = self.Y0, self.P, self.s
+        v, w, rho = self.v, self.w, self.rho
+        has_g = self.has_g
+        lqr = self.Fa is not None
+        cos, sin = math.cos, math.sin
+        rng_n = range(n)
+        traj = [self.dkm1, self.dk]          # traj[t+1] = δ_{k+t}
+        Phis: list[list[list[float]]] = []
+        Psis: list[list[float]] = []
+        J = 0.0
+        for t in range(Mh):
+            d = traj[t + 1]
+            dp = traj[t]
+            uN = float(u_seq[t])
+            u = uN + self.lqr_command(d, dp) if lqr else uN
+            J += 0.5 * rho * uN * uN
+            C = [1.0] + [cos(x) for x in d]
+            S = [0.0] + [sin(x) for x in d]
+            nxt = [0.0] * n
+            Phi = []
+            Psi = [0.0] * n
+            ref = self.ref[t]
+            if has_g:
+                rows = self._rows_complex(u, C, S)
+            else:
+                den_r = 1.0 + u * self.sigma
+                hi = u / den_r
+                hpi = 1.0 / (den_r * den_r)
+                rows = []
+                for i in rng_n:
+                    ci, si = C[i + 1], S[i + 1]
+                    B0i, Pri = self.B0[i], self.Pr[i]
+                    pe = dpe_u = diag = 0.0
+                    row = [0.0] * n
+                    for j in range(nG):
+                        cij = ci * C[j] + si * S[j]
+                        sij = si * C[j] - ci * S[j]
+                        pr = Pri[j]
+                        B = B0i[j] + hi * pr
+                        pe += B * sij
+                        dpe_u += pr * sij
+                        if j != i + 1:
+                            dd = B * cij
+                            diag += dd
+                            if j:
+                                row[j - 1] = dd
+                    rows.append((pe, hpi * dpe_u, diag, row))
+            for i in rng_n:
+                pe, dpe_u, diag, row = rows[i]
+                ki = kap[i]
+                for q in rng_n:
+                    row[q] = ki * row[q]          # -∂Pe_i/∂δ_q = +E_iE_q B cos δ_iq (q ≠ i)
+                row[i] = a1[i] - ki * diag
+                Phi.append(row)
+                Psi[i] = -ki * dpe_u
+                x = a1[i] * d[i] + a2[i] * dp[i] + cc[i] - ki * pe
+                nxt[i] = x
+                e = x - ref[i]
+                de = x - d[i]
+                J += 0.5 * (v[i] * e * e + w[i] * de * de)
+            traj.append(nxt)
+            Phis.append(Phi)
+            Psis.append(Psi)
+        # ---- reverse sweep (co-state (4.36)-(4.39)): p[t] = dJ/dδ_{k+t}
+        p = [[0.0] * n for _ in range(Mh + 2)]
+        grad = np.empty(Mh)
+        Fa, Fb = self.Fa, self.Fb
+        for t in range(Mh, 0, -1):
+            d = traj[t + 1]
+            dprev = traj[t]
+            ref = self.ref[t - 1]
+            pt = p[t]
+            if t < Mh:
+                dn = traj[t + 2]
+                Phi = Phis[t]
+                p1 = p[t + 1]
+                for i in rng_n:
+                    pt[i] += (v[i] * (d[i] - ref[i]) + w[i] * (2.0 * d[i] - dprev[i] - dn[i])
+                              + sum(Phi[r][i] * p1[r] for r in rng_n))
+                if t + 2 <= Mh:
+                    p2 = p[t + 2]
+                    for i in rng_n:
+                        pt[i] += a2[i] * p2[i]
+            else:
+                for i in rng_n:
+                    pt[i] += v[i] * (d[i] - ref[i]) + w[i] * (d[i] - dprev[i])
+            Psi = Psis[t - 1]
+            qt = sum(Psi[i] * pt[i] for i in rng_n)     # dJ/du_{k+t-1} through the dynamics
+            if lqr:
+                # u_{t-1} = uN - Fa(δ_{t-1} - δs) - Fb(δ_{t-2} - δs); δ_0, δ_{-1} are measured
+                if t >= 2:
+                    pm1 = p[t - 1]
+                    for i in rng_n:
+                        pm1[i] -= Fa[i] * qt
+                if t >= 3:
+                    pm2 = p[t - 2]
+                    for i in rng_n:
+                        pm2[i] -= Fb[i] * qt
+            grad[t - 1] = qt + rho * float(u_seq[t - 1])
+        return J, grad
+
+    def _rows_complex(self, u: float, C: list[float], S: list[float]) -> list:
+        """Per controlled machine (Pe, ∂Pe/∂u, ∂Pe_i/∂δ_i, [-∂Pe_i/∂δ_q]) with transconductances."""
+        n = self.n
+        den = 1.0 + 1j * u * self.s
+        h = 1j * u / den
+        hp = 1j / (den * den)
+        rows = []
+        for i in range(n):
+            ci, si = C[i + 1], S[i + 1]
+            Y0i, Pi = self.Y0[i], self.P[i]
+            pe = dpe_u = diag = 0.0
+            row = [0.0] * n
+            for j in range(n + 1):
+                cij = ci * C[j] + si * S[j]
+                sij = si * C[j] - ci * S[j]
+                y = Y0i[j] + h * Pi[j]
+                yp = hp * Pi[j]
+                G, B = y.real, y.imag
+                pe += G * cij + B * sij
+                dpe_u += yp.real * cij + yp.imag * sij
+                if j != i + 1:
+                    dd = B * cij - G * sij
+                    diag += dd
+                    if j:
+                        row[j - 1] = dd
+            rows.append((pe, dpe_u, diag, row))
+        return rows
