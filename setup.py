@@ -48,6 +48,9 @@ for pattern, dest in DATA_DIRS:
 
 CONSOLE_SCRIPTS = [
     'tcsc_study = tcsc_control.study.cli:main',
+    'tcsc_simulator = tcsc_sim.nodes.simulator_node:main',
+    'tcsc_coordinated_controller = tcsc_control.nodes.coordinated_node:main',
+    'tcsc_scenario = tcsc_control.scenario_runner:main',
 ]
 
 setup(
