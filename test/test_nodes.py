@@ -1,0 +1,181 @@
+"""ROS nodes: lockstep over DDS equals the in-process loop; bad input is counted, never fatal."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64MultiArray
+
+import msg_defs
+from msg_defs.qos import COMMAND_QOS, MEASUREMENT_QOS
+from msg_defs.runtime import NodeConfigError
+
+pytestmark = pytest.mark.ros
+
+SCENARIO = {'case': 'four_machine', 'fault_bus': 3, 'fault_cycles': 3.0, 'duration_s': 1.5}
+
+
+def _params(d: dict) -> list[Parameter]:
+    return [Parameter(k, value=v) for k, v in d.items()]
+
+
+def _in_process(policy: str, duration_s: float):
+    from tcsc_control.registry import make_controller
+    from tcsc_sim.scenario_options import scenario_from_options
+    from tcsc_sim.simulator import make_simulator, run_closed_loop
+
+    scen = scenario_from_options(fault_bus=SCENARIO['fault_bus'], fault_cycles=SCENARIO['fault_cycles'],
+                                 duration_s=duration_s)
+    sim = make_simulator(SCENARIO['case'], scen)
+    design = make_simulator(SCENARIO['case'], scen)
+    ctrl = make_controller(policy, design) if policy != 'none' else None
+    return run_closed_loop(sim, ctrl)
+
+
+def _lockstep_over_ros(ros_context, executor, spin, policy: str):
+    from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
+    from tcsc_sim.nodes.simulator_node import SimulatorNode
+
+    sim_node = SimulatorNode(context=ros_context, parameter_overrides=_params(dict(SCENARIO, mode='lockstep')))
+    ctrl_node = CoordinatedControllerNode(context=ros_context,
+                                          parameter_overrides=_params(dict(SCENARIO, policy=policy)))
+    executor.add_node(sim_node)
+    executor.add_node(ctrl_node)
+    try:
+        assert spin(executor, lambda: sim_node.done, timeout=60.0), 'lockstep run did not finish'
+        return sim_node, ctrl_node
+    finally:
+        executor.remove_node(sim_node)
+        executor.remove_node(ctrl_node)
+
+
+@pytest.mark.parametrize('policy', ['none', 'coordinated'])
+def test_lockstep_over_ros_equals_in_process_loop(ros_context, executor, spin, policy):
+    from tcsc_control.registry import available_controllers
+
+    if policy not in available_controllers():
+        pytest.fail(f'controller {policy!r} is not registered')
+    sim_node, ctrl_node = _lockstep_over_ros(ros_context, executor, spin, policy)
+    ref = _in_process(policy, SCENARIO['duration_s'])
+    hist = sim_node._history
+    assert len(hist) == ref.samples
+    ros_angles = np.array([h['rel_angles_rad'] for h in hist])
+    ros_u = np.array([h['u_pu'] for h in hist])
+    assert np.max(np.abs(ros_angles - ref.rel_angles_rad)) < 1e-9
+    # Sample k carries the command held over the interval that ended at k.
+    assert np.max(np.abs(ros_u[1:] - ref.u_pu[:-1])) < 1e-9
+    assert sim_node.missed == 0 and sim_node.rejected == 0 and ctrl_node.fallbacks == 0
+    sim_node.destroy_node()
+    ctrl_node.destroy_node()
+
+
+def test_controller_counts_bad_measurements_and_keeps_running(ros_context, executor, spin):
+    import rclpy
+    from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
+
+    ctrl = CoordinatedControllerNode(context=ros_context, parameter_overrides=_params(dict(SCENARIO, policy='none')))
+    tester = rclpy.create_node('injector', context=ros_context)
+    executor.add_node(ctrl)
+    executor.add_node(tester)
+    cmds: list = []
+    tester.create_subscription(Float64MultiArray, msg_defs.SUSCEPTANCE_CMD.name, cmds.append, COMMAND_QOS)
+    pubs = {s.name: tester.create_publisher(Float64MultiArray, s.name, MEASUREMENT_QOS)
+            for s in (msg_defs.ROTOR_ANGLES, msg_defs.ROTOR_SPEEDS, msg_defs.TCSC_PHASORS)}
+    assert spin(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), 5.0)
+
+    def send(k: int, angles=(-1.2, -0.98, -1.5)):
+        pubs[msg_defs.ROTOR_ANGLES.name].publish(msg_defs.encode(msg_defs.ROTOR_ANGLES, k / 60, k, angles, (2, 3, 4)))
+        pubs[msg_defs.ROTOR_SPEEDS.name].publish(msg_defs.encode(msg_defs.ROTOR_SPEEDS, k / 60, k, [1.0] * 4))
+        pubs[msg_defs.TCSC_PHASORS.name].publish(msg_defs.encode(msg_defs.TCSC_PHASORS, k / 60, k, [0.97, -1.0, 0.93, -1.2]))
+
+    bad = msg_defs.encode(msg_defs.ROTOR_ANGLES, 0.0, 0, [0.1, 0.2, 0.3], (2, 3, 4))
+    bad.data = [0.0, 0.0, float('nan'), 0.2, 0.3]
+    pubs[msg_defs.ROTOR_ANGLES.name].publish(bad)
+    short = msg_defs.encode(msg_defs.ROTOR_ANGLES, 0.0, 0, [0.1, 0.2], (2, 3))
+    pubs[msg_defs.ROTOR_ANGLES.name].publish(short)
+    assert spin(executor, lambda: ctrl.rejected >= 2, 5.0)
+    send(5)
+    assert spin(executor, lambda: len(cmds) == 1, 5.0)
+    assert msg_defs.decode(msg_defs.SUSCEPTANCE_CMD, cmds[0]).sample == 5
+    send(3)  # out of order: ignored
+    assert spin(executor, lambda: ctrl.out_of_order >= 3, 5.0)
+    send(6)
+    assert spin(executor, lambda: len(cmds) == 2, 5.0)
+    assert ctrl.rejected == 2 and len(cmds) == 2
+    ctrl.destroy_node()
+    tester.destroy_node()
+
+
+def test_stalled_controller_triggers_watchdog(ros_context, executor, spin):
+    import rclpy
+    from tcsc_sim.nodes.simulator_node import SimulatorNode
+
+    sim = SimulatorNode(context=ros_context, parameter_overrides=_params(dict(
+        SCENARIO, duration_s=0.5, command_timeout_s=0.01, watchdog_samples=3, start_timeout_s=0.0)))
+    stalled = rclpy.create_node('stalled_controller', context=ros_context)
+    pub = stalled.create_publisher(Float64MultiArray, msg_defs.SUSCEPTANCE_CMD.name, COMMAND_QOS)
+    executor.add_node(sim)
+    executor.add_node(stalled)
+    assert spin(executor, lambda: sim.started, 5.0)
+    pub.publish(msg_defs.encode(msg_defs.SUSCEPTANCE_CMD, 0.0, 0, [0.4]))  # one command, then silence
+    assert spin(executor, lambda: sim.done, 30.0)
+    assert sim.watchdog_trips == 1
+    assert sim.missed >= 25
+    u = np.array([h['u_pu'][0] for h in sim._history])
+    assert np.all(u[-10:] == 0.0), 'nominal compensation after the watchdog'
+    sim.destroy_node()
+    stalled.destroy_node()
+
+
+def test_invalid_parameters_refused(ros_context):
+    from rclpy.exceptions import InvalidParameterValueException
+    from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
+    from tcsc_sim.nodes.simulator_node import SimulatorNode
+
+    with pytest.raises(NodeConfigError, match='mode'):
+        SimulatorNode(context=ros_context, parameter_overrides=_params({'mode': 'fast'}))
+    with pytest.raises(NodeConfigError, match='case'):
+        SimulatorNode(context=ros_context, parameter_overrides=_params({'case': '/no/such/case.yaml'}))
+    with pytest.raises(InvalidParameterValueException):
+        CoordinatedControllerNode(context=ros_context, parameter_overrides=_params({'horizon': 0}))
+    with pytest.raises(NodeConfigError, match='policy'):
+        CoordinatedControllerNode(context=ros_context, parameter_overrides=_params({'policy': 'magic'}))
+    node = CoordinatedControllerNode(context=ros_context, parameter_overrides=_params({'policy': 'none'}))
+    result = node.set_parameters([Parameter('horizon', value=8)])[0]
+    assert not result.successful and 'start-up' in result.reason
+    node.destroy_node()
+
+
+@pytest.mark.parametrize('module,node_name,params', [
+    ('tcsc_sim.nodes.simulator_node', 'tcsc_simulator', dict(SCENARIO, duration_s=600.0)),
+    ('tcsc_control.nodes.coordinated_node', 'tcsc_coordinated_controller', dict(SCENARIO, policy='none')),
+])
+def test_console_script_starts_with_params_file_and_stops_on_sigint(tmp_path, module, node_name, params):
+    pfile = tmp_path / 'params.yaml'
+    pfile.write_text(yaml.safe_dump({node_name: {'ros__parameters': params}}))
+    proc = subprocess.Popen([sys.executable, '-m', module, '--ros-args', '--params-file', str(pfile)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
+    try:
+        deadline = time.monotonic() + 30
+        out = ''
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            out += line
+            if 'on case' in line or 'simulation of' in line:
+                break
+        assert proc.poll() is None, out
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=5)
+        assert time.monotonic() - t0 < 2.0
+        assert proc.returncode == 0, out + proc.stdout.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
