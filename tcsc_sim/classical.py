@@ -1,0 +1,294 @@
+"""Classical multimachine plant with TCSCs: the Simulator for ``multimachine_classical`` cases.
+
+Model (SPEC §1(d)): every machine integrated, the reference included, in absolute angles,
+    d delta_i/dt = omega_b (omega_i - 1),  M_i d omega_i/dt = Pm_i - Pe_i - D_i (omega_i - 1),
+with Pe from the full network (transconductances and the full Yr1 coupling kept). The printed
+(2.51)-(2.52) write the damping as D_i (omega_i - omega_1) with omega_1 = 1 (reference fixed); with
+the reference integrated we damp against synchronous speed, which coincides with (2.52) when the
+reference does not move and keeps the model physical (documented choice).
+
+Per control interval the command u is held (zero-order hold) and the topology is fixed between
+switching instants, so the dynamics are a Kron-reduced classical model with a fixed admittance
+Yred(u, topology) = Yr1 - Yr2 Yr4(u)^-1 Yr3 (computed from the PSP partition, cached). Switching
+instants inside an interval split it into segments, each integrated with sub-steps of a fixed-step
+explicit RK method (RK4 by default).
+
+Faults: a bolted fault grounds its bus (V = 0) between t_s and t_s + duration_s; ``trip_line``
+opens that line at clearing. Measurements at sample k use the network as it was just before t_k
+(left limit), so an event at t_k takes effect right after sample k.
+
+Loss of synchronism: the case's region Omega_x, checked at every sample on the non-reference
+machines: rel_angle_deg = delta_i - delta_ref within the bounds (Chapter 4: [-150, 50] deg) and
+1 + omega_i - omega_ref within speed_pu (Chapter 4: [0.99, 1.01]). Without rel_angle_deg bounds
+the angle test is |(delta_i - delta_ref) - (its initial value)| <= 180 deg. The flag is sticky.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from tcsc_sim.case import MultimachineCase
+from tcsc_sim.events import (Fault, LineTrip, MechanicalPowerModulation, ParameterOverride,
+                             Scenario, ScenarioError, VoltageModulation)
+from tcsc_sim.integrators import (classical_advance, classical_advance_numpy, get_tableau,
+                                  pack_classical_params)
+from tcsc_sim.network import (NetworkError, PSPNetwork, build_psp_network, line_admittance_of,
+                              operating_conditions)
+from tcsc_sim.sample import Sample
+
+PARAMETER_NAMES = ('D', 'M', 'Pm', 'E')
+_TIME_TOL = 1e-9
+_PY_BACKEND_MAX_GEN = 12
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class ClassicalMultimachineSimulator:
+    """Step API (tcsc_sim.simulator.Simulator) for a classical multimachine case.
+
+    Options: ``substeps`` (integration steps per control interval, default 2), ``method``
+    ('rk4' | 'rk6'), ``backend`` ('auto' | 'python' | 'numpy'), ``transconductances`` (True; False
+    zeroes every G of the plant network, for studies of the design model).
+    """
+
+    def __init__(self, case: MultimachineCase, scenario: Scenario | None = None, *,
+                 h_s: float = 1 / 60, substeps: int = 2, method: str = 'rk4',
+                 backend: str = 'auto', transconductances: bool = True) -> None:
+        if not (isinstance(h_s, (int, float)) and math.isfinite(h_s) and h_s > 0):
+            raise ValueError(f'h_s must be a positive number of seconds, got {h_s!r}')
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f'substeps must be an integer >= 1, got {substeps!r}')
+        if backend not in ('auto', 'python', 'numpy'):
+            raise ValueError(f"backend must be 'auto', 'python' or 'numpy', got {backend!r}")
+        self.case = case
+        self.scenario = scenario if scenario is not None else Scenario()
+        self.h_s = float(h_s)
+        self.substeps = int(substeps)
+        self.tableau = get_tableau(method)
+        self.transconductances = bool(transconductances)
+        self.n_tcsc = len(case.tcscs)
+        self.u_min = case.u_min
+        self.u_max = case.u_max
+        self.machine_ids = case.machine_ids
+        self.ref = case.reference
+        self.others = [i for i in range(case.n_gen) if i != self.ref]
+        self.omega_b = case.omega_b
+        self.op = operating_conditions(case)
+        self.E = np.abs(self.op.E)
+        self.delta0 = np.angle(self.op.E)
+        self.Pm0 = self.op.Pm.copy()
+        self.M = np.array([g.M for g in case.generators], dtype=float)
+        self.D = np.array([g.D for g in case.generators], dtype=float)
+        self._apply_overrides()
+        self._validate_scenario()
+        n = case.n_gen
+        self._pm_mods = self.scenario.of_type(MechanicalPowerModulation)
+        if backend == 'auto':
+            backend = 'python' if n <= _PY_BACKEND_MAX_GEN else 'numpy'
+        if self._pm_mods:
+            backend = 'numpy'      # time-varying Pm inside an interval
+        self.backend = backend
+        if backend == 'python':
+            self._advance = classical_advance(n, self.tableau.name)
+        self._switch = [t for t in self.scenario.switching_times()]
+        self._nets: dict[tuple, PSPNetwork] = {}
+        self._yred: dict[tuple, object] = {}
+        self._tcsc_y = np.array([line_admittance_of(case, t.line) for t in case.tcscs], dtype=complex)
+        region = case.stability_region
+        self._angle_bounds = None if region.rel_angle_deg is None else \
+            (math.radians(region.rel_angle_deg[0]), math.radians(region.rel_angle_deg[1]))
+        self._speed_bounds = region.speed_pu
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up
+    def _apply_overrides(self) -> None:
+        for ov in self.scenario.of_type(ParameterOverride):
+            if ov.name not in PARAMETER_NAMES:
+                raise ScenarioError(f'parameter override {ov.name!r} is not a parameter of the '
+                                    f'classical multimachine plant; allowed: {list(PARAMETER_NAMES)}')
+            if ov.machine is not None and not 1 <= ov.machine <= self.case.n_gen:
+                raise ScenarioError(f'parameter override {ov.name}: machine {ov.machine} not in '
+                                    f'1..{self.case.n_gen}')
+            sel = slice(None) if ov.machine is None else ov.machine - 1
+            target = {'D': self.D, 'M': self.M, 'Pm': self.Pm0, 'E': self.E}[ov.name]
+            if ov.name in ('M', 'E') and ov.value <= 0:
+                raise ScenarioError(f'parameter override {ov.name} must be > 0, got {ov.value}')
+            target[sel] = ov.value
+
+    def _validate_scenario(self) -> None:
+        case = self.case
+        buses = set(case.bus_numbers)
+        lines = {ln.key for ln in case.lines}
+        tlines = {(min(t.line), max(t.line)) for t in case.tcscs}
+        for ev in self.scenario.events:
+            if isinstance(ev, VoltageModulation):
+                raise ScenarioError('voltage_modulation needs an infinite bus; the multimachine '
+                                    'classical case has none')
+            if isinstance(ev, Fault):
+                if ev.bus not in buses:
+                    raise ScenarioError(f'fault bus {ev.bus} is not a bus of {case.name}; buses: '
+                                        f'{sorted(buses)}')
+            trip = ev.trip_line if isinstance(ev, Fault) else \
+                (ev.from_bus, ev.to_bus) if isinstance(ev, LineTrip) else None
+            if trip is not None:
+                key = (min(trip), max(trip))
+                if key not in lines:
+                    raise ScenarioError(f'trip of line {trip[0]}-{trip[1]}: no such line in '
+                                        f'{case.name}; lines: {sorted(lines)}')
+                if key in tlines:
+                    raise ScenarioError(f'line {trip[0]}-{trip[1]} carries a TCSC; tripping it is '
+                                        'not supported by the classical PSP plant')
+            if isinstance(ev, MechanicalPowerModulation) and ev.machine is not None \
+                    and not 1 <= ev.machine <= case.n_gen:
+                raise ScenarioError(f'mechanical_power_modulation machine {ev.machine} not in '
+                                    f'1..{case.n_gen}')
+
+    # ------------------------------------------------------------------ topology
+    def topology(self, t: float) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
+        """(faulted buses, lines out of service) in force at time t (inside a segment)."""
+        faulted: set[int] = set()
+        out: set[tuple[int, int]] = set()
+        for ev in self.scenario.events:
+            if isinstance(ev, Fault):
+                if ev.t_s <= t < ev.clear_s:
+                    faulted.add(ev.bus)
+                elif ev.trip_line is not None and t >= ev.clear_s:
+                    out.add((min(ev.trip_line), max(ev.trip_line)))
+            elif isinstance(ev, LineTrip) and t >= ev.t_s:
+                out.add((min(ev.from_bus, ev.to_bus), max(ev.from_bus, ev.to_bus)))
+        return tuple(sorted(faulted)), tuple(sorted(out))
+
+    def network(self, topo) -> PSPNetwork:
+        net = self._nets.get(topo)
+        if net is None:
+            faulted, out = topo
+            try:
+                net = build_psp_network(self.case, transconductances=self.transconductances,
+                                        faulted_bus=faulted, out_of_service=out, op=self.op)
+            except NetworkError as exc:
+                raise ScenarioError(f'topology faulted={list(faulted)} out={list(out)}: {exc}') from None
+            net.E = self.E
+            self._nets[topo] = net
+        return net
+
+    def _reduced(self, topo, u: np.ndarray):
+        key = (topo, tuple(u.tolist()))
+        val = self._yred.get(key)
+        if val is None:
+            if len(self._yred) > 256:
+                self._yred.clear()
+            Y = self.network(topo).reduced_admittance(u)
+            if self.backend == 'python':
+                val = pack_classical_params(Y, self.E, self.Pm0, self.D, self.M, self.omega_b)
+            else:
+                val = Y
+            self._yred[key] = val
+        return val
+
+    # ------------------------------------------------------------------ dynamics
+    def _pm_of_t(self, t: float) -> np.ndarray:
+        pm = self.Pm0.copy()
+        for mod in self._pm_mods:
+            v = mod.value(t)
+            if mod.machine is None:
+                pm += v
+            else:
+                pm[mod.machine - 1] += v
+        return pm
+
+    def _integrate(self, topo, u: np.ndarray, t0: float, t1: float) -> None:
+        n = max(1, math.ceil(self.substeps * (t1 - t0) / self.h_s - 1e-6))
+        h = (t1 - t0) / n
+        Y = self._reduced(topo, u)
+        if self.backend == 'python':
+            self._d, self._s = self._advance(self._d, self._s, n, h, Y)
+        else:
+            d, s = classical_advance_numpy(np.asarray(self._d), np.asarray(self._s), n, h, Y,
+                                           self.E, self.Pm0, self.D, self.M, self.omega_b,
+                                           self.tableau,
+                                           self._pm_of_t if self._pm_mods else None, t0)
+            self._d, self._s = d.tolist(), s.tolist()
+
+    # ------------------------------------------------------------------ API
+    def reset(self) -> Sample:
+        self.k = 0
+        self.t_s = 0.0
+        self.clamped_commands = 0
+        self._d = self.delta0.tolist()
+        self._s = [0.0] * self.case.n_gen
+        self._u = np.zeros(self.n_tcsc)
+        self._topo = self.topology(-1.0)
+        self.lost_synchronism_at_s: float | None = None
+        self._rel0 = [self._d[i] - self._d[self.ref] for i in self.others]
+        return self._sample()
+
+    def step(self, u) -> Sample:
+        u = np.asarray(u, dtype=float).reshape(self.n_tcsc)
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f'TCSC command must be finite, got {u.tolist()}')
+        uc = np.clip(u, self.u_min, self.u_max)
+        if np.any(uc != u):
+            self.clamped_commands += 1
+        t_a = self.k * self.h_s
+        t_b = (self.k + 1) * self.h_s
+        cuts = [t_a] + [t for t in self._switch if t_a + _TIME_TOL < t < t_b - _TIME_TOL] + [t_b]
+        for t0, t1 in zip(cuts[:-1], cuts[1:]):
+            topo = self.topology(0.5 * (t0 + t1))
+            self._integrate(topo, uc, t0, t1)
+            self._topo = topo
+        self._u = uc
+        self.k += 1
+        self.t_s = t_b
+        return self._sample()
+
+    # ------------------------------------------------------------------ outputs
+    @property
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(absolute rotor angles rad, speeds p.u.)."""
+        return np.array(self._d), 1.0 + np.array(self._s)
+
+    def set_state(self, delta_abs, omega_pu) -> None:
+        self._d = [float(x) for x in delta_abs]
+        self._s = [float(x) - 1.0 for x in omega_pu]
+
+    def _sample(self) -> Sample:
+        d = np.array(self._d)
+        s = np.array(self._s)
+        ref = self.ref
+        rel = d[self.others] - d[ref]
+        net = self.network(self._topo)
+        V = net.tcsc_voltages(d, self._u)
+        m = self.n_tcsc
+        ph = np.zeros((m, 4))
+        extra: dict[str, float] = {}
+        for k in range(m):
+            vf, vt = V[2 * k], V[2 * k + 1]
+            ph[k] = (abs(vf), _wrap(np.angle(vf) - d[ref]) if vf != 0 else 0.0,
+                     abs(vt), _wrap(np.angle(vt) - d[ref]) if vt != 0 else 0.0)
+            sflow = vf * np.conj((vf - vt) * (self._tcsc_y[k] + 1j * self._u[k]))
+            extra[f'tcsc{k + 1}_p_pu'] = float(sflow.real)
+            extra[f'tcsc{k + 1}_q_pu'] = float(sflow.imag)
+        pe = net.electrical_power(d, self._u)
+        lost = self._check_region(rel, s)
+        return Sample(k=self.k, t_s=self.t_s, rel_angles_rad=rel, speeds_pu=1.0 + s,
+                      tcsc_phasors=ph, u_pu=self._u.copy(), electrical_power_pu=pe,
+                      lost_synchronism=lost, fault_on=bool(self._topo[0]), extra=extra)
+
+    def _check_region(self, rel: np.ndarray, s: np.ndarray) -> bool:
+        if self.lost_synchronism_at_s is not None:
+            return True
+        if self._angle_bounds is not None:
+            lo, hi = self._angle_bounds
+            bad = bool(np.any(rel < lo) or np.any(rel > hi))
+        else:
+            bad = bool(np.any(np.abs(rel - np.array(self._rel0)) > math.pi))
+        rs = 1.0 + s[self.others] - s[self.ref]
+        bad = bad or bool(np.any(rs < self._speed_bounds[0]) or np.any(rs > self._speed_bounds[1]))
+        if not np.all(np.isfinite(rel)):
+            bad = True
+        if bad:
+            self.lost_synchronism_at_s = self.t_s
+        return bad
