@@ -1,0 +1,533 @@
+"""Detailed SMIB plant of Chapter 5: 11-state machine + IEEE Type I AVR, two parallel TCSC lines.
+
+Network (SPEC §1(a), Appendix A): bus 1 is the generator terminal, bus 2 the infinite bus. Two
+parallel lines 1-2, each re + j(xe - xc0) = 0.04 + j(1.0 - 0.4). Line 0 carries the TCSC and stays
+in service; line 1 is the one a ``trip_line: (1, 2)`` opens. The line di/dt and capacitor transients
+are neglected (assumptions 5-6), so (2.35)-(2.38) give the terminal voltage algebraically:
+
+    vd = re_eq id - x_eq iq + V∞ sin δ,   vq = x_eq id + re_eq iq + V∞ cos δ,
+
+with re_eq + j x_eq the impedance of the lines in service (z0(u) ‖ z1 pre-fault, z0(u) after the trip).
+
+TCSC command (the ROS topic's incremental series susceptance, Chapter 3 sign: u > 0 = more
+compensation). The net series reactance of the TCSC line is
+
+    x_net(u) = 1 / (1/(xe - xc0) + u),    TCSC reactance xc(u) = xe - x_net(u),
+
+so u = 0 is the nominal 40 % compensation. The admissible range follows from the compensation
+limits 0 <= xc <= c_max·xe (``tcsc.max_compensation``, default 0.7):
+u_min = 1/xe - 1/(xe - xc0) = -0.6667, u_max = 1/((1 - c_max) xe) - 1/(xe - xc0) = +1.6667.
+
+Faults: a bolted three-phase fault at bus 1 sets vd = vq = 0; at bus 2 it sets V∞ = 0 (the line
+impedance then loads the machine). The state (currents are flux-like states) is continuous across
+switching, so no re-initialization is needed.
+
+Operating point: SPEC leaves the Chapter 5 point unspecified; the shipped case uses a heavily loaded,
+lagging point (``smib_detailed.yaml``) chosen so that the 7-cycle terminal fault cleared by opening
+line 1 loses synchronism without control (the CCT is reported in docs/issue4.md).
+
+Loss of synchronism: the rotor angle δ (q-axis w.r.t. the infinite bus) leaves (-π, π) (a pole slip).
+
+Sample fields: rel_angles_rad = [δ], speeds_pu = [ω], tcsc_phasors = [[|Vt|, ∠Vt, V∞, 0]] (TCSC line
+from bus 1 to bus 2, angles w.r.t. the infinite bus), electrical_power_pu = [Pe]; ``extra`` keys:
+``delta_rad``, ``omega_pu``, ``It_pu`` (armature current magnitude (2.11)), ``Vt_pu`` (2.39),
+``I_line_pu`` (current magnitude in the TCSC line), ``EF_pu`` (field voltage), ``x_tcsc_pu`` (TCSC
+reactance xc(u)), ``Te_pu``, ``Pe_pu``, ``Qe_pu``, ``VR_pu``, ``id_pu``, ``iq_pu``, ``iF_pu``.
+Algebraic outputs of sample k are those of the network configuration in force during the interval
+that ends at t_k (for sample 0: the pre-event configuration). ``fault_on`` is True when a fault was on
+at any time in (t_{k-1}, t_k].
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from tcsc_sim.case import CaseError, _keys, _num
+from tcsc_sim.events import (Fault, LineTrip, MechanicalPowerModulation, ParameterOverride,
+                             Scenario, ScenarioError, VoltageModulation)
+from tcsc_sim.machine_detailed import (DELTA, EF, ID, IF, IQ, OMEGA, VR, AvrParams,
+                                       DetailedMachine, MachineDataError, MachineParams,
+                                       avr_from_dict, machine_from_dict)
+from tcsc_sim.sample import Sample
+from tcsc_sim.stiff import ImplicitTrapezoid, batched_fd_jacobian
+
+TERMINAL_BUS = 1
+INFINITE_BUS = 2
+
+
+@dataclass(frozen=True)
+class SmibEquilibrium:
+    x0: np.ndarray
+    Tm: float
+    Vref: float
+    Vinf: float
+    vt: complex          # terminal voltage phasor, infinite bus at angle 0
+    it: complex          # armature current phasor
+
+
+@dataclass
+class SmibDetailedCase:
+    """The Chapter 5 SMIB plant (see the module docstring for the conventions)."""
+
+    name: str = 'smib_detailed'
+    machine: MachineParams = field(default_factory=MachineParams)
+    avr: AvrParams = field(default_factory=AvrParams)
+    line_r_pu: float = 0.04
+    line_x_pu: float = 1.0
+    line_xc_pu: float = 0.4
+    max_compensation: float = 0.7
+    p_pu: float = 0.7
+    q_pu: float = 0.2
+    vt_pu: float = 1.0
+    substeps: int = 4
+    description: str = ''
+    source: str = '<dict>'
+    model: str = 'smib_detailed'
+
+    # ---- construction ------------------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, data: dict, source: str = '<dict>') -> 'SmibDetailedCase':
+        _keys(source, 'case', data, {'model'},
+              {'name', 'description', 'machine', 'avr', 'lines', 'tcsc', 'operating_point',
+               'integration'})
+        if data['model'] != 'smib_detailed':
+            raise CaseError(f'{source}: model: expected smib_detailed, got {data["model"]!r}')
+        try:
+            machine = machine_from_dict(data.get('machine'))
+            avr = avr_from_dict(data.get('avr'))
+        except MachineDataError as exc:
+            raise CaseError(f'{source}: machine/avr: {exc}') from None
+        lines = _keys(source, 'lines', data.get('lines') or {}, set(),
+                      {'r_pu', 'x_pu', 'xc_pu'})
+        tcsc = _keys(source, 'tcsc', data.get('tcsc') or {}, set(), {'max_compensation'})
+        op = _keys(source, 'operating_point', data.get('operating_point') or {}, set(),
+                   {'p_pu', 'q_pu', 'vt_pu'})
+        integ = _keys(source, 'integration', data.get('integration') or {}, set(), {'substeps'})
+        case = cls(
+            name=str(data.get('name', 'smib_detailed')), machine=machine, avr=avr,
+            line_r_pu=_num(source, 'lines.r_pu', lines.get('r_pu', 0.04), nonneg=True),
+            line_x_pu=_num(source, 'lines.x_pu', lines.get('x_pu', 1.0), positive=True),
+            line_xc_pu=_num(source, 'lines.xc_pu', lines.get('xc_pu', 0.4), nonneg=True),
+            max_compensation=_num(source, 'tcsc.max_compensation',
+                                  tcsc.get('max_compensation', 0.7), nonneg=True),
+            p_pu=_num(source, 'operating_point.p_pu', op.get('p_pu', 0.7)),
+            q_pu=_num(source, 'operating_point.q_pu', op.get('q_pu', 0.2)),
+            vt_pu=_num(source, 'operating_point.vt_pu', op.get('vt_pu', 1.0), positive=True),
+            substeps=int(_num(source, 'integration.substeps', integ.get('substeps', 4),
+                              positive=True)),
+            description=str(data.get('description', '')), source=source)
+        case._validate()
+        return case
+
+    def _validate(self) -> None:
+        s = self.source
+        if self.line_xc_pu >= self.line_x_pu:
+            raise CaseError(f'{s}: lines.xc_pu ({self.line_xc_pu}) must be < lines.x_pu '
+                            f'({self.line_x_pu}) (net inductive line)')
+        if not self.line_xc_pu / self.line_x_pu <= self.max_compensation < 1.0:
+            raise CaseError(f'{s}: tcsc.max_compensation must be in [xc/xe = '
+                            f'{self.line_xc_pu / self.line_x_pu:.3f}, 1), got {self.max_compensation}')
+        if self.substeps < 1:
+            raise CaseError(f'{s}: integration.substeps must be >= 1, got {self.substeps}')
+        try:
+            self.equilibrium()
+        except (MachineDataError, ValueError) as exc:
+            raise CaseError(f'{s}: operating_point: no valid equilibrium: {exc}') from None
+
+    def with_operating_point(self, p_pu: float, q_pu: float, vt_pu: float | None = None
+                             ) -> 'SmibDetailedCase':
+        new = replace(self, p_pu=p_pu, q_pu=q_pu, vt_pu=self.vt_pu if vt_pu is None else vt_pu)
+        new._validate()
+        return new
+
+    # ---- TCSC mapping ------------------------------------------------------------------------
+    @property
+    def x_net0(self) -> float:
+        return self.line_x_pu - self.line_xc_pu
+
+    @property
+    def u_min(self) -> float:
+        """u at zero compensation (xc = 0)."""
+        return 1.0 / self.line_x_pu - 1.0 / self.x_net0
+
+    @property
+    def u_max(self) -> float:
+        """u at the maximum compensation xc = max_compensation·xe."""
+        return 1.0 / ((1.0 - self.max_compensation) * self.line_x_pu) - 1.0 / self.x_net0
+
+    def tcsc_reactance(self, u: float) -> float:
+        """xc(u) = xe - 1/(1/(xe - xc0) + u)."""
+        return self.line_x_pu - 1.0 / (1.0 / self.x_net0 + u)
+
+    def line_impedances(self, u: float) -> tuple[complex, complex]:
+        """(z0(u), z1): the TCSC line and the plain parallel line."""
+        return (complex(self.line_r_pu, 1.0 / (1.0 / self.x_net0 + u)),
+                complex(self.line_r_pu, self.x_net0))
+
+    # ---- equilibrium -------------------------------------------------------------------------
+    def equilibrium(self, machine: MachineParams | None = None,
+                    avr: AvrParams | None = None) -> SmibEquilibrium:
+        """Steady state from the terminal P + jQ and |Vt| with both lines in and u = 0 (SPEC §1(a)).
+
+        It = conj(S/Vt); the q-axis along Vt + (ra + j xq) It; V∞ = Vt - z_eq It; angles are then
+        rotated so that V∞ is the reference (δ = q-axis angle w.r.t. V∞); Vref = Vt + KE EF/KA.
+        """
+        mach = DetailedMachine(machine or self.machine, avr or self.avr)
+        vt = complex(self.vt_pu, 0.0)
+        it = (complex(self.p_pu, self.q_pu) / vt).conjugate()
+        z0, z1 = self.line_impedances(0.0)
+        zeq = z0 * z1 / (z0 + z1)
+        vinf = vt - zeq * it
+        rot = complex(math.cos(-math.atan2(vinf.imag, vinf.real)),
+                      math.sin(-math.atan2(vinf.imag, vinf.real)))
+        vt, it, vinf = vt * rot, it * rot, vinf * rot
+        x0, tm, vref, _ = mach.steady_state(vt, it)
+        return SmibEquilibrium(x0=x0, Tm=tm, Vref=vref, Vinf=abs(vinf), vt=vt, it=it)
+
+    # ---- simulator ---------------------------------------------------------------------------
+    def make_simulator(self, scenario: Scenario | None = None, h_s: float = 1 / 60,
+                       **options) -> 'SmibDetailedSimulator':
+        return SmibDetailedSimulator(self, scenario if scenario is not None else Scenario(),
+                                     h_s=h_s, **options)
+
+
+@dataclass(frozen=True)
+class _Config:
+    fault_bus: int | None
+    tripped: int          # how many times line 1-2 was opened (0 or 1)
+
+
+class SmibDetailedSimulator:
+    """Step API (tcsc_sim.simulator.Simulator) for ``SmibDetailedCase``.
+
+    options: ``substeps`` (integration steps per control sample, default the case's),
+    ``newton_tol`` (default 1e-10).
+    """
+
+    machine_ids = (1,)
+    n_tcsc = 1
+
+    def __init__(self, case: SmibDetailedCase, scenario: Scenario, h_s: float = 1 / 60,
+                 substeps: int | None = None, newton_tol: float = 1e-10):
+        if not (h_s > 0.0 and math.isfinite(h_s)):
+            raise ScenarioError(f'h_s must be a positive number of seconds, got {h_s!r}')
+        self.case = case
+        self.scenario = scenario
+        self.h_s = float(h_s)
+        self.substeps = int(substeps if substeps is not None else case.substeps)
+        if self.substeps < 1:
+            raise ScenarioError(f'substeps must be >= 1, got {substeps}')
+        self.u_min = np.array([case.u_min])
+        self.u_max = np.array([case.u_max])
+        machine, avr = self._apply_overrides(case.machine, case.avr)
+        self.machine = DetailedMachine(machine, avr)
+        self.eq = case.equilibrium(machine, avr)
+        self._timeline = self._build_timeline()
+        self._vmods = scenario.of_type(VoltageModulation)
+        self._pmods = scenario.of_type(MechanicalPowerModulation)
+        self.integrator = ImplicitTrapezoid(tol=newton_tol)
+        self.reset()
+
+    # ---- scenario ----------------------------------------------------------------------------
+    def _apply_overrides(self, machine: MachineParams, avr: AvrParams):
+        mfields = set(MachineParams.__dataclass_fields__)
+        afields = set(AvrParams.__dataclass_fields__)
+        for ov in self.scenario.of_type(ParameterOverride):
+            if ov.machine not in (None, 1):
+                raise ScenarioError(f'ParameterOverride.machine: the SMIB has machine 1 only, got '
+                                    f'{ov.machine}')
+            try:
+                if ov.name in mfields:
+                    machine = replace(machine, **{ov.name: ov.value})
+                elif ov.name in afields:
+                    avr = replace(avr, **{ov.name: ov.value})
+                else:
+                    raise ScenarioError(f'ParameterOverride.name {ov.name!r} is not a parameter of the '
+                                        f'detailed SMIB; allowed: {sorted(mfields | afields)}')
+            except MachineDataError as exc:
+                raise ScenarioError(f'ParameterOverride: {exc}') from None
+        return machine, avr
+
+    def _build_timeline(self) -> list[tuple[float, _Config]]:
+        """[(t, config in force after t)], sorted; events at equal times applied together."""
+        changes: list[tuple[float, str, object]] = []
+        for ev in self.scenario.of_type(Fault):
+            if ev.bus not in (TERMINAL_BUS, INFINITE_BUS):
+                raise ScenarioError(f'Fault.bus must be {TERMINAL_BUS} (generator terminal) or '
+                                    f'{INFINITE_BUS} (infinite bus) in smib_detailed, got {ev.bus}')
+            changes.append((ev.t_s, 'on', ev.bus))
+            changes.append((ev.clear_s, 'off', ev.bus))
+            if ev.trip_line is not None:
+                self._check_line(ev.trip_line, 'Fault.trip_line')
+                changes.append((ev.clear_s, 'trip', None))
+        for ev in self.scenario.of_type(LineTrip):
+            self._check_line((ev.from_bus, ev.to_bus), 'LineTrip')
+            changes.append((ev.t_s, 'trip', None))
+        changes.sort(key=lambda c: (c[0], {'off': 0, 'trip': 1, 'on': 2}[c[1]]))
+        cfg = _Config(None, 0)
+        timeline = [(-math.inf, cfg)]
+        for t, kind, bus in changes:
+            if kind == 'on':
+                cfg = _Config(bus, cfg.tripped)
+            elif kind == 'off':
+                cfg = _Config(None if cfg.fault_bus == bus else cfg.fault_bus, cfg.tripped)
+            else:
+                if cfg.tripped >= 1:
+                    raise ScenarioError('smib_detailed: line 1-2 can be opened once (the TCSC line '
+                                        'stays in service)')
+                cfg = _Config(cfg.fault_bus, cfg.tripped + 1)
+            if timeline[-1][0] == t:
+                timeline[-1] = (t, cfg)
+            else:
+                timeline.append((t, cfg))
+        return timeline
+
+    @staticmethod
+    def _check_line(line, where: str) -> None:
+        if tuple(sorted(line)) != (TERMINAL_BUS, INFINITE_BUS):
+            raise ScenarioError(f'{where}: smib_detailed has only the parallel lines 1-2, got '
+                                f'{line[0]}-{line[1]}')
+
+    def _config_at(self, t: float) -> _Config:
+        cfg = self._timeline[0][1]
+        for te, c in self._timeline:
+            if te <= t + 1e-12:
+                cfg = c
+            else:
+                break
+        return cfg
+
+    def _breakpoints(self, t0: float, t1: float) -> list[float]:
+        return [te for te, _ in self._timeline if t0 + 1e-12 < te < t1 - 1e-12]
+
+    # ---- network -----------------------------------------------------------------------------
+    def _network(self, cfg: _Config, u: float) -> tuple[float, float, bool, bool]:
+        """(re_eq, x_eq, terminal shorted, V∞ grounded)."""
+        z0, z1 = self.case.line_impedances(u)
+        z = z0 if cfg.tripped else z0 * z1 / (z0 + z1)
+        return z.real, z.imag, cfg.fault_bus == TERMINAL_BUS, cfg.fault_bus == INFINITE_BUS
+
+    def _vinf(self, t: float) -> float:
+        v = self.eq.Vinf
+        for m in self._vmods:
+            v += m.value(t)
+        return v
+
+    def _tm(self, t: float) -> float:
+        tm = self.eq.Tm
+        for m in self._pmods:
+            if m.machine in (None, 1):
+                tm += m.value(t)
+        return tm
+
+    def _make_rhs(self, cfg: _Config, u: float, hold: bool = False):
+        re, xn, short, vgnd = self._network(cfg, u)
+        mach, vref = self.machine, self.eq.Vref
+        has_mod = bool(self._vmods or self._pmods)
+        tm0, vinf0 = self.eq.Tm, (0.0 if vgnd else self.eq.Vinf)
+
+        def rhs(t: float, x: np.ndarray) -> np.ndarray:
+            if short:
+                vd = vq = 0.0 * x[ID]
+            else:
+                vinf = (0.0 if vgnd else self._vinf(t)) if has_mod else vinf0
+                d = x[DELTA]
+                vd = re * x[ID] - xn * x[IQ] + vinf * np.sin(d)
+                vq = xn * x[ID] + re * x[IQ] + vinf * np.cos(d)
+            tm = self._tm(t) if has_mod else tm0
+            return mach.derivatives(x, vd, vq, tm, vref, hold)
+
+        def jac(t: float, x: np.ndarray, fx: np.ndarray) -> np.ndarray:
+            return batched_fd_jacobian(rhs, t, x, fx)
+
+        return rhs, jac
+
+    # ---- step API ----------------------------------------------------------------------------
+    def reset(self) -> Sample:
+        self.k = 0
+        self.t_s = 0.0
+        self.clamped_commands = 0
+        self.x = self.eq.x0.copy()
+        self.u = 0.0
+        self.lost_at: float | None = None
+        self.integrator.invalidate()
+        self._key = None
+        cfg = self._timeline[0][1]
+        return self._sample(cfg, fault_seen=False)
+
+    def step(self, u) -> Sample:
+        u_arr = np.asarray(u, dtype=float).reshape(-1)
+        if u_arr.size != 1 or not np.isfinite(u_arr[0]):
+            raise ValueError(f'smib_detailed takes one finite command u (p.u.), got {u!r}')
+        uc = float(min(max(u_arr[0], self.u_min[0]), self.u_max[0]))
+        if uc != u_arr[0]:
+            self.clamped_commands += 1
+        self.u = uc
+        t0 = self.k * self.h_s
+        t1 = (self.k + 1) * self.h_s
+        cuts = [t0] + self._breakpoints(t0, t1) + [t1]
+        fault_seen = False
+        cfg = self._config_at(t0)
+        for ta, tb in zip(cuts[:-1], cuts[1:]):
+            cfg = self._config_at(ta)
+            fault_seen = fault_seen or cfg.fault_bus is not None
+            self._integrate(cfg, uc, ta, tb)
+        self.k += 1
+        self.t_s = t1
+        return self._sample(cfg, fault_seen)
+
+    def _integrate(self, cfg: _Config, u: float, ta: float, tb: float) -> None:
+        n = max(1, math.ceil((tb - ta) / (self.h_s / self.substeps) - 1e-9))
+        h = (tb - ta) / n
+        mach, avr = self.machine, self.machine.avr
+        x = self.x
+        t = ta
+        fx = None
+        for _ in range(n):
+            hold = mach.limiter_hold(x, self.eq.Vref)
+            key = (cfg, u, hold)
+            if key != self._key:
+                self._rhs, self._jac = self._make_rhs(cfg, u, hold)
+                self.integrator.invalidate()
+                self._key = key
+                fx = None
+            if fx is None:
+                fx = self._rhs(t, x)
+            x, fx = self.integrator.step(self._rhs, self._jac, t, x, fx, h)
+            if not (avr.VRmin <= x[VR] <= avr.VRmax):
+                # The regulator crossed its limit inside the step: stop it there.
+                mach.clamp_limits(x)
+                fx = self._rhs(t + h, x)
+            t += h
+        self.x = x
+
+    # ---- outputs -----------------------------------------------------------------------------
+    def outputs(self, cfg: _Config | None = None) -> dict[str, float]:
+        """Algebraic signals at the current state (configuration ``cfg``, default: in force now)."""
+        if cfg is None:
+            cfg = self._config_at(self.t_s)
+        x = self.x
+        re, xn, short, vgnd = self._network(cfg, self.u)
+        vinf = 0.0 if vgnd else self._vinf(self.t_s)
+        i_d, i_q, d = float(x[ID]), float(x[IQ]), float(x[DELTA])
+        if short:
+            vd = vq = 0.0
+        else:
+            vd = re * i_d - xn * i_q + vinf * math.sin(d)
+            vq = xn * i_d + re * i_q + vinf * math.cos(d)
+        vt_net = complex(vd, vq) * complex(math.sin(d), -math.cos(d))   # ·e^{j(δ-π/2)}
+        it_net = complex(i_d, i_q) * complex(math.sin(d), -math.cos(d))
+        z0, _ = self.case.line_impedances(self.u)
+        i_line = abs((vt_net - vinf) / z0)
+        te = float(self.machine.electrical_torque(x))
+        pe = vd * i_d + vq * i_q
+        qe = vq * i_d - vd * i_q
+        return {
+            'delta_rad': d, 'omega_pu': float(x[OMEGA]), 'It_pu': math.hypot(i_d, i_q),
+            'Vt_pu': math.hypot(vd, vq), 'I_line_pu': i_line, 'EF_pu': float(x[EF]),
+            'x_tcsc_pu': self.case.tcsc_reactance(self.u), 'Te_pu': te, 'Pe_pu': pe, 'Qe_pu': qe,
+            'VR_pu': float(x[VR]), 'id_pu': i_d, 'iq_pu': i_q, 'iF_pu': float(x[IF]),
+            'theta_vt_rad': math.atan2(vt_net.imag, vt_net.real), 'vinf_pu': vinf,
+        }
+
+    def _sample(self, cfg: _Config, fault_seen: bool) -> Sample:
+        out = self.outputs(cfg)
+        d = out['delta_rad']
+        if self.lost_at is None and not -math.pi < d < math.pi:
+            self.lost_at = self.t_s
+        return Sample(
+            k=self.k, t_s=self.t_s, rel_angles_rad=np.array([d]), speeds_pu=np.array([out['omega_pu']]),
+            tcsc_phasors=np.array([[out['Vt_pu'], out['theta_vt_rad'], out['vinf_pu'], 0.0]]),
+            u_pu=np.array([self.u]), electrical_power_pu=np.array([out['Pe_pu']]),
+            lost_synchronism=self.lost_at is not None, fault_on=fault_seen, extra=out)
+
+    # ---- analysis helpers --------------------------------------------------------------------
+    def state_derivative(self, x: np.ndarray | None = None, u: float = 0.0,
+                         cfg: _Config | None = None) -> np.ndarray:
+        """dx/dt at x (default: the current state), pre-fault network unless cfg is given."""
+        rhs, _ = self._make_rhs(cfg or _Config(None, 0), u)
+        return rhs(self.t_s, self.x if x is None else x)
+
+
+# ---- analysis --------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Mode:
+    eigenvalue: complex
+    freq_hz: float
+    damping_ratio: float
+    rotor_participation: float    # share of |ω| and |δ| participation factors in this mode
+
+
+def linearize(case: SmibDetailedCase, u: float = 0.0, eps: float = 1e-6) -> np.ndarray:
+    """A = ∂f/∂x at the equilibrium (central differences, pre-fault network)."""
+    sim = case.make_simulator(Scenario())
+    rhs, _ = sim._make_rhs(_Config(None, 0), u)
+    x0 = sim.eq.x0
+    n = x0.size
+    a = np.empty((n, n))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = eps
+        a[:, j] = (rhs(0.0, x0 + e) - rhs(0.0, x0 - e)) / (2 * eps)
+    return a
+
+
+def modes(a: np.ndarray, rotor_states: tuple[int, int] = (OMEGA, DELTA)) -> list[Mode]:
+    """Oscillatory modes (Im λ > 0) of A, with the rotor states' participation share."""
+    lam, v = np.linalg.eig(a)
+    w = np.linalg.inv(v)
+    out = []
+    for i, l in enumerate(lam):
+        if l.imag <= 1e-9:
+            continue
+        p = np.abs(v[:, i] * w[i, :])
+        share = float(p[list(rotor_states)].sum() / p.sum())
+        out.append(Mode(complex(l), l.imag / (2 * math.pi), -l.real / abs(l), share))
+    return sorted(out, key=lambda m: m.freq_hz)
+
+
+def small_signal(case: SmibDetailedCase) -> dict:
+    """Eigenvalues of the detailed SMIB with the AVR, and with EF held constant (AVR removed).
+
+    Returns {'with_avr': [Mode], 'without_avr': [Mode], 'rotor_with_avr': Mode,
+    'rotor_without_avr': Mode}; the rotor mode is the oscillatory mode with the largest ω/δ
+    participation.
+    """
+    a = linearize(case)
+    a7 = a[:DELTA + 1, :DELTA + 1]      # EF constant: the AVR states drop out exactly
+    m_avr, m_free = modes(a), modes(a7)
+    pick = lambda ms: max(ms, key=lambda m: m.rotor_participation)
+    return {'with_avr': m_avr, 'without_avr': m_free, 'rotor_with_avr': pick(m_avr),
+            'rotor_without_avr': pick(m_free), 'eigenvalues_with_avr': np.linalg.eigvals(a),
+            'eigenvalues_without_avr': np.linalg.eigvals(a7)}
+
+
+def loses_synchronism(case: SmibDetailedCase, fault_s: float, duration_s: float = 5.0,
+                      trip: bool = True, bus: int = TERMINAL_BUS, **options) -> bool:
+    """Uncontrolled run (u = 0) of a fault at t = 0 lasting fault_s, optionally opening line 1-2."""
+    sc = Scenario(events=(Fault(bus, 0.0, fault_s, trip_line=(1, 2) if trip else None),),
+                  duration_s=duration_s)
+    sim = case.make_simulator(sc, **options)
+    sim.reset()
+    for _ in range(int(round(duration_s / sim.h_s))):
+        if sim.step(0.0).lost_synchronism:
+            return True
+    return False
+
+
+def critical_clearing_time(case: SmibDetailedCase, tol_s: float = 1e-3, t_max_s: float = 0.5,
+                           **kw) -> float | None:
+    """Largest stable fault duration (bisection to tol_s); None if t_max_s is still stable."""
+    lo, hi = 0.0, t_max_s
+    if not loses_synchronism(case, hi, **kw):
+        return None
+    while hi - lo > tol_s:
+        mid = 0.5 * (lo + hi)
+        if loses_synchronism(case, mid, **kw):
+            hi = mid
+        else:
+            lo = mid
+    return lo
