@@ -170,6 +170,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         print(f'{PROG}: error: cannot write output: {exc}', file=sys.stderr)
         return 2
+    try:
+        _print_result(args, result)
+    except BrokenPipeError:  # output piped into head & co
+        sys.stderr.close()
+        return 0
+    for f in written:
+        print(f'wrote {f}', file=sys.stderr)
+    return 0
+
+
+def _print_result(args: argparse.Namespace, result: dict[str, Any]) -> None:
     if args.json:
         json.dump(_jsonable(result), sys.stdout, indent=2)
         sys.stdout.write('\n')
@@ -177,9 +188,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(format_compare(result['runs']))
     else:
         print('\n\n'.join(format_table(m) for m in result['runs']))
-    for f in written:
-        print(f'wrote {f}', file=sys.stderr)
-    return 0
 
 
 if __name__ == '__main__':

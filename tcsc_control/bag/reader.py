@@ -112,7 +112,8 @@ def _open_reader(path: Path) -> Reader:
         hint = ''
         if path.is_dir() and not (path / 'metadata.yaml').exists():
             hint = ' (no metadata.yaml: not a rosbag2 folder, or the recorder was killed)'
-        raise BagReadError(f'{str(path)!r} is not a readable rosbag2{hint}: {exc}') from None
+        raise BagReadError(f'{str(path)!r} is not a readable rosbag2{hint}; truncated or '
+                           f'corrupted storage file? ({exc})') from None
     return reader
 
 
@@ -184,6 +185,10 @@ def _read(reader: Reader, name: str, strict: bool, required: tuple[str, ...]) ->
                     _reject(run, strict, name, cname, i, stamp, str(exc))
                     continue
                 except Exception as exc:  # CDR that does not parse as the declared type
+                    if strict:
+                        raise BagReadError(f'{name}: message #{i} on {cname!r} is corrupted: its '
+                                           f'CDR does not decode as {conn.msgtype} ({exc})') \
+                            from None
                     _reject(run, strict, name, cname, i, stamp, f'undecodable CDR ({exc})')
                     continue
                 key = arr.item_ids
