@@ -24,6 +24,8 @@ the angle test is |(delta_i - delta_ref) - (its initial value)| <= 180 deg. The 
 """
 from __future__ import annotations
 
+import bisect
+import cmath
 import math
 
 import numpy as np
@@ -49,13 +51,13 @@ def _wrap(a: float) -> float:
 class ClassicalMultimachineSimulator:
     """Step API (tcsc_sim.simulator.Simulator) for a classical multimachine case.
 
-    Options: ``substeps`` (integration steps per control interval, default 2), ``method``
-    ('rk4' | 'rk6'), ``backend`` ('auto' | 'python' | 'numpy'), ``transconductances`` (True; False
+    Options: ``substeps`` (integration steps per control interval, default 1), ``method``
+    ('rk6' default: Butcher's 7-stage 6th order | 'rk4'), ``backend`` ('auto' | 'python' | 'numpy'), ``transconductances`` (True; False
     zeroes every G of the plant network, for studies of the design model).
     """
 
     def __init__(self, case: MultimachineCase, scenario: Scenario | None = None, *,
-                 h_s: float = 1 / 60, substeps: int = 2, method: str = 'rk4',
+                 h_s: float = 1 / 60, substeps: int = 1, method: str = 'rk6',
                  backend: str = 'auto', transconductances: bool = True) -> None:
         if not (isinstance(h_s, (int, float)) and math.isfinite(h_s) and h_s > 0):
             raise ValueError(f'h_s must be a positive number of seconds, got {h_s!r}')
@@ -94,9 +96,11 @@ class ClassicalMultimachineSimulator:
         if backend == 'python':
             self._advance = classical_advance(n, self.tableau.name)
         self._switch = [t for t in self.scenario.switching_times()]
+        self._epochs = [self._topology_at(t + _TIME_TOL) for t in self._switch]
+        self._topo_initial = self._topology_at(-1.0)
         self._nets: dict[tuple, PSPNetwork] = {}
         self._yred: dict[tuple, object] = {}
-        self._tcsc_y = np.array([line_admittance_of(case, t.line) for t in case.tcscs], dtype=complex)
+        self._tcsc_y = [complex(line_admittance_of(case, t.line)) for t in case.tcscs]
         region = case.stability_region
         self._angle_bounds = None if region.rel_angle_deg is None else \
             (math.radians(region.rel_angle_deg[0]), math.radians(region.rel_angle_deg[1]))
@@ -149,6 +153,10 @@ class ClassicalMultimachineSimulator:
     # ------------------------------------------------------------------ topology
     def topology(self, t: float) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
         """(faulted buses, lines out of service) in force at time t (inside a segment)."""
+        i = bisect.bisect_right(self._switch, t) - 1
+        return self._topo_initial if i < 0 else self._epochs[i]
+
+    def _topology_at(self, t: float) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
         faulted: set[int] = set()
         out: set[tuple[int, int]] = set()
         for ev in self.scenario.events:
@@ -174,17 +182,30 @@ class ClassicalMultimachineSimulator:
             self._nets[topo] = net
         return net
 
-    def _reduced(self, topo, u: np.ndarray):
+    def _reduced(self, topo, u: np.ndarray) -> tuple:
+        """(integrator parameters, Yred, W) for a topology and a held u, cached.
+
+        Yred = Yr1 - Yr2 Yr4(u)^-1 Yr3 and W = -Yr4(u)^-1 Yr3 expanded to the 2m phasor positions
+        (V_TCSC = W E e^{j delta}, (2.64)); a grounded TCSC bus has a zero row.
+        """
         key = (topo, tuple(u.tolist()))
         val = self._yred.get(key)
         if val is None:
             if len(self._yred) > 256:
                 self._yred.clear()
-            Y = self.network(topo).reduced_admittance(u)
-            if self.backend == 'python':
-                val = pack_classical_params(Y, self.E, self.Pm0, self.D, self.M, self.omega_b)
+            net = self.network(topo)
+            nG = self.case.n_gen
+            W = np.zeros((2 * self.n_tcsc, nG), dtype=complex)
+            if net.Yr4_0.shape[0]:
+                X = np.linalg.solve(net.Yr4(u), net.Yr3)
+                Y = net.Yr1 - net.Yr2 @ X
+                ok = net.phasor_index >= 0
+                W[ok] = -X[net.phasor_index[ok]]
             else:
-                val = Y
+                Y = net.Yr1.copy()
+            params = pack_classical_params(Y, self.E, self.Pm0, self.D, self.M, self.omega_b) \
+                if self.backend == 'python' else Y
+            val = (params, Y, W)
             self._yred[key] = val
         return val
 
@@ -202,7 +223,7 @@ class ClassicalMultimachineSimulator:
     def _integrate(self, topo, u: np.ndarray, t0: float, t1: float) -> None:
         n = max(1, math.ceil(self.substeps * (t1 - t0) / self.h_s - 1e-6))
         h = (t1 - t0) / n
-        Y = self._reduced(topo, u)
+        Y = self._reduced(topo, u)[0]
         if self.backend == 'python':
             self._d, self._s = self._advance(self._d, self._s, n, h, Y)
         else:
@@ -220,7 +241,7 @@ class ClassicalMultimachineSimulator:
         self._d = self.delta0.tolist()
         self._s = [0.0] * self.case.n_gen
         self._u = np.zeros(self.n_tcsc)
-        self._topo = self.topology(-1.0)
+        self._topo = self._topo_initial
         self.lost_synchronism_at_s: float | None = None
         self._rel0 = [self._d[i] - self._d[self.ref] for i in self.others]
         return self._sample()
@@ -255,40 +276,51 @@ class ClassicalMultimachineSimulator:
         self._s = [float(x) - 1.0 for x in omega_pu]
 
     def _sample(self) -> Sample:
-        d = np.array(self._d)
-        s = np.array(self._s)
-        ref = self.ref
-        rel = d[self.others] - d[ref]
-        net = self.network(self._topo)
-        V = net.tcsc_voltages(d, self._u)
+        d = self._d
+        dref = d[self.ref]
+        rel = np.array([d[i] - dref for i in self.others])
+        _, Y, W = self._reduced(self._topo, self._u)
+        e = self.E * np.exp(1j * np.array(d))
+        pe = (np.conj(e) * (Y @ e)).real
         m = self.n_tcsc
         ph = np.zeros((m, 4))
         extra: dict[str, float] = {}
-        for k in range(m):
-            vf, vt = V[2 * k], V[2 * k + 1]
-            ph[k] = (abs(vf), _wrap(np.angle(vf) - d[ref]) if vf != 0 else 0.0,
-                     abs(vt), _wrap(np.angle(vt) - d[ref]) if vt != 0 else 0.0)
-            sflow = vf * np.conj((vf - vt) * (self._tcsc_y[k] + 1j * self._u[k]))
-            extra[f'tcsc{k + 1}_p_pu'] = float(sflow.real)
-            extra[f'tcsc{k + 1}_q_pu'] = float(sflow.imag)
-        pe = net.electrical_power(d, self._u)
-        lost = self._check_region(rel, s)
-        return Sample(k=self.k, t_s=self.t_s, rel_angles_rad=rel, speeds_pu=1.0 + s,
+        if m:
+            V = (W @ e).tolist()
+            u = self._u.tolist()
+            for k in range(m):
+                vf, vt = V[2 * k], V[2 * k + 1]
+                af, at = abs(vf), abs(vt)
+                ph[k] = (af, _wrap(cmath.phase(vf) - dref) if af > 0 else 0.0,
+                         at, _wrap(cmath.phase(vt) - dref) if at > 0 else 0.0)
+                sflow = vf * ((vf - vt) * (self._tcsc_y[k] + 1j * u[k])).conjugate()
+                extra[f'tcsc{k + 1}_p_pu'] = sflow.real
+                extra[f'tcsc{k + 1}_q_pu'] = sflow.imag
+        lost = self._check_region(rel)
+        return Sample(k=self.k, t_s=self.t_s, rel_angles_rad=rel, speeds_pu=1.0 + np.array(self._s),
                       tcsc_phasors=ph, u_pu=self._u.copy(), electrical_power_pu=pe,
                       lost_synchronism=lost, fault_on=bool(self._topo[0]), extra=extra)
 
-    def _check_region(self, rel: np.ndarray, s: np.ndarray) -> bool:
+    def _check_region(self, rel: np.ndarray) -> bool:
         if self.lost_synchronism_at_s is not None:
             return True
-        if self._angle_bounds is not None:
-            lo, hi = self._angle_bounds
-            bad = bool(np.any(rel < lo) or np.any(rel > hi))
-        else:
-            bad = bool(np.any(np.abs(rel - np.array(self._rel0)) > math.pi))
-        rs = 1.0 + s[self.others] - s[self.ref]
-        bad = bad or bool(np.any(rs < self._speed_bounds[0]) or np.any(rs > self._speed_bounds[1]))
-        if not np.all(np.isfinite(rel)):
-            bad = True
+        s = self._s
+        sref = s[self.ref]
+        lo_w, hi_w = self._speed_bounds
+        bad = False
+        for n, i in enumerate(self.others):
+            r = float(rel[n])
+            w = 1.0 + s[i] - sref
+            if not (lo_w <= w <= hi_w) or not math.isfinite(r):
+                bad = True
+                break
+            if self._angle_bounds is not None:
+                if not (self._angle_bounds[0] <= r <= self._angle_bounds[1]):
+                    bad = True
+                    break
+            elif abs(r - self._rel0[n]) > math.pi:
+                bad = True
+                break
         if bad:
             self.lost_synchronism_at_s = self.t_s
         return bad

@@ -110,6 +110,15 @@ def classical_advance(n_gen: int, tableau_name: str = 'rk4') -> Callable:
     L.append(f'    ({", ".join(names)},) = P')
     L.append(f'    ({", ".join(f"d{i}" for i in range(n))},) = d')
     L.append(f'    ({", ".join(f"s{i}" for i in range(n))},) = s')
+    coef = {}
+    for st in range(tab.stages):
+        for j, a in enumerate(tab.a[st]):
+            if a:
+                coef[(st, j)] = f'a{st}_{j}'
+                L.append(f'    a{st}_{j} = {_fmt(a)}*h')
+    for st, b in enumerate(tab.b):
+        if b:
+            L.append(f'    b{st} = {_fmt(b)}*h')
     L.append('    for _ in range(nsteps):')
     ind = '        '
     S = tab.stages
@@ -119,8 +128,8 @@ def classical_advance(n_gen: int, tableau_name: str = 'rk4') -> Callable:
             dexpr, sexpr = f'd{i}', f's{i}'
             for j, a in enumerate(tab.a[st]):
                 if a:
-                    dexpr += f' + {_fmt(a)}*h*kd{j}_{i}'
-                    sexpr += f' + {_fmt(a)}*h*ks{j}_{i}'
+                    dexpr += f' + {coef[(st, j)]}*kd{j}_{i}'
+                    sexpr += f' + {coef[(st, j)]}*ks{j}_{i}'
             L.append(f'{ind}x{i} = {dexpr}; y{i} = {sexpr}')
         for i in range(n):
             L.append(f'{ind}c{i} = cos(x{i}); n{i} = sin(x{i})')
@@ -133,9 +142,9 @@ def classical_advance(n_gen: int, tableau_name: str = 'rk4') -> Callable:
         for i in range(n):
             L.append(f'{ind}kd{st}_{i} = wb*y{i}; ks{st}_{i} = e{i}*iM{i}')
     for i in range(n):
-        dsum = ' + '.join(f'{_fmt(b)}*kd{st}_{i}' for st, b in enumerate(tab.b) if b)
-        ssum = ' + '.join(f'{_fmt(b)}*ks{st}_{i}' for st, b in enumerate(tab.b) if b)
-        L.append(f'{ind}d{i} += h*({dsum}); s{i} += h*({ssum})')
+        dsum = ' + '.join(f'b{st}*kd{st}_{i}' for st, b in enumerate(tab.b) if b)
+        ssum = ' + '.join(f'b{st}*ks{st}_{i}' for st, b in enumerate(tab.b) if b)
+        L.append(f'{ind}d{i} += {dsum}; s{i} += {ssum}')
     L.append(f'    return [{", ".join(f"d{i}" for i in range(n))}], '
              f'[{", ".join(f"s{i}" for i in range(n))}]')
     src = '\n'.join(L)
