@@ -29,6 +29,9 @@ Integrators: ``'rk4'`` (default, the reference): classical RK4 with ``substeps``
 sample (default 10, i.e. 1 ms at h = 0.01 s), with the interval split exactly at fault switching
 times. ``'euler'``: one forward-Euler step per sample, parameters and fault status evaluated at t_k
 (so a fault of duration T covers ceil(T/h) samples: 10 cycles = 0.1667 s become 0.17 s).
+``'euler_semi'``: semi-implicit (symplectic) Euler at the sample, ω first then δ with the new ω;
+eliminating ω gives exactly the structure of the discrete design model (3.23) (u_k acts on δ_{k+1}),
+whereas with forward Euler u_k first acts on δ_{k+2}.
 """
 from __future__ import annotations
 
@@ -194,8 +197,9 @@ class SmibClassicalSimulator:
             raise CaseError(f'SmibClassicalSimulator needs a SmibClassicalCase, got {type(case).__name__}')
         if not (isinstance(h_s, (int, float)) and math.isfinite(h_s) and h_s > 0):
             raise ValueError(f'h_s must be a positive number of seconds, got {h_s!r}')
-        if integrator not in ('rk4', 'accurate', 'euler'):
-            raise ValueError(f"integrator must be 'rk4' (alias 'accurate') or 'euler', got {integrator!r}")
+        if integrator not in ('rk4', 'accurate', 'euler', 'euler_semi'):
+            raise ValueError("integrator must be 'rk4' (alias 'accurate'), 'euler' or 'euler_semi', "
+                             f'got {integrator!r}')
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ValueError(f'substeps must be an integer >= 1, got {substeps!r}')
         self.case = case
@@ -291,6 +295,10 @@ class SmibClassicalSimulator:
         if self.integrator == 'euler':
             dd, dw = self._rhs(t0, x[0], x[1], u, self._E(t0))
             x = (x[0] + self.h_s * dd, x[1] + self.h_s * dw)
+        elif self.integrator == 'euler_semi':
+            _, dw = self._rhs(t0, x[0], x[1], u, self._E(t0))
+            w1 = x[1] + self.h_s * dw
+            x = (x[0] + self.h_s * self.case.omega_b * w1, w1)
         else:
             cuts = [t0] + [s for s in self._switch_times if t0 < s < t1 - 1e-12] + [t1]
             for a, b in zip(cuts[:-1], cuts[1:]):

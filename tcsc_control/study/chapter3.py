@@ -1,0 +1,338 @@
+"""``tcsc_study chapter3``: Chapter 3 studies — GPC vs DFL vs LQR on the classical SMIB (Sec 3.7).
+
+Studies (SPEC §3.5), each with no control, GPC (N = 2, ρ1 = 100, ρ2 = 0, unconstrained then
+clipped), DFL and LQR (Q = diag(1, 1), R = 1), and each with the plant integrated accurately
+(RK4, 1 ms sub-steps: the reference) and by forward Euler at the 0.01 s sample (the text does not
+say how its plant was integrated); as an extra, also by semi-implicit Euler at 0.01 s, the scheme
+whose difference equation has the structure of the design model (3.23):
+
+* 3.7.1: D = 0.5, exact models, 10-cycle fault (E = 0);
+* 3.7.2: the controllers use Be' = 0.8 Be, 10-cycle fault;
+* 3.7.3: plant D = -1.91, controllers D' = 1.1 D, 9-cycle fault;
+* 3.7.4: plant V(t) = V0 + 0.125 cos(3.77 t) (from t = 0, the fault start; sign [A]: +), controllers
+  V0, 9-cycle fault;
+* prime_mover: plant Tm(t) = Tm0 + 0.05 cos(4.54 t), controllers Tm0, 9-cycle fault (the text
+  gives no fault duration for it; 9 cycles as in 3.7.4, which it is said to resemble).
+
+The fault starts at t = 0 from the equilibrium; every controller acts during the fault too (its
+command has no effect while E = 0). Metrics use tcsc_sim.metrics. Definitions (documented choice):
+``stable``: no loss of synchronism (|δe + δ| > π) and the peak-to-peak angle swing over the last
+2 s is not larger than over the 2 s before (×1.05 + 0.01°); ``peak_deg``: max |δ| (deviation from
+δe) over the run (the first swing for a stable run); ``settling_s``: time after which δ stays within
+±1° / ±0.1° of its final value (mean over the last 1 s), null when unstable or not settled;
+``residual_pp_deg``: peak-to-peak δ over the last 2 s (the persistent-disturbance residue);
+``final_offset_deg`` / ``final_offset_u``: means over the last 1 s of δ (deg) and u (p.u.).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from tcsc_control.smib.dfl import SmibDFL
+from tcsc_control.smib.gpc import SmibGPC
+from tcsc_control.smib.lqr import SmibLQR
+from tcsc_control.smib.model import SmibDesignModel
+from tcsc_sim import metrics
+from tcsc_sim.events import (Fault, MechanicalPowerModulation, ParameterOverride, Scenario,
+                             VoltageModulation)
+from tcsc_sim.smib_classical import SmibClassicalCase, load_chapter3_case
+
+H_S = 0.01
+DURATION_S = 10.0
+CONTROLLER_NAMES = ('none', 'gpc', 'dfl', 'lqr')
+INTEGRATORS = ('accurate', 'euler', 'euler_semi')
+INTEGRATION_LABEL = {'accurate': 'RK4, 1 ms sub-steps', 'euler': 'forward Euler, 10 ms',
+                     'euler_semi': 'semi-implicit Euler, 10 ms'}
+
+PUBLISHED = {
+    'coefficients': {'a1': 1.99846, 'a2': -0.99846, 'b1': -0.00382, 'c1': -0.01147, 'd': 0.00293},
+    'lqr_K': [0.758679, 48.8674], 'lqr_eigenvalues': [-5.7785, 7.613],
+    'dfl_K': [1.0, 49.5126], 'dfl_eigenvalues_printed': [-7.76173, 7.6142],
+}
+
+
+@dataclass(frozen=True)
+class Study:
+    """One Sec 3.7 case: plant scenario events and the controllers' model overrides."""
+
+    key: str
+    title: str
+    fault_cycles: float
+    plant_events: tuple = ()
+    model_overrides: dict = field(default_factory=dict)
+
+
+def studies(case: SmibClassicalCase) -> dict[str, Study]:
+    d373 = -1.91
+    return {
+        '3.7.1': Study('3.7.1', 'Bounded control, D = 0.5, 10-cycle fault', 10.0),
+        '3.7.2': Study('3.7.2', "Controllers' Be 20 % low (B' = 0.8 Be), 10-cycle fault", 10.0,
+                       model_overrides={'Be': 0.8 * case.Be}),
+        '3.7.3': Study('3.7.3', 'Plant D = -1.91, controllers D\' = 1.1 D, 9-cycle fault', 9.0,
+                       plant_events=(ParameterOverride('D', d373),),
+                       model_overrides={'D': 1.1 * d373}),
+        '3.7.4': Study('3.7.4', 'V(t) = V0 + 0.125 cos(3.77 t), controllers V0, 9-cycle fault', 9.0,
+                       plant_events=(VoltageModulation(0.125, 3.77),)),
+        'prime_mover': Study('prime_mover', 'Tm(t) = Tm0 + 0.05 cos(4.54 t), controllers Tm0, '
+                             '9-cycle fault', 9.0,
+                             plant_events=(MechanicalPowerModulation(0.05, 4.54),)),
+    }
+
+
+def make_controller(name: str, model: SmibDesignModel, **gpc_options: Any):
+    if name == 'none':
+        return None
+    if name == 'gpc':
+        return SmibGPC(model, **({'horizon': 2, 'rho1': 100.0, 'rho2': 0.0} | gpc_options))
+    if name == 'dfl':
+        return SmibDFL(model)
+    if name == 'lqr':
+        return SmibLQR(model)
+    raise ValueError(f'unknown controller {name!r}; allowed: {CONTROLLER_NAMES}')
+
+
+@dataclass
+class Run:
+    t_s: np.ndarray
+    delta_rad: np.ndarray      # deviation from δe
+    omega_pu: np.ndarray       # speed deviation
+    u_pu: np.ndarray           # command held over [t_k, t_k+1] (last repeats)
+    lost_synchronism_at_s: float | None
+    solve_ms: list[float]
+
+
+def simulate(case: SmibClassicalCase, study: Study, controller_name: str, integrator: str,
+             duration_s: float = DURATION_S, h_s: float = H_S, **gpc_options: Any) -> Run:
+    """Closed loop u_k = controller(sample_k); stops at loss of synchronism."""
+    scenario = Scenario(events=(Fault.cycles(bus=1, n_cycles=study.fault_cycles),)
+                        + tuple(study.plant_events), duration_s=duration_s, name=study.key)
+    if integrator not in INTEGRATORS:
+        raise ValueError(f'unknown plant integration {integrator!r}; allowed: {INTEGRATORS}')
+    sim = case.make_simulator(scenario, h_s=h_s,
+                              integrator='rk4' if integrator == 'accurate' else integrator)
+    model = SmibDesignModel.from_case(case, h_s=h_s, **study.model_overrides)
+    ctl = make_controller(controller_name, model, **gpc_options)
+    if ctl is not None:
+        ctl.reset()
+    sample = sim.reset()
+    n = int(round(duration_s / h_s))
+    t, dl, om, us, solve = [sample.t_s], [sample.extra['delta_dev_rad']], \
+        [sample.extra['omega_dev_pu']], [], []
+    for _ in range(n):
+        if ctl is None:
+            u = np.zeros(1)
+        else:
+            u = ctl.compute(sample)
+            if 'solve_ms' in ctl.diagnostics():
+                solve.append(ctl.diagnostics()['solve_ms'])
+        sample = sim.step(u)
+        us.append(float(sample.u_pu[0]))
+        t.append(sample.t_s)
+        dl.append(sample.extra['delta_dev_rad'])
+        om.append(sample.extra['omega_dev_pu'])
+        if sample.lost_synchronism:
+            break
+    us.append(us[-1] if us else 0.0)
+    return Run(np.array(t), np.array(dl), np.array(om), np.array(us), sim.lost_synchronism_at_s,
+               solve)
+
+
+def run_metrics(run: Run, case: SmibClassicalCase, h_s: float = H_S) -> dict[str, Any]:
+    """The metrics table row for one run (definitions in the module docstring)."""
+    deg = np.degrees(run.delta_rad)
+    t = run.t_s
+    lost = run.lost_synchronism_at_s is not None
+    stable = not lost
+    if stable and t[-1] >= 4.0:
+        last = deg[t > t[-1] - 2.0]
+        prev = deg[(t > t[-1] - 4.0) & (t <= t[-1] - 2.0)]
+        stable = bool(np.ptp(last) <= 1.05 * np.ptp(prev) + 0.01)
+    tail = t > t[-1] - 1.0
+    final_deg = float(np.mean(deg[tail]))
+    settling: dict[str, float | None] = {'1deg': None, '0.1deg': None}
+    if stable:
+        for key, band in (('1deg', 1.0), ('0.1deg', 0.1)):
+            settling[key] = metrics.settling_time(t, deg, final_deg, band)
+    u_cmd = run.u_pu[:-1]
+    return {
+        'stable': stable,
+        'lost_synchronism_at_s': run.lost_synchronism_at_s,
+        'peak_deg': float(metrics.peak_deviation(t, deg, 0.0)[0]),
+        'settling_s': settling,
+        'control_energy': metrics.control_energy(u_cmd, h_s),
+        'abs_control_integral': metrics.abs_control_integral(u_cmd, h_s),
+        'time_at_limit_s': metrics.time_at_limit(u_cmd, case.u_min, case.u_max, h_s)
+        if u_cmd.size else 0.0,
+        'final_offset_deg': final_deg,
+        'final_offset_u': float(np.mean(run.u_pu[tail])),
+        'residual_pp_deg': float(np.ptp(deg[t > t[-1] - 2.0])) if not lost else None,
+        'positive_control_peaks': positive_peaks(u_cmd),
+        'duration_s': float(t[-1]),
+    }
+
+
+def positive_peaks(u: np.ndarray, frac: float = 0.5) -> int:
+    """Number of separate excursions of u above frac·max(u) (the text counts 'positive peaks')."""
+    if u.size == 0 or np.max(u) <= 0:
+        return 0
+    above = u > frac * np.max(u)
+    return int(np.count_nonzero(above[1:] & ~above[:-1]) + int(above[0]))
+
+
+def design_summary(case: SmibClassicalCase, h_s: float = H_S) -> dict[str, Any]:
+    model = SmibDesignModel.from_case(case, h_s=h_s)
+    lqr, dfl = SmibLQR(model), SmibDFL(model)
+    pairs = lambda ev: [[float(z.real), float(z.imag)] for z in sorted(ev, key=lambda z: -z.imag)]
+    A, _ = model.state_space()
+    return {
+        'coefficients': model.coefficients(),
+        'linearization': model.linearization(),
+        'lqr': {'K': lqr.K.tolist(), 'eigenvalues': pairs(lqr.eigenvalues),
+                'sign_convention': 'u = -K x with the physical b = [0, -E V sin(δe)/M] '
+                                   '(u > 0 adds compensation); the text prints -K'},
+        'dfl': {'K': dfl.K.tolist(), 'eigenvalues': pairs(dfl.eigenvalues),
+                'sign_convention': 'v = -K x on dδ/dt = ωb ω, dω/dt = v/M'},
+        'open_loop_eigenvalues': pairs(np.linalg.eigvals(A)),
+        'u_range': [case.u_min, case.u_max], 'Tm': case.Tm, 'Be': case.Be,
+    }
+
+
+def run_all(case: SmibClassicalCase | None = None, duration_s: float = DURATION_S,
+            keys: list[str] | None = None, integrators=INTEGRATORS,
+            out_dir: str | None = None) -> tuple[dict[str, Any], dict]:
+    """All studies: (JSON-ready result, {(study, integrator, controller): Run})."""
+    case = case or load_chapter3_case()
+    all_studies = studies(case)
+    keys = keys or list(all_studies)
+    result = design_summary(case)
+    result['published'] = PUBLISHED
+    result['settings'] = {'h_s': H_S, 'duration_s': duration_s, 'gpc': {'N': 2, 'rho1': 100.0,
+                          'rho2': 0.0, 'constrained': False}, 'Q': [1.0, 1.0], 'R': 1.0,
+                          'accurate': 'RK4, 10 sub-steps per sample (1 ms)',
+                          'euler': 'forward Euler at h = 0.01 s',
+                          'euler_semi': 'semi-implicit Euler at h = 0.01 s (ω then δ; extra)'}
+    runs: dict = {}
+    result['studies'] = {}
+    figures = []
+    for key in keys:
+        st = all_studies[key]
+        result['studies'][key] = {}
+        for integ in integrators:
+            table = {}
+            for name in CONTROLLER_NAMES:
+                run = simulate(case, st, name, integ, duration_s)
+                runs[(key, integ, name)] = run
+                table[name] = run_metrics(run, case)
+            result['studies'][key][integ] = table
+            if out_dir is not None:
+                figures.append(plot_study(case, st, integ,
+                                          {n: runs[(key, integ, n)] for n in CONTROLLER_NAMES},
+                                          out_dir))
+    if out_dir is not None:
+        result['figures'] = figures
+    return result, runs
+
+
+def plot_study(case: SmibClassicalCase, study: Study, integrator: str, runs: dict[str, Run],
+               out_dir: str) -> str:
+    """Figs 3.1-3.4 style: rotor angle, speed and control against time, all controllers."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out_dir, exist_ok=True)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
+    styles = {'none': ('k', ':'), 'gpc': ('tab:blue', '-'), 'dfl': ('tab:red', '--'),
+              'lqr': ('tab:green', '-.')}
+    for name, run in runs.items():
+        c, ls = styles[name]
+        label = name.upper() if name != 'none' else 'no control'
+        if run.lost_synchronism_at_s is not None:
+            label += f' (slips at {run.lost_synchronism_at_s:.2f} s)'
+        axes[0].plot(run.t_s, np.degrees(run.delta_rad), color=c, ls=ls, label=label)
+        axes[1].plot(run.t_s, run.omega_pu, color=c, ls=ls)
+        axes[2].step(run.t_s, run.u_pu, where='post', color=c, ls=ls)
+    axes[0].set_ylim(-100, 140)
+    axes[0].set_ylabel('rotor angle δ - δe (deg)')
+    axes[1].set_ylabel('speed deviation ω (p.u.)')
+    axes[1].set_ylim(-0.03, 0.03)
+    axes[2].set_ylabel('control u (p.u. susceptance)')
+    axes[2].axhline(case.u_max, color='0.6', lw=0.8)
+    axes[2].axhline(case.u_min, color='0.6', lw=0.8)
+    axes[2].set_xlabel('time (s)')
+    axes[0].legend(loc='upper right', fontsize=8)
+    axes[0].set_title(f'Study {study.key}: {study.title}\nplant integration: '
+                      f'{INTEGRATION_LABEL[integrator]}',
+                      fontsize=10)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = os.path.join(out_dir, f'chapter3_{study.key.replace(".", "_")}_{integrator}.png')
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def format_table(result: dict[str, Any]) -> str:
+    lines = []
+    c = result['coefficients']
+    lines.append('(3.23) coefficients: ' + ', '.join(f'{k} = {v:.5f}' for k, v in c.items()))
+    for key in ('lqr', 'dfl'):
+        K = result[key]['K']
+        ev = result[key]['eigenvalues'][0]
+        lines.append(f'{key.upper()}: K = [{K[0]:.6f}, {K[1]:.4f}], eigenvalues '
+                     f'{ev[0]:.4f} ± j{abs(ev[1]):.4f}')
+    hdr = (f'{"study":<12}{"plant":<10}{"ctl":<6}{"stable":<8}{"peak°":>8}{"ts1°":>7}{"ts.1°":>7}'
+           f'{"Σu²h":>10}{"∫|u|":>9}{"t@lim":>7}{"δ∞°":>8}{"u∞":>9}')
+    lines.append(hdr)
+    for key, per_int in result['studies'].items():
+        for integ, table in per_int.items():
+            for name, m in table.items():
+                fmt = lambda v: '   -  ' if v is None else f'{v:6.2f}'
+                lines.append(f'{key:<12}{integ:<10}{name:<6}{str(m["stable"]):<8}'
+                             f'{m["peak_deg"]:8.1f}{fmt(m["settling_s"]["1deg"]):>7}'
+                             f'{fmt(m["settling_s"]["0.1deg"]):>7}{m["control_energy"]:10.2e}'
+                             f'{m["abs_control_integral"]:9.4f}{m["time_at_limit_s"]:7.2f}'
+                             f'{m["final_offset_deg"]:8.2f}{m["final_offset_u"]:9.5f}')
+    return '\n'.join(lines)
+
+
+def _main(args: argparse.Namespace) -> int:
+    if args.duration <= 4.0 or not math.isfinite(args.duration):
+        print('tcsc_study chapter3: --duration must be > 4 s (stability needs the last 4 s)',
+              file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    out = None if args.no_figures else args.out
+    result, _ = run_all(duration_s=args.duration, keys=args.study or None, out_dir=out)
+    result['wall_time_s'] = time.perf_counter() - t0
+    if args.json:
+        print(json.dumps(result, indent=None, allow_nan=False))
+    else:
+        print(format_table(result))
+        if out:
+            print(f'figures in {out}/')
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser('chapter3', help='Chapter 3: GPC vs DFL vs LQR on the classical SMIB',
+                              description=__doc__.splitlines()[0])
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.add_argument('--out', default='chapter3_figures', metavar='DIR',
+                   help='directory for the PNG figures (default: ./chapter3_figures)')
+    p.add_argument('--no-figures', action='store_true', help='do not write figures')
+    p.add_argument('--duration', type=float, default=DURATION_S, help='seconds per run (default 10)')
+    p.add_argument('--study', action='append', choices=['3.7.1', '3.7.2', '3.7.3', '3.7.4',
+                                                        'prime_mover'],
+                   help='run only this study (repeatable)')
+    p.set_defaults(func=_main)
