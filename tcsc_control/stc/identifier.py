@@ -146,7 +146,12 @@ class RLSIdentifier:
 
     # ------------------------------------------------------------------ update
     def update(self, phi: Sequence[float], y: float, fault_on: bool = False) -> UpdateInfo:
-        """One RLS step with the regressor phi_{k-1} that predicts the new measurement y_k."""
+        """One RLS step with the regressor phi_{k-1} that predicts the new measurement y_k.
+        Overflow inside the step is not an error here: it is caught as a divergence below."""
+        with np.errstate(over='ignore', invalid='ignore'):
+            return self._update(phi, y, fault_on)
+
+    def _update(self, phi: Sequence[float], y: float, fault_on: bool) -> UpdateInfo:
         cfg = self.config
         phi = np.asarray(phi, dtype=float)
         if phi.shape != (self.n,):

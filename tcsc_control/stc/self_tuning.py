@@ -290,7 +290,9 @@ class SelfTuningController:
                 r = solve_newton(E, yref[0], yref[0], cfg.rho1, u_start=self._u2_prev,
                                  u_min=self._lo, u_max=self._hi)
                 info.update(iterations=r.iterations, converged=r.converged, rho_used=r.rho_used,
-                            rho_raised=r.rho_raised)
+                            rho_raised=r.rho_raised, newton_fallback=not r.converged)
+                if not r.converged:                 # singular / diverged Newton: Remark 5.2 solve
+                    r = solve_global(E, yref[0], yref[0], cfg.rho1, u_min=self._lo, u_max=self._hi)
             self._u2_prev = (r.u1, r.u2)
             info['hessian_pd'] = r.hessian_pd
             return r.u1, info

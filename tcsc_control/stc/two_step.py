@@ -116,8 +116,11 @@ def solve_newton(E: TwoStepTerms, r_k: float, r_k1: float, rho1: float,
     [u_min, u_max] (the text clamps the command)."""
     if not rho1 >= 0:
         raise ControllerConfigError(f'rho1 must be >= 0, got {rho1}')
-    rho = rho1
-    u1, u2 = u_start
+    rho = float(rho1)
+    u1, u2 = float(u_start[0]), float(u_start[1])
+    if not (math.isfinite(u1) and math.isfinite(u2)):
+        u1 = u2 = 0.0
+    start = (u1, u2)
     raised = False
     converged = False
     it = 0
@@ -132,10 +135,15 @@ def solve_newton(E: TwoStepTerms, r_k: float, r_k1: float, rho1: float,
             j11, j12, j21, j22 = jacobian(r, s, u1, u2)
         f1, f2 = stationarity(r, s, u1, u2)
         det = j11 * j22 - j12 * j21
+        if not (math.isfinite(det) and det != 0.0 and math.isfinite(f1) and math.isfinite(f2)):
+            break                                   # singular / diverged: not converged
         d1 = (j22 * f1 - j12 * f2) / det
         d2 = (-j21 * f1 + j11 * f2) / det
         u1 -= d1
         u2 -= d2
+        if not (math.isfinite(u1) and math.isfinite(u2)) or abs(u1) + abs(u2) > 1e12:
+            u1, u2 = start
+            break
         if abs(d1) + abs(d2) < tol * (1.0 + abs(u1) + abs(u2)):
             converged = True
             break
