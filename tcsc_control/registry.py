@@ -15,6 +15,12 @@ from tcsc_control.interface import ControllerConfigError
 
 CONTROLLERS = {
     'none': 'tcsc_control.registry:NoControl',
+    'lqr': 'tcsc_control.multimachine.coordinated:make_lqr',
+    'nmpc': 'tcsc_control.multimachine.coordinated:make_nmpc',
+    'coordinated': 'tcsc_control.multimachine.coordinated:make_coordinated',
+    'coordinated-switch': 'tcsc_control.multimachine.coordinated:make_coordinated_switch',
+    'coordinated-lyapunov': 'tcsc_control.multimachine.coordinated:make_coordinated_lyapunov',
+    'coordinated-reference': 'tcsc_control.multimachine.coordinated:make_coordinated_reference',
 }
 
 

@@ -156,8 +156,12 @@ class FastObjective:
             self.Fa = [float(x) for x in np.asarray(lqr.Fa).reshape(-1)]
             self.Fb = [float(x) for x in np.asarray(lqr.Fb).reshape(-1)]
             self.ys = [float(x) for x in np.asarray(lqr.ys).reshape(-1)]
+            sat = lqr.u_min is not None
+            self.u_lo = float(np.asarray(lqr.u_min).reshape(-1)[0]) if sat else -math.inf
+            self.u_hi = float(np.asarray(lqr.u_max).reshape(-1)[0]) if sat else math.inf
         else:
             self.Fa = self.Fb = self.ys = None
+            self.u_lo, self.u_hi = -math.inf, math.inf
         self.dk: list[float] = [0.0] * n
         self.dkm1: list[float] = [0.0] * n
         self.ref: list[list[float]] = []
@@ -178,6 +182,8 @@ class FastObjective:
         self.evaluations += 1
         n = self.n
         nG = n + 1
+        u_lo, u_hi = self.u_lo, self.u_hi
+        free: list[bool] = []
         Mh = len(self.ref)
         if len(u_seq) != Mh:
             raise ValueError(f'control sequence has {len(u_seq)} entries, horizon is {Mh}')
@@ -196,7 +202,17 @@ class FastObjective:
             d = traj[t + 1]
             dp = traj[t]
             uN = float(u_seq[t])
-            u = uN + self.lqr_command(d, dp) if lqr else uN
+            if lqr:
+                uL = self.lqr_command(d, dp)
+                if uL < u_lo or uL > u_hi:
+                    uL = u_lo if uL < u_lo else u_hi
+                    free.append(False)
+                else:
+                    free.append(True)
+                u = uN + uL
+            else:
+                u = uN
+                free.append(True)
             J += 0.5 * rho * uN * uN
             C = [1.0] + [cos(x) for x in d]
             S = [0.0] + [sin(x) for x in d]
@@ -270,7 +286,7 @@ class FastObjective:
                     pt[i] += v[i] * (d[i] - ref[i]) + w[i] * (d[i] - dprev[i])
             Psi = Psis[t - 1]
             qt = sum(Psi[i] * pt[i] for i in rng_n)     # dJ/du_{k+t-1} through the dynamics
-            if lqr:
+            if lqr and free[t - 1]:                      # a saturated LQR part has no δ feedback
                 # u_{t-1} = uN - Fa(δ_{t-1} - δs) - Fb(δ_{t-2} - δs); δ_0, δ_{-1} are measured
                 if t >= 2:
                     pm1 = p[t - 1]

@@ -55,11 +55,28 @@ class Prediction:
 
 @dataclass(frozen=True)
 class AbsorbedLQR:
-    """The LQR absorbed into the prediction model (4.54)-(4.55): u = uN - Fa(Y_t - Ys) - Fb(Y_{t-1} - Ys)."""
+    """The LQR absorbed into the prediction model (4.54)-(4.55): u = uN - Fa(Y_t - Ys) - Fb(Y_{t-1} - Ys).
+
+    With ``u_min``/``u_max`` the LQR part is limited to the TCSC range, uL = sat(-Fa ΔY_t - Fb ΔY_{t-1}),
+    as the applied LQR command is (clipping inside the predictions is not specified by the text,
+    SPEC §4.10 [NS]). Without it the predictions credit the LQR — whose gain saturates the TCSC for
+    deviations of a fraction of a degree — with commands far outside the range; saturating the
+    *sum* instead would leave the NMPC no gradient while the LQR is saturated. A saturated LQR
+    element has zero sensitivity to the predicted angles; ∂u/∂uN = 1 always."""
 
     Fa: np.ndarray  # (m, n)
     Fb: np.ndarray  # (m, n)
     ys: np.ndarray  # (n,)
+    u_min: np.ndarray | None = None
+    u_max: np.ndarray | None = None
+
+    def command(self, uN: np.ndarray, d: np.ndarray, d_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(u, free): the total command uN + uL and a mask of the LQR elements not saturated."""
+        uL = -self.Fa @ (d - self.ys) - self.Fb @ (d_prev - self.ys)
+        if self.u_min is None:
+            return uN + uL, np.ones(uL.shape, bool)
+        uLc = np.clip(uL, self.u_min, self.u_max)
+        return uN + uLc, uLc == uL
 
 
 class DesignModel:
@@ -214,7 +231,7 @@ class DesignModel:
         for t in range(Mh):
             u = U[t]
             if lqr is not None:
-                u = u - lqr.Fa @ (delta[t] - lqr.ys) - lqr.Fb @ (prev - lqr.ys)
+                u, _ = lqr.command(u, delta[t], prev)
             Uapp[t] = u
             V[t] = self.tcsc_phasors(delta[t], u)
             delta[t + 1] = self.step(delta[t], prev, u)
@@ -240,8 +257,8 @@ class DesignModel:
             du[:, t * m:(t + 1) * m] = np.eye(m)
             u = U[t]
             if lqr is not None:
-                u = u - lqr.Fa @ (delta[t] - lqr.ys) - lqr.Fb @ (prev - lqr.ys)
-                du = du - lqr.Fa @ Lam[t] - lqr.Fb @ lam_prev
+                u, free = lqr.command(u, delta[t], prev)
+                du = du - (lqr.Fa @ Lam[t] + lqr.Fb @ lam_prev) * free[:, None]
             Uapp[t] = u
             Phi, Psi, V[t], _ = self.step_jacobians(delta[t], u)
             delta[t + 1] = self.step(delta[t], prev, u)

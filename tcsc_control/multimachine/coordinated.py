@@ -1,0 +1,293 @@
+"""Coordination of the NMPC and the LQR (SPEC §4.7) and the registry factories of Chapter 4.
+
+Policies:
+  (a) ``coordinated-switch``: fixed switching time (4.50): NMPC until T after reset, then LQR.
+  (b) ``coordinated-lyapunov``: indicator switching (§4.6.2): NMPC until the LQR Lyapunov function
+      V(X) = ΔXᵀPΔX falls below a level c inside the LQR's region (latched).
+  (c) ``coordinated-reference``: reference-trajectory following (§4.6.3): the NMPC tracks an
+      exponential reference model into the equilibrium, then (b)'s switch to the LQR.
+  (d) ``coordinated``: u = uL + uN with the LQR absorbed into the prediction model (4.52)-(4.56),
+      Algorithm 4.4 — the default coordinated controller.
+
+Every factory is called as factory(sim, **params): the design data come from ``sim.case`` and the
+scenario's post-fault topology (lines tripped), never from the plant's state.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from tcsc_control.interface import ControllerConfigError
+from tcsc_control.multimachine.criterion import DISSERTATION_WEIGHTS, Weights
+from tcsc_control.multimachine.design_model import DesignModel
+from tcsc_control.multimachine.lqr import LQRController, LQRDesign, design_lqr
+from tcsc_control.multimachine.measurement import MeasurementBuffer
+from tcsc_control.multimachine.nmpc import ExponentialReference, PredictiveController
+
+
+@dataclass
+class Chapter4Setup:
+    """Everything a Chapter 4 controller is designed from."""
+
+    model: DesignModel
+    weights: Weights
+    delta_s: np.ndarray
+    lqr: LQRDesign
+    u_min: np.ndarray
+    u_max: np.ndarray
+    h_s: float
+
+
+def post_fault_lines_out(scenario: Any) -> tuple[tuple[int, int], ...]:
+    """Lines out of service after every event of the scenario (fault trip_line, LineTrip)."""
+    out: list[tuple[int, int]] = []
+    for ev in getattr(scenario, 'events', ()) or ():
+        tl = getattr(ev, 'trip_line', None)
+        if tl is not None:
+            out.append(tuple(tl))
+        if type(ev).__name__ == 'LineTrip':
+            out.append((ev.from_bus, ev.to_bus))
+    return tuple(out)
+
+
+def build_setup(sim: Any, *, v=None, w=None, rho: float | None = None,
+                transconductances: bool = False, yr1_coupling: bool = True,
+                pm: str = 'balanced', out_of_service=None) -> Chapter4Setup:
+    """Design model (G = 0 by default) for the post-fault topology, its equilibrium and the LQR."""
+    from tcsc_sim.network import build_psp_network, initial_conditions
+
+    case = sim.case
+    if out_of_service is None:
+        out_of_service = post_fault_lines_out(getattr(sim, 'scenario', None))
+    n = case.n_gen - 1
+    base = DISSERTATION_WEIGHTS
+    if n != len(base.v) and (v is None or w is None):
+        raise ControllerConfigError(f'the case has {n} controlled machines: give v and w '
+                                    '(the dissertation weights are for three)')
+    weights = Weights(v=tuple(float(x) for x in (base.v if v is None else v)),
+                      w=tuple(float(x) for x in (base.w if w is None else w)),
+                      rho=float(base.rho if rho is None else rho))
+    if len(weights.v) != n:
+        raise ControllerConfigError(f'v and w must have {n} entries (one per controlled machine)')
+    ref = getattr(case, 'reference', 0)
+    if ref != 0:
+        raise ControllerConfigError('the Chapter 4 design model needs machine 1 as the reference')
+    E, delta0_abs, Pm = initial_conditions(case)
+    net = build_psp_network(case, transconductances=True, out_of_service=out_of_service)
+    M = np.array([g.M for g in case.generators], float)
+    D = np.array([g.D for g in case.generators], float)
+    delta0 = (np.asarray(delta0_abs) - delta0_abs[0])[1:]
+    h_s = float(sim.h_s)
+    omega_b = float(getattr(case, 'omega_b', 377.0))
+    if out_of_service:
+        # post-fault equilibrium of the plant's own network (G and full Yr1), plant Pm
+        exact = DesignModel.from_network(net, M, D, Pm, delta0, h_s=h_s, transconductances=True,
+                                         yr1_coupling=True, pm='plant', omega_b=omega_b)
+        delta_s = exact.equilibrium(delta0)
+    else:
+        delta_s = delta0
+    model = DesignModel.from_network(net, M, D, Pm, delta_s, h_s=h_s,
+                                     transconductances=transconductances,
+                                     yr1_coupling=yr1_coupling, pm=pm, omega_b=omega_b)
+    if pm == 'plant':
+        delta_s_model = model.equilibrium(delta_s)
+    else:
+        delta_s_model = delta_s
+    lqr = design_lqr(model, delta_s_model, weights)
+    return Chapter4Setup(model, weights, np.asarray(delta_s_model), lqr,
+                         np.asarray(sim.u_min, float), np.asarray(sim.u_max, float), h_s)
+
+
+_DESIGN_KEYS = ('v', 'w', 'rho', 'transconductances', 'yr1_coupling', 'pm')
+_NMPC_KEYS = ('horizon', 'max_iter', 'tol', 'mode', 'horizon_policy', 'warm_start', 'saturate_predictions',
+              'reuse_hessian')
+
+
+def _split(params: dict, allowed: tuple[str, ...], name: str) -> tuple[dict, dict]:
+    unknown = set(params) - set(_DESIGN_KEYS) - set(allowed)
+    if unknown:
+        raise ControllerConfigError(f'controller {name!r}: unknown parameters {sorted(unknown)}; '
+                                    f'allowed: {sorted(_DESIGN_KEYS + allowed)}')
+    design = {k: params[k] for k in _DESIGN_KEYS if k in params}
+    rest = {k: params[k] for k in allowed if k in params}
+    return design, rest
+
+
+def _nmpc(setup: Chapter4Setup, absorb: bool, **kw: Any) -> PredictiveController:
+    return PredictiveController(setup.model, setup.weights, delta_s=setup.delta_s,
+                                u_min=setup.u_min, u_max=setup.u_max, lqr=setup.lqr,
+                                absorb_lqr=absorb, **kw)
+
+
+# ---------------------------------------------------------------------- switching policies
+class SwitchingController:
+    """NMPC first, then the LQR once ``rule`` fires (latched until reset)."""
+
+    def __init__(self, nmpc: PredictiveController, lqr: LQRController, *, rule: str,
+                 switch_time_s: float | None = None, level: float | None = None,
+                 h_s: float = 1 / 60) -> None:
+        if rule not in ('time', 'lyapunov'):
+            raise ControllerConfigError(f"rule must be 'time' or 'lyapunov', got {rule!r}")
+        if rule == 'time' and not (switch_time_s is not None and switch_time_s >= 0):
+            raise ControllerConfigError('fixed switching needs switch_time_s >= 0')
+        if rule == 'lyapunov' and not (level is not None and level > 0):
+            raise ControllerConfigError('indicator switching needs a level > 0')
+        self.nmpc, self.lqr = nmpc, lqr
+        self.rule, self.switch_time_s, self.level, self.h_s = rule, switch_time_s, level, h_s
+        self.buffer = MeasurementBuffer(nmpc.n)
+        self.reset()
+
+    def reset(self) -> None:
+        self.nmpc.reset()
+        self.lqr.reset()
+        self.buffer.reset()
+        self._t0: float | None = None
+        self._switched_at: float | None = None
+        self._v_prev = math.inf
+        self._diag: dict[str, Any] = {}
+
+    def compute(self, sample) -> np.ndarray:
+        t0 = time.perf_counter()
+        dk, dkm1 = self.buffer.push(sample)
+        if self._t0 is None:
+            self._t0 = float(sample.t_s)
+        ds = self.lqr.design.delta_s
+        V = self.lqr.design.lyapunov(np.concatenate([dk - ds, dkm1 - ds]))
+        if self._switched_at is None:
+            if self.rule == 'time':
+                fire = float(sample.t_s) - self._t0 >= self.switch_time_s - 1e-9
+            else:
+                # inside the level set and decreasing (dV < 0 along the trajectory)
+                fire = V <= self.level and V < self._v_prev and float(sample.t_s) > self._t0
+            if fire:
+                self._switched_at = float(sample.t_s)
+        self._v_prev = V
+        # both keep their measurement history; only one command is applied
+        u_lqr = self.lqr.compute(sample)
+        if self._switched_at is None:
+            u = self.nmpc.compute(sample)
+            diag = self.nmpc.diagnostics()
+        else:
+            u = u_lqr
+            diag = dict(self.lqr.diagnostics())
+            diag['source'] = 'lqr'
+        diag = dict(diag)
+        diag.update({'switched': self._switched_at is not None,
+                     'switched_at_s': self._switched_at if self._switched_at is not None else float('nan'),
+                     'lyapunov': V, 'solve_time_ms': (time.perf_counter() - t0) * 1e3})
+        self._diag = diag
+        return u
+
+    def diagnostics(self) -> dict[str, Any]:
+        return dict(self._diag)
+
+
+def estimate_lqr_level(setup: Chapter4Setup, n_dirs: int = 300, seed: int = 0,
+                       horizon_s: float = 3.0) -> float:
+    """A level c with {V ≤ c} inside the LQR's region of attraction on the design model (§4.6.2).
+
+    Bisection on c: every sampled point of the surface V = c must, under the clipped LQR on the
+    nonlinear design model, reach V < c/10 within ``horizon_s`` without V ever exceeding 2c.
+    (A sampled estimate of A_LQR(Xs) (4.57), not a certificate.)
+    """
+    P, ds, F = setup.lqr.P, setup.delta_s, setup.lqr.F
+    n = ds.size
+    L = np.linalg.cholesky(np.linalg.inv(P))
+    rng = np.random.default_rng(seed)
+    Z = rng.normal(size=(n_dirs, 2 * n))
+    Z /= np.linalg.norm(Z, axis=1, keepdims=True)
+    steps = int(round(horizon_s / setup.h_s))
+
+    def ok(c: float) -> bool:
+        for z in Z:
+            dX = math.sqrt(c) * (L @ z)
+            d, dp = ds + dX[:n], ds + dX[n:]
+            good = False
+            for _ in range(steps):
+                u = np.clip(-F @ np.concatenate([d - ds, dp - ds]), setup.u_min, setup.u_max)
+                d, dp = setup.model.step(d, dp, u), d
+                Vk = setup.lqr.lyapunov(np.concatenate([d - ds, dp - ds]))
+                if not math.isfinite(Vk) or Vk > 2 * c:
+                    return False
+                if Vk < 0.1 * c:
+                    good = True
+                    break
+            if not good:
+                return False
+        return True
+
+    lo, hi = 0.0, 1.0
+    while ok(hi) and hi < 1e6:
+        lo, hi = hi, hi * 4
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid
+    if lo <= 0:
+        raise ControllerConfigError('could not find a level set of V inside the LQR region')
+    return lo
+
+
+# ---------------------------------------------------------------------- registry factories
+def make_lqr(sim: Any, **params: Any) -> LQRController:
+    """'lqr': u = -F(X - Xs) (4.44) on the G = 0 design model, Q (4.31), R = ρ."""
+    design, _ = _split(params, (), 'lqr')
+    setup = build_setup(sim, **design)
+    return LQRController(setup.lqr, setup.u_min, setup.u_max)
+
+
+def make_nmpc(sim: Any, **params: Any) -> PredictiveController:
+    """'nmpc': Algorithm 4.3 (horizon 4, ≤ 10 CDFP iterations, clipped, by default)."""
+    design, kw = _split(params, _NMPC_KEYS, 'nmpc')
+    return _nmpc(build_setup(sim, **design), False, **kw)
+
+
+def make_coordinated(sim: Any, **params: Any) -> PredictiveController:
+    """'coordinated': Algorithm 4.4, u = uN - Fa(Y_k - Ys) - Fb(Y_{k-1} - Ys)."""
+    design, kw = _split(params, _NMPC_KEYS, 'coordinated')
+    return _nmpc(build_setup(sim, **design), True, **kw)
+
+
+def make_coordinated_switch(sim: Any, **params: Any) -> SwitchingController:
+    """'coordinated-switch': fixed switching time (4.50), default T = 3 s after reset."""
+    p = dict(params)
+    T = float(p.pop('switch_time_s', 3.0))
+    design, kw = _split(p, _NMPC_KEYS, 'coordinated-switch')
+    setup = build_setup(sim, **design)
+    return SwitchingController(_nmpc(setup, False, **kw),
+                               LQRController(setup.lqr, setup.u_min, setup.u_max),
+                               rule='time', switch_time_s=T, h_s=setup.h_s)
+
+
+def make_coordinated_lyapunov(sim: Any, **params: Any) -> SwitchingController:
+    """'coordinated-lyapunov': switch when V(X) ≤ level (default: estimated, estimate_lqr_level)."""
+    p = dict(params)
+    level = p.pop('level', None)
+    design, kw = _split(p, _NMPC_KEYS, 'coordinated-lyapunov')
+    setup = build_setup(sim, **design)
+    level = estimate_lqr_level(setup) if level is None else float(level)
+    return SwitchingController(_nmpc(setup, False, **kw),
+                               LQRController(setup.lqr, setup.u_min, setup.u_max),
+                               rule='lyapunov', level=level, h_s=setup.h_s)
+
+
+def make_coordinated_reference(sim: Any, **params: Any) -> SwitchingController:
+    """'coordinated-reference': NMPC tracking an exponential reference (τ = 0.5 s), then LQR."""
+    p = dict(params)
+    level = p.pop('level', None)
+    tau = float(p.pop('tau_s', 0.5))
+    design, kw = _split(p, _NMPC_KEYS, 'coordinated-reference')
+    setup = build_setup(sim, **design)
+    level = estimate_lqr_level(setup) if level is None else float(level)
+    ref = ExponentialReference(setup.delta_s, tau, setup.h_s)
+    nmpc = PredictiveController(setup.model, setup.weights, delta_s=setup.delta_s,
+                                u_min=setup.u_min, u_max=setup.u_max, lqr=setup.lqr,
+                                reference=ref, **kw)
+    return SwitchingController(nmpc, LQRController(setup.lqr, setup.u_min, setup.u_max),
+                               rule='lyapunov', level=level, h_s=setup.h_s)

@@ -1,0 +1,109 @@
+"""LQR on the linearized design model (4.41)-(4.44) and the LQR controller.
+
+The linearization at the post-fault equilibrium (Xs, ys, u = 0) with the TCSC bus variables
+eliminated gives ΔX_{k+1} = A ΔX_k + B u_k for X = [Y_k; Y_{k-1}] (4.41). The discrete Riccati
+equation for J = Σ ΔXᵀQΔX + uᵀRu (4.42), Q from (4.31) and R = ρ, gives u_k = -F ΔX_k (4.43);
+the applied law is u_k = -F(X_k - Xs) (4.44), clipped to the TCSC range.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from tcsc_control.interface import ControllerConfigError
+from tcsc_control.multimachine.criterion import DISSERTATION_WEIGHTS, Weights, state_weight
+from tcsc_control.multimachine.design_model import AbsorbedLQR, DesignModel
+from tcsc_control.multimachine.measurement import MeasurementBuffer
+
+
+@dataclass(frozen=True)
+class LQRDesign:
+    """Discrete LQR: gain F (m × 2n), Riccati solution P, closed-loop eigenvalues of A - BF."""
+
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    F: np.ndarray
+    P: np.ndarray
+    closed_loop_eigenvalues: np.ndarray
+    delta_s: np.ndarray
+
+    @property
+    def Fa(self) -> np.ndarray:
+        """Gain on Y_k (4.55)."""
+        n = self.delta_s.size
+        return self.F[:, :n]
+
+    @property
+    def Fb(self) -> np.ndarray:
+        """Gain on Y_{k-1} (4.55)."""
+        n = self.delta_s.size
+        return self.F[:, n:]
+
+    def absorbed(self, u_min: np.ndarray | None = None, u_max: np.ndarray | None = None
+                 ) -> AbsorbedLQR:
+        """The gain split for (4.55); with limits the predicted total command saturates."""
+        return AbsorbedLQR(self.Fa.copy(), self.Fb.copy(), self.delta_s.copy(),
+                           None if u_min is None else np.asarray(u_min, float),
+                           None if u_max is None else np.asarray(u_max, float))
+
+    def lyapunov(self, dX: np.ndarray) -> float:
+        """V(X) = ΔXᵀ P ΔX, the LQR's Lyapunov function (used by the indicator switching, §4.6.2)."""
+        return float(dX @ self.P @ dX)
+
+
+def design_lqr(model: DesignModel, delta_s: np.ndarray, weights: Weights = DISSERTATION_WEIGHTS,
+               Q: np.ndarray | None = None, R: np.ndarray | float | None = None) -> LQRDesign:
+    """(4.41)-(4.43): linearize ``model`` at δs and solve the discrete algebraic Riccati equation."""
+    delta_s = np.asarray(delta_s, float)
+    A, B = model.linearize(delta_s)
+    Q = state_weight(weights) if Q is None else np.asarray(Q, float)
+    R = np.atleast_2d(weights.rho if R is None else R).astype(float) * np.eye(model.m)
+    if Q.shape != A.shape:
+        raise ControllerConfigError(f'Q must be {A.shape}, got {Q.shape}')
+    try:
+        P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ControllerConfigError(f'discrete Riccati equation has no stabilizing solution: {exc}') from exc
+    F = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    eig = np.linalg.eigvals(A - B @ F)
+    return LQRDesign(A, B, Q, R, F, P, eig, delta_s.copy())
+
+
+class LQRController:
+    """u_k = -F(X_k - Xs) (4.44) from the measured relative angles, clipped to [u_min, u_max]."""
+
+    def __init__(self, design: LQRDesign, u_min: np.ndarray, u_max: np.ndarray) -> None:
+        self.design = design
+        self.u_min = np.asarray(u_min, float)
+        self.u_max = np.asarray(u_max, float)
+        self.buffer = MeasurementBuffer(design.delta_s.size)
+        self._diag: dict[str, Any] = {}
+
+    def reset(self) -> None:
+        self.buffer.reset()
+        self._diag = {}
+
+    def command(self, dk: np.ndarray, dkm1: np.ndarray) -> np.ndarray:
+        """Unclipped -F(X - Xs)."""
+        dX = np.concatenate([dk - self.design.delta_s, dkm1 - self.design.delta_s])
+        return -self.design.F @ dX
+
+    def compute(self, sample) -> np.ndarray:
+        t0 = time.perf_counter()
+        dk, dkm1 = self.buffer.push(sample)
+        raw = self.command(dk, dkm1)
+        u = np.clip(raw, self.u_min, self.u_max)
+        self._diag = {'solve_time_ms': (time.perf_counter() - t0) * 1e3, 'iterations': 0,
+                      'u_unclipped': float(raw[0]), 'clipped': bool(np.any(u != raw)),
+                      'active_constraints': int(np.sum(u != raw)), 'fallback': False,
+                      'fallback_reason': ''}
+        return u
+
+    def diagnostics(self) -> dict[str, Any]:
+        return dict(self._diag)

@@ -1,0 +1,230 @@
+"""Multimachine nonlinear predictive controller, Algorithms 4.3 (NMPC) and 4.4 (coordinated).
+
+Per sample k: measure δ_k (δ_{k-1} is stored), predict over the horizon with the design model
+(4.20)-(4.22), minimize (4.19) — or (4.56) with the LQR absorbed (4.54)-(4.55) — with the shared
+complementary-DFP minimizer (`tcsc_control.minimizer.minimize_cdfp`: (4.61), line search (4.62)
+with μ = 1e-4, ω = 0.1, restart with H = I when dᵀg ≥ 0), warm-started from the shifted previous
+solution, and apply the first control (plus the LQR part for the coordinated law), clipped.
+
+Modes: ``mode='clip'`` (the dissertation's runs: unconstrained minimization, command clipped) or
+``mode='constrained'`` (bounds by the active-set projection (4.63)-(4.72); for the coordinated law
+the bounds on uN are the TCSC range shifted by the measured uL_k, exact for the applied first
+element and an approximation for the later ones). Horizon policies: ``'fixed'`` or ``'shrinking'``
+(moving horizon (4.16)-(4.17), (4.40): M, M-1, …, 1 samples after reset, then one-step-ahead).
+
+Fallback: if the minimizer raises or returns a non-finite control, the sample's command is the
+LQR command (or nominal u = 0 when no LQR is available) and diagnostics say so.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from tcsc_control.interface import ControllerConfigError
+from tcsc_control.minimizer import minimize_cdfp
+from tcsc_control.multimachine.criterion import (Criterion, FastObjective, Weights,
+                                                 check_reference)
+from tcsc_control.multimachine.design_model import DesignModel
+from tcsc_control.multimachine.lqr import LQRDesign
+from tcsc_control.multimachine.measurement import MeasurementBuffer
+
+#: reference provider: (samples since reset, horizon, δ_k) -> Yr over the horizon, shape (M, n)
+ReferenceFn = Callable[[int, int, np.ndarray], np.ndarray]
+
+
+class ExponentialReference:
+    """Reference trajectory (§4.6.3): Yr_{k+j} = δs + (δ_k - δs) e^{-j h/τ}, a reference model that
+    leads from the measured angles into the equilibrium (and so into the LQR's region)."""
+
+    def __init__(self, delta_s: np.ndarray, tau_s: float, h_s: float) -> None:
+        if not (tau_s > 0 and math.isfinite(tau_s)):
+            raise ControllerConfigError(f'reference time constant tau_s must be > 0, got {tau_s}')
+        self.delta_s = np.asarray(delta_s, float)
+        self.alpha = math.exp(-h_s / tau_s)
+
+    def __call__(self, k: int, horizon: int, delta_k: np.ndarray) -> np.ndarray:
+        decay = self.alpha ** np.arange(1, horizon + 1)
+        return self.delta_s + decay[:, None] * (delta_k - self.delta_s)
+
+
+class PredictiveController:
+    """NMPC (Algorithm 4.3); with ``absorb_lqr=True`` the coordinated controller (Algorithm 4.4)."""
+
+    def __init__(self, model: DesignModel, weights: Weights, *, delta_s: np.ndarray,
+                 u_min: np.ndarray, u_max: np.ndarray, horizon: int = 4, max_iter: int = 10,
+                 tol: float = 1e-8, mode: str = 'clip', horizon_policy: str = 'fixed',
+                 reference: np.ndarray | ReferenceFn | None = None,
+                 lqr: LQRDesign | None = None, absorb_lqr: bool = False,
+                 warm_start: bool = True, reuse_hessian: bool = False,
+                 saturate_predictions: bool | None = None) -> None:
+        if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
+            raise ControllerConfigError(f'horizon must be an integer >= 1, got {horizon!r}')
+        if isinstance(max_iter, bool) or int(max_iter) != max_iter or max_iter < 1:
+            raise ControllerConfigError(f'max_iter must be an integer >= 1, got {max_iter!r}')
+        if mode not in ('clip', 'constrained'):
+            raise ControllerConfigError(f"mode must be 'clip' or 'constrained', got {mode!r}")
+        if horizon_policy not in ('fixed', 'shrinking'):
+            raise ControllerConfigError(f"horizon_policy must be 'fixed' or 'shrinking', got {horizon_policy!r}")
+        if absorb_lqr and lqr is None:
+            raise ControllerConfigError('the coordinated law (absorb_lqr=True) needs an LQR design')
+        self.model = model
+        self.weights = weights
+        self.n, self.m = model.n, model.m
+        self.delta_s = np.asarray(delta_s, float).reshape(-1)
+        if self.delta_s.size != self.n:
+            raise ControllerConfigError(f'delta_s must have {self.n} entries, got {self.delta_s.size}')
+        self.u_min = np.broadcast_to(np.asarray(u_min, float), (self.m,)).copy()
+        self.u_max = np.broadcast_to(np.asarray(u_max, float), (self.m,)).copy()
+        if np.any(self.u_min >= self.u_max):
+            raise ControllerConfigError(f'u_min must be < u_max, got {self.u_min} and {self.u_max}')
+        self.horizon = int(horizon)
+        self.max_iter = int(max_iter)
+        self.tol = float(tol)
+        self.mode = mode
+        self.horizon_policy = horizon_policy
+        self.lqr = lqr
+        self.absorb_lqr = bool(absorb_lqr)
+        self.warm_start = bool(warm_start)
+        self.reuse_hessian = bool(reuse_hessian)
+        if reference is None:
+            reference = self.delta_s
+        if callable(reference):
+            self._reference_fn: ReferenceFn | None = reference
+            self._reference_const = None
+        else:
+            self._reference_fn = None
+            self._reference_const = check_reference(reference, self.horizon, self.n)
+        if saturate_predictions is None:
+            saturate_predictions = self.absorb_lqr
+        self.saturate_predictions = bool(saturate_predictions)
+        absorbed = None
+        if lqr is not None and self.absorb_lqr:
+            absorbed = (lqr.absorbed(self.u_min, self.u_max) if self.saturate_predictions
+                        else lqr.absorbed())
+        self._absorbed = absorbed
+        if self.m == 1:
+            self._fast: FastObjective | None = FastObjective(model, weights, absorbed)
+        else:
+            self._fast = None
+            self._criterion = Criterion(model, weights)
+        self.buffer = MeasurementBuffer(self.n)
+        self.reset()
+
+    # ------------------------------------------------------------------ protocol
+    def reset(self) -> None:
+        self.buffer.reset()
+        self._k = 0
+        self._u_prev: np.ndarray | None = None
+        self._H: np.ndarray | None = None
+        self._diag: dict[str, Any] = {}
+        self.fallbacks = 0
+
+    def diagnostics(self) -> dict[str, Any]:
+        return dict(self._diag)
+
+    def current_horizon(self) -> int:
+        if self.horizon_policy == 'fixed':
+            return self.horizon
+        return max(self.horizon - self._k, 1)
+
+    def reference(self, horizon: int, delta_k: np.ndarray) -> np.ndarray:
+        if self._reference_fn is not None:
+            ref = np.asarray(self._reference_fn(self._k, horizon, delta_k), float)
+            return check_reference(ref, horizon, self.n)
+        return self._reference_const[:horizon]
+
+    def lqr_part(self, dk: np.ndarray, dkm1: np.ndarray) -> np.ndarray:
+        """uL_k = -Fa(Y_k - Ys) - Fb(Y_{k-1} - Ys) (zero when the LQR is not absorbed)."""
+        if self._absorbed is None:
+            return np.zeros(self.m)
+        a = self._absorbed
+        uL = -(a.Fa @ (dk - a.ys) + a.Fb @ (dkm1 - a.ys))
+        return uL if a.u_min is None else np.clip(uL, a.u_min, a.u_max)
+
+    def _objective(self, dk, dkm1, ref):
+        if self._fast is not None:
+            self._fast.set_state(dk, dkm1, ref)
+            return self._fast
+        crit, lqr = self._criterion, self._absorbed
+        return lambda u: crit.cost_and_gradient(dk, dkm1, u, ref, lqr)
+
+    def _initial_guess(self, Mk: int) -> np.ndarray:
+        size = Mk * self.m
+        if not self.warm_start or self._u_prev is None:
+            return np.zeros(size)
+        prev = self._u_prev.reshape(-1, self.m)
+        shifted = np.vstack([prev[1:], prev[-1:]]) if prev.shape[0] > 1 else prev
+        if shifted.shape[0] >= Mk:
+            shifted = shifted[:Mk]
+        else:
+            shifted = np.vstack([shifted, np.repeat(shifted[-1:], Mk - shifted.shape[0], axis=0)])
+        return shifted.reshape(-1)
+
+    def compute(self, sample) -> np.ndarray:
+        t0 = time.perf_counter()
+        dk, dkm1 = self.buffer.push(sample)
+        Mk = self.current_horizon()
+        ref = self.reference(Mk, dk)
+        uL = self.lqr_part(dk, dkm1)
+        fun = self._objective(dk, dkm1, ref)
+        u0 = self._initial_guess(Mk)
+        lower = upper = None
+        if self.mode == 'constrained':
+            lower = np.tile(self.u_min - uL, Mk)
+            upper = np.tile(self.u_max - uL, Mk)
+            u0 = np.clip(u0, lower, upper)
+        H0 = self._H if (self.reuse_hessian and self._H is not None
+                         and self._H.shape == (u0.size, u0.size)) else None
+        fallback_reason = ''
+        res = None
+        try:
+            res = minimize_cdfp(fun, u0, lower=lower, upper=upper, max_iter=self.max_iter,
+                                tol=self.tol, H0=H0)
+            if not (np.all(np.isfinite(res.u)) and math.isfinite(res.f)):
+                fallback_reason = 'minimizer returned a non-finite control'
+        except Exception as exc:  # noqa: BLE001 - any solver failure must not stop the loop
+            fallback_reason = f'minimizer failed: {type(exc).__name__}: {exc}'
+        if fallback_reason:
+            self.fallbacks += 1
+            if self.lqr is not None:
+                dX = np.concatenate([dk - self.lqr.delta_s, dkm1 - self.lqr.delta_s])
+                raw = -self.lqr.F @ dX
+                source = 'lqr'
+            else:
+                raw = np.zeros(self.m)
+                source = 'nominal'
+            self._u_prev = None
+            self._H = None
+            uN0 = np.zeros(self.m)
+        else:
+            self._u_prev = res.u.copy()
+            self._H = res.H
+            uN0 = res.u[:self.m]
+            raw = uN0 + uL
+            source = 'coordinated' if self._absorbed is not None else 'nmpc'
+        u = np.clip(raw, self.u_min, self.u_max)
+        self._k += 1
+        self._diag = {
+            'solve_time_ms': (time.perf_counter() - t0) * 1e3,
+            'iterations': int(res.iterations) if res is not None else 0,
+            'evaluations': int(res.evaluations) if res is not None else 0,
+            'status': res.status if res is not None else 'failed',
+            'converged': bool(res.converged) if res is not None else False,
+            'cost': float(res.f) if res is not None and math.isfinite(res.f) else float('nan'),
+            'restarts': int(res.restarts) if res is not None else 0,
+            'active_constraints': (int(np.sum(res.active_lower) + np.sum(res.active_upper))
+                                   if res is not None else 0),
+            'releases': int(res.releases) if res is not None else 0,
+            'horizon': Mk,
+            'u_nonlinear': float(uN0[0]),
+            'u_lqr': float(uL[0]),
+            'u_unclipped': float(raw[0]),
+            'clipped': bool(np.any(u != raw)),
+            'fallback': bool(fallback_reason),
+            'fallback_reason': fallback_reason,
+            'source': source,
+        }
+        return u
