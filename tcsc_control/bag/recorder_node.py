@@ -25,11 +25,13 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 
 from msg_defs import apply_network_defaults
 from msg_defs.contract import CLOCK_TOPIC, DIAGNOSTICS_TOPIC, TOPICS
@@ -82,8 +84,8 @@ class RecorderNode(Node):
         d = self.declare_parameter
         output = d('output', '', ParameterDescriptor(
             description='bag folder to create (default tcsc_bag_<UTC time>)')).value
-        topics = d('topics', [], ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING_ARRAY,
+        # Declared by type (an empty list default would be typed BYTE_ARRAY); unset = default set.
+        topics = d('topics', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
             description='topics to record; empty (and no regex) = msg_defs topics + /clock + '
                         '/diagnostics')).value
         regex = d('regex', '', ParameterDescriptor(
@@ -201,7 +203,8 @@ class RecorderNode(Node):
                 'queue_high_water': s.queue_high_water, 'topics': dict(s.per_topic),
                 'topic_errors': self._writer.topic_errors, 'error': s.error}
 
-    def publish_diagnostics(self) -> None:
+    def diagnostics_message(self) -> DiagnosticArray:
+        """The recorder's status: messages received, written, dropped (queue), lost (DDS)."""
         st = self.stats()
         status = DiagnosticStatus(name=f'{self.get_name()}: bag writer', hardware_id=self.output)
         if st['error']:
@@ -217,6 +220,10 @@ class RecorderNode(Node):
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
+        return msg
+
+    def publish_diagnostics(self) -> None:
+        msg = self.diagnostics_message()
         try:
             self._diag_pub.publish(msg)
         except Exception:  # context shutting down
@@ -229,6 +236,10 @@ class RecorderNode(Node):
                 self._closed = True
                 for timer in (self._discovery_timer, self._diag_timer):
                     timer.cancel()
+                if DIAGNOSTICS_TOPIC in self._subs:
+                    # the bag ends with the recorder's final counters
+                    self._writer.submit(DIAGNOSTICS_TOPIC, self.get_clock().now().nanoseconds,
+                                        serialize_message(self.diagnostics_message()))
                 self._writer.stop()
                 st = self.stats()
                 self.get_logger().info(
