@@ -1,0 +1,289 @@
+"""Linearization, modes, participation factors, critical clearing time (issue 3 item 7).
+
+Linearization of the classical multimachine model at an equilibrium with the TCSC bus variables
+eliminated: since (2.64) is linear in V_TCSC, eliminating y is exact through
+Yred(u) = Yr1 - Yr2 Yr4(u)^-1 Yr3 and dYred/du_k = Yr2 Yr4^-1 (j F_k) Yr4^-1 Yr3
+(implicit-function derivative of (4.9): H' = -(dg/dy)^-1 dg/ddelta).
+
+Two formulations:
+* ``absolute``: all nG machines, x = [delta_1..delta_nG, omega_1..omega_nG] (the plant). It has a
+  zero eigenvalue (common angle) and a real common-speed eigenvalue; these are not reported as modes.
+* ``relative``: the dissertation's (2.51)-(2.52) with the reference fixed (delta_ref, omega_ref = 1),
+  x = [delta_i - delta_ref, omega_i] for i != ref (dimension 2(nG-1)), the controllers' design form.
+
+Outputs C: relative rotor angles (rad). B: d(dx/dt)/du per TCSC.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from tcsc_sim.case import MultimachineCase
+from tcsc_sim.events import Fault, Scenario
+from tcsc_sim.network import PSPNetwork, build_psp_network, operating_conditions
+
+
+@dataclass
+class LinearModel:
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    state_names: list[str]
+    x0: np.ndarray                  # equilibrium state (angles rad, speeds p.u.)
+    formulation: str
+    transconductances: bool
+
+
+@dataclass
+class Mode:
+    eigenvalue: complex
+    freq_hz: float
+    damping_ratio: float
+    participation: dict[str, float] = field(default_factory=dict)   # normalized, largest first
+
+    def as_dict(self) -> dict[str, Any]:
+        return {'freq_hz': self.freq_hz, 'damping_ratio': self.damping_ratio,
+                'real': float(self.eigenvalue.real), 'imag': float(self.eigenvalue.imag),
+                'participation': self.participation}
+
+
+def power_jacobians(net: PSPNetwork, delta_abs: np.ndarray, u) -> tuple[np.ndarray, np.ndarray]:
+    """(dPe/ddelta (nG x nG), dPe/du (nG x m)) with the TCSC bus phasors eliminated."""
+    u = np.asarray(u, dtype=float).reshape(net.n_tcsc)
+    e = net.E * np.exp(1j * np.asarray(delta_abs, dtype=float))
+    Y = net.reduced_admittance(u)
+    I = Y @ e
+    # Pe_i = Re(conj(e_i) I_i); d/d delta_j: conj(e_i) Y_ij (j e_j) + delta_ij (-j conj(e_i)) I_i
+    dP_dd = (np.conj(e)[:, None] * Y * (1j * e)[None, :]).real
+    dP_dd[np.diag_indices_from(dP_dd)] += (-1j * np.conj(e) * I).real
+    m = net.n_tcsc
+    dP_du = np.zeros((len(e), m))
+    if m and net.Yr4_0.shape[0] and net.F.shape[1]:
+        Yr4 = net.Yr4(u)
+        X = np.linalg.solve(Yr4, net.Yr3)                      # Yr4^-1 Yr3
+        L = np.linalg.solve(Yr4.T, net.Yr2.T).T                # Yr2 Yr4^-1
+        for k in range(m):
+            dY = L @ (1j * net.F[k]) @ X
+            dP_du[:, k] = (np.conj(e) * (dY @ e)).real
+    return dP_dd, dP_du
+
+
+def kron_g_free(net: PSPNetwork) -> PSPNetwork:
+    """The network whose fully reduced admittance is j Im(Yred(0)) (G zeroed after the Kron
+    reduction (2.54)-(2.55)); it has no TCSC input (B = 0)."""
+    nG = net.Yr1.shape[0]
+    Y = net.reduced_admittance(np.zeros(net.n_tcsc))
+    return PSPNetwork(Yr1=1j * Y.imag, Yr2=np.zeros((nG, 0), complex), Yr3=np.zeros((0, nG), complex),
+                      Yr4_0=np.zeros((0, 0), complex), F=np.zeros((net.n_tcsc, 0, 0)),
+                      tcsc_buses=list(net.tcsc_buses), E=net.E, transconductances=False,
+                      bus_order=[], phasor_index=-np.ones(2 * net.n_tcsc, dtype=int))
+
+
+def linearize(case: MultimachineCase, *, transconductances: bool = True, u0=None,
+              formulation: str = 'absolute', delta_abs: np.ndarray | None = None,
+              net: PSPNetwork | None = None, D: np.ndarray | None = None,
+              g_zero_stage: str = 'psp') -> LinearModel:
+    """A, B, C at the case equilibrium (pre-fault network, u = u0 = 0 by default).
+
+    ``transconductances=False`` zeroes G: with ``g_zero_stage='psp'`` in Yr1..Yr4 after the first
+    reduction (the controllers' design model, SPEC §2(b)); with ``'kron'`` in the fully reduced
+    Yint (2.55) (no TCSC input then). Only the Jacobians enter A, B, C; the angles are the case
+    equilibrium angles in both variants.
+    """
+    if formulation not in ('absolute', 'relative'):
+        raise ValueError(f"formulation must be 'absolute' or 'relative', got {formulation!r}")
+    if g_zero_stage not in ('psp', 'kron'):
+        raise ValueError(f"g_zero_stage must be 'psp' or 'kron', got {g_zero_stage!r}")
+    op = operating_conditions(case)
+    if net is None:
+        if transconductances or g_zero_stage == 'psp':
+            net = build_psp_network(case, transconductances=transconductances, op=op)
+        else:
+            net = kron_g_free(build_psp_network(case, op=op))
+    nG, m = case.n_gen, len(case.tcscs)
+    u0 = np.zeros(m) if u0 is None else np.asarray(u0, dtype=float).reshape(m)
+    d0 = np.angle(op.E) if delta_abs is None else np.asarray(delta_abs, dtype=float)
+    M = np.array([g.M for g in case.generators])
+    Dv = np.array([g.D for g in case.generators]) if D is None else np.asarray(D, dtype=float)
+    dP_dd, dP_du = power_jacobians(net, d0, u0)
+    wb = case.omega_b
+    ids = case.machine_ids
+    if formulation == 'absolute':
+        A = np.zeros((2 * nG, 2 * nG))
+        A[:nG, nG:] = wb * np.eye(nG)
+        A[nG:, :nG] = -dP_dd / M[:, None]
+        A[nG:, nG:] = -np.diag(Dv / M)
+        B = np.zeros((2 * nG, m))
+        B[nG:] = -dP_du / M[:, None]
+        others = [i for i in range(nG) if i != case.reference]
+        C = np.zeros((nG - 1, 2 * nG))
+        for r, i in enumerate(others):
+            C[r, i] = 1.0
+            C[r, case.reference] = -1.0
+        names = [f'delta_{ids[i]}' for i in range(nG)] + [f'omega_{ids[i]}' for i in range(nG)]
+        x0 = np.concatenate([d0, np.ones(nG)])
+    else:
+        o = [i for i in range(nG) if i != case.reference]
+        n = len(o)
+        A = np.zeros((2 * n, 2 * n))
+        A[:n, n:] = wb * np.eye(n)
+        A[n:, :n] = -dP_dd[np.ix_(o, o)] / M[o][:, None]
+        A[n:, n:] = -np.diag(Dv[o] / M[o])
+        B = np.zeros((2 * n, m))
+        B[n:] = -dP_du[o] / M[o][:, None]
+        C = np.hstack([np.eye(n), np.zeros((n, n))])
+        names = [f'delta_{ids[i]}' for i in o] + [f'omega_{ids[i]}' for i in o]
+        x0 = np.concatenate([d0[o] - d0[case.reference], np.ones(n)])
+    return LinearModel(A=A, B=B, C=C, state_names=names, x0=x0, formulation=formulation,
+                       transconductances=net.transconductances)
+
+
+def modes(model: LinearModel, *, min_freq_hz: float = 1e-3, top_participants: int = 3) -> list[Mode]:
+    """Oscillatory modes (Im > 0), lowest damping ratio first, with participation factors.
+
+    Participation factor p_ki = |phi_ki psi_ik| / sum_k |phi_ki psi_ik| (right phi, left psi).
+    """
+    lam, phi = np.linalg.eig(model.A)
+    psi = np.linalg.inv(phi)
+    out: list[Mode] = []
+    for i, l in enumerate(lam):
+        f = l.imag / (2 * math.pi)
+        if f <= min_freq_hz:
+            continue
+        p = np.abs(phi[:, i] * psi[i, :])
+        p = p / p.sum()
+        order = np.argsort(-p)[:top_participants]
+        out.append(Mode(eigenvalue=complex(l), freq_hz=float(f),
+                        damping_ratio=float(-l.real / abs(l)),
+                        participation={model.state_names[k]: float(p[k]) for k in order}))
+    out.sort(key=lambda md: md.damping_ratio)
+    return out
+
+
+def machine_participation(model: LinearModel, mode: Mode) -> dict[str, float]:
+    """Participation of each machine (angle + speed factors summed) in ``mode``."""
+    lam, phi = np.linalg.eig(model.A)
+    i = int(np.argmin(np.abs(lam - mode.eigenvalue)))
+    psi = np.linalg.inv(phi)
+    p = np.abs(phi[:, i] * psi[i, :])
+    p = p / p.sum()
+    out: dict[str, float] = {}
+    for name, val in zip(model.state_names, p):
+        mach = name.split('_', 1)[1]
+        out[mach] = out.get(mach, 0.0) + float(val)
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# Critical clearing time
+
+@dataclass
+class CctResult:
+    cct_s: float | None             # largest stable clearing time found (None: unstable at t_lo)
+    tolerance_s: float
+    stable_at_s: float | None
+    unstable_at_s: float | None
+    evaluations: int
+    bracket_hit: str = ''           # 'upper' if still stable at t_max, 'lower' if unstable at t_min
+
+    @property
+    def cct_cycles(self) -> float | None:
+        return None if self.cct_s is None else self.cct_s * 60.0
+
+
+def is_stable_after_fault(case, fault_bus: int, clearing_s: float, *, controller_factory=None,
+                          trip_line=None, duration_s: float = 5.0, h_s: float = 1 / 60,
+                          **sim_options) -> bool:
+    """True if the run with a fault at t = 0 cleared after ``clearing_s`` stays inside Omega_x."""
+    from tcsc_sim.simulator import make_simulator, run_closed_loop
+
+    scen = Scenario(events=(Fault(bus=fault_bus, t_s=0.0, duration_s=clearing_s,
+                                  trip_line=trip_line),), duration_s=duration_s,
+                    name=f'cct bus {fault_bus} {clearing_s:.4f}s')
+    sim = make_simulator(case, scen, h_s=h_s, **sim_options)
+    ctrl = controller_factory(sim) if controller_factory is not None else None
+    return run_closed_loop(sim, ctrl, stop_on_loss=True).stable
+
+
+def critical_clearing_time(case, fault_bus: int, *, controller_factory: Callable | None = None,
+                           trip_line=None, t_min_s: float = 0.0, t_max_s: float = 1.0,
+                           tolerance_s: float = 1e-3, duration_s: float = 5.0,
+                           h_s: float = 1 / 60, **sim_options) -> CctResult:
+    """CCT of a bolted fault at ``fault_bus`` (applied at t = 0) by bisection to ``tolerance_s``.
+
+    Assumes stability is monotone in the clearing time over [t_min_s, t_max_s]. A run is stable if
+    it stays in the case's Omega_x for ``duration_s``. ``controller_factory(sim)`` builds the
+    controller for each run (None: no control). Clearing times need not be multiples of h: the
+    simulator splits the control interval at the clearing instant.
+    """
+    if not tolerance_s > 0:
+        raise ValueError(f'tolerance_s must be > 0, got {tolerance_s}')
+
+    def ok(t: float) -> bool:
+        return is_stable_after_fault(case, fault_bus, t, controller_factory=controller_factory,
+                                     trip_line=trip_line, duration_s=duration_s, h_s=h_s,
+                                     **sim_options)
+
+    n = 0
+    lo, hi = t_min_s, t_max_s
+    n += 1
+    if not ok(lo):
+        return CctResult(None, tolerance_s, None, lo, n, 'lower')
+    n += 1
+    if ok(hi):
+        return CctResult(hi, tolerance_s, hi, None, n, 'upper')
+    while hi - lo > tolerance_s:
+        mid = 0.5 * (lo + hi)
+        n += 1
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid
+    return CctResult(lo, tolerance_s, lo, hi, n)
+
+
+# ------------------------------------------------------------------------------------------
+# Lyapunov-type damping law (TCSC location study)
+
+class LyapunovDamping:
+    """Bang-bang Lyapunov (energy-function) damping law for the TCSCs, used to probe authority.
+
+    With V = sum_i M_i w_i^2 / 2 + potential (w_i = omega_i - omega_ref), dV/dt contains
+    -sum_i w_i (dPe_i/du_k) u_k; choosing u_k = u_max,k sign(sum_i w_i dPe_i/du_k) (u_min when
+    negative) makes that term as negative as the limits allow. dPe/du is evaluated at the measured
+    angles on the pre-fault network (TCSC phasors eliminated), so the law is a state feedback.
+    ``gain`` > 0 gives the saturated linear version u = clip(gain * s) instead of bang-bang.
+    """
+
+    def __init__(self, sim, gain: float | None = None, deadband: float = 0.0) -> None:
+        self.sim = sim
+        self.case = sim.case
+        self.gain = gain
+        self.deadband = float(deadband)
+        self.net = build_psp_network(self.case)
+        self.ref = self.case.reference
+        self.others = [i for i in range(self.case.n_gen) if i != self.ref]
+        self._last: dict[str, Any] = {}
+
+    def reset(self) -> None:
+        self._last = {}
+
+    def compute(self, sample) -> np.ndarray:
+        d = np.zeros(self.case.n_gen)
+        d[self.others] = sample.rel_angles_rad
+        _, dP_du = power_jacobians(self.net, d, np.zeros(self.sim.n_tcsc))
+        w = np.asarray(sample.speeds_pu) - sample.speeds_pu[self.ref]
+        s = w @ dP_du
+        if self.gain is None:
+            u = np.where(s > self.deadband, self.sim.u_max,
+                         np.where(s < -self.deadband, self.sim.u_min, 0.0))
+        else:
+            u = np.clip(self.gain * s, self.sim.u_min, self.sim.u_max)
+        self._last = {'switching_function': float(s[0]) if s.size else 0.0}
+        return u
+
+    def diagnostics(self) -> dict[str, Any]:
+        return dict(self._last)
