@@ -13,8 +13,13 @@ Settings of the text: N = 2, ρ1 = 100, ρ2 = 0, unconstrained minimization then
 [umin, umax] (``constrained=False``). ``constrained=True`` minimizes over the box with the active-set
 projection of the shared minimizer. Minimizer: complementary DFP with the (4.62) line search
 (μ = 1e-4, ω = 0.1), at most ``max_iter`` iterations per sample, warm-started from the previous
-sample's solution shifted by one step (the last move repeated) and from its inverse-Hessian
-estimate (SPEC §4.8 [NS] whether the warm start is shifted: it is, here).
+sample's solution shifted by one step (the last move repeated) (SPEC §4.8 [NS] whether the warm
+start is shifted: it is, here). Initial inverse Hessian (``initial_hessian``): ``'gauss_newton'``
+(default; not in the text) H0 = G⁻¹ with G = ΛᵀΛ + ρ1(ΔΛ)ᵀ(ΔΛ) + ρ2 I built from the sensitivities
+(3.27) at the warm start, which makes the first DFP step nearly a Newton step — with ρ2 = 0 the
+criterion's Hessian in p.u. susceptance is badly conditioned (≈ (c1 sin)²·(1..4ρ1), cond ~ 1e3+) and
+H = I needs many more than 10 iterations for N > 2; ``'warm'``: the previous sample's final H;
+``'identity'``: H = I as in Algorithm 4.2.
 """
 from __future__ import annotations
 
@@ -80,7 +85,8 @@ class SmibGPC:
 
     def __init__(self, model: SmibDesignModel, horizon: int = 2, rho1: float = 100.0,
                  rho2: float = 0.0, constrained: bool = False, max_iter: int = 10,
-                 tol: float = 1e-10, warm_start: bool = True, warm_hessian: bool = True) -> None:
+                 tol: float = 1e-10, warm_start: bool = True,
+                 initial_hessian: str = 'gauss_newton') -> None:
         if not isinstance(model, SmibDesignModel):
             raise ControllerConfigError(f'model must be a SmibDesignModel, got {type(model).__name__}')
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
@@ -90,6 +96,9 @@ class SmibGPC:
                 raise ControllerConfigError(f'{name} must be a finite weight >= 0, got {w!r}')
         if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
             raise ControllerConfigError(f'max_iter must be an integer >= 1, got {max_iter!r}')
+        if initial_hessian not in ('gauss_newton', 'warm', 'identity'):
+            raise ControllerConfigError("initial_hessian must be 'gauss_newton', 'warm' or "
+                                        f"'identity', got {initial_hessian!r}")
         if not (isinstance(tol, (int, float)) and tol > 0):
             raise ControllerConfigError(f'tol must be > 0, got {tol!r}')
         if constrained and not (math.isfinite(model.u_min) and math.isfinite(model.u_max)):
@@ -99,7 +108,7 @@ class SmibGPC:
         self.rho1, self.rho2 = float(rho1), float(rho2)
         self.constrained = bool(constrained)
         self.max_iter, self.tol = max_iter, float(tol)
-        self.warm_start, self.warm_hessian = warm_start, warm_hessian
+        self.warm_start, self.initial_hessian = warm_start, initial_hessian
         self.coeffs = model.coefficients()
         self._c = tuple(self.coeffs[n] for n in ('a1', 'a2', 'b1', 'c1', 'd'))
         self.reset()
@@ -140,10 +149,43 @@ class SmibGPC:
             lam2, lam1 = lam1, lam
         return J, np.array(grad)
 
+    def gauss_newton_hessian(self, u: np.ndarray, delta_k: float, delta_km1: float) -> np.ndarray:
+        """G = ΛᵀΛ + ρ1 (ΔΛ)ᵀ(ΔΛ) + ρ2 I with Λ[j, i] = ∂δ_{k+j}/∂u_{k+i} from (3.27)-(3.28):
+        the Gauss-Newton approximation of the Hessian of (3.24), used as the initial H = G⁻¹."""
+        a1, a2, b1, c1, d = self._c
+        de = self.model.delta_e_rad
+        n = self.horizon
+        L = np.zeros((n + 1, n))   # row 0: δ_k (no sensitivity)
+        x, prev = delta_k, delta_km1
+        row_m2 = np.zeros(n)
+        for j in range(1, n + 1):
+            uj = float(u[j - 1])
+            arg = de + x
+            sn, cn = math.sin(arg), math.cos(arg)
+            gain = b1 + c1 * uj
+            L[j] = (a1 + gain * cn) * L[j - 1] + a2 * row_m2
+            L[j, j - 1] = c1 * sn
+            row_m2 = L[j - 1]
+            prev, x = x, a1 * x + a2 * prev + gain * sn + d
+        dL = L[1:] - L[:-1]
+        G = L[1:].T @ L[1:] + self.rho1 * (dL.T @ dL)
+        G[np.diag_indices(n)] += self.rho2
+        return G
+
     def solve(self, delta_k: float, delta_km1: float, u0: np.ndarray | None = None,
               H0: np.ndarray | None = None) -> MinimizeResult:
         """Minimize (3.24) over the N moves from the measured δk, δk-1."""
         u_start = np.zeros(self.horizon) if u0 is None else np.asarray(u0, dtype=float)
+        if H0 is None and self.initial_hessian == 'gauss_newton':
+            G = self.gauss_newton_hessian(u_start, delta_k, delta_km1)
+            scale = float(np.trace(G)) / self.horizon
+            if scale > 0.0 and math.isfinite(scale):
+                try:
+                    H0 = np.linalg.inv(G + (1e-10 * scale) * np.eye(self.horizon))
+                    H0 = 0.5 * (H0 + H0.T)
+                    np.linalg.cholesky(H0)
+                except np.linalg.LinAlgError:
+                    H0 = None
         kw: dict[str, Any] = {}
         if self.constrained:
             kw = {'lower': self.model.u_min, 'upper': self.model.u_max}
@@ -166,7 +208,7 @@ class SmibGPC:
             u0 = np.empty(self.horizon)
             u0[:-1] = self._u[1:]
             u0[-1] = self._u[-1]
-            if self.warm_hessian and self._H is not None:
+            if self.initial_hessian == 'warm' and self._H is not None:
                 H0 = self._H
         t0 = time.perf_counter()
         res = self.solve(delta, dm1, u0, H0)

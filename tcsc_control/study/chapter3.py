@@ -291,14 +291,14 @@ def format_table(result: dict[str, Any]) -> str:
         ev = result[key]['eigenvalues'][0]
         lines.append(f'{key.upper()}: K = [{K[0]:.6f}, {K[1]:.4f}], eigenvalues '
                      f'{ev[0]:.4f} ± j{abs(ev[1]):.4f}')
-    hdr = (f'{"study":<12}{"plant":<10}{"ctl":<6}{"stable":<8}{"peak°":>8}{"ts1°":>7}{"ts.1°":>7}'
+    hdr = (f'{"study":<12}{"plant":<12}{"ctl":<6}{"stable":<8}{"peak°":>8}{"ts1°":>7}{"ts.1°":>7}'
            f'{"Σu²h":>10}{"∫|u|":>9}{"t@lim":>7}{"δ∞°":>8}{"u∞":>9}')
     lines.append(hdr)
     for key, per_int in result['studies'].items():
         for integ, table in per_int.items():
             for name, m in table.items():
                 fmt = lambda v: '   -  ' if v is None else f'{v:6.2f}'
-                lines.append(f'{key:<12}{integ:<10}{name:<6}{str(m["stable"]):<8}'
+                lines.append(f'{key:<12}{integ:<12}{name:<6}{str(m["stable"]):<8}'
                              f'{m["peak_deg"]:8.1f}{fmt(m["settling_s"]["1deg"]):>7}'
                              f'{fmt(m["settling_s"]["0.1deg"]):>7}{m["control_energy"]:10.2e}'
                              f'{m["abs_control_integral"]:9.4f}{m["time_at_limit_s"]:7.2f}'
