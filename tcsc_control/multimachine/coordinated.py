@@ -55,12 +55,23 @@ def post_fault_lines_out(scenario: Any) -> tuple[tuple[int, int], ...]:
 
 
 def build_setup(sim: Any, *, v=None, w=None, rho: float | None = None,
-                transconductances: bool = False, yr1_coupling: bool = True,
+                transconductances: bool = True, yr1_coupling: bool = True,
                 pm: str = 'balanced', out_of_service=None) -> Chapter4Setup:
-    """Design model (G = 0 by default) for the post-fault topology, its equilibrium and the LQR."""
+    """Design model for the post-fault topology, its equilibrium and the LQR.
+
+    Default ``transconductances=True`` (a deliberate deviation from the text's G = 0 design model,
+    which stays available as ``transconductances=False``): on the four-machine system the
+    transconductances come mostly from the resistive constant-admittance loads, and the G = 0
+    model predicts the *opposite* sign of the TCSC's effect on generator 4 (and δ2 barely moving),
+    so every G = 0 predictive controller destabilizes the plant (see docs/issue6.md and
+    test_ch4_design.py::test_g0_model_has_wrong_control_sign).
+    """
     from tcsc_sim.network import build_psp_network, initial_conditions
 
     case = sim.case
+    if not hasattr(case, 'generators') or not hasattr(case, 'n_gen'):
+        raise ControllerConfigError('the Chapter 4 controllers need a multimachine case '
+                                    f'(got {type(case).__name__})')
     if out_of_service is None:
         out_of_service = post_fault_lines_out(getattr(sim, 'scenario', None))
     n = case.n_gen - 1

@@ -66,13 +66,42 @@ def design_lqr(model: DesignModel, delta_s: np.ndarray, weights: Weights = DISSE
     R = np.atleast_2d(weights.rho if R is None else R).astype(float) * np.eye(model.m)
     if Q.shape != A.shape:
         raise ControllerConfigError(f'Q must be {A.shape}, got {Q.shape}')
-    try:
-        P = scipy.linalg.solve_discrete_are(A, B, Q, R)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise ControllerConfigError(f'discrete Riccati equation has no stabilizing solution: {exc}') from exc
+    P = solve_dare(A, B, Q, R)
     F = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
     eig = np.linalg.eigvals(A - B @ F)
     return LQRDesign(A, B, Q, R, F, P, eig, delta_s.copy())
+
+
+def solve_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Stabilizing solution of the discrete algebraic Riccati equation.
+
+    scipy's Schur method first; its reordering can fail for this model (discrete poles within
+    ~2e-3 of the unit circle at h = 1 cycle), so the structure-preserving doubling algorithm
+    (quadratically convergent) is the fallback. The residual is checked either way.
+    """
+    P = None
+    try:
+        P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError):
+        P = None
+    if P is None or not np.all(np.isfinite(P)):
+        Ak, G, Hk = A.copy(), B @ np.linalg.solve(R, B.T), Q.copy()
+        I = np.eye(A.shape[0])
+        for _ in range(100):
+            W = np.linalg.inv(I + G @ Hk)
+            A_next = Ak @ W @ Ak
+            G = G + Ak @ W @ G @ Ak.T
+            H_next = Hk + Ak.T @ Hk @ W @ Ak
+            done = np.max(np.abs(H_next - Hk)) <= 1e-13 * max(1.0, np.max(np.abs(H_next)))
+            Ak, Hk = A_next, H_next
+            if done:
+                break
+        P = 0.5 * (Hk + Hk.T)
+    resid = A.T @ P @ A - P - A.T @ P @ B @ np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A) + Q
+    if not np.all(np.isfinite(P)) or np.max(np.abs(resid)) > 1e-6 * max(1.0, np.max(np.abs(P))):
+        raise ControllerConfigError('discrete Riccati equation has no stabilizing solution '
+                                    '(is (A, B) stabilizable?)')
+    return P
 
 
 class LQRController:
