@@ -78,10 +78,10 @@ class SmibDetailedCase:
     line_x_pu: float = 1.0
     line_xc_pu: float = 0.4
     max_compensation: float = 0.7
-    p_pu: float = 0.7
-    q_pu: float = 0.2
+    p_pu: float = 0.8
+    q_pu: float = 0.1
     vt_pu: float = 1.0
-    substeps: int = 4
+    substeps: int = 16
     description: str = ''
     source: str = '<dict>'
     model: str = 'smib_detailed'
@@ -112,10 +112,10 @@ class SmibDetailedCase:
             line_xc_pu=_num(source, 'lines.xc_pu', lines.get('xc_pu', 0.4), nonneg=True),
             max_compensation=_num(source, 'tcsc.max_compensation',
                                   tcsc.get('max_compensation', 0.7), nonneg=True),
-            p_pu=_num(source, 'operating_point.p_pu', op.get('p_pu', 0.7)),
-            q_pu=_num(source, 'operating_point.q_pu', op.get('q_pu', 0.2)),
+            p_pu=_num(source, 'operating_point.p_pu', op.get('p_pu', 0.8)),
+            q_pu=_num(source, 'operating_point.q_pu', op.get('q_pu', 0.1)),
             vt_pu=_num(source, 'operating_point.vt_pu', op.get('vt_pu', 1.0), positive=True),
-            substeps=int(_num(source, 'integration.substeps', integ.get('substeps', 4),
+            substeps=int(_num(source, 'integration.substeps', integ.get("substeps", 16),
                               positive=True)),
             description=str(data.get('description', '')), source=source)
         case._validate()
@@ -210,7 +210,7 @@ class SmibDetailedSimulator:
     n_tcsc = 1
 
     def __init__(self, case: SmibDetailedCase, scenario: Scenario, h_s: float = 1 / 60,
-                 substeps: int | None = None, newton_tol: float = 1e-10):
+                 substeps: int | None = None, newton_tol: float = 1e-8):
         if not (h_s > 0.0 and math.isfinite(h_s)):
             raise ScenarioError(f'h_s must be a positive number of seconds, got {h_s!r}')
         self.case = case

@@ -285,3 +285,82 @@ def network_to_dq(f, delta):
     """(fd, fq) of a network phasor F: fd + j fq = j F e^{-jδ}."""
     z = 1j * f * np.exp(-1j * delta)
     return z.real, z.imag
+
+
+class MachineBank:
+    """n machines of (2.24)-(2.34) evaluated together; states as an (11, n, *batch) array.
+
+    Each machine has its own data (``params[i]``, ``avrs[i]``); the arithmetic is the one of
+    ``DetailedMachine`` with the scalars replaced by per-machine arrays (broadcast over the batch).
+    """
+
+    def __init__(self, params: list[MachineParams], avrs: list[AvrParams]):
+        if len(params) != len(avrs) or not params:
+            raise MachineDataError('MachineBank needs one AVR per machine and at least one machine')
+        self.params = list(params)
+        self.avrs = list(avrs)
+        self.machines = [DetailedMachine(p, a) for p, a in zip(params, avrs)]
+        self.n = len(params)
+        col = lambda seq, name: np.array([getattr(o, name) for o in seq], dtype=float)
+        for name in ('xd', 'xq', 'xF', 'xad', 'xaq', 'xkD', 'xkQ', 'ra', 'rF', 'rkD', 'rkQ', 'M', 'D',
+                     'omega_b'):
+            setattr(self, name, col(params, name))
+        for name in ('KA', 'KE', 'KF', 'TA', 'TE', 'TF', 'TR', 'VRmax', 'VRmin'):
+            setattr(self, name, col(avrs, name))
+        self.wb_linv = np.stack([m.wb_linv for m in self.machines])       # (n, 5, 5)
+        # Block form acting on g flattened row-major from shape (5, n): one matmul for all machines.
+        n = self.n
+        big = np.zeros((5 * n, 5 * n))
+        for m in range(n):
+            big[m::n, m::n] = self.wb_linv[m]
+        self.wb_linv_big = big
+        self.xqd = self.xq - self.xd
+        self.rF_xad = self.rF / self.xad
+        self.KF_TE = self.KF / self.TE
+
+    def _b(self, a: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """Per-machine array shaped to broadcast against x[k] of shape (n, *batch)."""
+        return a if x.ndim == 2 else a.reshape((self.n,) + (1,) * (x.ndim - 2))
+
+    def electrical_torque(self, x: np.ndarray) -> np.ndarray:
+        b = lambda a: self._b(a, x)
+        return (b(self.xqd) * x[ID] + b(self.xad) * (x[IF] + x[IKD])) * x[IQ] \
+            - b(self.xaq) * x[ID] * x[IKQ]
+
+    def derivatives(self, x: np.ndarray, vd, vq, Tm: np.ndarray, Vref: np.ndarray,
+                    vr_hold: np.ndarray) -> np.ndarray:
+        """dx/dt, x of shape (11, n, *batch); vd, vq of shape (n, *batch); Tm, Vref, vr_hold (n,)."""
+        b = lambda a: self._b(a, x)
+        i_d, i_q, i_f, i_kd, i_kq, w = x[ID], x[IQ], x[IF], x[IKD], x[IKQ], x[OMEGA]
+        g = np.empty((5,) + x.shape[1:])
+        xad = b(self.xad)
+        g[0] = vd + b(self.ra) * i_d + w * (b(self.xaq) * i_kq - b(self.xq) * i_q)
+        g[1] = b(self.rF_xad) * x[EF] - b(self.rF) * i_f
+        g[2] = -b(self.rkD) * i_kd
+        g[3] = vq + b(self.ra) * i_q + w * (b(self.xd) * i_d - xad * (i_f + i_kd))
+        g[4] = -b(self.rkQ) * i_kq
+        dx = np.empty_like(x, dtype=float)
+        dx[ID:IKQ + 1] = (self.wb_linv_big @ g.reshape(5 * self.n, -1)).reshape(g.shape)
+        dx[OMEGA] = (b(Tm) - self.electrical_torque(x) - b(self.D) * (w - 1.0)) / b(self.M)
+        dx[DELTA] = b(self.omega_b) * (w - 1.0)
+        vt = np.sqrt(vd * vd + vq * vq)
+        dx[V1] = (vt - x[V1]) / b(self.TR)
+        dx[EF] = (x[VR] - b(self.KE) * x[EF]) / b(self.TE)
+        dvr = (b(self.KA) * (b(Vref) - x[V1] - x[V3]) - x[VR]) / b(self.TA)
+        dx[VR] = dvr * b(~vr_hold) if vr_hold.any() else dvr
+        dx[V3] = (b(self.KF_TE) * (x[VR] - b(self.KE) * x[EF]) - x[V3]) / b(self.TF)
+        return dx
+
+    def limiter_hold(self, x: np.ndarray, Vref: np.ndarray) -> np.ndarray:
+        """Per machine: VR at a limit with the regulator pushing outward (x of shape (11, n))."""
+        dvr = self.KA * (Vref - x[V1] - x[V3]) - x[VR]
+        return ((x[VR] >= self.VRmax) & (dvr > 0.0)) | ((x[VR] <= self.VRmin) & (dvr < 0.0))
+
+    def clamp_limits(self, x: np.ndarray) -> bool:
+        """Project VR onto its limits in place; True if anything moved."""
+        lo, hi = self.VRmin, self.VRmax
+        out = (x[VR] < lo) | (x[VR] > hi)
+        if out.any():
+            x[VR] = np.clip(x[VR], lo, hi)
+            return True
+        return False

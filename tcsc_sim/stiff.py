@@ -58,7 +58,7 @@ class ImplicitTrapezoid:
     ``tol`` is the absolute tolerance on the Newton update (states are O(1) per-unit quantities).
     """
 
-    def __init__(self, tol: float = 1e-10, max_iter: int = 25, contraction: float = 0.15,
+    def __init__(self, tol: float = 1e-8, max_iter: int = 25, contraction: float = 0.05,
                  max_refresh: int = 3):
         if not tol > 0.0:
             raise ValueError(f'tol must be > 0, got {tol}')
@@ -85,7 +85,7 @@ class ImplicitTrapezoid:
     def step(self, rhs: Rhs, jac: Jac, t: float, x: np.ndarray, fx: np.ndarray,
              h: float) -> tuple[np.ndarray, np.ndarray]:
         """Advance from (t, x) with f(t, x) = fx by h; returns (x₊, f(t + h, x₊))."""
-        if self._w_inv is None or self._w_h != h:
+        if self._w_inv is None or abs(self._w_h - h) > 1e-9 * h:
             self._refresh(jac, t, x, fx, h)
         t1 = t + h
         base = x + 0.5 * h * fx
@@ -103,9 +103,9 @@ class ImplicitTrapezoid:
             err = float(np.max(np.abs(dx)))
             self.stats.newton_iterations += 1
             if err <= self.tol:
-                # xk satisfies the implicit equation to tol; f at the accepted point.
-                fk = rhs(t1, xk)
-                self.stats.rhs_evaluations += 1
+                # xk satisfies the implicit equation to tol. fk was evaluated at the previous iterate,
+                # within tol of xk: its error (|J|·tol) enters the next step as h/2·|J|·tol, far
+                # below the truncation error, so it is kept instead of paying one more evaluation.
                 self.stats.steps += 1
                 return xk, fk
             if not math.isfinite(err):

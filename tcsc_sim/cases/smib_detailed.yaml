@@ -18,7 +18,7 @@
 #             Appendix A exciter (EF0 = 1.79 of the VRmax = 2.0 ceiling; delta0 = 53.4 deg) and makes
 #             the 7-cycle terminal fault cleared by opening line 1-2 lose synchronism without control
 #             (CCT 0.1016 s = 6.1 cycles, see docs/issue4.md).
-#   integration: substeps = implicit-trapezoid steps per control sample (default 4, i.e. 4.17 ms at
+#   integration: substeps = implicit-trapezoid steps per control sample (default 16, i.e. 1.04 ms at
 #             h = 1/60 s).
 model: smib_detailed
 name: smib_detailed
@@ -27,5 +27,5 @@ machine: {}
 avr: {}
 lines: {r_pu: 0.04, x_pu: 1.0, xc_pu: 0.4}
 tcsc: {max_compensation: 0.7}
-operating_point: {p_pu: 0.7, q_pu: 0.2, vt_pu: 1.0}
-integration: {substeps: 4}
+operating_point: {p_pu: 0.8, q_pu: 0.1, vt_pu: 1.0}
+integration: {substeps: 16}
