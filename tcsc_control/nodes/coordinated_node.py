@@ -1,7 +1,9 @@
 """``tcsc_coordinated_controller``: the Chapter 4 controllers (coordinated NMPC+LQR, NMPC, LQR) as a node.
 
 Parameters (besides those of ControllerNode): ``policy`` (coordinated | nmpc | lqr |
-coordinated-switch | none), ``horizon``, ``max_iter``, ``rho``, ``v``, ``w``, ``constrained``.
+coordinated-switch | none), ``horizon``, ``max_iter``, ``rho``, ``v``, ``w``, ``minimizer_mode``
+(clip: unconstrained minimization then clipping, the dissertation's runs; constrained: active-set
+projection), ``horizon_policy`` (fixed | shrinking).
 """
 from __future__ import annotations
 
@@ -9,14 +11,14 @@ from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
 
-from msg_defs.runtime import NodeConfigError, run_node
+from msg_defs.runtime import NodeConfigError, check_choice, run_node
 from tcsc_control.nodes.controller_node import ControllerNode, float_param, int_param
 
 # Which node parameters each policy's factory takes.
 POLICY_PARAMS: dict[str, tuple[str, ...]] = {
-    'coordinated': ('horizon', 'max_iter', 'rho', 'v', 'w', 'constrained'),
-    'coordinated-switch': ('horizon', 'max_iter', 'rho', 'v', 'w', 'constrained'),
-    'nmpc': ('horizon', 'max_iter', 'rho', 'v', 'w', 'constrained'),
+    'coordinated': ('horizon', 'max_iter', 'rho', 'v', 'w', 'minimizer_mode', 'horizon_policy'),
+    'coordinated-switch': ('horizon', 'max_iter', 'rho', 'v', 'w', 'minimizer_mode', 'horizon_policy'),
+    'nmpc': ('horizon', 'max_iter', 'rho', 'v', 'w', 'minimizer_mode', 'horizon_policy'),
     'lqr': ('rho', 'v', 'w'),
     'none': (),
 }
@@ -37,8 +39,10 @@ class CoordinatedControllerNode(ControllerNode):
                                ParameterDescriptor(description='angle weights v_i (> 0), one per non-reference machine'))
         self.declare_parameter('w', [100.0, 100.0, 100.0],
                                ParameterDescriptor(description='angle-rate weights w_i (> 0), one per non-reference machine'))
-        self.declare_parameter('constrained', False,
-                               ParameterDescriptor(description='bound-constrained minimization (else clip)'))
+        self.declare_parameter('minimizer_mode', 'clip',
+                               ParameterDescriptor(description='clip | constrained'))
+        self.declare_parameter('horizon_policy', 'fixed',
+                               ParameterDescriptor(description='fixed | shrinking (moving) horizon'))
 
     def controller_params(self) -> dict[str, Any]:
         names = POLICY_PARAMS[self.get_parameter('policy').value] if \
@@ -50,6 +54,11 @@ class CoordinatedControllerNode(ControllerNode):
                 value = [float(x) for x in value]
                 if not value or min(value) <= 0:
                     raise NodeConfigError(f'parameter {name} must be a list of positive weights, got {value}')
+            if name == 'minimizer_mode':
+                out['mode'] = check_choice(name, value, ('clip', 'constrained'))
+                continue
+            if name == 'horizon_policy':
+                value = check_choice(name, value, ('fixed', 'shrinking'))
             out[name] = value
         return out
 
