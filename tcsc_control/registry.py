@@ -15,6 +15,7 @@ from tcsc_control.interface import ControllerConfigError
 
 CONTROLLERS = {
     'none': 'tcsc_control.registry:NoControl',
+    'lyapunov_damping': 'tcsc_sim.analysis:LyapunovDamping',
     'lqr': 'tcsc_control.multimachine.coordinated:make_lqr',
     'nmpc': 'tcsc_control.multimachine.coordinated:make_nmpc',
     'coordinated': 'tcsc_control.multimachine.coordinated:make_coordinated',

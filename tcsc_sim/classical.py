@@ -82,6 +82,10 @@ class ClassicalMultimachineSimulator:
         self.E = np.abs(self.op.E)
         self.delta0 = np.angle(self.op.E)
         self.Pm0 = self.op.Pm.copy()
+        if not self.transconductances:
+            # G = 0 plant: Pm = Pe of that network at the case angles, so the start is an equilibrium
+            self.Pm0 = build_psp_network(case, transconductances=False, op=self.op) \
+                .electrical_power(self.delta0, np.zeros(self.n_tcsc))
         self.M = np.array([g.M for g in case.generators], dtype=float)
         self.D = np.array([g.D for g in case.generators], dtype=float)
         self._apply_overrides()

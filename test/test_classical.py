@@ -1,0 +1,140 @@
+"""Classical multimachine dynamics: Chapter 4 contingencies and numerical checks (issue 3 item 4)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tcsc_sim.case import load_case
+from tcsc_sim.events import (Fault, LineTrip, MechanicalPowerModulation, ParameterOverride,
+                             Scenario, ScenarioError, VoltageModulation)
+from tcsc_sim.metrics import matrix_pencil_modes
+from tcsc_sim.network import build_psp_network
+from tcsc_sim.simulator import make_simulator, run_closed_loop
+
+
+@pytest.fixture(scope='module')
+def case():
+    return load_case('four_machine')
+
+
+def run(case, events=(), duration=10.0, **opts):
+    return run_closed_loop(make_simulator(case, Scenario(tuple(events), duration), **opts))
+
+
+def test_contingency_1_gen2_20_cycles_stable_but_poorly_damped(case):
+    tr = run(case, [Fault.cycles(2, 20)])
+    assert tr.stable and tr.lost_synchronism_at_s is None
+    rel = np.degrees(tr.rel_angles_rad)
+    early = np.ptp(rel[(tr.t_s >= 0) & (tr.t_s < 2)], axis=0)
+    late = np.ptp(rel[(tr.t_s >= 8) & (tr.t_s <= 10)], axis=0)
+    # still swinging 8-10 s after the fault: more than a quarter of the first swings (gens 2, 4)
+    assert late[0] > 0.25 * early[0] and late[2] > 0.25 * early[2]
+    fit = matrix_pencil_modes(tr.t_s[tr.t_s > 1], tr.rel_angles_rad[tr.t_s > 1])
+    least = [m for m in fit.modes if m.freq_hz > 0.05][0]
+    assert least.damping_ratio < 0.05 and 0.9 < least.freq_hz < 1.1
+
+
+@pytest.mark.parametrize('bus, cycles', [(3, 3), (4, 10)])
+def test_contingencies_2_and_3_lose_synchronism(case, bus, cycles):
+    tr = run(case, [Fault.cycles(bus, cycles)])
+    assert not tr.stable
+    assert 0.5 < tr.lost_synchronism_at_s < 10.0
+    assert np.max(np.abs(np.degrees(tr.rel_angles_rad[-1]))) > 180.0   # the machines slip poles
+
+
+def test_no_fault_run_stays_at_equilibrium(case):
+    tr = run(case)
+    assert tr.stable
+    assert np.max(np.abs(tr.rel_angles_rad - tr.rel_angles_rad[0])) < 1e-9
+    assert np.max(np.abs(tr.speeds_pu - 1.0)) < 1e-12
+
+
+def test_step_size_convergence_default_method(case):
+    """Halving the integration step changes the angles by < 1e-6 rad over 10 s (contingency 1)."""
+    a = run(case, [Fault.cycles(2, 20)])
+    b = run(case, [Fault.cycles(2, 20)], substeps=2)
+    assert np.max(np.abs(a.rel_angles_rad - b.rel_angles_rad)) < 1e-6
+
+
+def test_step_size_convergence_rk4(case):
+    a = run(case, [Fault.cycles(2, 20)], method='rk4', substeps=2)
+    b = run(case, [Fault.cycles(2, 20)], method='rk4', substeps=4)
+    c = run(case, [Fault.cycles(2, 20)], method='rk6', substeps=4)
+    assert np.max(np.abs(a.rel_angles_rad - b.rel_angles_rad)) < 1e-6
+    # fourth order: the 2->4 difference is ~15/16 of the error of the coarse run
+    ea, eb = (np.max(np.abs(x.rel_angles_rad - c.rel_angles_rad)) for x in (a, b))
+    assert 10 < ea / eb < 24
+
+
+def test_event_inside_a_control_interval_is_exact(case):
+    """A fault from t = 5 ms to 5 ms + 7.5 cycles (not on the 1-cycle grid) gives the same samples
+    as a run on a 10x finer grid on which both instants lie."""
+    ev = [Fault(bus=4, t_s=0.005, duration_s=0.125)]
+    coarse = run(case, ev, duration=3.0)
+    fine = run(case, ev, duration=3.0, h_s=1 / 600)
+    assert np.max(np.abs(coarse.rel_angles_rad - fine.rel_angles_rad[::10])) < 1e-8
+
+
+def test_python_and_numpy_backends_agree(case):
+    a = run(case, [Fault.cycles(3, 2)], duration=3.0, backend='python')
+    b = run(case, [Fault.cycles(3, 2)], duration=3.0, backend='numpy')
+    assert np.max(np.abs(a.rel_angles_rad - b.rel_angles_rad)) < 1e-11
+
+
+def test_fault_with_line_trip_changes_post_fault_network(case):
+    ev = [Fault.cycles(8, 5, trip_line=(7, 8))]
+    sim = make_simulator(case, Scenario(tuple(ev), 3.0))
+    tr = run_closed_loop(sim)
+    plain = run(case, [Fault.cycles(8, 5)], duration=3.0)
+    assert tr.stable
+    assert np.max(np.abs(tr.rel_angles_rad - plain.rel_angles_rad)) > 1e-3
+    # measured Pe equals the post-fault (line 7-8 out) network at the final state
+    d, _ = sim.state
+    net = build_psp_network(case, out_of_service=[(7, 8)])
+    assert np.allclose(tr.electrical_power_pu[-1], net.electrical_power(d, [0.0]), atol=1e-12)
+    assert sim.topology(2.0) == ((), ((7, 8),))
+
+
+def test_line_trip_without_fault_moves_to_a_new_equilibrium(case):
+    tr = run(case, [LineTrip(6, 8, t_s=0.5)], duration=10.0)
+    before = tr.rel_angles_rad[tr.t_s <= 0.5]
+    assert np.max(np.abs(before - before[0])) < 1e-12
+    assert np.max(np.abs(tr.rel_angles_rad[-1] - tr.rel_angles_rad[0])) > np.radians(1.0)
+
+
+def test_fault_at_a_load_bus_and_at_the_tcsc_bus(case):
+    for bus in (5, 6):
+        tr = run(case, [Fault.cycles(bus, 3)], duration=2.0)
+        assert np.all(np.isfinite(tr.rel_angles_rad))
+        during = tr.tcsc_phasors[1:3]          # samples inside the fault
+        if bus == 6:
+            assert np.all(during[:, 0, 0] == 0.0)
+
+
+def test_parameter_overrides_and_modulation(case):
+    # more mechanical power on machine 4: the machine advances
+    tr = run(case, [ParameterOverride('Pm', 0.2, machine=4)], duration=2.0)
+    assert tr.rel_angles_rad[-1, 2] > tr.rel_angles_rad[0, 2] + 0.05
+    # a negative damping does not move the equilibrium (D multiplies the speed deviation)
+    tr = run(case, [ParameterOverride('D', -0.5, machine=2)], duration=2.0)
+    assert np.max(np.abs(tr.rel_angles_rad - tr.rel_angles_rad[0])) < 1e-9
+    tr = run(case, [MechanicalPowerModulation(0.02, 2 * np.pi * 1.0, machine=4)], duration=5.0)
+    assert np.ptp(tr.rel_angles_rad[:, 2]) > np.radians(0.5)
+    with pytest.raises(ScenarioError, match="allowed: \\['D', 'M', 'Pm', 'E'\\]"):
+        make_simulator(case, Scenario((ParameterOverride('Xd', 1.0),)))
+    with pytest.raises(ScenarioError, match='infinite bus'):
+        make_simulator(case, Scenario((VoltageModulation(0.1, 3.77),)))
+    with pytest.raises(ScenarioError, match='fault bus 9'):
+        make_simulator(case, Scenario((Fault.cycles(9, 3),)))
+    with pytest.raises(ScenarioError, match='no such line'):
+        make_simulator(case, Scenario((LineTrip(1, 2),)))
+    with pytest.raises(ScenarioError, match='carries a TCSC'):
+        make_simulator(case, Scenario((Fault.cycles(6, 3, trip_line=(6, 7)),)))
+
+
+def test_transconductance_free_plant_option(case):
+    tr = run(case, [Fault.cycles(2, 20)], duration=3.0, transconductances=False)
+    g = run(case, [Fault.cycles(2, 20)], duration=3.0)
+    assert np.max(np.abs(tr.rel_angles_rad - g.rel_angles_rad)) > 1e-2
+    still = run(case, duration=5.0, transconductances=False)
+    assert np.max(np.abs(still.rel_angles_rad - still.rel_angles_rad[0])) < 1e-9
