@@ -197,13 +197,13 @@ class SwitchingController:
         return dict(self._diag)
 
 
-def estimate_lqr_level(setup: Chapter4Setup, n_dirs: int = 300, seed: int = 0,
-                       horizon_s: float = 3.0) -> float:
-    """A level c with {V ≤ c} inside the LQR's region of attraction on the design model (§4.6.2).
+def estimate_lqr_level(setup: Chapter4Setup, n_dirs: int = 200, seed: int = 0) -> float:
+    """A level c such that {V ≤ c} is (by sampling) inside the LQR's region A_LQR(Xs) (§4.6.2).
 
-    Bisection on c: every sampled point of the surface V = c must, under the clipped LQR on the
-    nonlinear design model, reach V < c/10 within ``horizon_s`` without V ever exceeding 2c.
-    (A sampled estimate of A_LQR(Xs) (4.57), not a certificate.)
+    V = ΔXᵀPΔX decreases along the linear closed loop; on the nonlinear design model with the
+    clipped LQR the sampled points of the surface V = c must still satisfy V(X_{k+1}) < V(X_k)
+    (a positively invariant level set). Bisection in log10(c). A sampled estimate of (4.57), not
+    a certificate.
     """
     P, ds, F = setup.lqr.P, setup.delta_s, setup.lqr.F
     n = ds.size
@@ -211,38 +211,30 @@ def estimate_lqr_level(setup: Chapter4Setup, n_dirs: int = 300, seed: int = 0,
     rng = np.random.default_rng(seed)
     Z = rng.normal(size=(n_dirs, 2 * n))
     Z /= np.linalg.norm(Z, axis=1, keepdims=True)
-    steps = int(round(horizon_s / setup.h_s))
 
     def ok(c: float) -> bool:
         for z in Z:
             dX = math.sqrt(c) * (L @ z)
             d, dp = ds + dX[:n], ds + dX[n:]
-            good = False
-            for _ in range(steps):
-                u = np.clip(-F @ np.concatenate([d - ds, dp - ds]), setup.u_min, setup.u_max)
-                d, dp = setup.model.step(d, dp, u), d
-                Vk = setup.lqr.lyapunov(np.concatenate([d - ds, dp - ds]))
-                if not math.isfinite(Vk) or Vk > 2 * c:
-                    return False
-                if Vk < 0.1 * c:
-                    good = True
-                    break
-            if not good:
+            u = np.clip(-F @ dX, setup.u_min, setup.u_max)
+            nxt = setup.model.step(d, dp, u)
+            Vn = setup.lqr.lyapunov(np.concatenate([nxt - ds, d - ds]))
+            if not (math.isfinite(Vn) and Vn < c):
                 return False
         return True
 
-    lo, hi = 0.0, 1.0
-    while ok(hi) and hi < 1e6:
-        lo, hi = hi, hi * 4
-    for _ in range(12):
+    lo, hi = -10.0, 8.0
+    if not ok(10.0 ** lo):
+        raise ControllerConfigError('could not find a level set of V inside the LQR region')
+    if ok(10.0 ** hi):
+        return 10.0 ** hi
+    for _ in range(30):
         mid = 0.5 * (lo + hi)
-        if ok(mid):
+        if ok(10.0 ** mid):
             lo = mid
         else:
             hi = mid
-    if lo <= 0:
-        raise ControllerConfigError('could not find a level set of V inside the LQR region')
-    return lo
+    return 10.0 ** lo
 
 
 # ---------------------------------------------------------------------- registry factories

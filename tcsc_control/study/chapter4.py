@@ -1,0 +1,264 @@
+"""``tcsc_study chapter4``: Chapter 4 — multimachine NMPC, LQR and the coordinated controller (Sec 4.9).
+
+Contingencies (SPEC §4.10): bolted faults at generator terminals, cleared with no line switching:
+``gen2_20c`` (20 cycles at bus 2), ``gen3_3c`` (3 cycles at bus 3), ``gen4_10c`` (10 cycles at
+bus 4), each applied at t = 0 from the Appendix B equilibrium; 10 s runs, 1-cycle sampling, the
+TCSC in line 6-7 with u ∈ [-0.5, 0.5] p.u. Settings of the text: v = (1, 1, 10), w = (100, 100, 100),
+ρ = 0.025, horizon 4, ≤ 10 CDFP iterations, control clipped; LQR with Q (4.31), R = ρ.
+Controllers act during the fault too (they see only the measurements).
+
+Metrics (tcsc_sim.metrics; documented choices): ``peak_deg``: max |δi - δis| over the run per
+machine (the first-swing peak for a stable run); ``settling_s``: time after which every relative
+angle stays within ±1° of the post-fault equilibrium (null: not settled / unstable);
+``speed_dev_integral``: ∫|ωi - ω1| dt over 2-10 s per machine (p.u.·s); ``control_energy``: Σu²h;
+``time_at_limit_s``; ``step_time_ms``: median / p99 of the controller's compute() wall time;
+``iterations_mean``: CDFP iterations per sample. The CCT table bisects the clearing time of a fault at
+each generator terminal (tcsc_sim.analysis.critical_clearing_time, 5 s runs).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from tcsc_sim import metrics
+from tcsc_sim.events import Fault, Scenario
+
+CASE = 'four_machine'
+CONTINGENCIES = {'gen2_20c': (2, 20), 'gen3_3c': (3, 3), 'gen4_10c': (4, 10)}
+CONTROLLERS = ('none', 'lqr', 'nmpc', 'coordinated')
+EXTRA_CONTROLLERS = ('coordinated-switch', 'coordinated-lyapunov', 'coordinated-reference')
+CCT_CONTROLLERS = ('none', 'lqr', 'coordinated')
+SETTLING_BAND_DEG = 1.0
+
+
+def _controller(name: str, sim, params: dict):
+    from tcsc_control.registry import make_controller
+
+    if name == 'none':
+        return None
+    return make_controller(name, sim, **(params if name != 'none' else {}))
+
+
+def run_contingency(key: str, controller: str, *, duration_s: float = 10.0,
+                    params: dict | None = None) -> tuple[dict[str, Any], Any, np.ndarray]:
+    """One closed-loop run: (metrics dict, trajectory, δs)."""
+    from tcsc_sim.simulator import make_simulator, run_closed_loop
+
+    bus, cycles = CONTINGENCIES[key]
+    sim = make_simulator(CASE, Scenario(events=(Fault.cycles(bus, cycles),), duration_s=duration_s))
+    ctrl = _controller(controller, sim, params or {})
+    traj = run_closed_loop(sim, ctrl, duration_s)
+    delta_s = traj.rel_angles_rad[0]          # pre-fault = post-fault equilibrium (no switching)
+    return trajectory_metrics(traj, delta_s, sim), traj, delta_s
+
+
+def trajectory_metrics(traj, delta_s: np.ndarray, sim) -> dict[str, Any]:
+    t, h = traj.t_s, sim.h_s
+    dev_deg = np.degrees(traj.rel_angles_rad - delta_s)
+    settle = metrics.settling_time(t, dev_deg, 0.0, SETTLING_BAND_DEG) if traj.stable else None
+    diags = traj.diagnostics
+    times = np.array([d.get('solve_time_ms', np.nan) for d in diags], float)
+    iters = np.array([d.get('iterations', 0) for d in diags], float)
+    return {
+        'stable': bool(traj.stable),
+        'lost_synchronism_at_s': traj.lost_synchronism_at_s,
+        'peak_deg': [float(x) for x in metrics.peak_deviation(t, dev_deg, 0.0)],
+        'settling_s': settle,
+        'speed_dev_integral': [float(x) for x in
+                               metrics.speed_deviation_integral(t, traj.speeds_pu, 2.0, 10.0)]
+        if t[-1] >= 10.0 - 1e-9 else None,
+        'control_energy': metrics.control_energy(traj.u_pu[:-1], h),
+        'time_at_limit_s': metrics.time_at_limit(traj.u_pu[:-1], sim.u_min, sim.u_max, h),
+        'step_time_ms': {'median': float(np.median(times)) if times.size else 0.0,
+                         'p99': float(np.percentile(times, 99)) if times.size else 0.0},
+        'iterations_mean': float(iters.mean()) if iters.size else 0.0,
+        'fallbacks': int(sum(bool(d.get('fallback', False)) for d in diags)),
+    }
+
+
+def cct_table(controllers=CCT_CONTROLLERS, buses=(2, 3, 4), tolerance_s: float = 1e-3,
+              params: dict | None = None) -> dict[str, dict[str, Any]]:
+    """CCT of a fault at each generator terminal with each controller (5 s runs)."""
+    from tcsc_control.registry import make_controller
+    from tcsc_sim.analysis import critical_clearing_time
+    from tcsc_sim.case import load_case
+
+    case = load_case(CASE)
+    out: dict[str, dict[str, Any]] = {}
+    for bus in buses:
+        row: dict[str, Any] = {}
+        for name in controllers:
+            factory = None if name == 'none' else (
+                lambda sim, _n=name: make_controller(_n, sim, **(params or {})))
+            res = critical_clearing_time(case, bus, controller_factory=factory, t_max_s=1.0,
+                                         tolerance_s=tolerance_s)
+            row[name] = {'cct_s': res.cct_s, 'cct_cycles': res.cct_cycles,
+                         'bracket_hit': res.bracket_hit}
+        out[f'gen{bus}'] = row
+    return out
+
+
+# ---------------------------------------------------------------------- figures (Figs 4.1-4.12)
+def plot_contingency(key: str, runs: dict[str, tuple[dict, Any, np.ndarray]], out_dir: str) -> list[str]:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out_dir, exist_ok=True)
+    files = []
+    styles = {'none': ('k', ':'), 'lqr': ('tab:gray', '-.'), 'nmpc': ('tab:blue', '--'),
+              'coordinated': ('tab:red', '-')}
+    bus, cyc = CONTINGENCIES[key]
+    for kind in ('angles', 'speeds', 'control'):
+        nrow = 1 if kind == 'control' else 3
+        fig, axes = plt.subplots(nrow, 1, figsize=(7, 2.2 * nrow + 0.6), sharex=True, squeeze=False)
+        for name, (_, traj, ds) in runs.items():
+            c, ls = styles.get(name, (None, '-'))
+            t = traj.t_s
+            if kind == 'angles':
+                ys = [np.degrees(traj.rel_angles_rad[:, i]) for i in range(3)]
+            elif kind == 'speeds':
+                ys = [traj.speeds_pu[:, i + 1] for i in range(3)]
+            else:
+                ys = [traj.u_pu[:, 0]]
+            for i, y in enumerate(ys):
+                ax = axes[i, 0]
+                y = np.asarray(y, float)
+                if kind == 'angles':
+                    y = np.where(np.abs(y) > 200, np.nan, y)
+                elif kind == 'speeds':
+                    y = np.where(np.abs(y - 1) > 0.02, np.nan, y)
+                ax.plot(t, y, color=c, ls=ls, lw=1.1, label=name)
+        for i in range(nrow):
+            ax = axes[i, 0]
+            if kind == 'angles':
+                ax.set_ylabel(f'δ{i + 2} − δ1 (deg)')
+            elif kind == 'speeds':
+                ax.set_ylabel(f'ω{i + 2} (p.u.)')
+            else:
+                ax.set_ylabel('u (p.u.)')
+            ax.grid(alpha=0.3)
+        axes[0, 0].legend(fontsize=8, ncol=4, loc='best')
+        axes[-1, 0].set_xlabel('time (s)')
+        fig.suptitle(f'{key}: fault at generator {bus} terminal, {cyc} cycles — {kind}')
+        fig.tight_layout()
+        path = os.path.join(out_dir, f'{key}_{kind}.png')
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        files.append(path)
+    return files
+
+
+# ---------------------------------------------------------------------- CLI
+def run_study(controllers=CONTROLLERS, duration_s: float = 10.0, cct: bool = True,
+              cct_tolerance_s: float = 1e-3, out_dir: str | None = None,
+              params: dict | None = None) -> dict[str, Any]:
+    from tcsc_control.multimachine.coordinated import build_setup
+    from tcsc_sim.simulator import make_simulator
+
+    t0 = time.perf_counter()
+    result: dict[str, Any] = {'case': CASE, 'settings': {
+        'u_range_pu': [-0.5, 0.5], 'h_s': 1 / 60, 'v': [1, 1, 10], 'w': [100, 100, 100],
+        'rho': 0.025, 'horizon': 4, 'max_iter': 10, 'mode': 'clip', 'tcsc_line': [6, 7],
+        'design_model': dict(params or {}) or {'transconductances': True, 'yr1_coupling': True,
+                                               'pm': 'balanced'},
+        'settling_band_deg': SETTLING_BAND_DEG, 'duration_s': duration_s}}
+    setup = build_setup(make_simulator(CASE, Scenario()), **(params or {}))
+    result['lqr'] = {'F': setup.lqr.F.tolist(),
+                     'closed_loop_eigenvalues_abs': sorted(float(abs(z)) for z in
+                                                           setup.lqr.closed_loop_eigenvalues)}
+    result['contingencies'] = {}
+    figures: list[str] = []
+    for key in CONTINGENCIES:
+        runs = {}
+        for name in controllers:
+            runs[name] = run_contingency(key, name, duration_s=duration_s, params=params)
+        result['contingencies'][key] = {name: r[0] for name, r in runs.items()}
+        if out_dir:
+            figures += plot_contingency(key, {n: r for n, r in runs.items() if n in
+                                              ('none', 'lqr', 'nmpc', 'coordinated')}, out_dir)
+    if cct:
+        result['cct'] = cct_table(tolerance_s=cct_tolerance_s, params=params)
+        result['cct_tolerance_s'] = cct_tolerance_s
+    result['figures'] = figures
+    result['wall_time_s'] = time.perf_counter() - t0
+    return result
+
+
+def _fmt(x, nd=3):
+    if x is None:
+        return '—'
+    if isinstance(x, bool):
+        return 'yes' if x else 'NO'
+    if isinstance(x, (list, tuple)):
+        return '/'.join(_fmt(v, nd) for v in x)
+    return f'{x:.{nd}g}' if isinstance(x, float) else str(x)
+
+
+def print_tables(res: dict[str, Any], file=sys.stdout) -> None:
+    for key, rows in res['contingencies'].items():
+        print(f'\n{key}', file=file)
+        print(f'{"controller":22s} {"stable":6s} {"peak_deg (2/3/4)":22s} {"settle_s":8s} '
+              f'{"∫|ωi−ω1| 2–10 s (×1e3)":26s} {"energy":7s} {"at_lim_s":8s} {"it":4s} '
+              f'{"ms med/p99":12s}', file=file)
+        for name, m in rows.items():
+            sdi = m['speed_dev_integral']
+            sdi_s = '/'.join(f'{1e3 * x:.3g}' for x in sdi) if sdi else '—'
+            st = m['step_time_ms']
+            print(f'{name:22s} {_fmt(m["stable"]):6s} {_fmt(m["peak_deg"], 3):22s} '
+                  f'{_fmt(m["settling_s"]):8s} {sdi_s:26s} {m["control_energy"]:<7.3g} '
+                  f'{m["time_at_limit_s"]:<8.3g} {m["iterations_mean"]:<4.1f} '
+                  f'{st["median"]:.3f}/{st["p99"]:.3f}', file=file)
+    if 'cct' in res:
+        print(f'\nCCT (cycles, tolerance {res["cct_tolerance_s"] * 1e3:g} ms)', file=file)
+        names = list(next(iter(res['cct'].values())).keys())
+        print(f'{"fault":6s} ' + ' '.join(f'{n:>12s}' for n in names), file=file)
+        for bus, row in res['cct'].items():
+            cells = []
+            for n in names:
+                c = row[n]['cct_cycles']
+                cells.append(f'{"—" if c is None else f"{c:.2f}"}{"+" if row[n]["bracket_hit"] == "upper" else ""}'
+                             .rjust(12))
+            print(f'{bus:6s} ' + ' '.join(cells), file=file)
+
+
+def _main(args: argparse.Namespace) -> int:
+    controllers = list(CONTROLLERS) + (list(EXTRA_CONTROLLERS) if args.all_policies else [])
+    params = {}
+    if args.g0:
+        params['transconductances'] = False
+    res = run_study(controllers, duration_s=10.0, cct=not args.no_cct,
+                    cct_tolerance_s=args.cct_tolerance,
+                    out_dir=None if args.no_figures else args.out, params=params or None)
+    if args.json:
+        json.dump(res, sys.stdout, default=float)
+        sys.stdout.write('\n')
+    else:
+        print_tables(res)
+        if res['figures']:
+            print(f'\nfigures: {len(res["figures"])} PNG files in {args.out}')
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser('chapter4', help='Chapter 4: multimachine NMPC / LQR / coordinated',
+                              description=__doc__.splitlines()[0])
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.add_argument('--out', default='chapter4_figures', metavar='DIR',
+                   help='directory for the PNG figures (default: ./chapter4_figures)')
+    p.add_argument('--no-figures', action='store_true', help='do not write figures')
+    p.add_argument('--no-cct', action='store_true', help='skip the critical-clearing-time table')
+    p.add_argument('--cct-tolerance', type=float, default=1e-3, metavar='S',
+                   help='CCT bisection tolerance in s (default 1e-3)')
+    p.add_argument('--all-policies', action='store_true',
+                   help='also run coordinated-switch, coordinated-lyapunov, coordinated-reference')
+    p.add_argument('--g0', action='store_true',
+                   help="use the text's G = 0 design model (transconductances neglected)")
+    p.set_defaults(func=_main)

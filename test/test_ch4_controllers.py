@@ -1,0 +1,192 @@
+"""Chapter 4 controllers: interface, bad input, fallback, constrained minimization (fast)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tcsc_control.interface import Controller, ControllerConfigError, ControllerInputError
+from tcsc_control.minimizer import minimize_cdfp
+from tcsc_control.multimachine import nmpc as nmpc_module
+from tcsc_control.multimachine.coordinated import build_setup
+from tcsc_control.multimachine.criterion import FastObjective, check_reference
+from tcsc_control.multimachine.nmpc import PredictiveController
+from tcsc_control.registry import make_controller
+from tcsc_sim.events import Fault, Scenario
+from tcsc_sim.sample import Sample
+from tcsc_sim.simulator import make_simulator
+
+NAMES = ['lqr', 'nmpc', 'coordinated', 'coordinated-switch', 'coordinated-lyapunov',
+         'coordinated-reference']
+
+
+@pytest.fixture(scope='module')
+def sim():
+    return make_simulator('four_machine', Scenario(events=(Fault.cycles(3, 3),), duration_s=2.0))
+
+
+@pytest.fixture(scope='module')
+def setup(sim):
+    return build_setup(sim)
+
+
+def _sample(k: int, angles, t=None) -> Sample:
+    return Sample(k=k, t_s=k / 60 if t is None else t, rel_angles_rad=np.asarray(angles, float),
+                  speeds_pu=np.ones(4), tcsc_phasors=np.zeros((1, 4)), u_pu=np.zeros(1))
+
+
+@pytest.mark.parametrize('name', NAMES)
+def test_registry_controllers_follow_the_interface(sim, setup, name):
+    ctrl = make_controller(name, sim)
+    assert isinstance(ctrl, Controller)
+    ctrl.reset()
+    ds = setup.delta_s
+    u = ctrl.compute(_sample(0, ds + np.array([0.05, -0.08, 0.1])))
+    assert u.shape == (1,) and np.all(np.isfinite(u)) and -0.5 <= u[0] <= 0.5
+    diag = ctrl.diagnostics()
+    for key in ('solve_time_ms', 'iterations', 'active_constraints', 'fallback', 'fallback_reason'):
+        assert key in diag
+    with pytest.raises(ControllerInputError):
+        ctrl.compute(_sample(1, [np.nan, 0.0, 0.0]))
+    with pytest.raises(ControllerInputError):
+        ctrl.compute(_sample(1, [0.0, 0.0]))
+
+
+def test_at_equilibrium_every_controller_is_quiet(sim, setup):
+    for name in NAMES:
+        ctrl = make_controller(name, sim)
+        for k in range(3):
+            u = ctrl.compute(_sample(k, setup.delta_s))
+            assert abs(u[0]) < 1e-9, name
+
+
+def test_bad_configuration(sim, setup):
+    with pytest.raises(ControllerConfigError):
+        make_controller('nmpc', sim, horizon=0)
+    with pytest.raises(ControllerConfigError):
+        make_controller('coordinated', sim, horizon=2.5)
+    with pytest.raises(ControllerConfigError):
+        make_controller('nmpc', sim, max_iter=0)
+    with pytest.raises(ControllerConfigError):
+        make_controller('nmpc', sim, mode='projected')
+    with pytest.raises(ControllerConfigError):
+        make_controller('nmpc', sim, gain=3)
+    with pytest.raises(ControllerConfigError):
+        make_controller('nmpc', sim, v=(1.0, 1.0))
+    with pytest.raises(ControllerConfigError):
+        PredictiveController(setup.model, setup.weights, delta_s=setup.delta_s, u_min=-0.5,
+                             u_max=0.5, reference=np.zeros(4))
+    with pytest.raises(ControllerConfigError):
+        PredictiveController(setup.model, setup.weights, delta_s=setup.delta_s, u_min=0.5,
+                             u_max=-0.5)
+    with pytest.raises(ControllerConfigError):
+        PredictiveController(setup.model, setup.weights, delta_s=setup.delta_s, u_min=-0.5,
+                             u_max=0.5, absorb_lqr=True)
+    bad_ref = PredictiveController(setup.model, setup.weights, delta_s=setup.delta_s, u_min=-0.5,
+                                   u_max=0.5, reference=lambda k, M, d: np.zeros((M, 2)))
+    with pytest.raises(ControllerConfigError):
+        bad_ref.compute(_sample(0, setup.delta_s))
+
+
+@pytest.mark.parametrize('name,source', [('coordinated', 'lqr'), ('nmpc', 'lqr')])
+def test_minimizer_failure_falls_back_to_lqr(sim, setup, monkeypatch, name, source):
+    ctrl = make_controller(name, sim)
+    dk = setup.delta_s + np.array([0.002, -0.001, 0.003])
+
+    def broken(*args, **kwargs):
+        raise FloatingPointError('injected')
+
+    monkeypatch.setattr(nmpc_module, 'minimize_cdfp', broken)
+    u = ctrl.compute(_sample(0, dk))
+    d = ctrl.diagnostics()
+    assert d['fallback'] is True and 'injected' in d['fallback_reason'] and d['source'] == source
+    expected = np.clip(-setup.lqr.F @ np.concatenate([dk - setup.delta_s, dk - setup.delta_s]),
+                       -0.5, 0.5)
+    assert np.allclose(u, expected)
+
+
+def test_non_finite_solution_falls_back_to_nominal_without_lqr(sim, setup, monkeypatch):
+    ctrl = PredictiveController(setup.model, setup.weights, delta_s=setup.delta_s,
+                                u_min=-0.5, u_max=0.5)
+    real = nmpc_module.minimize_cdfp
+
+    def nan_result(*args, **kwargs):
+        res = real(*args, **kwargs)
+        res.u[:] = np.nan
+        return res
+
+    monkeypatch.setattr(nmpc_module, 'minimize_cdfp', nan_result)
+    u = ctrl.compute(_sample(0, setup.delta_s + 0.01))
+    d = ctrl.diagnostics()
+    assert d['fallback'] and d['source'] == 'nominal' and u[0] == 0.0
+
+
+def test_constrained_minimization_stays_feasible_and_releases(setup):
+    """Active-set projection (4.63)-(4.72) on the NMPC criterion: every evaluated iterate within
+    the bounds, a bound activated and the most-negative-multiplier release exercised."""
+    fast = FastObjective(setup.model, setup.weights)
+    ds = setup.delta_s
+    dk = ds + np.array([0.3, 0.25, 0.4])
+    fast.set_state(dk, dk - np.array([0.0, 0.01, 0.02]), check_reference(ds, 4, 3))
+    seen = []
+
+    def fun(u):
+        seen.append(np.array(u, copy=True))
+        return fast(u)
+
+    free = minimize_cdfp(fast, np.zeros(4), max_iter=50)
+    lo, hi = -0.05, 0.05
+    assert np.any(free.u < lo) or np.any(free.u > hi)      # the bounds do bind
+    # start at the bound opposite to where the optimum wants to go: the release rule must act
+    u0 = np.where(free.u > 0, lo, hi)
+    res = minimize_cdfp(fun, u0, lower=lo, upper=hi, max_iter=50)
+    assert all(np.all(s >= lo - 1e-12) and np.all(s <= hi + 1e-12) for s in seen)
+    assert res.releases >= 1
+    assert np.sum(res.active_lower) + np.sum(res.active_upper) >= 1
+    assert res.f <= fun(np.clip(free.u, lo, hi))[0] + 1e-9
+
+
+def test_constrained_controller_respects_shifted_bounds(sim, setup):
+    ctrl = make_controller('coordinated', sim, mode='constrained')
+    u = ctrl.compute(_sample(0, setup.delta_s + np.array([0.2, -0.1, 0.3])))
+    d = ctrl.diagnostics()
+    assert -0.5 - 1e-12 <= d['u_unclipped'] <= 0.5 + 1e-12
+    assert d['clipped'] is False and -0.5 <= u[0] <= 0.5
+
+
+def test_warm_start_and_shrinking_horizon(sim, setup):
+    ctrl = make_controller('nmpc', sim, horizon=4, horizon_policy='shrinking')
+    horizons = []
+    d = setup.delta_s + np.array([0.1, 0.05, 0.2])
+    for k in range(6):
+        ctrl.compute(_sample(k, d + 0.001 * k))
+        horizons.append(ctrl.diagnostics()['horizon'])
+    assert horizons == [4, 3, 2, 1, 1, 1]
+    ctrl.reset()
+    ctrl.compute(_sample(0, d))
+    assert ctrl.diagnostics()['horizon'] == 4
+    fixed = make_controller('nmpc', sim)
+    fixed.compute(_sample(0, d))
+    prev = fixed._u_prev.copy()
+    guess = fixed._initial_guess(4)
+    assert np.allclose(guess, np.r_[prev[1:], prev[-1]])
+
+
+def test_switching_policies(sim, setup):
+    ctrl = make_controller('coordinated-switch', sim, switch_time_s=0.05)
+    d = setup.delta_s + np.array([0.02, -0.01, 0.03])
+    sources = []
+    for k in range(6):
+        ctrl.compute(_sample(k, d))
+        sources.append(ctrl.diagnostics()['source'])
+    assert sources[:3] == ['nmpc'] * 3 and sources[3:] == ['lqr'] * 3
+    lyap = make_controller('coordinated-lyapunov', sim, level=1e-3)
+    far = setup.delta_s + 0.3
+    lyap.compute(_sample(0, far))
+    assert lyap.diagnostics()['switched'] is False
+    lyap.compute(_sample(1, setup.delta_s + 1e-4))      # X = [near; far]: V still large
+    assert lyap.diagnostics()['switched'] is False
+    lyap.compute(_sample(2, setup.delta_s + 1e-4))
+    assert lyap.diagnostics()['switched'] is True and lyap.diagnostics()['source'] == 'lqr'
+    lyap.reset()
+    lyap.compute(_sample(0, far))
+    assert lyap.diagnostics()['switched'] is False
