@@ -1,0 +1,136 @@
+"""Linearization, modes, participation, CCT and the TCSC location claim (issue 3 item 7)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tcsc_sim.analysis import (LyapunovDamping, critical_clearing_time, linearize,
+                               machine_participation, modes, power_jacobians)
+from tcsc_sim.case import Tcsc, load_case
+from tcsc_sim.events import Fault, Scenario
+from tcsc_sim.network import build_psp_network, initial_conditions
+from tcsc_sim.simulator import make_simulator, run_closed_loop
+
+
+@pytest.fixture(scope='module')
+def case():
+    return load_case('four_machine')
+
+
+def _fh(ms):
+    return [round(m.freq_hz, 2) for m in sorted(ms, key=lambda m: -m.freq_hz)]
+
+
+def test_modes_with_transconductances(case):
+    """Text: 'approximately 1, 0.7 and 0.15 Hz'. With G: 1.02, 0.69, 0.26 Hz, all damped."""
+    lm = linearize(case)
+    ms = modes(lm)
+    assert len(ms) == 3 and all(m.damping_ratio > 0 for m in ms)
+    assert _fh(ms) == [1.02, 0.69, 0.26]
+    assert np.max(np.linalg.eigvals(lm.A).real) < 1e-9      # the zero common-angle eigenvalue
+    rel = modes(linearize(case, formulation='relative'))
+    assert [round(m.freq_hz, 1) for m in sorted(rel, key=lambda m: -m.freq_hz)] == [1.0, 0.7, 0.3]
+    assert all(m.damping_ratio > 0 for m in rel)
+
+
+def test_modes_without_transconductances(case):
+    psp = modes(linearize(case, transconductances=False))
+    kron = modes(linearize(case, transconductances=False, g_zero_stage='kron'))
+    assert _fh(psp) == [1.04, 0.72, 0.21]            # G zeroed in Yr1..Yr4 (design model)
+    assert _fh(kron) == [0.97, 0.65, 0.18]           # G zeroed in the reduced Yint
+    assert all(m.damping_ratio > 0 for m in psp + kron)
+
+
+def test_least_damped_mode_is_the_gen4_local_mode(case):
+    lm = linearize(case)
+    least = modes(lm)[0]
+    assert least.freq_hz == pytest.approx(1.02, abs=0.01)
+    part = machine_participation(lm, least)
+    assert max(part, key=part.get) == '4'
+    assert sum(part.values()) == pytest.approx(1.0)
+
+
+def test_B_matches_finite_differences(case):
+    net = build_psp_network(case)
+    d0 = initial_conditions(case)[1]
+    dP_dd, dP_du = power_jacobians(net, d0, [0.1])
+    eps = 1e-6
+    fd_u = (net.electrical_power(d0, [0.1 + eps]) - net.electrical_power(d0, [0.1 - eps])) / (2 * eps)
+    assert np.allclose(dP_du[:, 0], fd_u, atol=1e-8)
+    for j in range(4):
+        dd = np.zeros(4)
+        dd[j] = eps
+        fd = (net.electrical_power(d0 + dd, [0.1]) - net.electrical_power(d0 - dd, [0.1])) / (2 * eps)
+        assert np.allclose(dP_dd[:, j], fd, atol=1e-8)
+    lm = linearize(case, formulation='relative')
+    assert lm.A.shape == (6, 6) and lm.B.shape == (6, 1) and lm.C.shape == (3, 6)
+    assert np.all(lm.B[:3] == 0) and np.max(np.abs(lm.B[3:])) > 1e-3
+
+
+def test_linear_model_predicts_small_disturbance_response(case):
+    """The relative linear model matches a small-signal nonlinear run with u = const."""
+    from scipy.linalg import expm
+    lm = linearize(case, formulation='relative')
+    u = 0.002
+    sim = make_simulator(case, Scenario((), 1.0))
+    tr = run_closed_loop(sim, type('C', (), {'reset': lambda s: None,
+                                             'compute': lambda s, smp: np.array([u]),
+                                             'diagnostics': lambda s: {}})())
+    x = np.zeros(6)
+    Ad = expm(np.block([[lm.A, lm.B], [np.zeros((1, 7))]]) * 1.0)
+    x1 = (Ad @ np.concatenate([x, [u]]))[:6]
+    dev = tr.rel_angles_rad[-1] - tr.rel_angles_rad[0]
+    # machine 1 moves a little in the plant (M1 = 290), the relative model holds it fixed
+    assert np.allclose(dev, x1[:3], rtol=0.1, atol=2e-5)
+
+
+@pytest.mark.parametrize('bus, lo, hi', [(2, 20, 60), (3, 1, 3), (4, 5, 10)])
+def test_cct_brackets_the_chapter4_contingencies(case, bus, lo, hi):
+    res = critical_clearing_time(case, bus, t_max_s=1.0, tolerance_s=1e-3, duration_s=5.0)
+    assert res.tolerance_s == 1e-3 and res.cct_s is not None
+    assert res.unstable_at_s - res.stable_at_s <= 1e-3
+    assert lo < res.cct_cycles < hi
+    # consistent with direct runs just below and above
+    from tcsc_sim.analysis import is_stable_after_fault
+    assert is_stable_after_fault(case, bus, res.stable_at_s, duration_s=5.0)
+    assert not is_stable_after_fault(case, bus, res.unstable_at_s, duration_s=5.0)
+
+
+def test_cct_with_a_controller_factory(case):
+    base = critical_clearing_time(case, 3, tolerance_s=1e-3, duration_s=5.0)
+    ctl = critical_clearing_time(case, 3, controller_factory=LyapunovDamping, tolerance_s=1e-3,
+                                 duration_s=5.0)
+    assert ctl.cct_s > base.cct_s + 1 / 60        # the damping law buys more than a cycle
+
+
+def _stabilized(case, line, bus, cycles, gain):
+    cc = case.with_tcscs([Tcsc(line, -0.5, 0.5)])
+    sim = make_simulator(cc, Scenario((Fault.cycles(bus, cycles),), 10.0))
+    return run_closed_loop(sim, LyapunovDamping(sim, gain=gain), stop_on_loss=True).stable
+
+
+def test_tcsc_location_claim(case):
+    """Line 6-7 gives the TCSC authority over both unstable contingencies (3 cycles at gen 3,
+    10 cycles at gen 4) under the Lyapunov damping law, bang-bang and saturated-linear; 7-8 and
+    4-8 stabilize neither. 6-8 is not as clear-cut as the issue says: it stabilizes the gen-4
+    fault, and the gen-3 fault only with the saturated law (bang-bang loses it at 9.55 s)."""
+    for gain in (None, 1e4):
+        assert _stabilized(case, (6, 7), 3, 3, gain) and _stabilized(case, (6, 7), 4, 10, gain)
+        for line in ((7, 8), (4, 8)):
+            assert not _stabilized(case, line, 3, 3, gain)
+            assert not _stabilized(case, line, 4, 10, gain)
+    assert _stabilized(case, (6, 8), 4, 10, None)
+    assert not _stabilized(case, (6, 8), 3, 3, None)
+    assert _stabilized(case, (6, 8), 3, 3, 1e4)
+
+
+def test_tcsc_sensitivity_by_location(case):
+    """|dPe/du| at the equilibrium: 6-7 and 6-8 move the machines by ~0.03-0.09 p.u. per p.u. of
+    u, 7-8 mostly gen 3 only, 4-8 almost nothing (x = 0.1 line: u = 0.5 is 5 % of its b)."""
+    norms = {}
+    for line in ((6, 7), (6, 8), (7, 8), (4, 8)):
+        cc = case.with_tcscs([Tcsc(line, -0.5, 0.5)])
+        _, dP_du = power_jacobians(build_psp_network(cc), initial_conditions(cc)[1], [0.0])
+        norms[line] = float(np.linalg.norm(dP_du))
+    assert norms[(6, 7)] > 0.09 and norms[(6, 8)] > 0.09
+    assert norms[(7, 8)] < 0.05 and norms[(4, 8)] < 0.002
