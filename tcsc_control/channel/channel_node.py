@@ -54,6 +54,7 @@ from tcsc_control.channel.loop import MeasurementNoise, command_seed, measuremen
 
 MODES = ('lockstep', 'realtime')
 MEAS_SPECS = (msg_defs.ROTOR_ANGLES, msg_defs.ROTOR_SPEEDS, msg_defs.TCSC_PHASORS)
+INBOX_LIMIT = 64
 _CFG_FIELDS = [f for f in fields(ImpairmentConfig) if f.name != 'noise_std']
 
 
@@ -183,8 +184,9 @@ class ChannelNode(Node):
         if len(parts) == len(MEAS_SPECS):
             self._ready_frames.append(k)
             self._lockstep_tick()
-        elif len(self._inbox) > 64:
+        if len(self._inbox) > INBOX_LIMIT:   # bounded memory when no downstream ever appears
             del self._inbox[min(self._inbox)]
+            self._ready_frames = [j for j in self._ready_frames if j in self._inbox]
 
     def on_command(self, msg: Float64MultiArray) -> None:
         try:
@@ -223,6 +225,12 @@ class ChannelNode(Node):
                 self._awaiting = set()
                 self._plant = None  # nothing is sent for this sample: the simulator's deadline applies
             return
+        # Frames complete in arrival order; one older than the plant's current sample, or trimmed
+        # from the inbox, can never be a plant sample any more.
+        while self._ready_frames and (self._ready_frames[0] <= self._last_plant_k
+                                      or self._ready_frames[0] not in self._inbox):
+            self._ready_frames.pop(0)
+            self.stale_input += 1
         if not self._ready_frames or not self._downstream_ready():
             return
         k = self._ready_frames.pop(0)
