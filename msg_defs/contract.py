@@ -65,13 +65,18 @@ TCSC_PHASORS = TopicSpec(
 SUSCEPTANCE_CMD = TopicSpec(
     'tcsc/susceptance_cmd', 'susceptance_cmd', ('u_{i}_pu',),
     'Incremental series susceptance command of TCSC i (p.u.); 0 = nominal compensation.')
+ARMATURE_CURRENTS = TopicSpec(
+    'grid/armature_currents', 'armature_currents', ('it_{i}_pu',),
+    'Armature current magnitude of every machine i (p.u.), published only by plants with stator '
+    'models (the detailed machine); the Chapter 5 current-feedback controller uses it.')
 GRID_EVENTS = TopicSpec(
     'grid/events', 'events', ('event{i}_code', 'event{i}_bus_from', 'event{i}_bus_to'),
     'A discrete event of the scenario: code (see EVENT_CODES) and the bus or line it concerns '
     '(0 when not applicable). Usually one event (item 1) per message.')
 
 TOPICS: dict[str, TopicSpec] = {s.name: s for s in
-                                (ROTOR_ANGLES, ROTOR_SPEEDS, TCSC_PHASORS, SUSCEPTANCE_CMD, GRID_EVENTS)}
+                                (ROTOR_ANGLES, ROTOR_SPEEDS, TCSC_PHASORS, ARMATURE_CURRENTS,
+                                                    SUSCEPTANCE_CMD, GRID_EVENTS)}
 
 CLOCK_TOPIC = '/clock'
 DIAGNOSTICS_TOPIC = '/diagnostics'

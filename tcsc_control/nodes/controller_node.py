@@ -5,6 +5,10 @@ The node assembles sample k from ``grid/rotor_angles``, ``grid/rotor_speeds`` an
 publishes ``tcsc/susceptance_cmd`` tagged with the same t_s and k.
 
 Bad input and faults (documented behaviour):
+Plants with stator models also publish ``grid/armature_currents``; nodes whose controller feeds
+back the armature current wait for it too (``needs_armature_currents``) and pass it in
+``Sample.extra`` as ``It_pu_<i>`` (and ``It_pu`` for a single machine), the plants' own keys.
+
 * a malformed or non-finite message is rejected by msg_defs.decode, counted and logged (throttled);
   no command is produced for it (the simulator holds the last command until its deadline/watchdog);
 * a sample older than the last one computed is ignored and counted (``out_of_order``), a repeated
@@ -36,7 +40,6 @@ from msg_defs.runtime import NodeConfigError, StepTimer, Throttle, check_choice,
 from tcsc_sim.sample import Sample
 from tcsc_sim.scenario_options import scenario_from_options
 
-_PARTS = ('angles', 'speeds', 'phasors')
 
 
 def float_param(text: str, lo: float, hi: float) -> ParameterDescriptor:
@@ -95,7 +98,14 @@ class ControllerNode(Node):
                                  lambda m: self._on_part('speeds', msg_defs.ROTOR_SPEEDS, m), MEASUREMENT_QOS)
         self.create_subscription(Float64MultiArray, msg_defs.TCSC_PHASORS.name,
                                  lambda m: self._on_part('phasors', msg_defs.TCSC_PHASORS, m), MEASUREMENT_QOS)
-        self._expected = {'angles': self.n_machines - 1, 'speeds': self.n_machines, 'phasors': self.n_tcsc}
+        self._expected = {'angles': self.n_machines - 1, 'speeds': self.n_machines, 'phasors': self.n_tcsc,
+                          'currents': self.n_machines}
+        self._required = ['angles', 'speeds', 'phasors']
+        if self.needs_armature_currents():
+            self._required.append('currents')
+            self.create_subscription(Float64MultiArray, msg_defs.ARMATURE_CURRENTS.name,
+                                     lambda m: self._on_part('currents', msg_defs.ARMATURE_CURRENTS, m),
+                                     MEASUREMENT_QOS)
         self._parts: dict[int, dict[str, msg_defs.LabelledArray]] = {}
         self._last_k = -1
         self._last_u = np.zeros(self.n_tcsc)
@@ -118,6 +128,10 @@ class ControllerNode(Node):
     def controller_params(self) -> dict[str, Any]:
         """Keyword arguments for the registry factory of ``self.policy``."""
         return {}
+
+    def needs_armature_currents(self) -> bool:
+        """True if samples must also wait for ``grid/armature_currents``."""
+        return False
 
     # -- construction ------------------------------------------------------------------------
     def _build_controller(self):
@@ -173,7 +187,7 @@ class ControllerNode(Node):
             self.duplicates += 1
             return
         parts[part] = arr
-        if len(parts) == len(_PARTS):
+        if len(parts) == len(self._required):
             # Older incomplete samples can never complete in order any more.
             for old in [s for s in self._parts if s <= k]:
                 if old != k:
@@ -188,6 +202,11 @@ class ControllerNode(Node):
         sample = Sample(k=k, t_s=t_s, rel_angles_rad=parts['angles'].flat.copy(),
                         speeds_pu=parts['speeds'].flat.copy(), tcsc_phasors=parts['phasors'].values.copy(),
                         u_pu=self._last_u.copy())
+        if 'currents' in parts:
+            it = parts['currents'].flat
+            sample.extra.update({f'It_pu_{m}': float(v) for m, v in zip(parts['currents'].item_ids, it)})
+            if it.size == 1:
+                sample.extra['It_pu'] = float(it[0])
         t0 = time.perf_counter()
         reason = ''
         try:

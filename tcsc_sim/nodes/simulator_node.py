@@ -128,6 +128,9 @@ class SimulatorNode(Node):
         self.lost_synchronism_at_s: float | None = None
 
         self.sample = self.sim.reset()
+        self._current_keys = self._armature_current_keys(self.sample)
+        self.pub_currents = (self.create_publisher(Float64MultiArray, msg_defs.ARMATURE_CURRENTS.name,
+                                                   MEASUREMENT_QOS) if self._current_keys else None)
         self._prev_fault_on = False
         if self.mode == 'lockstep':
             self._timer = self.create_timer(0.005, self._lockstep_tick)
@@ -213,6 +216,9 @@ class SimulatorNode(Node):
         self.pub_angles.publish(encode(msg_defs.ROTOR_ANGLES, t, k, s.rel_angles_rad, self.machine_ids[1:]))
         self.pub_speeds.publish(encode(msg_defs.ROTOR_SPEEDS, t, k, s.speeds_pu, self.machine_ids))
         self.pub_phasors.publish(encode(msg_defs.TCSC_PHASORS, t, k, s.tcsc_phasors, self.tcsc_ids))
+        if self.pub_currents is not None:
+            self.pub_currents.publish(encode(msg_defs.ARMATURE_CURRENTS, t, k,
+                                             [s.extra[key] for key in self._current_keys], self.machine_ids))
         if s.fault_on != self._prev_fault_on:
             self._publish_event('fault_applied' if s.fault_on else 'fault_cleared')
             self._prev_fault_on = s.fault_on
@@ -223,6 +229,13 @@ class SimulatorNode(Node):
         self._history.append({'k': k, 't_s': t, 'rel_angles_rad': s.rel_angles_rad.tolist(),
                               'speeds_pu': s.speeds_pu.tolist(), 'u_pu': s.u_pu.tolist(),
                               'tcsc_phasors': np.asarray(s.tcsc_phasors).tolist()})
+
+    def _armature_current_keys(self, s: Sample) -> list[str]:
+        """Sample.extra keys of the armature currents (detailed plants), in machine order, or []."""
+        if len(self.machine_ids) == 1 and 'It_pu' in s.extra:
+            return ['It_pu']
+        keys = [f'It_pu_{m}' for m in self.machine_ids]
+        return keys if all(k in s.extra for k in keys) else []
 
     def _publish_event(self, name: str, bus_from: int = 0, bus_to: int = 0) -> None:
         self.pub_events.publish(encode(msg_defs.GRID_EVENTS, self.sample.t_s, self.sample.k,
