@@ -2,6 +2,7 @@
 realtime delay is measured; malformed input is counted and never forwarded."""
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -18,6 +19,11 @@ pytestmark = pytest.mark.ros
 SCENARIO = {'case': 'four_machine', 'fault_bus': 4, 'fault_cycles': 10.0, 'duration_s': 1.5}
 LINK = {'meas_delay_samples': 2, 'meas_loss': 0.1, 'cmd_delay_samples': 1, 'cmd_loss': 0.05,
         'noise_angle_rad': 1e-3, 'noise_speed_pu': 1e-5, 'seed': 11}
+
+
+# Other test runs on this machine share the DDS domain: a namespace per test run keeps their
+# grid/* traffic out of these checks.
+NS = f'/chtest{os.getpid()}'
 
 
 def _params(d: dict) -> list[Parameter]:
@@ -45,9 +51,9 @@ def test_lockstep_relay_equals_offline_impaired_loop(ros_context, executor, spin
     from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
     from tcsc_sim.nodes.simulator_node import SimulatorNode
 
-    sim = SimulatorNode(context=ros_context, parameter_overrides=_params(dict(SCENARIO, mode='lockstep')))
-    relay = ChannelNode(context=ros_context, parameter_overrides=_params(LINK))
-    ctrl = CoordinatedControllerNode(context=ros_context, namespace='/remote',
+    sim = SimulatorNode(context=ros_context, namespace=NS, parameter_overrides=_params(dict(SCENARIO, mode='lockstep')))
+    relay = ChannelNode(context=ros_context, namespace=NS, parameter_overrides=_params(LINK))
+    ctrl = CoordinatedControllerNode(context=ros_context, namespace=NS + '/remote',
                                      parameter_overrides=_params(dict(SCENARIO, policy=policy)))
     for n in (sim, relay, ctrl):
         executor.add_node(n)
@@ -77,9 +83,9 @@ def test_realtime_delay_is_imposed_and_malformed_input_counted(ros_context, exec
     import rclpy
     from tcsc_control.channel.channel_node import ChannelNode
 
-    relay = ChannelNode(context=ros_context, parameter_overrides=_params(
+    relay = ChannelNode(context=ros_context, namespace=NS, parameter_overrides=_params(
         {'mode': 'realtime', 'meas_delay_ms': 80.0, 'cmd_delay_ms': 30.0}))
-    peer = rclpy.create_node('peer', context=ros_context)
+    peer = rclpy.create_node('peer', context=ros_context, namespace=NS)
     executor.add_node(relay)
     executor.add_node(peer)
     got: list[tuple[float, int]] = []
