@@ -144,10 +144,12 @@ def plot_run(trajectory: dict, path: Path, title: str) -> None:
     w = np.array([r['speeds_pu'] for r in rows])
     u = np.array([r['u_pu'] for r in rows])
     ids = trajectory['machine_ids']
+    angle_ids = trajectory.get('angle_ids', ids[1:])
+    infinite_bus = len(angle_ids) == len(ids)
     fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
     for j in range(ang.shape[1]):
-        axes[0].plot(t, ang[:, j], label=f'δ{ids[j + 1]} − δ{ids[0]}')
-    axes[0].set_ylabel('relative rotor angle (deg)')
+        axes[0].plot(t, ang[:, j], label=f'δ{angle_ids[j]}' + ('' if infinite_bus else f' − δ{ids[0]}'))
+    axes[0].set_ylabel('rotor angle w.r.t. infinite bus (deg)' if infinite_bus else 'relative rotor angle (deg)')
     for j in range(w.shape[1]):
         axes[1].plot(t, w[:, j], label=f'ω{ids[j]}')
     axes[1].set_ylabel('rotor speed (p.u.)')

@@ -98,7 +98,8 @@ class ControllerNode(Node):
                                  lambda m: self._on_part('speeds', msg_defs.ROTOR_SPEEDS, m), MEASUREMENT_QOS)
         self.create_subscription(Float64MultiArray, msg_defs.TCSC_PHASORS.name,
                                  lambda m: self._on_part('phasors', msg_defs.TCSC_PHASORS, m), MEASUREMENT_QOS)
-        self._expected = {'angles': self.n_machines - 1, 'speeds': self.n_machines, 'phasors': self.n_tcsc,
+        n_angles = int(np.asarray(self.design_sim.reset().rel_angles_rad).size)
+        self._expected = {'angles': n_angles, 'speeds': self.n_machines, 'phasors': self.n_tcsc,
                           'currents': self.n_machines}
         self._required = ['angles', 'speeds', 'phasors']
         if self.needs_armature_currents():

@@ -33,7 +33,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 import msg_defs
 from msg_defs import MalformedMessage, decode, encode
 from msg_defs.qos import CLOCK_PUB_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENT_QOS, MEASUREMENT_QOS
-from msg_defs.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array, run_node
+from msg_defs.runtime import NodeConfigError, StepTimer, Throttle, check_choice, diagnostic_array, run_node
 from tcsc_sim.sample import Sample
 from tcsc_sim.scenario_options import scenario_from_options
 
@@ -111,7 +111,8 @@ class SimulatorNode(Node):
         # Counters reported in diagnostics and in the trajectory file.
         self.rejected = 0
         self.stale = 0
-        self.missed = 0
+        self.missed = 0          # lockstep: command deadline passed; realtime: sample periods skipped
+        self.late = 0            # realtime: no new command by the next sample
         self.watchdog_trips = 0
         self._log_throttle = Throttle(2.0)
         self._held_u = np.zeros(self.sim.n_tcsc)
@@ -124,10 +125,17 @@ class SimulatorNode(Node):
         self._t_wall_start = time.monotonic()
         self._t_wait = 0.0
         self._history: list[dict[str, Any]] = []
+        self.latency = StepTimer()          # measurement publish -> command arrival (wall ms)
+        self.period = StepTimer()           # realtime: wall interval between samples (ms)
+        self._t_published: dict[int, float] = {}
+        self._t_last_tick: float | None = None
         self._lost_published = False
         self.lost_synchronism_at_s: float | None = None
 
         self.sample = self.sim.reset()
+        # Machines whose relative angle is published: all but the reference machine, or (SMIB:
+        # the reference is the infinite bus) the machine itself.
+        self.angle_ids = self.machine_ids[len(self.machine_ids) - self.sample.rel_angles_rad.size:]
         self._current_keys = self._armature_current_keys(self.sample)
         self.pub_currents = (self.create_publisher(Float64MultiArray, msg_defs.ARMATURE_CURRENTS.name,
                                                    MEASUREMENT_QOS) if self._current_keys else None)
@@ -169,6 +177,9 @@ class SimulatorNode(Node):
         if cmd.sample <= self._last_cmd_sample:
             self.stale += 1
             return
+        t_pub = self._t_published.pop(cmd.sample, None)
+        if t_pub is not None:
+            self.latency.add((time.monotonic() - t_pub) * 1e3)
         self._pending_cmd = (cmd.sample, cmd.flat.copy())
         if self.mode == 'lockstep' and self.started and not self.done and self._take_command(self.sample.k):
             self._watchdog(True)
@@ -213,7 +224,7 @@ class SimulatorNode(Node):
         clock.clock.sec = int(sec)
         clock.clock.nanosec = min(int(round((t - sec) * 1e9)), 999_999_999)
         self.pub_clock.publish(clock)
-        self.pub_angles.publish(encode(msg_defs.ROTOR_ANGLES, t, k, s.rel_angles_rad, self.machine_ids[1:]))
+        self.pub_angles.publish(encode(msg_defs.ROTOR_ANGLES, t, k, s.rel_angles_rad, self.angle_ids))
         self.pub_speeds.publish(encode(msg_defs.ROTOR_SPEEDS, t, k, s.speeds_pu, self.machine_ids))
         self.pub_phasors.publish(encode(msg_defs.TCSC_PHASORS, t, k, s.tcsc_phasors, self.tcsc_ids))
         if self.pub_currents is not None:
@@ -226,6 +237,9 @@ class SimulatorNode(Node):
             self._lost_published = True
             self.lost_synchronism_at_s = t
             self._publish_event('lost_synchronism')
+        self._t_published[k] = time.monotonic()
+        if len(self._t_published) > 256:
+            self._t_published.pop(min(self._t_published))
         self._history.append({'k': k, 't_s': t, 'rel_angles_rad': s.rel_angles_rad.tolist(),
                               'speeds_pu': s.speeds_pu.tolist(), 'u_pu': s.u_pu.tolist(),
                               'tcsc_phasors': np.asarray(s.tcsc_phasors).tolist()})
@@ -285,7 +299,17 @@ class SimulatorNode(Node):
             if self._ready_to_start():
                 self._start()
             return
+        now = time.monotonic()
+        if self._t_last_tick is not None:
+            dt = now - self._t_last_tick
+            self.period.add(dt * 1e3)
+            skipped = int(round(dt * self.realtime_factor / self.sim.h_s)) - 1
+            if skipped > 0:  # rclpy timers skip missed periods instead of queueing them
+                self.missed += skipped
+        self._t_last_tick = now
         got = self._take_command(None)
+        if not got:
+            self.late += 1
         self._watchdog(got)
         self._advance()
 
@@ -300,12 +324,14 @@ class SimulatorNode(Node):
         self.write_trajectory()
 
     def counters(self) -> dict[str, Any]:
-        return {'samples': self.sample.k, 'sim_time_s': self.sample.t_s, 'missed': self.missed,
+        return {'samples': self.sample.k, 'sim_time_s': self.sample.t_s, 'missed': self.missed, 'late': self.late,
                 'rejected': self.rejected, 'stale': self.stale,
                 'clamped': int(self.sim.clamped_commands), 'watchdog_trips': self.watchdog_trips,
                 'watchdog_active': self._watchdog_active, 'mode': self.mode,
                 'lost_synchronism_at_s': self.lost_synchronism_at_s,
-                'wall_time_s': time.monotonic() - self._t_wall_start}
+                'wall_time_s': time.monotonic() - self._t_wall_start,
+                **{f'latency_{k}': v for k, v in self.latency.stats().items()},
+                **({f'period_{k}': v for k, v in self.period.stats().items()} if self.mode == 'realtime' else {})}
 
     def write_trajectory(self) -> None:
         if not self.trajectory_out:
@@ -313,6 +339,7 @@ class SimulatorNode(Node):
         path = Path(self.trajectory_out)
         path.parent.mkdir(parents=True, exist_ok=True)
         out = {'counters': self.counters(), 'h_s': self.sim.h_s, 'machine_ids': list(self.machine_ids),
+               'angle_ids': list(self.angle_ids),
                'u_min': np.asarray(self.sim.u_min).tolist(), 'u_max': np.asarray(self.sim.u_max).tolist(),
                'scenario': self.scenario.to_dict(), 'samples': self._history}
         path.write_text(json.dumps(out))
