@@ -333,9 +333,14 @@ class SmibDetailedSimulator:
                 vd = vq = 0.0 * x[ID]
             else:
                 vinf = (0.0 if vgnd else self._vinf(t)) if has_mod else vinf0
-                d = x[DELTA]
-                vd = re * x[ID] - xn * x[IQ] + vinf * np.sin(d)
-                vq = xn * x[ID] + re * x[IQ] + vinf * np.cos(d)
+                if x.ndim == 1:
+                    d, i_d, i_q = float(x[DELTA]), float(x[ID]), float(x[IQ])
+                    vd = re * i_d - xn * i_q + vinf * math.sin(d)
+                    vq = xn * i_d + re * i_q + vinf * math.cos(d)
+                else:
+                    d = x[DELTA]
+                    vd = re * x[ID] - xn * x[IQ] + vinf * np.sin(d)
+                    vq = xn * x[ID] + re * x[IQ] + vinf * np.cos(d)
             tm = self._tm(t) if has_mod else tm0
             return mach.derivatives(x, vd, vq, tm, vref, hold)
 

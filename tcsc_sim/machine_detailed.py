@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -182,6 +183,11 @@ class DetailedMachine:
         self.lmat = lmat
         # ωb·Lmat⁻¹ maps the right-hand sides g of (2.24)-(2.28) to the current derivatives.
         self.wb_linv = p.omega_b * np.linalg.inv(lmat)
+        # d and q axes decouple in Lmat: rows 0, 2, 3 use columns 0-2, rows 1, 4 columns 3-4.
+        self._linv_rows = self.wb_linv.tolist()
+        lm = self.wb_linv
+        if np.max(np.abs(lm[np.ix_([0, 2, 3], [3, 4])])) > 0 or np.max(np.abs(lm[np.ix_([1, 4], [0, 1, 2])])) > 0:
+            raise MachineDataError('internal: d/q blocks of Lmat⁻¹ are not decoupled')
 
     # -- algebraic outputs ---------------------------------------------------------------------
     def electrical_torque(self, x: np.ndarray) -> np.ndarray | float:
@@ -211,6 +217,9 @@ class DetailedMachine:
         (dVR/dt = 0). The limiter is handled by the integrating plant per step, so that the
         right-hand side stays smooth inside the implicit solve (see ``limiter_hold``).
         """
+        if x.ndim == 1:
+            return self._derivatives_1d(x, float(vd), float(vq), float(Tm), float(Vref),
+                                        bool(vr_hold))
         p, a = self.params, self.avr
         dx = np.empty_like(x, dtype=float)
         dx[ID:IKQ + 1] = self.wb_linv @ self.current_rhs(x, vd, vq)
@@ -225,6 +234,33 @@ class DetailedMachine:
             0.0 * dvr if vr_hold else dvr)
         dx[V3] = ((a.KF / a.TE) * (x[VR] - a.KE * x[EF]) - x[V3]) / a.TF
         return dx
+
+    def _derivatives_1d(self, x: np.ndarray, vd: float, vq: float, Tm: float, Vref: float,
+                        vr_hold: bool) -> np.ndarray:
+        """Same equations as ``derivatives`` on plain floats (one state vector: the hot path)."""
+        p, a = self.params, self.avr
+        i_d, i_q, i_f, i_kd, i_kq, w, _d, v1, ef, vr, v3 = x.tolist()
+        g0 = vd + p.ra * i_d + w * (p.xaq * i_kq - p.xq * i_q)
+        g1 = p.rF * ef / p.xad - p.rF * i_f
+        g2 = -p.rkD * i_kd
+        g3 = vq + p.ra * i_q + w * (p.xd * i_d - p.xad * (i_f + i_kd))
+        g4 = -p.rkQ * i_kq
+        L = self._linv_rows
+        te = ((p.xq - p.xd) * i_d + p.xad * (i_f + i_kd)) * i_q - p.xaq * i_d * i_kq
+        efd = (vr - a.KE * ef) / a.TE
+        return np.array([
+            L[0][0] * g0 + L[0][1] * g1 + L[0][2] * g2,
+            L[1][3] * g3 + L[1][4] * g4,
+            L[2][0] * g0 + L[2][1] * g1 + L[2][2] * g2,
+            L[3][0] * g0 + L[3][1] * g1 + L[3][2] * g2,
+            L[4][3] * g3 + L[4][4] * g4,
+            (Tm - te - p.D * (w - 1.0)) / p.M,
+            p.omega_b * (w - 1.0),
+            (math.sqrt(vd * vd + vq * vq) - v1) / a.TR,
+            efd,
+            0.0 if vr_hold else (a.KA * (Vref - v1 - v3) - vr) / a.TA,
+            (a.KF * efd - v3) / a.TF,
+        ])
 
     def limiter_hold(self, x: np.ndarray, Vref: float) -> bool:
         """True when VR sits at a limit and the regulator pushes it outward (non-windup limit)."""
@@ -317,38 +353,47 @@ class MachineBank:
         self.xqd = self.xq - self.xd
         self.rF_xad = self.rF / self.xad
         self.KF_TE = self.KF / self.TE
+        self._shape_cache: dict = {}
 
-    def _b(self, a: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """Per-machine array shaped to broadcast against x[k] of shape (n, *batch)."""
-        return a if x.ndim == 2 else a.reshape((self.n,) + (1,) * (x.ndim - 2))
+    _PARAM_NAMES = ('xd', 'xq', 'xad', 'xaq', 'ra', 'rF', 'rkD', 'rkQ', 'M', 'D', 'omega_b', 'KA',
+                    'KE', 'KF', 'TA', 'TE', 'TF', 'TR', 'xqd', 'rF_xad')
+
+    def _shaped(self, ndim: int) -> SimpleNamespace:
+        """The per-machine parameters shaped (n, 1, ...) to broadcast against x[k] (cached)."""
+        ns = self._shape_cache.get(ndim)
+        if ns is None:
+            shape = (self.n,) + (1,) * (ndim - 2)
+            ns = SimpleNamespace(**{k: getattr(self, k).reshape(shape) for k in self._PARAM_NAMES})
+            ns.shape = shape
+            self._shape_cache[ndim] = ns
+        return ns
 
     def electrical_torque(self, x: np.ndarray) -> np.ndarray:
-        b = lambda a: self._b(a, x)
-        return (b(self.xqd) * x[ID] + b(self.xad) * (x[IF] + x[IKD])) * x[IQ] \
-            - b(self.xaq) * x[ID] * x[IKQ]
+        b = self._shaped(x.ndim)
+        return (b.xqd * x[ID] + b.xad * (x[IF] + x[IKD])) * x[IQ] - b.xaq * x[ID] * x[IKQ]
 
     def derivatives(self, x: np.ndarray, vd, vq, Tm: np.ndarray, Vref: np.ndarray,
                     vr_hold: np.ndarray) -> np.ndarray:
         """dx/dt, x of shape (11, n, *batch); vd, vq of shape (n, *batch); Tm, Vref, vr_hold (n,)."""
-        b = lambda a: self._b(a, x)
+        b = self._shaped(x.ndim)
         i_d, i_q, i_f, i_kd, i_kq, w = x[ID], x[IQ], x[IF], x[IKD], x[IKQ], x[OMEGA]
         g = np.empty((5,) + x.shape[1:])
-        xad = b(self.xad)
-        g[0] = vd + b(self.ra) * i_d + w * (b(self.xaq) * i_kq - b(self.xq) * i_q)
-        g[1] = b(self.rF_xad) * x[EF] - b(self.rF) * i_f
-        g[2] = -b(self.rkD) * i_kd
-        g[3] = vq + b(self.ra) * i_q + w * (b(self.xd) * i_d - xad * (i_f + i_kd))
-        g[4] = -b(self.rkQ) * i_kq
+        g[0] = vd + b.ra * i_d + w * (b.xaq * i_kq - b.xq * i_q)
+        g[1] = b.rF_xad * x[EF] - b.rF * i_f
+        g[2] = -b.rkD * i_kd
+        g[3] = vq + b.ra * i_q + w * (b.xd * i_d - b.xad * (i_f + i_kd))
+        g[4] = -b.rkQ * i_kq
         dx = np.empty_like(x, dtype=float)
         dx[ID:IKQ + 1] = (self.wb_linv_big @ g.reshape(5 * self.n, -1)).reshape(g.shape)
-        dx[OMEGA] = (b(Tm) - self.electrical_torque(x) - b(self.D) * (w - 1.0)) / b(self.M)
-        dx[DELTA] = b(self.omega_b) * (w - 1.0)
-        vt = np.sqrt(vd * vd + vq * vq)
-        dx[V1] = (vt - x[V1]) / b(self.TR)
-        dx[EF] = (x[VR] - b(self.KE) * x[EF]) / b(self.TE)
-        dvr = (b(self.KA) * (b(Vref) - x[V1] - x[V3]) - x[VR]) / b(self.TA)
-        dx[VR] = dvr * b(~vr_hold) if vr_hold.any() else dvr
-        dx[V3] = (b(self.KF_TE) * (x[VR] - b(self.KE) * x[EF]) - x[V3]) / b(self.TF)
+        te = (b.xqd * i_d + b.xad * (i_f + i_kd)) * i_q - b.xaq * i_d * i_kq
+        dx[OMEGA] = (Tm.reshape(b.shape) - te - b.D * (w - 1.0)) / b.M
+        dx[DELTA] = b.omega_b * (w - 1.0)
+        dx[V1] = (np.sqrt(vd * vd + vq * vq) - x[V1]) / b.TR
+        efd = (x[VR] - b.KE * x[EF]) / b.TE
+        dx[EF] = efd
+        dvr = (b.KA * (Vref.reshape(b.shape) - x[V1] - x[V3]) - x[VR]) / b.TA
+        dx[VR] = dvr * (~vr_hold).reshape(b.shape) if vr_hold.any() else dvr
+        dx[V3] = (b.KF * efd - x[V3]) / b.TF      # (2.34) = KF·dEF/dt - V3
         return dx
 
     def limiter_hold(self, x: np.ndarray, Vref: np.ndarray) -> np.ndarray:

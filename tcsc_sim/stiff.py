@@ -100,7 +100,7 @@ class ImplicitTrapezoid:
             resid = xk - base - 0.5 * h * fk
             dx = self._w_inv @ resid
             xk = xk - dx
-            err = float(np.max(np.abs(dx)))
+            err = float(abs(dx).max())
             self.stats.newton_iterations += 1
             if err <= self.tol:
                 # xk satisfies the implicit equation to tol. fk was evaluated at the previous iterate,
