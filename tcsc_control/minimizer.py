@@ -71,12 +71,16 @@ class MinimizeResult:
 def _as_bound(value, m: int, name: str, fill: float) -> np.ndarray:
     if value is None:
         return np.full(m, fill)
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if math.isnan(value):
+            raise MinimizerError(f'{name} must not contain NaN')
+        return np.full(m, float(value))
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0:
         arr = np.full(m, float(arr))
     if arr.shape != (m,):
         raise MinimizerError(f'{name} must be a scalar or have shape ({m},), got shape {arr.shape}')
-    if np.any(np.isnan(arr)):
+    if np.isnan(arr).any():
         raise MinimizerError(f'{name} must not contain NaN')
     return arr.copy()
 
@@ -93,17 +97,18 @@ def _check_positive(name: str, value: float, upper_open: float | None = None) ->
 
 
 def _evaluate(fun: ObjectiveFn, u: np.ndarray, m: int) -> tuple[float, np.ndarray] | None:
-    """Call the objective; None when the value or gradient is not finite or malformed."""
+    """Call the objective; None when the value or gradient is not finite."""
     out = fun(u)
     try:
         f, g = out
     except (TypeError, ValueError) as exc:
         raise MinimizerError('fun(u) must return a pair (f, gradient)') from exc
     f = float(f)
-    g = np.asarray(g, dtype=float)
+    if type(g) is not np.ndarray or g.dtype != np.float64:
+        g = np.asarray(g, dtype=float)
     if g.shape != (m,):
         raise MinimizerError(f'the gradient returned by fun has shape {g.shape}, expected ({m},)')
-    if not math.isfinite(f) or not np.all(np.isfinite(g)):
+    if not math.isfinite(f) or not np.isfinite(g).all():
         return None
     return f, g
 
@@ -118,20 +123,23 @@ def _add_constraint(H: np.ndarray, i: int) -> None:
     H[:, i] = 0.0
 
 
-def _projected_identity(m: int, active: np.ndarray) -> np.ndarray:
+def _projected_identity(m: int, state: list[int]) -> np.ndarray:
     H = np.eye(m)
-    H[active, active] = 0.0
+    for i, st in enumerate(state):
+        if st:
+            H[i, i] = 0.0
     return H
 
 
 def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int = 10,
                   tol: float = 1e-8, mu: float = 1e-4, omega: float = 0.1,
-                  max_backtracks: int = 30, H0=None) -> MinimizeResult:
+                  max_backtracks: int = 30, H0=None, check_h0: bool = True) -> MinimizeResult:
     """Minimize ``fun`` (returning ``(f, gradient)``) from ``u0``, optionally within bounds.
 
     ``lower``/``upper``: None (unbounded on that side), a scalar, or one value per variable.
     With bounds, ``u0`` is first projected into the box and every iterate stays feasible.
-    ``H0``: symmetric positive-definite initial inverse Hessian (default I).
+    ``H0``: symmetric positive-definite initial inverse Hessian (default I); it is checked
+    (symmetry, Cholesky) unless ``check_h0=False`` (for hot loops whose H0 is SPD by construction).
     Raises :class:`MinimizerError` on invalid arguments or a non-finite objective at ``u0``.
     """
     u = np.array(u0, dtype=float, copy=True)
@@ -139,7 +147,7 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
         u = u.reshape(1)
     if u.ndim != 1 or u.size == 0:
         raise MinimizerError(f'u0 must be a non-empty 1-D vector, got shape {np.shape(u0)}')
-    if not np.all(np.isfinite(u)):
+    if not np.isfinite(u).all():
         raise MinimizerError('u0 must be finite')
     m = u.size
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
@@ -150,13 +158,15 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
     tol = _check_positive('tol', tol)
     mu = _check_positive('mu', mu, 1.0)
     omega = _check_positive('omega', omega, 1.0)
-    lo = _as_bound(lower, m, 'lower', -math.inf)
-    up = _as_bound(upper, m, 'upper', math.inf)
-    if np.any(lo > up):
-        bad = int(np.argmax(lo > up))
-        raise MinimizerError(f'lower[{bad}] = {lo[bad]} > upper[{bad}] = {up[bad]}; '
-                             'need lower <= upper')
-    bounded = bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(up)))
+    bounded = lower is not None or upper is not None
+    if bounded:
+        lo = _as_bound(lower, m, 'lower', -math.inf)
+        up = _as_bound(upper, m, 'upper', math.inf)
+        if (lo > up).any():
+            bad = int(np.argmax(lo > up))
+            raise MinimizerError(f'lower[{bad}] = {lo[bad]} > upper[{bad}] = {up[bad]}; '
+                                 'need lower <= upper')
+        bounded = bool(np.isfinite(lo).any() or np.isfinite(up).any())
     if H0 is None:
         H = np.eye(m)
         fresh_identity = True
@@ -164,16 +174,23 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
         H = np.array(H0, dtype=float, copy=True)
         if H.shape != (m, m):
             raise MinimizerError(f'H0 must have shape ({m}, {m}), got {H.shape}')
-        if not np.all(np.isfinite(H)) or not np.allclose(H, H.T, rtol=1e-10, atol=1e-12):
+    if H0 is not None and check_h0:
+        scale = float(np.abs(H).max())
+        if not math.isfinite(scale) or float(np.abs(H - H.T).max()) > 1e-10 * scale + 1e-300:
             raise MinimizerError('H0 must be finite and symmetric')
         try:
             np.linalg.cholesky(H)
         except np.linalg.LinAlgError as exc:
             raise MinimizerError('H0 must be positive definite') from exc
+    if H0 is not None:
         fresh_identity = False
 
+    # Active-set bookkeeping in plain Python: state[i] = 0 free, 1 at lower, 2 at upper.
+    state = [0] * m
+    n_active = 0
     if bounded:
         np.clip(u, lo, up, out=u)
+        lo_l, up_l = lo.tolist(), up.tolist()
     first = _evaluate(fun, u, m)
     if first is None:
         raise MinimizerError('fun is not finite at the (projected) starting point')
@@ -182,41 +199,56 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
 
     # Initial active set: every bound met by (projected) u0; the release rule (4.69)-(4.71) then
     # frees those whose multiplier is negative, most negative first.
-    act_lo = np.zeros(m, dtype=bool)
-    act_up = np.zeros(m, dtype=bool)
     if bounded:
-        act_lo = u <= lo
-        act_up = (u >= up) & ~act_lo
-        for i in np.flatnonzero(act_lo | act_up):
-            _add_constraint(H, int(i))
-    active = act_lo | act_up
+        for i, ui in enumerate(u.tolist()):
+            if ui <= lo_l[i]:
+                state[i] = 1
+            elif ui >= up_l[i]:
+                state[i] = 2
+            if state[i]:
+                n_active += 1
+                _add_constraint(H, i)
 
     iterations = restarts = releases = 0
     status = 'max_iter'
     converged = False
     stall_guard = 0  # releases/additions without a step, bounded to avoid cycling
+    stall_limit = 4 * m + 4
 
-    def release_candidate() -> tuple[int, float]:
-        """(index, multiplier) of the most negative multiplier, or (-1, 0) when none < 0."""
-        if not active.any():
-            return -1, 0.0
-        mult = np.where(act_lo, g, np.where(act_up, -g, np.inf))
-        r = int(np.argmin(mult))
-        return (r, float(mult[r])) if mult[r] < 0.0 else (-1, 0.0)
+    def release_candidate(gl: list[float]) -> tuple[int, float, float]:
+        """(index, multiplier) of the most negative multiplier (4.69) or (-1, 0), and ‖g_free‖∞."""
+        r, best, gfree = -1, 0.0, 0.0
+        for i, st in enumerate(state):
+            if st == 0:
+                a = abs(gl[i])
+                if a > gfree:
+                    gfree = a
+            else:
+                mult = gl[i] if st == 1 else -gl[i]
+                if mult < best:
+                    r, best = i, mult
+        return r, best, gfree
 
     def release(r: int) -> None:
-        nonlocal releases
-        act_lo[r] = act_up[r] = active[r] = False
+        nonlocal releases, n_active
+        state[r] = 0
+        n_active -= 1
         H[r, r] += 1.0  # (4.70): H_q + P c_r c_rᵀ P/(c_rᵀ P c_r) = H_q + e_r e_rᵀ for bounds
         releases += 1
 
+    def activate(i: int, at_lower: bool) -> None:
+        nonlocal n_active
+        state[i] = 1 if at_lower else 2
+        n_active += 1
+        _add_constraint(H, i)
+
     while iterations < max_iter:
-        d = -(H @ g)
-        dnorm = float(np.max(np.abs(d)))
-        if bounded:
-            r, lr = release_candidate()
-            gfree = float(np.max(np.abs(g[~active]))) if not active.all() else 0.0
-            if r >= 0 and (dnorm <= tol or -lr >= gfree) and stall_guard < 4 * m + 4:
+        d = H @ g
+        d *= -1.0
+        dnorm = float(np.abs(d).max())
+        if n_active:
+            r, lr, gfree = release_candidate(g.tolist())
+            if r >= 0 and (dnorm <= tol or -lr >= gfree) and stall_guard < stall_limit:
                 release(r)
                 stall_guard += 1
                 continue
@@ -229,28 +261,26 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
             if fresh_identity:  # H is the projected identity: d = -g_free, gd < 0 unless g_free=0
                 converged, status = True, 'converged'
                 break
-            H = _projected_identity(m, active)
+            H = _projected_identity(m, state)
             fresh_identity = True
             restarts += 1
             continue
         lam_max = math.inf
         blocking = -1
         if bounded:
-            with np.errstate(divide='ignore', invalid='ignore'):
-                ratio = np.where(d < 0.0, (lo - u) / d, np.where(d > 0.0, (up - u) / d, np.inf))
-            ratio[active] = np.inf
-            blocking = int(np.argmin(ratio))
-            lam_max = float(ratio[blocking])
+            ul, dl = u.tolist(), d.tolist()
+            for i in range(m):
+                di = dl[i]
+                if state[i] or di == 0.0:
+                    continue
+                ratio = (lo_l[i] - ul[i]) / di if di < 0.0 else (up_l[i] - ul[i]) / di
+                if ratio < lam_max:
+                    lam_max, blocking = ratio, i
             if lam_max <= 0.0:
                 # A free variable sits on a bound and d points out of the box: activate it.
-                if d[blocking] < 0.0:
-                    act_lo[blocking] = True
-                else:
-                    act_up[blocking] = True
-                active[blocking] = True
-                _add_constraint(H, blocking)
+                activate(blocking, dl[blocking] < 0.0)
                 stall_guard += 1
-                if stall_guard > 4 * m + 4:
+                if stall_guard > stall_limit:
                     status = 'stalled'
                     break
                 continue
@@ -261,12 +291,13 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
         for _ in range(max_backtracks):
             hit = lam >= lam_max
             step = lam_max if hit else lam
-            u_new = u + step * d
+            sigma = d * step
+            u_new = u + sigma
             if bounded:
                 np.clip(u_new, lo, up, out=u_new)
                 if hit:
-                    u_new[blocking] = lo[blocking] if d[blocking] < 0.0 else up[blocking]
-            sigma = u_new - u
+                    u_new[blocking] = lo_l[blocking] if d[blocking] < 0.0 else up_l[blocking]
+                sigma = u_new - u
             gs = float(g @ sigma)
             if gs < 0.0:
                 trial = _evaluate(fun, u_new, m)
@@ -277,7 +308,7 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
             lam *= omega
         if not accepted:
             if not fresh_identity:
-                H = _projected_identity(m, active)
+                H = _projected_identity(m, state)
                 fresh_identity = True
                 restarts += 1
                 continue
@@ -302,22 +333,22 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
                 fresh_identity = False
             hg = H @ gamma
             ghg = float(gamma @ hg)
-            # (4.61), complementary DFP = BFGS inverse update.
-            H += ((1.0 + ghg / gam_sig) / gam_sig) * np.outer(sigma, sigma) \
-                - (np.outer(sigma, hg) + np.outer(hg, sigma)) / gam_sig
-            if active.any():  # keep the projection exact against round-off
-                H[active, :] = 0.0
-                H[:, active] = 0.0
+            # (4.61), complementary DFP = BFGS inverse update:
+            # H += c σσᵀ - (σ hgᵀ + hg σᵀ)/γᵀσ, written with two outer products.
+            v = hg / gam_sig
+            w = sigma * ((1.0 + ghg / gam_sig) / gam_sig) - v
+            H += np.outer(sigma, w)
+            H -= np.outer(v, sigma)
+            if n_active:  # keep the projection exact against round-off
+                for i, st in enumerate(state):
+                    if st:
+                        H[i, :] = 0.0
+                        H[:, i] = 0.0
         if hit:
-            if d[blocking] < 0.0:
-                act_lo[blocking] = True
-            else:
-                act_up[blocking] = True
-            active[blocking] = True
-            _add_constraint(H, blocking)
-        if float(np.max(np.abs(sigma))) <= tol:
-            if bounded:
-                r, _ = release_candidate()
+            activate(blocking, d[blocking] < 0.0)
+        if float(np.abs(sigma).max()) <= tol:
+            if n_active:
+                r, _, _ = release_candidate(g.tolist())
                 if r >= 0:
                     release(r)
                     continue
@@ -327,9 +358,11 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
     if status == 'max_iter':
         # Out of iterations: still report convergence if the last point satisfies the test.
         d = -(H @ g)
-        if float(np.max(np.abs(d))) <= tol and (not bounded or release_candidate()[0] < 0):
+        if float(np.abs(d).max()) <= tol and (not n_active or release_candidate(g.tolist())[0] < 0):
             converged, status = True, 'converged'
 
+    act_lo = np.array([st == 1 for st in state], dtype=bool)
+    act_up = np.array([st == 2 for st in state], dtype=bool)
     return MinimizeResult(u=u, f=f, grad=g, iterations=iterations, evaluations=evaluations,
-                          converged=converged, restarts=restarts, active_lower=act_lo.copy(),
-                          active_upper=act_up.copy(), releases=releases, status=status, H=H)
+                          converged=converged, restarts=restarts, active_lower=act_lo,
+                          active_upper=act_up, releases=releases, status=status, H=H)

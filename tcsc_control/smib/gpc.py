@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from tcsc_control.interface import ControllerConfigError
-from tcsc_control.minimizer import MinimizeResult, minimize_cdfp
+from tcsc_control.minimizer import MinimizeResult, MinimizerError, minimize_cdfp
 from tcsc_control.smib.model import SmibDesignModel, measured_state
 from tcsc_sim.sample import Sample
 
@@ -109,6 +109,10 @@ class SmibGPC:
         self.constrained = bool(constrained)
         self.max_iter, self.tol = max_iter, float(tol)
         self.warm_start, self.initial_hessian = warm_start, initial_hessian
+        self._bounds: dict[str, Any] = {}
+        if self.constrained:
+            self._bounds = {'lower': np.full(self.horizon, model.u_min),
+                            'upper': np.full(self.horizon, model.u_max)}
         self.coeffs = model.coefficients()
         self._c = tuple(self.coeffs[n] for n in ('a1', 'a2', 'b1', 'c1', 'd'))
         self.reset()
@@ -176,21 +180,29 @@ class SmibGPC:
               H0: np.ndarray | None = None) -> MinimizeResult:
         """Minimize (3.24) over the N moves from the measured δk, δk-1."""
         u_start = np.zeros(self.horizon) if u0 is None else np.asarray(u0, dtype=float)
+        check = True
         if H0 is None and self.initial_hessian == 'gauss_newton':
+            check = False  # G⁻¹ of a Gram matrix + ridge: SPD by construction
             G = self.gauss_newton_hessian(u_start, delta_k, delta_km1)
             scale = float(np.trace(G)) / self.horizon
             if scale > 0.0 and math.isfinite(scale):
+                G[np.diag_indices(self.horizon)] += 1e-10 * scale
                 try:
-                    H0 = np.linalg.inv(G + (1e-10 * scale) * np.eye(self.horizon))
-                    H0 = 0.5 * (H0 + H0.T)
-                    np.linalg.cholesky(H0)
+                    H0 = np.linalg.inv(G)
+                    H0 += H0.T
+                    H0 *= 0.5
                 except np.linalg.LinAlgError:
                     H0 = None
-        kw: dict[str, Any] = {}
-        if self.constrained:
-            kw = {'lower': self.model.u_min, 'upper': self.model.u_max}
-        return minimize_cdfp(lambda u: self.cost_and_gradient(u, delta_k, delta_km1), u_start,
-                             max_iter=self.max_iter, tol=self.tol, H0=H0, **kw)
+        fun = lambda u: self.cost_and_gradient(u, delta_k, delta_km1)  # noqa: E731
+        kw: dict[str, Any] = self._bounds
+        try:
+            return minimize_cdfp(fun, u_start, max_iter=self.max_iter, tol=self.tol, H0=H0,
+                                 check_h0=check, **kw)
+        except MinimizerError:
+            if H0 is None:
+                raise
+            # The initial H was not positive definite (G numerically singular): start from I.
+            return minimize_cdfp(fun, u_start, max_iter=self.max_iter, tol=self.tol, **kw)
 
     # ------------------------------------------------------------------ Controller protocol
     def reset(self) -> None:
@@ -214,14 +226,14 @@ class SmibGPC:
         res = self.solve(delta, dm1, u0, H0)
         solve_ms = 1e3 * (time.perf_counter() - t0)
         self._u = res.u
-        # Keep H only when it is a usable PD estimate (not projected onto an active face).
-        H = res.H
-        if H is not None and not (res.active_lower.any() or res.active_upper.any()):
-            self._H = 0.5 * (H + H.T)
-            if not np.all(np.isfinite(self._H)) or self._H.min() == self._H.max() == 0.0:
-                self._H = None
-        else:
+        if self.initial_hessian == 'warm':
+            # Keep H only when it is a usable PD estimate (not projected onto an active face).
+            H = res.H
             self._H = None
+            if H is not None and not (res.active_lower.any() or res.active_upper.any()):
+                H = 0.5 * (H + H.T)
+                if np.isfinite(H).all() and np.abs(H).max() > 0.0:
+                    self._H = H
         u_cmd = min(max(float(res.u[0]), self.model.u_min), self.model.u_max)
         self._diag = {'iterations': res.iterations, 'evaluations': res.evaluations,
                       'converged': res.converged, 'status': res.status, 'restarts': res.restarts,
