@@ -15,6 +15,9 @@ from tcsc_control.interface import ControllerConfigError
 
 CONTROLLERS = {
     'none': 'tcsc_control.registry:NoControl',
+    'smib_gpc': 'tcsc_control.smib.factory:make_gpc',
+    'smib_dfl': 'tcsc_control.smib.factory:make_dfl',
+    'smib_lqr': 'tcsc_control.smib.factory:make_lqr',
     'lyapunov_damping': 'tcsc_sim.analysis:LyapunovDamping',
     'lqr': 'tcsc_control.multimachine.coordinated:make_lqr',
     'nmpc': 'tcsc_control.multimachine.coordinated:make_nmpc',
