@@ -267,6 +267,13 @@ class LyapunovDamping:
         self.ref = self.case.reference
         self.others = [i for i in range(self.case.n_gen) if i != self.ref]
         self._last: dict[str, Any] = {}
+        m = self.net.n_tcsc
+        self._dY = []
+        if m and self.net.F.shape[1]:
+            Yr4 = self.net.Yr4(np.zeros(m))
+            X = np.linalg.solve(Yr4, self.net.Yr3)
+            L = np.linalg.solve(Yr4.T, self.net.Yr2.T).T
+            self._dY = [L @ (1j * self.net.F[k]) @ X for k in range(m)]   # dYred/du_k at u = 0
 
     def reset(self) -> None:
         self._last = {}
@@ -274,9 +281,11 @@ class LyapunovDamping:
     def compute(self, sample) -> np.ndarray:
         d = np.zeros(self.case.n_gen)
         d[self.others] = sample.rel_angles_rad
-        _, dP_du = power_jacobians(self.net, d, np.zeros(self.sim.n_tcsc))
+        e = self.net.E * np.exp(1j * d)
+        ce = np.conj(e)
         w = np.asarray(sample.speeds_pu) - sample.speeds_pu[self.ref]
-        s = w @ dP_du
+        s = np.array([w @ (ce * (dY @ e)).real for dY in self._dY]) if self._dY \
+            else np.zeros(self.sim.n_tcsc)
         if self.gain is None:
             u = np.where(s > self.deadband, self.sim.u_max,
                          np.where(s < -self.deadband, self.sim.u_min, 0.0))

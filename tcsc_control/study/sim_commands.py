@@ -1,0 +1,329 @@
+"""``tcsc_study`` subcommands of the grid simulator core: powerflow, modes, simulate, cct.
+
+Each takes ``--json`` and then prints exactly one JSON object on stdout (schema in docs/issue3.md).
+Errors in the input (case, scenario, controller) print a message on stderr and exit with code 2.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from typing import Any
+
+import numpy as np
+
+DEFAULT_CASE = 'four_machine'
+
+
+class UsageError(ValueError):
+    """A command-line argument that is malformed or does not fit the case."""
+
+
+def _trip_line(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    parts = text.replace('–', '-').split('-')
+    try:
+        a, b = (int(p) for p in parts)
+    except ValueError:
+        raise UsageError(f'--trip-line must be FROM-TO (two bus numbers), got {text!r}') from None
+    return a, b
+
+
+def _params(items: list[str] | None) -> dict[str, Any]:
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition('=')
+        if not sep or not key:
+            raise UsageError(f'--param must be KEY=VALUE, got {item!r}')
+        out[key] = yaml.safe_load(value)
+    return out
+
+
+def _load(name: str):
+    from tcsc_sim.case import load_case
+
+    return load_case(name)
+
+
+def _need_multimachine(case, command: str):
+    from tcsc_sim.case import MultimachineCase
+
+    if not isinstance(case, MultimachineCase):
+        raise UsageError(f'{command} needs a multimachine_classical case; {case.name!r} is '
+                         f'{getattr(case, "model", type(case).__name__)}')
+    return case
+
+
+def _emit(args, payload: dict, text_lines: list[str]) -> None:
+    if args.json:
+        json.dump(payload, sys.stdout, allow_nan=False)
+        sys.stdout.write('\n')
+    else:
+        print('\n'.join(text_lines))
+
+
+def _guard(func):
+    def wrapper(args) -> int:
+        from tcsc_control.interface import ControllerConfigError
+        from tcsc_sim.case import CaseError
+        from tcsc_sim.events import ScenarioError
+
+        try:
+            return func(args)
+        except (CaseError, ScenarioError, ControllerConfigError, UsageError) as exc:
+            print(f'tcsc_study {args.command}: error: {exc}', file=sys.stderr)
+            return 2
+    return wrapper
+
+
+# ------------------------------------------------------------------------------- powerflow
+@_guard
+def cmd_powerflow(args) -> int:
+    from tcsc_sim.powerflow import (build_ybus, bus_injections, line_flows, operating_point,
+                                    scheduled_injections, solve_power_flow)
+
+    case = _need_multimachine(_load(args.case), 'powerflow')
+    if args.solve:
+        res = solve_power_flow(case)
+        V, source, iters = res.V, 'solved', res.iterations
+    else:
+        V = operating_point(case)
+        source, iters = case.initialization, None
+    S = bus_injections(build_ybus(case), V)
+    sched = scheduled_injections(case)
+    buses = [{'bus': b, 'v_pu': float(abs(V[i])), 'angle_deg': float(math.degrees(np.angle(V[i]))),
+              'p_pu': float(S[i].real), 'q_pu': float(S[i].imag)}
+             for i, b in enumerate(case.bus_numbers)]
+    lines = line_flows(case, V)
+    gen_buses = {g.bus for g in case.generators}
+    slack = case.slack_bus if case.slack_bus is not None else case.generators[case.reference].bus
+    mism = [abs(S[i].real - sched[i].real) for i, b in enumerate(case.bus_numbers) if b != slack]
+    mism += [abs(S[i].imag - sched[i].imag) for i, b in enumerate(case.bus_numbers)
+             if b not in gen_buses]
+    payload = {'case': case.name, 'source': source, 'iterations': iters,
+               'max_schedule_mismatch_pu': float(max(mism) if mism else 0.0),
+               'buses': buses, 'lines': lines}
+    text = [f'power flow of {case.name} ({source}); max schedule mismatch '
+            f'{payload["max_schedule_mismatch_pu"]:.3e} p.u.',
+            f'{"bus":>4} {"V pu":>10} {"angle deg":>10} {"P pu":>10} {"Q pu":>10}']
+    text += [f'{r["bus"]:>4} {r["v_pu"]:10.7f} {r["angle_deg"]:10.4f} {r["p_pu"]:10.6f} '
+             f'{r["q_pu"]:10.6f}' for r in buses]
+    text += [f'{"from":>4} {"to":>4} {"P pu":>10} {"Q pu":>10}']
+    text += [f'{r["from"]:>4} {r["to"]:>4} {r["p_pu"]:10.6f} {r["q_pu"]:10.6f}' for r in lines]
+    _emit(args, payload, text)
+    return 0
+
+
+# ------------------------------------------------------------------------------- modes
+@_guard
+def cmd_modes(args) -> int:
+    from tcsc_sim.analysis import linearize, modes
+
+    case = _need_multimachine(_load(args.case), 'modes')
+    lm = linearize(case, transconductances=not args.no_transconductances,
+                   formulation=args.formulation, g_zero_stage=args.g_zero_stage)
+    ms = modes(lm)
+    payload = {'case': case.name, 'transconductances': not args.no_transconductances,
+               'formulation': args.formulation,
+               'g_zero_stage': None if not args.no_transconductances else args.g_zero_stage,
+               'modes': [m.as_dict() for m in ms],
+               'max_real_eigenvalue': float(np.max(np.linalg.eigvals(lm.A).real))}
+    text = [f'modes of {case.name} ({args.formulation}, transconductances '
+            f'{"off (" + args.g_zero_stage + ")" if args.no_transconductances else "on"})',
+            f'{"f Hz":>8} {"zeta":>8}  participation']
+    text += [f'{m.freq_hz:8.3f} {m.damping_ratio:8.4f}  ' +
+             ', '.join(f'{k} {v:.2f}' for k, v in m.participation.items()) for m in ms]
+    _emit(args, payload, text)
+    return 0
+
+
+# ------------------------------------------------------------------------------- simulate
+def _scenario(args, duration: float):
+    from tcsc_sim.events import Fault, Scenario
+
+    events = []
+    if args.fault_bus is not None:
+        events.append(Fault.cycles(args.fault_bus, args.fault_cycles, t_s=args.fault_at,
+                                   trip_line=_trip_line(args.trip_line)))
+    elif args.trip_line is not None:
+        raise UsageError('--trip-line needs --fault-bus (the line opens when the fault clears)')
+    return Scenario(tuple(events), duration, name='cli')
+
+
+def _controller_factory(args):
+    from tcsc_control.registry import controller_factory
+
+    if args.controller in (None, 'none') and not args.param:
+        return None
+    factory = controller_factory(args.controller or 'none')
+    params = _params(args.param)
+    return lambda sim: factory(sim, **params)
+
+
+def _sim_options(args) -> dict[str, Any]:
+    opts: dict[str, Any] = {}
+    if args.substeps is not None:
+        opts['substeps'] = args.substeps
+    if args.method is not None:
+        opts['method'] = args.method
+    return opts
+
+
+@_guard
+def cmd_simulate(args) -> int:
+    from tcsc_sim.simulator import make_simulator, run_closed_loop
+
+    case = _load(args.case)
+    scen = _scenario(args, args.duration)
+    h = 1.0 / args.samples_per_second if args.samples_per_second else 1 / 60
+    try:
+        sim = make_simulator(case, scen, h_s=h, **_sim_options(args))
+    except TypeError as exc:
+        raise UsageError(f'option not supported by the {case.model} plant: {exc}') from None
+    factory = _controller_factory(args)
+    ctrl = factory(sim) if factory is not None else None
+    tr = run_closed_loop(sim, ctrl)
+    rel = np.degrees(tr.rel_angles_rad)
+    t0 = args.fault_at if args.fault_bus is not None else 0.0
+    ids = list(sim.machine_ids)
+    ref = getattr(case, 'reference', 0)
+    others = [m for i, m in enumerate(ids) if i != ref]
+    payload = {'case': case.name, 'controller': args.controller or 'none',
+               'stable': bool(tr.stable), 'lost_synchronism_at_s': tr.lost_synchronism_at_s,
+               'rel_angle_deg': {'machines': others,
+                                 'min': rel.min(axis=0).tolist(), 'max': rel.max(axis=0).tolist(),
+                                 'final': rel[-1].tolist()},
+               'wall_time_s': tr.wall_time_s, 'samples': tr.samples, 'h_s': sim.h_s,
+               'clamped_commands': tr.clamped_commands, 'scenario': scen.to_dict()}
+    if args.csv:
+        with open(args.csv, 'w', newline='', encoding='utf-8') as fh:
+            w = csv.writer(fh)
+            w.writerow(['t_s'] + [f'rel_angle_deg_{i}' for i in others]
+                       + [f'speed_pu_{i}' for i in ids] + [f'u_pu_{k + 1}' for k in range(sim.n_tcsc)])
+            for k in range(tr.samples):
+                w.writerow([f'{tr.t_s[k] - t0:.6f}'] + [f'{x:.9g}' for x in rel[k]]
+                           + [f'{x:.12g}' for x in tr.speeds_pu[k]] + [f'{x:.9g}' for x in tr.u_pu[k]])
+        payload['csv'] = args.csv
+    if args.plot:
+        _plot(tr, others, ids, args.plot, f'{case.name}: {scen.events[0] if scen.events else "no event"}')
+        payload['plot'] = args.plot
+    text = [f'{case.name}, controller {payload["controller"]}: '
+            f'{"stable" if tr.stable else "LOST SYNCHRONISM at %.3f s" % tr.lost_synchronism_at_s}',
+            f'samples {tr.samples}, wall {tr.wall_time_s * 1e3:.1f} ms']
+    text += [f'machine {m}: rel angle min {a:.2f} max {b:.2f} final {c:.2f} deg'
+             for m, a, b, c in zip(others, payload['rel_angle_deg']['min'],
+                                   payload['rel_angle_deg']['max'], payload['rel_angle_deg']['final'])]
+    _emit(args, payload, text)
+    return 0
+
+
+def _plot(tr, others, ids, path: str, title: str) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for j, m in enumerate(others):
+        ax[0].plot(tr.t_s, np.degrees(tr.rel_angles_rad[:, j]), label=f'δ{m} − δref')
+    ax[0].set_ylabel('relative angle (deg)')
+    ax[0].legend(loc='best', fontsize=8)
+    for j, m in enumerate(ids):
+        ax[1].plot(tr.t_s, tr.speeds_pu[:, j], label=f'ω{m}')
+    ax[1].set_ylabel('speed (p.u.)')
+    ax[1].legend(loc='best', fontsize=8)
+    for k in range(tr.u_pu.shape[1]):
+        ax[2].step(tr.t_s, tr.u_pu[:, k], where='post', label=f'u{k + 1}')
+    ax[2].set_ylabel('TCSC u (p.u.)')
+    ax[2].set_xlabel('time (s)')
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------- cct
+@_guard
+def cmd_cct(args) -> int:
+    from tcsc_sim.analysis import critical_clearing_time
+
+    case = _load(args.case)
+    factory = _controller_factory(args)
+    res = critical_clearing_time(case, args.fault_bus, controller_factory=factory,
+                                 trip_line=_trip_line(args.trip_line), t_max_s=args.t_max,
+                                 tolerance_s=args.tolerance, duration_s=args.duration,
+                                 **_sim_options(args))
+    payload = {'case': case.name, 'controller': args.controller or 'none',
+               'fault_bus': args.fault_bus, 'cct_s': res.cct_s, 'cct_cycles': res.cct_cycles,
+               'tolerance_s': res.tolerance_s, 'stable_at_s': res.stable_at_s,
+               'unstable_at_s': res.unstable_at_s, 'evaluations': res.evaluations,
+               'bracket_hit': res.bracket_hit or None, 'check_duration_s': args.duration}
+    if res.cct_s is None:
+        msg = f'unstable even for the shortest clearing time {args.t_max * 0:.3f} s'
+    elif res.bracket_hit == 'upper':
+        msg = f'stable up to the largest clearing time tried ({res.cct_s:.3f} s)'
+    else:
+        msg = f'CCT {res.cct_s:.4f} s = {res.cct_cycles:.2f} cycles (+- {res.tolerance_s * 1e3:.1f} ms)'
+    _emit(args, payload, [f'{case.name}, fault at bus {args.fault_bus}, controller '
+                          f'{payload["controller"]}: {msg}'])
+    return 0
+
+
+# ------------------------------------------------------------------------------- parsers
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--case', default=DEFAULT_CASE,
+                   help=f'built-in case name or YAML path (default {DEFAULT_CASE})')
+    p.add_argument('--json', action='store_true', help='print one JSON object on stdout')
+
+
+def _controller_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--controller', default='none',
+                   help='controller name from tcsc_control.registry.CONTROLLERS (default none)')
+    p.add_argument('--param', action='append', metavar='KEY=VALUE',
+                   help='controller parameter (YAML value), repeatable')
+    p.add_argument('--substeps', type=int, default=None, help='integration steps per sample')
+    p.add_argument('--method', default=None, help='integration method (rk6 | rk4)')
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser('powerflow', help='AC power flow of a case (printed or solved)')
+    _common(p)
+    p.add_argument('--solve', action='store_true',
+                   help='solve the schedule with Newton-Raphson instead of the case initialization')
+    p.set_defaults(func=cmd_powerflow)
+
+    p = subparsers.add_parser('modes', help='electromechanical modes at the case equilibrium')
+    _common(p)
+    p.add_argument('--no-transconductances', action='store_true', help='G = 0 model')
+    p.add_argument('--g-zero-stage', choices=('psp', 'kron'), default='psp',
+                   help='where G is zeroed: PSP matrices (design model) or reduced Yint')
+    p.add_argument('--formulation', choices=('absolute', 'relative'), default='absolute')
+    p.set_defaults(func=cmd_modes)
+
+    p = subparsers.add_parser('simulate', help='simulate a fault (or no disturbance) with a controller')
+    _common(p)
+    p.add_argument('--fault-bus', type=int, default=None, help='bus of the bolted fault (none: no event)')
+    p.add_argument('--fault-cycles', type=float, default=3.0, help='fault duration in cycles')
+    p.add_argument('--fault-at', type=float, default=0.0, help='fault time (s)')
+    p.add_argument('--trip-line', default=None, metavar='FROM-TO', help='line opened at clearing')
+    p.add_argument('--duration', type=float, default=10.0, help='simulated time (s)')
+    p.add_argument('--samples-per-second', type=float, default=None,
+                   help='control sampling rate (default 60: one sample per cycle)')
+    p.add_argument('--csv', default=None, metavar='PATH', help='write the trajectory as CSV')
+    p.add_argument('--plot', default=None, metavar='PATH', help='write a PNG plot')
+    _controller_args(p)
+    p.set_defaults(func=cmd_simulate)
+
+    p = subparsers.add_parser('cct', help='critical clearing time of a fault (bisection)')
+    _common(p)
+    p.add_argument('--fault-bus', type=int, required=True)
+    p.add_argument('--trip-line', default=None, metavar='FROM-TO', help='line opened at clearing')
+    p.add_argument('--tolerance', type=float, default=1e-3, help='bisection tolerance (s)')
+    p.add_argument('--t-max', type=float, default=1.0, help='largest clearing time tried (s)')
+    p.add_argument('--duration', type=float, default=5.0, help='post-fault check horizon (s)')
+    _controller_args(p)
+    p.set_defaults(func=cmd_cct)
