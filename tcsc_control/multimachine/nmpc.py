@@ -59,7 +59,8 @@ class PredictiveController:
                  reference: np.ndarray | ReferenceFn | None = None,
                  lqr: LQRDesign | None = None, absorb_lqr: bool = False,
                  warm_start: bool = True, reuse_hessian: bool = False,
-                 saturate_predictions: bool | None = None) -> None:
+                 saturate_predictions: bool | None = None,
+                 solver: Callable[..., Any] | None = None) -> None:
         if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
             raise ControllerConfigError(f'horizon must be an integer >= 1, got {horizon!r}')
         if isinstance(max_iter, bool) or int(max_iter) != max_iter or max_iter < 1:
@@ -72,6 +73,7 @@ class PredictiveController:
             raise ControllerConfigError('the coordinated law (absorb_lqr=True) needs an LQR design')
         self.model = model
         self.weights = weights
+        self.solver = solver       # None: the shared CDFP minimizer (benchmarks swap in others)
         self.n, self.m = model.n, model.m
         self.delta_s = np.asarray(delta_s, float).reshape(-1)
         if self.delta_s.size != self.n:
@@ -181,8 +183,9 @@ class PredictiveController:
         fallback_reason = ''
         res = None
         try:
-            res = minimize_cdfp(fun, u0, lower=lower, upper=upper, max_iter=self.max_iter,
-                                tol=self.tol, H0=H0)
+            solve = self.solver if self.solver is not None else minimize_cdfp
+            res = solve(fun, u0, lower=lower, upper=upper, max_iter=self.max_iter,
+                        tol=self.tol, H0=H0)
             if not (np.all(np.isfinite(res.u)) and math.isfinite(res.f)):
                 fallback_reason = 'minimizer returned a non-finite control'
         except Exception as exc:  # noqa: BLE001 - any solver failure must not stop the loop

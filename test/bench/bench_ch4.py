@@ -1,0 +1,112 @@
+"""Chapter 4 benchmark: coordinated-controller step time (horizons 4/8/16) and general NLP solvers.
+
+Run: .venv/bin/python test/bench/bench_ch4.py [--quick]
+
+1. Closed loop gen3_3c (3-cycle fault at generator 3, 10 s), coordinated controller (Algorithm 4.4,
+   CDFP ≤ 10 iterations, clipped): compute() wall time median / p99 for horizons 4, 8, 16, and the
+   cost of one criterion + gradient evaluation (FastObjective vs the numpy reference Criterion).
+2. The same closed-loop run with the per-sample problem solved by scipy L-BFGS-B and SLSQP
+   (jac supplied by the same FastObjective; scipy's own stopping rules, maxiter 100): step-time
+   ratio to CDFP and the achieved closed-loop cost
+   Σ_k ½|Y_k - Ys|²_V + ½|Y_k - Y_{k-1}|²_W + (ρ/2) u_k² over the run (and the mean optimal J).
+Targets (issue 6): coordinated median ≤ 0.5 ms, p99 ≤ 2 ms at horizon 4.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+import timeit
+
+import numpy as np
+
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+
+from tcsc_control.minimizer import MinimizeResult  # noqa: E402
+from tcsc_control.multimachine.coordinated import build_setup  # noqa: E402
+from tcsc_control.multimachine.criterion import Criterion, FastObjective, check_reference  # noqa: E402
+from tcsc_control.multimachine.nmpc import PredictiveController  # noqa: E402
+from tcsc_sim.events import Fault, Scenario  # noqa: E402
+from tcsc_sim.simulator import make_simulator, run_closed_loop  # noqa: E402
+
+
+def scipy_solver(method: str):
+    import scipy.optimize
+
+    def solve(fun, u0, *, lower=None, upper=None, max_iter=10, tol=1e-8, H0=None):
+        bounds = None if lower is None else list(zip(lower, upper))
+        r = scipy.optimize.minimize(fun, u0, jac=True, method=method, bounds=bounds,
+                                    options={'maxiter': 100})
+        z = np.zeros(len(u0), bool)
+        return MinimizeResult(u=np.asarray(r.x), f=float(r.fun), grad=np.asarray(r.jac),
+                              iterations=int(r.nit), evaluations=int(r.nfev), converged=bool(r.success),
+                              restarts=0, active_lower=z, active_upper=z, releases=0,
+                              status=str(r.message)[:40])
+    return solve
+
+
+def closed_loop_cost(traj, ds, weights) -> float:
+    Y = traj.rel_angles_rad
+    v, w = np.asarray(weights.v), np.asarray(weights.w)
+    e, de = Y[1:] - ds, Y[1:] - Y[:-1]
+    u = traj.u_pu[:-1, 0]
+    return float(0.5 * np.sum(v * e * e) + 0.5 * np.sum(w * de * de) + 0.5 * weights.rho * np.sum(u * u))
+
+
+def run(horizon: int, solver=None, duration=10.0, absorb=True):
+    sim = make_simulator('four_machine', Scenario(events=(Fault.cycles(3, 3),), duration_s=duration))
+    st = build_setup(sim)
+    ctrl = PredictiveController(st.model, st.weights, delta_s=st.delta_s, u_min=st.u_min,
+                                u_max=st.u_max, lqr=st.lqr, absorb_lqr=absorb, horizon=horizon,
+                                solver=solver)
+    tr = run_closed_loop(sim, ctrl, duration)
+    t = np.array([d['solve_time_ms'] for d in tr.diagnostics])
+    it = np.array([d['iterations'] for d in tr.diagnostics])
+    J = np.array([d['cost'] for d in tr.diagnostics])
+    return {'median': np.median(t), 'p99': np.percentile(t, 99), 'mean_it': it.mean(),
+            'stable': tr.stable, 'cl_cost': closed_loop_cost(tr, st.delta_s, st.weights),
+            'mean_J': float(np.nanmean(J))}, st
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument('--quick', action='store_true', help='3 s runs instead of 10 s')
+    args = ap.parse_args()
+    dur = 3.0 if args.quick else 10.0
+    print(f'# bench_ch4 (python {sys.version.split()[0]}, {time.strftime("%Y-%m-%d %H:%M")}), '
+          f'gen3_3c, {dur:g} s closed loop')
+    print('\n## coordinated controller step time vs horizon (CDFP, ≤ 10 iterations)')
+    print(f'{"horizon":>7s} {"median ms":>10s} {"p99 ms":>8s} {"iters":>6s} {"stable":>6s} '
+          f'{"eval µs fast":>13s} {"eval µs numpy":>14s}')
+    st = None
+    for M in (4, 8, 16):
+        r, st = run(M, duration=dur)
+        fo = FastObjective(st.model, st.weights, st.lqr.absorbed(st.u_min, st.u_max))
+        ds = st.delta_s
+        dk = ds + np.array([0.1, -0.05, 0.2])
+        fo.set_state(dk, dk - 0.01, check_reference(ds, M, 3))
+        u = np.full(M, 0.1)
+        n = 2000 // M
+        t_fast = timeit.timeit(lambda: fo(u), number=n) / n * 1e6
+        crit = Criterion(st.model, st.weights)
+        lq = st.lqr.absorbed(st.u_min, st.u_max)
+        t_np = timeit.timeit(lambda: crit.cost_and_gradient(dk, dk - 0.01, u, ds, lq), number=20) / 20 * 1e6
+        print(f'{M:7d} {r["median"]:10.3f} {r["p99"]:8.3f} {r["mean_it"]:6.1f} {str(r["stable"]):>6s} '
+              f'{t_fast:13.1f} {t_np:14.1f}')
+    print('\n## same closed loop (horizon 4), per-sample problem solved by different solvers')
+    print(f'{"solver":>10s} {"median ms":>10s} {"p99 ms":>8s} {"ratio":>6s} {"iters":>6s} '
+          f'{"stable":>6s} {"closed-loop cost":>17s} {"mean J*":>10s}')
+    base, _ = run(4, duration=dur)
+    rows = [('CDFP', base)]
+    for method in ('L-BFGS-B', 'SLSQP'):
+        r, _ = run(4, solver=scipy_solver(method), duration=dur)
+        rows.append((method, r))
+    for name, r in rows:
+        print(f'{name:>10s} {r["median"]:10.3f} {r["p99"]:8.3f} {r["median"] / base["median"]:6.2f} '
+              f'{r["mean_it"]:6.1f} {str(r["stable"]):>6s} {r["cl_cost"]:17.6f} {r["mean_J"]:10.3e}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,96 @@
+"""Chapter 4 acceptance on the four-machine plant (transconductances in the plant; the controllers'
+design model keeps them too by default — see docs/issue6.md). Slow: closed-loop 10 s runs."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tcsc_control.study import chapter4
+from tcsc_control.study.cli import build_parser, main
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope='module')
+def results():
+    out = {}
+    for key in chapter4.CONTINGENCIES:
+        out[key] = {name: chapter4.run_contingency(key, name)[0] for name in chapter4.CONTROLLERS}
+    return out
+
+
+def test_gen2_20_cycles(results):
+    r = results['gen2_20c']
+    assert r['none']['stable']                       # stable but poorly damped without control
+    assert r['nmpc']['stable'] and r['coordinated']['stable']
+    # coordinated damps generators 3 and 4 better than NMPC alone (∫|ωi - ω1| over 2-10 s)
+    for i in (1, 2):
+        assert r['coordinated']['speed_dev_integral'][i] < r['nmpc']['speed_dev_integral'][i]
+    # both controllers damp every generator better than no control
+    for name in ('nmpc', 'coordinated'):
+        assert all(a < b for a, b in zip(r[name]['speed_dev_integral'],
+                                         r['none']['speed_dev_integral']))
+    # not reproduced: LQR alone (not reported in the text) loses synchronism here
+    assert not r['lqr']['stable']
+
+
+def test_gen3_3_cycles(results):
+    r = results['gen3_3c']
+    assert not r['none']['stable']
+    assert not r['lqr']['stable']                    # LQR alone fails (Q, R of the text)
+    assert r['nmpc']['stable']
+    assert r['coordinated']['stable']
+    # NOT reproduced: "coordinated damps better near the equilibrium than NMPC alone". With the
+    # design model that keeps G, NMPC alone already damps the local modes; the coordinated law's
+    # ∫|ωi - ω1| over 2-10 s is larger, for every generator.
+    assert all(c > n for c, n in zip(r['coordinated']['speed_dev_integral'],
+                                     r['nmpc']['speed_dev_integral']))
+
+
+def test_gen4_10_cycles(results):
+    r = results['gen4_10c']
+    assert not r['none']['stable']
+    assert r['nmpc']['stable'] and r['coordinated']['stable']
+    assert not r['lqr']['stable']
+
+
+def test_metrics_schema(results):
+    m = results['gen3_3c']['coordinated']
+    for key in ('stable', 'peak_deg', 'settling_s', 'speed_dev_integral', 'control_energy',
+                'time_at_limit_s', 'step_time_ms', 'iterations_mean'):
+        assert key in m
+    assert set(m['step_time_ms']) == {'median', 'p99'} and len(m['peak_deg']) == 3
+    assert 0 < m['iterations_mean'] <= 10 and m['fallbacks'] == 0
+
+
+def test_g0_design_model_destabilizes():
+    """The text's G = 0 design model: every predictive controller loses synchronism even for the
+    contingency that is stable without control (wrong sign of the TCSC effect, see test_ch4_design)."""
+    m = chapter4.run_contingency('gen2_20c', 'nmpc', params={'transconductances': False})[0]
+    assert not m['stable']
+
+
+def test_cct_enlarged_by_coordinated_gen3():
+    table = chapter4.cct_table(controllers=('none', 'lqr', 'coordinated'), buses=(3,),
+                               tolerance_s=1 / 60)
+    row = table['gen3']
+    assert row['coordinated']['cct_s'] > row['none']['cct_s'] + 1 / 60
+    assert row['coordinated']['cct_s'] > row['lqr']['cct_s'] + 1 / 60
+
+
+def test_cli_json(capsys, monkeypatch):
+    monkeypatch.setattr(chapter4, 'CONTINGENCIES', {'gen3_3c': (3, 3)})
+    monkeypatch.setattr(chapter4, 'CONTROLLERS', ('none', 'coordinated'))
+    assert main(['chapter4', '--json', '--no-cct', '--no-figures']) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out['contingencies']['gen3_3c']['coordinated']['stable'] is True
+    assert out['contingencies']['gen3_3c']['none']['stable'] is False
+    assert 'lqr' in out and len(out['lqr']['F'][0]) == 6
+
+
+def test_cli_registered():
+    args = build_parser().parse_args(['chapter4', '--no-cct'])
+    assert args.no_cct and callable(args.func)
+    assert np.isclose(args.cct_tolerance, 1e-3)
