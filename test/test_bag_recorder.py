@@ -18,6 +18,17 @@ from tcsc_control.bag.reader import read_run
 
 pytestmark = pytest.mark.ros
 
+
+@pytest.fixture(autouse=True)
+def private_domain(monkeypatch):
+    """A domain of this test process only (set before ros_context starts rclpy): these tests
+    count exact messages on /clock and the contract topics, so another suite running at the same
+    time on the shared test domain must not be heard."""
+    domain = 5 + os.getpid() % 80
+    if str(domain) in ('42', '87'):
+        domain += 1
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
+
 N = 40
 SPECS = {ROTOR_ANGLES: ([2, 3, 4], 3), ROTOR_SPEEDS: (None, 4), TCSC_PHASORS: (None, 4),
          SUSCEPTANCE_CMD: (None, 1)}
@@ -46,6 +57,7 @@ def test_round_trip_every_topic(ros_context, executor, spin, tmp_path):
     from std_msgs.msg import Float64MultiArray
 
     from msg_defs.qos import CLOCK_PUB_QOS, EVENT_QOS, MEASUREMENT_QOS
+    assert ros_context.get_domain_id() == int(os.environ['ROS_DOMAIN_ID'])   # private domain
     pub_node = _publisher_node(ros_context)
     pubs = {spec: pub_node.create_publisher(Float64MultiArray, spec.name, MEASUREMENT_QOS)
             for spec in SPECS}

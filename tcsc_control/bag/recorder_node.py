@@ -16,6 +16,7 @@ dropped and counted).
 from __future__ import annotations
 
 import importlib
+import os
 import re
 import signal
 import sys
@@ -270,7 +271,18 @@ def main(args: list[str] | None = None) -> int:
         except BagError as exc:
             print(f'{NODE_NAME}: {exc}', file=sys.stderr)
             return 2
-        executor = SingleThreadedExecutor()
+        # The EventsExecutor costs about a third of the CPU of the SingleThreadedExecutor at
+        # 1 kHz (test/bench/bench_bag.py); TCSC_RECORDER_EXECUTOR=single selects the latter.
+        choice = os.environ.get('TCSC_RECORDER_EXECUTOR', 'events')
+        if choice not in ('events', 'single'):
+            print(f'{NODE_NAME}: TCSC_RECORDER_EXECUTOR must be events or single, got {choice!r}',
+                  file=sys.stderr)
+            return 2
+        if choice == 'events':
+            from rclpy.experimental import EventsExecutor
+            executor = EventsExecutor()
+        else:
+            executor = SingleThreadedExecutor()
         executor.add_node(node)
         try:
             while not stop.is_set() and rclpy.ok():
