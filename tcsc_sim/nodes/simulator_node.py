@@ -256,9 +256,24 @@ class SimulatorNode(Node):
                                        [msg_defs.EVENT_CODES[name], bus_from, bus_to]))
 
     def _ready_to_start(self) -> bool:
-        if self.pub_angles.get_subscription_count() > 0 and self.sub_cmd.get_publisher_count() > 0:
+        """Start when every node publishing the command also subscribes to all measurements.
+
+        Checking the graph (not just "some subscriber") avoids publishing sample 0 before the
+        controller has matched, e.g. when the recorder was discovered first. After
+        ``start_timeout_s`` the run starts anyway (the watchdog then handles a missing controller).
+        """
+        if time.monotonic() - self._t_wall_start > self.start_timeout_s:
             return True
-        return time.monotonic() - self._t_wall_start > self.start_timeout_s
+        commanders = {(i.node_namespace, i.node_name)
+                      for i in self.get_publishers_info_by_topic(self.sub_cmd.topic_name)}
+        if not commanders:
+            return False
+        for pub in (self.pub_angles, self.pub_speeds, self.pub_phasors):
+            listeners = {(i.node_namespace, i.node_name)
+                         for i in self.get_subscriptions_info_by_topic(pub.topic_name)}
+            if not commanders <= listeners or pub.get_subscription_count() < len(listeners):
+                return False
+        return True
 
     def _start(self) -> None:
         self.started = True

@@ -1,0 +1,118 @@
+"""Benchmark: the closed loop over ROS 2 (issue 8). Prints a table; run on demand.
+
+    .venv/bin/python test/bench/bench_ros_loop.py [--duration 10] [--realtime-seconds 600]
+
+Rows: lockstep in one process (SingleThreadedExecutor, EventsExecutor), lockstep across processes
+(scenario runner, with and without the recorder), and realtime mode at 60 Hz across processes
+(missed samples, sample-period error p99, measurement-to-command latency).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+import msg_defs  # noqa: E402
+
+msg_defs.apply_network_defaults(domain_id=190)
+
+
+def in_process(duration: float, executor_kind: str, policy: str) -> dict:
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
+    from rclpy.parameter import Parameter
+
+    from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
+    from tcsc_sim.nodes.simulator_node import SimulatorNode
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        common = {'case': 'four_machine', 'fault_bus': 3, 'fault_cycles': 3.0, 'duration_s': duration}
+        sim = SimulatorNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in common.items()])
+        ctrl = CoordinatedControllerNode(context=ctx, parameter_overrides=[
+            Parameter(k, value=v) for k, v in dict(common, policy=policy).items()])
+        ex = (EventsExecutor(context=ctx) if executor_kind == 'events' else SingleThreadedExecutor(context=ctx))
+        ex.add_node(sim)
+        ex.add_node(ctrl)
+        while not sim.started:
+            ex.spin_once(timeout_sec=0.01)
+        t0 = time.perf_counter()
+        while not sim.done:
+            ex.spin_once(timeout_sec=0.01)
+        wall = time.perf_counter() - t0
+        c = sim.counters()
+        step = ctrl.timer.stats()
+        ex.shutdown(timeout_sec=1.0)
+        sim.destroy_node()
+        ctrl.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    return {'row': f'lockstep, 1 process, {executor_kind} executor, {policy}', 'wall_s': wall,
+            'x_realtime': duration / wall, 'missed': c['missed'], 'step_median_ms': step['median_ms'],
+            'latency_median_ms': c['latency_median_ms'], 'latency_p99_ms': c['latency_p99_ms']}
+
+
+def across_processes(duration: float, record: bool, mode: str = 'lockstep', policy: str = 'coordinated') -> dict:
+    from tcsc_control.scenario_runner import build_parser, run
+
+    with tempfile.TemporaryDirectory() as tmp:
+        argv = ['--duration', str(duration), '--mode', mode, '--controller', policy, '--out', tmp,
+                '--domain-id', '191', '--timeout', str(duration * 3 + 120)]
+        if not record:
+            argv.append('--no-record')
+        summary = run(build_parser().parse_args(argv))
+        c = json.loads((Path(tmp) / 'trajectory.json').read_text())['counters']
+    loop_wall = c['wall_time_s']
+    row = {'row': f'{mode}, 3 processes{" + recorder" if record else ""}, {policy}', 'wall_s': loop_wall,
+           'x_realtime': duration / loop_wall, 'missed': c['missed'],
+           'step_median_ms': summary['step_time_ms']['median'],
+           'latency_median_ms': c['latency_median_ms'], 'latency_p99_ms': c['latency_p99_ms'],
+           'total_wall_s': summary['wall_time_s']}
+    if mode == 'realtime':
+        h_ms = 1000.0 / 60.0
+        row['late'] = c['late']
+        row['period_p99_err_ms'] = max(abs(c['period_p99_ms'] - h_ms), abs(h_ms - c['period_median_ms']))
+        row['period_max_ms'] = c['period_max_ms']
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--duration', type=float, default=10.0)
+    ap.add_argument('--realtime-seconds', type=float, default=60.0,
+                    help='length of the realtime run (the issue asks for 600)')
+    ap.add_argument('--skip-realtime', action='store_true')
+    args = ap.parse_args()
+    rows = [in_process(args.duration, 'single', 'coordinated'),
+            in_process(args.duration, 'events', 'coordinated'),
+            in_process(args.duration, 'single', 'none'),
+            across_processes(args.duration, record=False),
+            across_processes(args.duration, record=True)]
+    if not args.skip_realtime:
+        rows.append(across_processes(args.realtime_seconds, record=True, mode='realtime'))
+    print(f'{"configuration":52s} {"loop wall s":>11s} {"× real time":>11s} {"missed":>6s} '
+          f'{"ctrl step ms":>12s} {"latency med/p99 ms":>19s} {"extra":s}')
+    for r in rows:
+        extra = ''
+        if 'period_p99_err_ms' in r:
+            extra = f'late {r["late"]}, period error p99 {r["period_p99_err_ms"]:.2f} ms, max period {r["period_max_ms"]:.1f} ms'
+        elif 'total_wall_s' in r:
+            extra = f'incl. process start-up {r["total_wall_s"]:.1f} s'
+        print(f'{r["row"]:52s} {r["wall_s"]:11.2f} {r["x_realtime"]:11.1f} {r["missed"]:6d} '
+              f'{(r["step_median_ms"] or 0):12.3f} {r["latency_median_ms"]:8.3f} / {r["latency_p99_ms"]:8.3f} {extra}')
+    print(f'\nmachine load average: {os.getloadavg()}')
+    _ = np
+
+
+if __name__ == '__main__':
+    main()
