@@ -16,11 +16,15 @@ Per sample (``compute``):
 Choices where the text is silent:
 
 * Outputs are absolute signals (speed ~1 p.u., current 0.5..2 p.u.), as the dissertation's
-  parameter ranges imply; ``yref`` is the post-fault equilibrium value per signal (given by the
-  caller) or, if None, the first valid measurement.
-* The regressor's u is the command the plant actually held (``Sample.u_pu``, i.e. after
-  compensation and plant clamping), so the models describe the physical input
-  (``regressor_u='applied'``); ``'computed'`` divides by zeta instead (model in controller units).
+  parameter ranges imply, unless ``y_offset`` is given (deviation models, e.g. rotor angle minus its
+  post-fault value); ``yref`` is the post-fault equilibrium value per signal (given by the caller)
+  or, if None, the first valid measurement.
+* The regressor's u is the command the plant actually held (``Sample.u_pu``, i.e. after plant
+  clamping) divided by zeta (``regressor_u='computed'``, default): the models live in the
+  controller's units, so zeta "scales the control to its range" (Sec 5.9.3) and the published
+  parameter bounds apply to those units. ``'applied'`` keeps the physical input in the regressor
+  (zeta is then a pure loop-gain factor); on the detailed SMIB with zeta = 10 that reading lets the
+  estimates explain y ~ 1 by the large constant u during the first swing and loses synchronism.
 * The optimizer's command range is [u_min, u_max] / zeta so that the compensated command stays in
   the TCSC range.
 * After start or after a rejected sample the histories are refilled with the current values
@@ -94,12 +98,14 @@ class STCConfig:
     chi: Sequence[Sequence[float]] | None = None
     minmax_aggregate: str = 'sum'
     yref: Sequence[float] | None = None
+    y_offset: Sequence[float] | None = None   # subtracted from each measured signal (deviation models)
     compensation: float = 1.0             # zeta of (5.36)
     prefilter: tuple[float, float] | None = None     # (T1, T2) of (5.77)
     measurement_delay: int = 0
     computation_delay: int = 0
     adapt: bool = True                    # False: fixed model theta0 (Sec 5.9.1)
-    regressor_u: str = 'applied'
+    identify_during_fault: bool = True    # False: no RLS step while Sample.fault_on (Sec 5.3.5)
+    regressor_u: str = 'computed'
     ngpc_max_iter: int = 10
     ngpc_tol: float = 1e-8
     tcsc_index: int = 0
@@ -124,7 +130,7 @@ class STCConfig:
         if self.regressor_u not in ('applied', 'computed'):
             raise ControllerConfigError("regressor_u must be 'applied' or 'computed'")
         M = len(self.signals)
-        for name, vec in (('v', self.v), ('w', self.w), ('yref', self.yref)):
+        for name, vec in (('v', self.v), ('w', self.w), ('yref', self.yref), ('y_offset', self.y_offset)):
             if vec is not None and len(vec) != M:
                 raise ControllerConfigError(f'{name} needs one entry per signal ({M}), got {len(vec)}')
         for s in self.signals:
@@ -201,6 +207,8 @@ class SelfTuningController:
         t0 = time.perf_counter()
         cfg = self.config
         ys = [read_signal(sample, s) for s in cfg.signals]
+        if cfg.y_offset is not None:
+            ys = [y - off for y, off in zip(ys, cfg.y_offset)]
         if not all(math.isfinite(y) for y in ys):
             self.rejected += 1
             self._y_hist = None                           # histories broken: refill next time
@@ -234,7 +242,7 @@ class SelfTuningController:
             self._valid += 1
         # (iii) one RLS step per machine
         ident_ran = False
-        if cfg.adapt and self._valid >= n + 1:
+        if cfg.adapt and self._valid >= n + 1 and (cfg.identify_during_fault or not sample.fault_on):
             u_lags = list(self._u_hist)
             for ident, h in zip(self.identifiers, self._y_hist):
                 hy = list(h)
