@@ -104,6 +104,7 @@ class ClassicalMultimachineSimulator:
         self._topo_initial = self._topology_at(-1.0)
         self._nets: dict[tuple, PSPNetwork] = {}
         self._yred: dict[tuple, object] = {}
+        self._topo_models: dict[tuple, _TopologyModel] = {}
         self._tcsc_y = [complex(line_admittance_of(case, t.line)) for t in case.tcscs]
         region = case.stability_region
         self._angle_bounds = None if region.rel_angle_deg is None else \
@@ -187,29 +188,18 @@ class ClassicalMultimachineSimulator:
         return net
 
     def _reduced(self, topo, u: np.ndarray) -> tuple:
-        """(integrator parameters, Yred, W) for a topology and a held u, cached.
-
-        Yred = Yr1 - Yr2 Yr4(u)^-1 Yr3 and W = -Yr4(u)^-1 Yr3 expanded to the 2m phasor positions
-        (V_TCSC = W E e^{j delta}, (2.64)); a grounded TCSC bus has a zero row.
-        """
+        """(integrator parameters, Yred, W) for a topology and a held u, cached per (topo, u)."""
         key = (topo, tuple(u.tolist()))
         val = self._yred.get(key)
         if val is None:
             if len(self._yred) > 256:
                 self._yred.clear()
-            net = self.network(topo)
-            nG = self.case.n_gen
-            W = np.zeros((2 * self.n_tcsc, nG), dtype=complex)
-            if net.Yr4_0.shape[0]:
-                X = np.linalg.solve(net.Yr4(u), net.Yr3)
-                Y = net.Yr1 - net.Yr2 @ X
-                ok = net.phasor_index >= 0
-                W[ok] = -X[net.phasor_index[ok]]
-            else:
-                Y = net.Yr1.copy()
-            params = pack_classical_params(Y, self.E, self.Pm0, self.D, self.M, self.omega_b) \
-                if self.backend == 'python' else Y
-            val = (params, Y, W)
+            model = self._topo_models.get(topo)
+            if model is None:
+                model = _TopologyModel(self.network(topo), self.E, self.Pm0, self.D, self.M,
+                                       self.omega_b, self.n_tcsc, self.backend == 'python')
+                self._topo_models[topo] = model
+            val = model.at(u)
             self._yred[key] = val
         return val
 
@@ -328,3 +318,77 @@ class ClassicalMultimachineSimulator:
         if bad:
             self.lost_synchronism_at_s = self.t_s
         return bad
+
+
+class _TopologyModel:
+    """Yred(u) and W(u) of one topology as low-rank updates in u (Woodbury).
+
+    Yr4(u) = Yr4(0) + A diag(j u) A^T (A: columns a_k of the F_k = a_k a_k^T), hence with
+    S(u) = (I + diag(j u) C)^-1 diag(j u), C = A^T Yr4(0)^-1 A:
+        Yred(u) = Yred(0) + P S(u) Q,   P = Yr2 Yr4(0)^-1 A,  Q = A^T Yr4(0)^-1 Yr3,
+        W(u)    = W(0)    + R S(u) Q,   R = Yr4(0)^-1 A (rows expanded to the 2m phasor positions),
+    exact for any u (no iteration); only an m x m solve per new command.
+    """
+
+    def __init__(self, net: PSPNetwork, E, Pm, D, M, omega_b: float, n_tcsc: int,
+                 pack: bool) -> None:
+        nG = net.Yr1.shape[0]
+        self.m = n_tcsc
+        self.pack = pack
+        self.nG = nG
+        nT = net.Yr4_0.shape[0]
+        self.W0 = np.zeros((2 * n_tcsc, nG), dtype=complex)
+        ok = net.phasor_index >= 0
+        if nT:
+            Z3 = np.linalg.solve(net.Yr4_0, net.Yr3)                    # Yr4^-1 Yr3
+            self.Y0 = net.Yr1 - net.Yr2 @ Z3
+            self.W0[ok] = -Z3[net.phasor_index[ok]]
+            A = np.zeros((nT, n_tcsc))
+            for k in range(n_tcsc):
+                # F_k = a a^T with entries +-1 (or one entry for a grounded end)
+                diag = np.diag(net.F[k])
+                nz = np.nonzero(diag)[0]
+                if nz.size:
+                    A[nz[0], k] = 1.0
+                    if nz.size > 1:
+                        A[nz[1], k] = net.F[k][nz[0], nz[1]]
+            R4 = np.linalg.solve(net.Yr4_0, A.astype(complex))           # Yr4^-1 A
+            self.C = A.T @ R4
+            self.P = net.Yr2 @ R4
+            self.Q = A.T @ Z3
+            self.R = np.zeros((2 * n_tcsc, n_tcsc), dtype=complex)
+            self.R[ok] = R4[net.phasor_index[ok]]
+            self.active = bool(np.any(A))
+        else:
+            self.Y0 = net.Yr1.copy()
+            self.active = False
+        self.E = np.asarray(E, dtype=float)
+        self.EE = np.outer(self.E, self.E)
+        self.iu = np.triu_indices(nG, 1)
+        self.Pm = np.asarray(Pm, dtype=float)
+        self.head = np.concatenate([np.zeros(nG), np.asarray(D, float), 1.0 / np.asarray(M, float),
+                                    [float(omega_b)]])
+
+    def _pack(self, Y: np.ndarray) -> tuple:
+        K = self.EE * Y
+        out = np.empty(self.head.size + 2 * len(self.iu[0]))
+        out[:self.head.size] = self.head
+        out[:self.nG] = self.Pm - np.diag(K).real
+        pairs = K[self.iu]
+        out[self.head.size::2] = pairs.real
+        out[self.head.size + 1::2] = pairs.imag
+        return tuple(out.tolist())
+
+    def at(self, u: np.ndarray) -> tuple:
+        if self.active and np.any(u):
+            ju = 1j * u
+            if self.m == 1:
+                S = np.array([[ju[0] / (1.0 + ju[0] * self.C[0, 0])]])
+            else:
+                S = np.linalg.solve(np.eye(self.m) + ju[:, None] * self.C, np.diag(ju))
+            SQ = S @ self.Q
+            Y = self.Y0 + self.P @ SQ
+            W = self.W0 + self.R @ SQ
+        else:
+            Y, W = self.Y0, self.W0
+        return (self._pack(Y) if self.pack else Y), Y, W

@@ -138,3 +138,21 @@ def test_transconductance_free_plant_option(case):
     assert np.max(np.abs(tr.rel_angles_rad - g.rel_angles_rad)) > 1e-2
     still = run(case, duration=5.0, transconductances=False)
     assert np.max(np.abs(still.rel_angles_rad - still.rel_angles_rad[0])) < 1e-9
+
+
+@pytest.mark.parametrize('faulted', [(), (6,), (3,)])
+def test_low_rank_u_update_is_exact(case, faulted):
+    """The per-command Woodbury update of Yred(u) and W(u) equals the direct PSP solve."""
+    from tcsc_sim.case import Tcsc
+    from tcsc_sim.classical import ClassicalMultimachineSimulator
+    for c in (case, case.with_tcscs([Tcsc((6, 7), -.5, .5), Tcsc((6, 8), -.5, .5),
+                                     Tcsc((4, 8), -1, 1)])):
+        sim = ClassicalMultimachineSimulator(c, Scenario())
+        topo = (faulted, ())
+        net = sim.network(topo)
+        u = np.linspace(-0.4, 0.45, len(c.tcscs))
+        _, Y, W = sim._reduced(topo, u)
+        d = sim.delta0 + 0.1
+        e = sim.E * np.exp(1j * d)
+        assert np.max(np.abs(Y - net.reduced_admittance(u))) < 1e-13
+        assert np.max(np.abs(W @ e - net.tcsc_voltages(d, u))) < 1e-13

@@ -1,0 +1,95 @@
+"""Benchmark of the classical grid simulator (issue 3): prints a table.
+
+Run: .venv/bin/python test/bench/bench_sim.py [--repeat 5] [--quick]
+
+1. Four-machine contingency (20 cycles at gen 2, 10 s, 1-cycle control sampling): wall time of
+   run_closed_loop (best and median of --repeat runs) and the accuracy: max |angle change| when
+   the integration step is halved. Target <= 20 ms.
+2. Cost growth on synthetic N-machine rings (N = 4, 16, 64) with 1 and 4 TCSCs: ms of wall time per
+   simulated second, uncontrolled (one reduced admittance per topology) and with a command that
+   changes every sample (a new Yred(u) each interval).
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from tcsc_sim.case import load_case
+from tcsc_sim.events import Fault, Scenario
+from tcsc_sim.simulator import make_simulator, run_closed_loop
+from tcsc_sim.synthetic import ring_case
+
+
+class Dither:
+    """u_k = 0.1 u_max sin(0.7 k): a new command every sample."""
+
+    def __init__(self, sim):
+        self.sim = sim
+        self.k = 0
+
+    def reset(self):
+        self.k = 0
+
+    def compute(self, sample):
+        self.k += 1
+        return 0.1 * self.sim.u_max * np.sin(0.7 * self.k + np.arange(self.sim.n_tcsc))
+
+    def diagnostics(self):
+        return {}
+
+
+def timed(case, scen, repeat, controller=None, **opts):
+    walls = []
+    tr = None
+    for _ in range(repeat):
+        sim = make_simulator(case, scen, **opts)
+        ctrl = controller(sim) if controller else None
+        tr = run_closed_loop(sim, ctrl)
+        walls.append(tr.wall_time_s)
+    return min(walls), statistics.median(walls), tr
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument('--repeat', type=int, default=5)
+    ap.add_argument('--quick', action='store_true', help='skip N = 64')
+    args = ap.parse_args()
+
+    case = load_case('four_machine')
+    scen = Scenario((Fault.cycles(2, 20),), 10.0)
+    print('Four-machine, 20-cycle fault at gen 2, 10 s at h = 1/60 s (600 samples)')
+    print(f'{"integrator":<22} {"best ms":>8} {"median ms":>10} {"x real time":>12} {"halving err rad":>16}')
+    for label, opts, finer in [('rk6 x1 (default)', {}, {'substeps': 2}),
+                               ('rk4 x2', {'method': 'rk4', 'substeps': 2},
+                                {'method': 'rk4', 'substeps': 4}),
+                               ('rk6 x1 numpy backend', {'backend': 'numpy'},
+                                {'backend': 'numpy', 'substeps': 2})]:
+        best, med, tr = timed(case, scen, args.repeat, **opts)
+        ref = run_closed_loop(make_simulator(case, scen, **finer))
+        err = float(np.max(np.abs(tr.rel_angles_rad - ref.rel_angles_rad)))
+        print(f'{label:<22} {best * 1e3:8.2f} {med * 1e3:10.2f} {10.0 / best:12.0f} {err:16.2e}')
+    best, med, _ = timed(case, scen, args.repeat, controller=Dither)
+    print(f'{"rk6 x1, new u/sample":<22} {best * 1e3:8.2f} {med * 1e3:10.2f} {10.0 / best:12.0f}')
+
+    print('\nSynthetic ring, 5-cycle fault at bus 2, 2 s simulated: wall ms per simulated second')
+    print(f'{"N":>4} {"TCSCs":>5} {"backend":>8} {"u fixed":>9} {"u/sample":>9} {"setup ms":>9}')
+    sizes = [4, 16] if args.quick else [4, 16, 64]
+    for N in sizes:
+        for m in (1, 4):
+            c = ring_case(N, m)
+            sc = Scenario((Fault.cycles(2, 5),), 2.0)
+            t0 = time.perf_counter()
+            sim = make_simulator(c, sc)
+            setup = time.perf_counter() - t0
+            rep = max(1, args.repeat // (1 if N < 64 else 2))
+            b_fix, _, _ = timed(c, sc, rep)
+            b_dit, _, _ = timed(c, sc, rep, controller=Dither)
+            print(f'{N:>4} {m:>5} {sim.backend:>8} {b_fix / 2 * 1e3:9.2f} {b_dit / 2 * 1e3:9.2f} '
+                  f'{setup * 1e3:9.1f}')
+
+
+if __name__ == '__main__':
+    main()
