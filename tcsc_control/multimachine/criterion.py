@@ -151,6 +151,8 @@ class FastObjective:
         # G = 0: Yeff = j(B0 + Im h(u) Pr) with real Pr and real 1 + jus = 1 + uσ
         self.B0 = [[y.imag for y in row] for row in self.Y0]
         self.Pr = [[p.real for p in row] for row in self.P]
+        self.G0 = [[y.real for y in row] for row in self.Y0]
+        self.Pim = [[p.imag for p in row] for row in self.P]
         self.sigma = float((1j * self.s).real)
         if lqr is not None:
             self.Fa = [float(x) for x in np.asarray(lqr.Fa).reshape(-1)]
@@ -194,6 +196,7 @@ class FastObjective:
         lqr = self.Fa is not None
         cos, sin = math.cos, math.sin
         rng_n = range(n)
+        Fa_, Fb_, ys_ = self.Fa, self.Fb, self.ys
         traj = [self.dkm1, self.dk]          # traj[t+1] = δ_{k+t}
         Phis: list[list[list[float]]] = []
         Psis: list[list[float]] = []
@@ -203,7 +206,9 @@ class FastObjective:
             dp = traj[t]
             uN = float(u_seq[t])
             if lqr:
-                uL = self.lqr_command(d, dp)
+                uL = 0.0
+                for i in rng_n:
+                    uL -= Fa_[i] * (d[i] - ys_[i]) + Fb_[i] * (dp[i] - ys_[i])
                 if uL < u_lo or uL > u_hi:
                     uL = u_lo if uL < u_lo else u_hi
                     free.append(False)
@@ -300,25 +305,29 @@ class FastObjective:
         return J, grad
 
     def _rows_complex(self, u: float, C: list[float], S: list[float]) -> list:
-        """Per controlled machine (Pe, ∂Pe/∂u, ∂Pe_i/∂δ_i, [-∂Pe_i/∂δ_q]) with transconductances."""
+        """Per controlled machine (Pe, ∂Pe/∂u, ∂Pe_i/∂δ_i, [-∂Pe_i/∂δ_q]) with transconductances,
+        in real arithmetic: Yeff = (G0 + jB0) + h (Pr + jPi), h = ju/(1 + jus)."""
         n = self.n
         den = 1.0 + 1j * u * self.s
         h = 1j * u / den
         hp = 1j / (den * den)
+        hr, hi, hpr, hpi = h.real, h.imag, hp.real, hp.imag
+        G0, B0, Pr, Pim = self.G0, self.B0, self.Pr, self.Pim
         rows = []
         for i in range(n):
             ci, si = C[i + 1], S[i + 1]
-            Y0i, Pi = self.Y0[i], self.P[i]
+            G0i, B0i, Pri, Pii = G0[i], B0[i], Pr[i], Pim[i]
             pe = dpe_u = diag = 0.0
             row = [0.0] * n
             for j in range(n + 1):
-                cij = ci * C[j] + si * S[j]
-                sij = si * C[j] - ci * S[j]
-                y = Y0i[j] + h * Pi[j]
-                yp = hp * Pi[j]
-                G, B = y.real, y.imag
+                Cj, Sj = C[j], S[j]
+                cij = ci * Cj + si * Sj
+                sij = si * Cj - ci * Sj
+                pr, pim = Pri[j], Pii[j]
+                G = G0i[j] + hr * pr - hi * pim
+                B = B0i[j] + hr * pim + hi * pr
                 pe += G * cij + B * sij
-                dpe_u += yp.real * cij + yp.imag * sij
+                dpe_u += (hpr * pr - hpi * pim) * cij + (hpr * pim + hpi * pr) * sij
                 if j != i + 1:
                     dd = B * cij - G * sij
                     diag += dd

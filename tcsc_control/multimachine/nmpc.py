@@ -12,6 +12,10 @@ the bounds on uN are the TCSC range shifted by the measured uL_k, exact for the 
 element and an approximation for the later ones). Horizon policies: ``'fixed'`` or ``'shrinking'``
 (moving horizon (4.16)-(4.17), (4.40): M, M-1, …, 1 samples after reset, then one-step-ahead).
 
+Tolerance: ``tol`` = 1e-5 p.u. on the CDFP step/direction (Algorithm 4.2 step 7; the text gives
+no value, SPEC §4.10 [NS]) — far below any TCSC's resolution; 1e-8 roughly doubles the iterations
+for no visible change in the closed loop.
+
 Fallback: if the minimizer raises or returns a non-finite control, the sample's command is the
 LQR command (or nominal u = 0 when no LQR is available) and diagnostics say so.
 """
@@ -55,7 +59,7 @@ class PredictiveController:
 
     def __init__(self, model: DesignModel, weights: Weights, *, delta_s: np.ndarray,
                  u_min: np.ndarray, u_max: np.ndarray, horizon: int = 4, max_iter: int = 10,
-                 tol: float = 1e-8, mode: str = 'clip', horizon_policy: str = 'fixed',
+                 tol: float = 1e-5, mode: str = 'clip', horizon_policy: str = 'fixed',
                  reference: np.ndarray | ReferenceFn | None = None,
                  lqr: LQRDesign | None = None, absorb_lqr: bool = False,
                  warm_start: bool = True, reuse_hessian: bool = False,
