@@ -49,8 +49,51 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--no-record', action='store_true', help='do not start the recorder')
     ap.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: private)')
     ap.add_argument('--timeout', type=float, default=600.0, help='wall-clock limit (s)')
+    ap.add_argument('--params-file', default='',
+                    help='a shipped or own parameter file (sections tcsc_simulator, tcsc_coordinated_controller '
+                         'or tcsc_stc_controller, tcsc_recorder); its values win over the options above')
     ap.add_argument('--json', action='store_true', help='print the summary as one JSON object')
     return ap
+
+
+_SIM_OPTIONS = {'case': 'case', 'fault_bus': 'fault_bus', 'fault_cycles': 'fault_cycles', 'fault_at_s': 'fault_at',
+                'trip_line': 'trip_line', 'duration_s': 'duration', 'mode': 'mode', 'h_s': 'h'}
+
+
+def apply_params_file(args: argparse.Namespace) -> dict[str, dict]:
+    """Fold a parameter file into ``args``; returns the extra per-node parameters it sets."""
+    if not args.params_file:
+        return {}
+    path = Path(resolve_params_file(args.params_file))
+    data = yaml.safe_load(path.read_text()) or {}
+    extra: dict[str, dict] = {}
+    for node, section in data.items():
+        params = dict((section or {}).get('ros__parameters', {}))
+        if node == 'tcsc_simulator':
+            for key, attr in _SIM_OPTIONS.items():
+                if key in params:
+                    setattr(args, attr, params.pop(key))
+        elif node in ('tcsc_coordinated_controller', 'tcsc_stc_controller'):
+            args.controller = params.pop('policy', 'stc' if node == 'tcsc_stc_controller' else args.controller)
+            for key in _SIM_OPTIONS:
+                params.pop(key, None)
+        elif node == 'tcsc_recorder':
+            params.pop('output', None)
+        extra[node] = params
+    return extra
+
+
+def resolve_params_file(name: str) -> str:
+    """A path, or the name of a parameter file shipped with the package (e.g. ch4_gen3_3c_coordinated)."""
+    if os.path.isfile(name):
+        return name
+    from importlib.resources import files
+
+    shipped = files('tcsc_sim').joinpath('params', name if name.endswith('.yaml') else name + '.yaml')
+    if shipped.is_file():
+        return str(shipped)
+    raise ScenarioRunError(f'parameter file {name!r} is neither a file nor a shipped parameter set '
+                           f'(see tcsc_sim/params/)')
 
 
 def _node_params(args: argparse.Namespace, out: Path) -> tuple[dict, dict, dict]:
@@ -175,7 +218,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(args.domain_id)
     apply_network_defaults(domain_id=100 + os.getpid() % 100, env=env)
+    extra = apply_params_file(args)
     sim_p, ctrl_p, rec_p = _node_params(args, out)
+    sim_p.update(extra.get('tcsc_simulator', {}))
+    ctrl_p.update(extra.get('tcsc_stc_controller' if args.controller in STC_POLICIES
+                            else 'tcsc_coordinated_controller', {}))
+    rec_p.update(extra.get('tcsc_recorder', {}))
     ctrl_module = ('tcsc_control.nodes.stc_node' if args.controller in STC_POLICIES
                    else 'tcsc_control.nodes.coordinated_node')
     ctrl_name = 'tcsc_stc_controller' if args.controller in STC_POLICIES else 'tcsc_coordinated_controller'
