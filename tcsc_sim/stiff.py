@@ -59,7 +59,7 @@ class ImplicitTrapezoid:
     """
 
     def __init__(self, tol: float = 1e-8, max_iter: int = 25, contraction: float = 0.05,
-                 max_refresh: int = 3):
+                 max_refresh: int = 3, extrapolate: bool = True):
         if not tol > 0.0:
             raise ValueError(f'tol must be > 0, got {tol}')
         if max_iter < 2 or not 0.0 < contraction < 1.0 or max_refresh < 0:
@@ -69,8 +69,12 @@ class ImplicitTrapezoid:
         self.contraction = contraction
         self.max_refresh = max_refresh
         self.stats = StiffStats()
+        self.extrapolate = extrapolate
         self._w_inv: np.ndarray | None = None
         self._w_h: float | None = None
+        self._last_f: np.ndarray | None = None
+        self._last_f_in: np.ndarray | None = None
+        self._last_h: float | None = None
 
     def invalidate(self) -> None:
         """Forget the iteration matrix (call after any change of the right-hand side)."""
@@ -89,8 +93,13 @@ class ImplicitTrapezoid:
             self._refresh(jac, t, x, fx, h)
         t1 = t + h
         base = x + 0.5 * h * fx
-        # Predictor: explicit Euler (cheap, and exact at an equilibrium).
-        xk = x + h * fx
+        # Predictor: second-order extrapolation x + h f + (h/2)(f - f_prev) when this step continues
+        # the previous one (same h, fx is the f it returned); explicit Euler otherwise. Both are
+        # exact at an equilibrium.
+        if self.extrapolate and fx is self._last_f and self._last_h == h:
+            xk = x + h * (1.5 * fx - 0.5 * self._last_f_in)
+        else:
+            xk = x + h * fx
         refreshes = 0
         err_prev = math.inf
         err = math.inf
@@ -107,6 +116,7 @@ class ImplicitTrapezoid:
                 # within tol of xk: its error (|J|·tol) enters the next step as h/2·|J|·tol, far
                 # below the truncation error, so it is kept instead of paying one more evaluation.
                 self.stats.steps += 1
+                self._last_f, self._last_f_in, self._last_h = fk, fx, h
                 return xk, fk
             if not math.isfinite(err):
                 break
