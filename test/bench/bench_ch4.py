@@ -9,6 +9,8 @@ Run: .venv/bin/python test/bench/bench_ch4.py [--quick]
    (jac supplied by the same FastObjective; scipy's own stopping rules, maxiter 100): step-time
    ratio to CDFP and the achieved closed-loop cost
    Σ_k ½|Y_k - Ys|²_V + ½|Y_k - Y_{k-1}|²_W + (ρ/2) u_k² over the run (and the mean optimal J).
+   Rows: CDFP (the controller's default: ≤ 10 iterations, tol 1e-5, H = I each sample), CDFP+H
+   (previous sample's H as H0), CDFP50 (≤ 50 iterations, tol 1e-8: converged CDFP).
 Targets (issue 6): coordinated median ≤ 0.5 ms, p99 ≤ 2 ms at horizon 4.
 """
 from __future__ import annotations
@@ -54,12 +56,12 @@ def closed_loop_cost(traj, ds, weights) -> float:
     return float(0.5 * np.sum(v * e * e) + 0.5 * np.sum(w * de * de) + 0.5 * weights.rho * np.sum(u * u))
 
 
-def run(horizon: int, solver=None, duration=10.0, absorb=True):
+def run(horizon: int, solver=None, duration=10.0, absorb=True, **kw):
     sim = make_simulator('four_machine', Scenario(events=(Fault.cycles(3, 3),), duration_s=duration))
     st = build_setup(sim)
     ctrl = PredictiveController(st.model, st.weights, delta_s=st.delta_s, u_min=st.u_min,
                                 u_max=st.u_max, lqr=st.lqr, absorb_lqr=absorb, horizon=horizon,
-                                solver=solver)
+                                solver=solver, **kw)
     tr = run_closed_loop(sim, ctrl, duration)
     t = np.array([d['solve_time_ms'] for d in tr.diagnostics])
     it = np.array([d['iterations'] for d in tr.diagnostics])
@@ -98,7 +100,9 @@ def main() -> int:
     print(f'{"solver":>10s} {"median ms":>10s} {"p99 ms":>8s} {"ratio":>6s} {"iters":>6s} '
           f'{"stable":>6s} {"closed-loop cost":>17s} {"mean J*":>10s}')
     base, _ = run(4, duration=dur)
-    rows = [('CDFP', base)]
+    rows = [('CDFP', base),
+            ('CDFP+H', run(4, duration=dur, reuse_hessian=True)[0]),
+            ('CDFP50', run(4, duration=dur, max_iter=50, tol=1e-8)[0])]
     for method in ('L-BFGS-B', 'SLSQP'):
         r, _ = run(4, solver=scipy_solver(method), duration=dur)
         rows.append((method, r))
