@@ -1,7 +1,7 @@
 """``tcsc_coordinated_controller``: the Chapter 4 controllers (coordinated NMPC+LQR, NMPC, LQR) as a node.
 
 Parameters (besides those of ControllerNode): ``policy`` (coordinated | nmpc | lqr |
-coordinated-switch | none), ``horizon``, ``max_iter``, ``rho``, ``v``, ``w``, ``minimizer_mode``
+coordinated-switch | coordinated-lyapunov | coordinated-reference | none), ``horizon``, ``max_iter``, ``rho``, ``v``, ``w``, ``minimizer_mode``
 (clip: unconstrained minimization then clipping, the dissertation's runs; constrained: active-set
 projection), ``horizon_policy`` (fixed | shrinking).
 """
@@ -18,6 +18,8 @@ from tcsc_control.nodes.controller_node import ControllerNode, float_param, int_
 POLICY_PARAMS: dict[str, tuple[str, ...]] = {
     'coordinated': ('horizon', 'max_iter', 'rho', 'v', 'w', 'minimizer_mode', 'horizon_policy'),
     'coordinated-switch': ('horizon', 'max_iter', 'rho', 'v', 'w', 'minimizer_mode', 'horizon_policy'),
+    'coordinated-lyapunov': ('horizon', 'max_iter', 'rho', 'v', 'w', 'minimizer_mode', 'horizon_policy'),
+    'coordinated-reference': ('horizon', 'max_iter', 'rho', 'v', 'w', 'minimizer_mode', 'horizon_policy'),
     'nmpc': ('horizon', 'max_iter', 'rho', 'v', 'w', 'minimizer_mode', 'horizon_policy'),
     'lqr': ('rho', 'v', 'w'),
     'none': (),
