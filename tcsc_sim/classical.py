@@ -74,6 +74,7 @@ class ClassicalMultimachineSimulator:
         self.n_tcsc = len(case.tcscs)
         self.u_min = case.u_min
         self.u_max = case.u_max
+        self._umin_l, self._umax_l = self.u_min.tolist(), self.u_max.tolist()
         self.machine_ids = case.machine_ids
         self.ref = case.reference
         self.others = [i for i in range(case.n_gen) if i != self.ref]
@@ -89,6 +90,8 @@ class ClassicalMultimachineSimulator:
         self.M = np.array([g.M for g in case.generators], dtype=float)
         self.D = np.array([g.D for g in case.generators], dtype=float)
         self._apply_overrides()
+        self._E_list = self.E.tolist()
+        self._flow_keys = [(f'tcsc{k + 1}_p_pu', f'tcsc{k + 1}_q_pu') for k in range(self.n_tcsc)]
         self._validate_scenario()
         n = case.n_gen
         self._pm_mods = self.scenario.of_type(MechanicalPowerModulation)
@@ -242,11 +245,13 @@ class ClassicalMultimachineSimulator:
 
     def step(self, u) -> Sample:
         u = np.asarray(u, dtype=float).reshape(self.n_tcsc)
-        if not np.all(np.isfinite(u)):
-            raise ValueError(f'TCSC command must be finite, got {u.tolist()}')
-        uc = np.clip(u, self.u_min, self.u_max)
-        if np.any(uc != u):
+        ul = u.tolist()
+        if not all(math.isfinite(x) for x in ul):
+            raise ValueError(f'TCSC command must be finite, got {ul}')
+        cl = [min(max(x, lo), hi) for x, lo, hi in zip(ul, self._umin_l, self._umax_l)]
+        if cl != ul:
             self.clamped_commands += 1
+        uc = np.array(cl)
         t_a = self.k * self.h_s
         t_b = (self.k + 1) * self.h_s
         cuts = [t_a] + [t for t in self._switch if t_a + _TIME_TOL < t < t_b - _TIME_TOL] + [t_b]
@@ -272,30 +277,48 @@ class ClassicalMultimachineSimulator:
     def _sample(self) -> Sample:
         d = self._d
         dref = d[self.ref]
-        rel = np.array([d[i] - dref for i in self.others])
-        _, Y, W = self._reduced(self._topo, self._u)
-        e = self.E * np.exp(1j * np.array(d))
-        pe = (np.conj(e) * (Y @ e)).real
-        m = self.n_tcsc
-        ph = np.zeros((m, 4))
+        rel_l = [d[i] - dref for i in self.others]
+        _, Y, W, Yl, Wl = self._reduced(self._topo, self._u)
+        if Yl is not None:          # small systems: plain complex arithmetic beats numpy calls
+            rect = cmath.rect
+            e = [rect(Ei, di) for Ei, di in zip(self._E_list, d)]
+            pe_l = []
+            for ei, row in zip(e, Yl):
+                acc = 0j
+                for y, ej in zip(row, e):
+                    acc += y * ej
+                pe_l.append((ei.conjugate() * acc).real)
+            pe = np.array(pe_l)
+            V = []
+            for row in Wl:
+                acc = 0j
+                for w, ej in zip(row, e):
+                    acc += w * ej
+                V.append(acc)
+        else:
+            ea = self.E * np.exp(1j * np.array(d))
+            pe = (np.conj(ea) * (Y @ ea)).real
+            V = (W @ ea).tolist()
         extra: dict[str, float] = {}
-        if m:
-            V = (W @ e).tolist()
-            u = self._u.tolist()
-            for k in range(m):
-                vf, vt = V[2 * k], V[2 * k + 1]
-                af, at = abs(vf), abs(vt)
-                ph[k] = (af, _wrap(cmath.phase(vf) - dref) if af > 0 else 0.0,
-                         at, _wrap(cmath.phase(vt) - dref) if at > 0 else 0.0)
-                sflow = vf * ((vf - vt) * (self._tcsc_y[k] + 1j * u[k])).conjugate()
-                extra[f'tcsc{k + 1}_p_pu'] = sflow.real
-                extra[f'tcsc{k + 1}_q_pu'] = sflow.imag
-        lost = self._check_region(rel)
-        return Sample(k=self.k, t_s=self.t_s, rel_angles_rad=rel, speeds_pu=1.0 + np.array(self._s),
-                      tcsc_phasors=ph, u_pu=self._u.copy(), electrical_power_pu=pe,
-                      lost_synchronism=lost, fault_on=bool(self._topo[0]), extra=extra)
+        rows = []
+        u = self._u.tolist()
+        phase = cmath.phase
+        for k, (kp, kq) in enumerate(self._flow_keys):
+            vf, vt = V[2 * k], V[2 * k + 1]
+            af, at = abs(vf), abs(vt)
+            rows.append((af, _wrap(phase(vf) - dref) if af > 0 else 0.0,
+                         at, _wrap(phase(vt) - dref) if at > 0 else 0.0))
+            sflow = vf * ((vf - vt) * (self._tcsc_y[k] + 1j * u[k])).conjugate()
+            extra[kp] = sflow.real
+            extra[kq] = sflow.imag
+        ph = np.array(rows, dtype=float).reshape(self.n_tcsc, 4)
+        lost = self._check_region(rel_l)
+        return Sample(k=self.k, t_s=self.t_s, rel_angles_rad=np.array(rel_l),
+                      speeds_pu=np.array(self._s) + 1.0, tcsc_phasors=ph, u_pu=self._u.copy(),
+                      electrical_power_pu=pe, lost_synchronism=lost, fault_on=bool(self._topo[0]),
+                      extra=extra)
 
-    def _check_region(self, rel: np.ndarray) -> bool:
+    def _check_region(self, rel: list[float]) -> bool:
         if self.lost_synchronism_at_s is not None:
             return True
         s = self._s
@@ -303,7 +326,7 @@ class ClassicalMultimachineSimulator:
         lo_w, hi_w = self._speed_bounds
         bad = False
         for n, i in enumerate(self.others):
-            r = float(rel[n])
+            r = rel[n]
             w = 1.0 + s[i] - sref
             if not (lo_w <= w <= hi_w) or not math.isfinite(r):
                 bad = True
@@ -391,4 +414,6 @@ class _TopologyModel:
             W = self.W0 + self.R @ SQ
         else:
             Y, W = self.Y0, self.W0
-        return (self._pack(Y) if self.pack else Y), Y, W
+        if self.pack:      # plain-Python copies for the per-sample outputs of small systems
+            return self._pack(Y), Y, W, Y.tolist(), W.tolist()
+        return Y, Y, W, None, None

@@ -151,7 +151,7 @@ def test_low_rank_u_update_is_exact(case, faulted):
         topo = (faulted, ())
         net = sim.network(topo)
         u = np.linspace(-0.4, 0.45, len(c.tcscs))
-        _, Y, W = sim._reduced(topo, u)
+        _, Y, W, *_ = sim._reduced(topo, u)
         d = sim.delta0 + 0.1
         e = sim.E * np.exp(1j * d)
         assert np.max(np.abs(Y - net.reduced_admittance(u))) < 1e-13

@@ -42,14 +42,17 @@ class Dither:
 
 
 def timed(case, scen, repeat, controller=None, **opts):
-    walls = []
+    """(best wall s, median wall s, best CPU s of this process, last trajectory)."""
+    walls, cpus = [], []
     tr = None
     for _ in range(repeat):
         sim = make_simulator(case, scen, **opts)
         ctrl = controller(sim) if controller else None
+        c0 = time.process_time()
         tr = run_closed_loop(sim, ctrl)
+        cpus.append(time.process_time() - c0)
         walls.append(tr.wall_time_s)
-    return min(walls), statistics.median(walls), tr
+    return min(walls), statistics.median(walls), min(cpus), tr
 
 
 def main() -> None:
@@ -61,18 +64,22 @@ def main() -> None:
     case = load_case('four_machine')
     scen = Scenario((Fault.cycles(2, 20),), 10.0)
     print('Four-machine, 20-cycle fault at gen 2, 10 s at h = 1/60 s (600 samples)')
-    print(f'{"integrator":<22} {"best ms":>8} {"median ms":>10} {"x real time":>12} {"halving err rad":>16}')
+    print('(wall = run_closed_loop wall time; cpu = process CPU time, less sensitive to other load)')
+    print(f'{"integrator":<22} {"best ms":>8} {"median ms":>10} {"cpu ms":>7} {"x real time":>12} '
+          f'{"halving err rad":>16}')
     for label, opts, finer in [('rk6 x1 (default)', {}, {'substeps': 2}),
                                ('rk4 x2', {'method': 'rk4', 'substeps': 2},
                                 {'method': 'rk4', 'substeps': 4}),
                                ('rk6 x1 numpy backend', {'backend': 'numpy'},
                                 {'backend': 'numpy', 'substeps': 2})]:
-        best, med, tr = timed(case, scen, args.repeat, **opts)
+        best, med, cpu, tr = timed(case, scen, args.repeat, **opts)
         ref = run_closed_loop(make_simulator(case, scen, **finer))
         err = float(np.max(np.abs(tr.rel_angles_rad - ref.rel_angles_rad)))
-        print(f'{label:<22} {best * 1e3:8.2f} {med * 1e3:10.2f} {10.0 / best:12.0f} {err:16.2e}')
-    best, med, _ = timed(case, scen, args.repeat, controller=Dither)
-    print(f'{"rk6 x1, new u/sample":<22} {best * 1e3:8.2f} {med * 1e3:10.2f} {10.0 / best:12.0f}')
+        print(f'{label:<22} {best * 1e3:8.2f} {med * 1e3:10.2f} {cpu * 1e3:7.2f} {10.0 / best:12.0f} '
+              f'{err:16.2e}')
+    best, med, cpu, _ = timed(case, scen, args.repeat, controller=Dither)
+    print(f'{"rk6 x1, new u/sample":<22} {best * 1e3:8.2f} {med * 1e3:10.2f} {cpu * 1e3:7.2f} '
+          f'{10.0 / best:12.0f}')
 
     print('\nSynthetic ring, 5-cycle fault at bus 2, 2 s simulated: wall ms per simulated second')
     print(f'{"N":>4} {"TCSCs":>5} {"backend":>8} {"u fixed":>9} {"u/sample":>9} {"setup ms":>9}')
@@ -85,8 +92,8 @@ def main() -> None:
             sim = make_simulator(c, sc)
             setup = time.perf_counter() - t0
             rep = max(1, args.repeat // (1 if N < 64 else 2))
-            b_fix, _, _ = timed(c, sc, rep)
-            b_dit, _, _ = timed(c, sc, rep, controller=Dither)
+            b_fix, _, _, _ = timed(c, sc, rep)
+            b_dit, _, _, _ = timed(c, sc, rep, controller=Dither)
             print(f'{N:>4} {m:>5} {sim.backend:>8} {b_fix / 2 * 1e3:9.2f} {b_dit / 2 * 1e3:9.2f} '
                   f'{setup * 1e3:9.1f}')
 
