@@ -114,6 +114,7 @@ def run_impaired_loop(sim, controller, measurement: ImpairmentConfig | None = No
     hi = np.asarray(sim.u_max if u_max is None else u_max, float)
     if controller is not None:
         controller.reset()
+    observe = getattr(controller, 'observe_plant_sample', None)
     t0 = time.perf_counter()
     sample = sim.reset()
     n_ang, n_spd = len(sample.rel_angles_rad), len(sample.speeds_pu)
@@ -128,6 +129,8 @@ def run_impaired_loop(sim, controller, measurement: ImpairmentConfig | None = No
         if lost_at is not None and stop_on_loss:
             break
         t, k = sample.t_s, sample.k
+        if observe is not None:
+            observe(k)
         meas.submit((sample.t_s, sample.k), t, values=frame_values(sample), noise_std=std)
         for d in meas.poll(t):
             t_j, j = d.payload

@@ -1,0 +1,340 @@
+"""``tcsc_study delay``: stability and damping of each controller through an impaired wide-area link.
+
+Offline (no ROS): ``tcsc_control.channel.loop.run_impaired_loop`` puts a measurement link (delay d
+samples, loss, noise) between ``sim.step`` and ``controller.compute`` and a command link (the
+computation delay c samples) between the controller and the TCSC. For the three Chapter 4
+contingencies (three-phase faults at the generator terminals, SPEC §4.8: gen 2 for 20 cycles,
+gen 3 for 3 cycles, gen 4 for 10 cycles, no line switching) and each controller, one-at-a-time
+sweeps: d = 0..5 (c = 0), c = 0..2 (d = 0), loss 0..30 % (d = c = 0, several seeds, frames lost as a
+whole, gap policy ``fill`` by default), measurement noise levels.
+
+A run counts as *stabilized* when the plant never leaves the stability region (no loss of
+synchronism) and the oscillation decays: the largest speed deviation |ω_i − ω_1| over the last
+quarter of the run is below half of the largest one over the run. The reported maximum delay is the
+largest d such that every d' <= d is stabilized (None if d = 0 already fails); the largest loss
+fraction likewise, every seed stabilized.
+
+Linear prediction (4.45)-(4.49), LQR only: with the measurement d and computation c samples late
+the LQR law is u_k = −F ΔX_{k−d−c}; the augmented loop matrix A^a of (4.49) is built by
+``tcsc_control.multimachine.delay`` from the LQR's own linearization (A, B, F) and the predicted
+maximum is the largest d with spectral radius < 1 for all d' <= d.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any, Iterable
+
+import numpy as np
+
+CONTINGENCIES: dict[str, tuple[int, float]] = {
+    'gen2_20cyc': (2, 20.0),
+    'gen3_3cyc': (3, 3.0),
+    'gen4_10cyc': (4, 10.0),
+}
+# Small-signal check of the linear prediction: the LQR loses synchronism after every Chapter 4
+# contingency already without delay (the dissertation reports the failure for gen 3), so its
+# delay margin is measured after a half-cycle fault at gen 2, close to the linearization point.
+SMALL_SIGNAL: dict[str, tuple[int, float]] = {'gen2_0p5cyc': (2, 0.5)}
+DEFAULT_CONTROLLERS = ('lqr', 'nmpc', 'coordinated')
+# Noise level 1 ≈ a PMU at 0.3° / 0.5 mHz / 0.5 % (σ of angle, speed, voltage magnitude, phase).
+NOISE_BASE = {'angle_rad': math.radians(0.3), 'speed_pu': 0.5e-3 / 60.0, 'voltage_pu': 0.005,
+              'phase_rad': math.radians(0.3)}
+
+
+class DelayStudyError(ValueError):
+    """A study option is invalid (message says what is allowed)."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    controller: str
+    contingency: str
+    measurement_delay: int = 0
+    computation_delay: int = 0
+    loss: float = 0.0
+    noise_level: float = 0.0
+    seed: int = 0
+
+
+def _scenario(contingency: str, duration_s: float):
+    from tcsc_sim.scenario_options import scenario_from_options
+
+    bus, cycles = CONTINGENCIES.get(contingency) or SMALL_SIGNAL[contingency]
+    return scenario_from_options(fault_bus=bus, fault_cycles=cycles, duration_s=duration_s)
+
+
+def stabilized(t_s: np.ndarray, speeds_pu: np.ndarray, lost: bool) -> bool:
+    """No loss of synchronism and a decaying oscillation (see the module docstring)."""
+    if lost:
+        return False
+    dev = np.abs(speeds_pu[:, 1:] - speeds_pu[:, :1]).max(axis=1)
+    tail = dev[int(0.75 * dev.size):]
+    return bool(tail.size and tail.max() < 0.5 * dev.max()) or bool(dev.max() == 0.0)
+
+
+def min_damping_ratio(t_s: np.ndarray, angles: np.ndarray, t_from_s: float = 1.0) -> float | None:
+    """Smallest damping ratio of the electromechanical modes (0.1–3 Hz) fitted to the angles."""
+    from tcsc_sim import metrics
+
+    mask = t_s >= t_from_s
+    if np.count_nonzero(mask) < 16:
+        return None
+    try:
+        fit = metrics.matrix_pencil_modes(t_s[mask][::2], angles[mask][::2], max_order=10)
+    except (metrics.MetricsError, np.linalg.LinAlgError):
+        return None
+    peak = max((m.amplitude for m in fit.modes), default=0.0)
+    zetas = [m.damping_ratio for m in fit.modes if 0.1 <= m.freq_hz <= 3.0 and m.amplitude > 0.05 * peak]
+    return float(min(zetas)) if zetas else None
+
+
+def run_one(spec: RunSpec, duration_s: float, gap_policy: str = 'fill') -> dict[str, Any]:
+    from tcsc_control.channel import ImpairmentConfig
+    from tcsc_control.channel.loop import MeasurementNoise, run_impaired_loop
+    from tcsc_control.channel.policies import GapPolicy
+    from tcsc_control.registry import make_controller
+    from tcsc_sim.simulator import make_simulator
+
+    scen = _scenario(spec.contingency, duration_s)
+    sim = make_simulator('four_machine', scen)
+    ctrl = None
+    if spec.controller != 'none':
+        ctrl = GapPolicy(make_controller(spec.controller, make_simulator('four_machine', scen)), gap_policy)
+    lvl = spec.noise_level
+    noise = MeasurementNoise(**{k: v * lvl for k, v in NOISE_BASE.items()})
+    run = run_impaired_loop(sim, ctrl, measurement=ImpairmentConfig(delay_samples=spec.measurement_delay,
+                                                                    loss=spec.loss),
+                            command=ImpairmentConfig(delay_samples=spec.computation_delay),
+                            noise=noise, seed=spec.seed, stop_on_loss=True)
+    lost = not run.stable
+    ok = stabilized(run.t_s, run.speeds_pu, lost)
+    diag = ctrl.diagnostics() if ctrl is not None else {}
+    return {
+        'measurement_delay_samples': spec.measurement_delay, 'computation_delay_samples': spec.computation_delay,
+        'loss_fraction': spec.loss, 'noise_level': lvl, 'seed': spec.seed, 'stabilized': ok,
+        'lost_synchronism_at_s': run.lost_synchronism_at_s,
+        'min_damping_ratio': min_damping_ratio(run.t_s, run.rel_angles_rad) if ok else None,
+        'peak_angle_deviation_deg': float(np.rad2deg(np.max(np.abs(run.rel_angles_rad - run.rel_angles_rad[0])))),
+        'measured_loss_fraction': run.measurement_stats['loss_fraction'],
+        'held_samples': run.held, 'missing_frames': int(diag.get('missing_frames', 0)),
+        'wall_time_s': run.wall_time_s,
+    }
+
+
+def _max_contiguous(values: Iterable[float], ok: dict[float, bool]) -> float | None:
+    best = None
+    for v in sorted(values):
+        if not ok.get(v, False):
+            break
+        best = v
+    return best
+
+
+def linear_prediction(contingency: str, max_delay: int = 30, computation_delays: Iterable[int] = (0, 1, 2)
+                      ) -> dict[str, Any]:
+    """(4.45)-(4.49) for the LQR of ``contingency``: spectral radius of A^a per total delay."""
+    from tcsc_control.multimachine.coordinated import build_setup
+    from tcsc_control.multimachine.delay import delayed_feedback_stability, split_gain_by_delay
+    from tcsc_sim.simulator import make_simulator
+
+    setup = build_setup(make_simulator('four_machine', _scenario(contingency, 1.0)))
+    A, B, F = setup.lqr.A, setup.lqr.B, setup.lqr.F
+    n = F.shape[1] // 2
+    rho = {}
+    for tau in range(max_delay + 1):
+        rho[tau] = delayed_feedback_stability(A, B, split_gain_by_delay(F, [tau] * n, 0)).spectral_radius
+    ok = {tau: r < 1.0 for tau, r in rho.items()}
+    tau_max = _max_contiguous(rho, ok)
+    by_c = {}
+    for c in computation_delays:
+        by_c[str(c)] = None if tau_max is None or tau_max < c else int(tau_max - c)
+    return {'max_stable_measurement_delay_samples': None if tau_max is None else int(tau_max),
+            'max_stable_total_delay_samples': None if tau_max is None else int(tau_max),
+            'max_stable_measurement_delay_by_computation_delay': by_c,
+            'spectral_radius_by_total_delay': {str(k): float(v) for k, v in rho.items()},
+            'open_loop_spectral_radius': float(np.max(np.abs(np.linalg.eigvals(A))))}
+
+
+def run_study(controllers: Iterable[str] = DEFAULT_CONTROLLERS, contingencies: Iterable[str] = tuple(CONTINGENCIES),
+              delays: Iterable[int] = range(6), computation_delays: Iterable[int] = range(3),
+              losses: Iterable[float] = (0.0, 0.1, 0.2, 0.3), seeds: int = 3,
+              noise_levels: Iterable[float] = (0.0, 1.0, 3.0), duration_s: float = 10.0,
+              gap_policy: str = 'fill', small_signal: bool = True, progress=None) -> dict[str, Any]:
+    """The sweeps for every (controller, contingency) and the LQR's linear prediction."""
+    controllers, contingencies = list(controllers), list(contingencies)
+    delays, computation_delays = sorted(int(d) for d in delays), sorted(int(c) for c in computation_delays)
+    losses, noise_levels = sorted(float(x) for x in losses), sorted(float(x) for x in noise_levels)
+    for c in contingencies:
+        if c not in CONTINGENCIES:
+            raise DelayStudyError(f'unknown contingency {c!r}; allowed: {sorted(CONTINGENCIES)}')
+    if min(delays + computation_delays, default=0) < 0 or any(not 0 <= x < 1 for x in losses):
+        raise DelayStudyError('delays must be >= 0 samples and loss fractions in [0, 1)')
+    t0 = time.perf_counter()
+    results: dict[str, Any] = {}
+    for ctrl in controllers:
+        results[ctrl] = {}
+        for cont in contingencies:
+            runs: list[dict[str, Any]] = []
+
+            def go(**kw: Any) -> dict[str, Any]:
+                r = run_one(RunSpec(ctrl, cont, **kw), duration_s, gap_policy)
+                r['sweep'] = sweep
+                runs.append(r)
+                if progress:
+                    progress(f'{ctrl:12s} {cont:11s} {sweep:12s} {kw} -> '
+                             f'{"stabilized" if r["stabilized"] else "NOT stabilized"}')
+                return r
+
+            sweep = 'measurement'
+            ok_d = {d: go(measurement_delay=d)['stabilized'] for d in delays}
+            base = runs[0] if delays and delays[0] == 0 else go()
+            sweep = 'computation'
+            ok_c = {0: base['stabilized']}
+            ok_c.update({c: go(computation_delay=c)['stabilized'] for c in computation_delays if c > 0})
+            sweep = 'loss'
+            ok_l = {0.0: base['stabilized']}
+            for p in losses:
+                if p > 0:
+                    ok_l[p] = all(go(loss=p, seed=s)['stabilized'] for s in range(seeds))
+            sweep = 'noise'
+            ok_n = {0.0: base['stabilized']}
+            for lvl in noise_levels:
+                if lvl > 0:
+                    ok_n[lvl] = go(noise_level=lvl)['stabilized']
+            results[ctrl][cont] = {
+                'max_stable_measurement_delay_samples': _max_contiguous(delays, ok_d),
+                'max_stable_computation_delay_samples': _max_contiguous(computation_delays, ok_c),
+                'max_stable_loss_fraction': _max_contiguous(losses, ok_l),
+                'max_stable_noise_level': _max_contiguous(noise_levels, ok_n),
+                'stabilized_measurement_delays': [d for d in delays if ok_d[d]],
+                'min_damping_ratio_by_measurement_delay': {
+                    str(r['measurement_delay_samples']): r['min_damping_ratio'] for r in runs
+                    if r['sweep'] == 'measurement'},
+                'runs': runs,
+            }
+            if ok_d and ok_d.get(0) is not None:
+                d_max = results[ctrl][cont]['max_stable_measurement_delay_samples']
+                results[ctrl][cont]['max_stable_measurement_delay_samples'] = None if d_max is None else int(d_max)
+    linear = {cont: linear_prediction(cont, computation_delays=computation_delays) for cont in contingencies}
+    comparison: dict[str, Any] = {}
+    for cont in contingencies:
+        obs = results.get('lqr', {}).get(cont)
+        comparison[cont] = {'predicted': linear[cont]['max_stable_measurement_delay_samples'],
+                            'observed': None if obs is None else obs['max_stable_measurement_delay_samples']}
+    if small_signal:
+        for cont in SMALL_SIGNAL:
+            lin = linear_prediction(cont, computation_delays=computation_delays)
+            sweep = {}
+            for c in computation_delays:
+                ok = {d: run_one(RunSpec('lqr', cont, measurement_delay=d, computation_delay=c), duration_s,
+                                 gap_policy)['stabilized'] for d in delays}
+                sweep[str(c)] = _max_contiguous(delays, ok)
+                if progress:
+                    progress(f'lqr          {cont:11s} small-signal c={c}: max stabilized d = {sweep[str(c)]}')
+            comparison[cont] = {'predicted': lin['max_stable_measurement_delay_samples'], 'observed': sweep['0'],
+                                'predicted_by_computation_delay': lin['max_stable_measurement_delay_by_computation_delay'],
+                                'observed_by_computation_delay': sweep}
+            linear[cont] = lin
+    return {
+        'config': {'case': 'four_machine', 'contingencies': {c: {'fault_bus': CONTINGENCIES[c][0],
+                                                                  'fault_cycles': CONTINGENCIES[c][1]}
+                                                              for c in contingencies},
+                   'controllers': controllers, 'measurement_delays_samples': delays,
+                   'computation_delays_samples': computation_delays, 'loss_fractions': losses, 'seeds': seeds,
+                   'noise_levels': noise_levels, 'noise_level_1': NOISE_BASE, 'duration_s': duration_s,
+                   'gap_policy': gap_policy, 'h_s': 1 / 60},
+        'results': results,
+        'linear_prediction': linear,
+        'linear_vs_observed_lqr': comparison,
+        'wall_time_s': time.perf_counter() - t0,
+    }
+
+
+def format_table(study: dict[str, Any]) -> str:
+    """Markdown table: per controller and contingency, the largest stabilized impairment."""
+    fmt = (lambda v: '—' if v is None else (f'{v:g}' if isinstance(v, float) else str(v)))
+    lines = ['| controller | contingency | max meas. delay (samples) | max comp. delay (samples) | '
+             'max loss | max noise level | ζ_min at d = 0 | linear prediction (LQR, samples) |',
+             '|---|---|---|---|---|---|---|---|']
+    for ctrl, per in study['results'].items():
+        for cont, r in per.items():
+            lin = study['linear_prediction'][cont]['max_stable_measurement_delay_samples'] if ctrl == 'lqr' else None
+            z = r['min_damping_ratio_by_measurement_delay'].get('0')
+            lines.append(f"| {ctrl} | {cont} | {fmt(r['max_stable_measurement_delay_samples'])} | "
+                         f"{fmt(r['max_stable_computation_delay_samples'])} | {fmt(r['max_stable_loss_fraction'])} | "
+                         f"{fmt(r['max_stable_noise_level'])} | {'—' if z is None else f'{z:.3f}'} | "
+                         f"{fmt(lin) if ctrl == 'lqr' else ''} |")
+    return '\n'.join(lines)
+
+
+def format_comparison(study: dict[str, Any]) -> str:
+    fmt = (lambda v: '—' if v is None else str(v))
+    lines = ['| contingency | LQR max delay predicted by (4.45)-(4.49) | observed (nonlinear plant) |', '|---|---|---|']
+    for cont, r in study['linear_vs_observed_lqr'].items():
+        extra = ''
+        if 'observed_by_computation_delay' in r:
+            extra = ' (by computation delay c: ' + ', '.join(
+                f"c={c}: {fmt(r['predicted_by_computation_delay'].get(c))}/{fmt(v)}"
+                for c, v in r['observed_by_computation_delay'].items()) + ', predicted/observed)'
+        lines.append(f"| {cont} | {fmt(r['predicted'])} | {fmt(r['observed'])}{extra} |")
+    return '\n'.join(lines)
+
+
+def _ints(text: str) -> list[int]:
+    return [int(x) for x in text.split(',') if x.strip()]
+
+
+def _floats(text: str) -> list[float]:
+    return [float(x) for x in text.split(',') if x.strip()]
+
+
+def _main(args: argparse.Namespace) -> int:
+    from tcsc_control.interface import ControllerConfigError
+
+    progress = None if args.json or args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
+    try:
+        study = run_study(controllers=args.controllers.split(','), contingencies=args.contingencies.split(','),
+                          delays=_ints(args.delays), computation_delays=_ints(args.computation_delays),
+                          losses=_floats(args.losses), seeds=args.seeds, noise_levels=_floats(args.noise_levels),
+                          duration_s=args.duration, gap_policy=args.gap_policy,
+                          small_signal=not args.no_small_signal, progress=progress)
+    except (DelayStudyError, ControllerConfigError) as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    if args.out:
+        with open(args.out, 'w') as fh:
+            json.dump(study, fh, indent=1)
+    if args.json:
+        print(json.dumps(study))
+    else:
+        print(format_table(study))
+        print()
+        print(format_comparison(study))
+        print(f'\n({study["wall_time_s"]:.1f} s wall)')
+    return 0
+
+
+def register(subparsers) -> None:
+    ap = subparsers.add_parser('delay', help='controller robustness to measurement/computation delay, loss, noise',
+                               description=__doc__.splitlines()[0])
+    ap.add_argument('--controllers', default=','.join(DEFAULT_CONTROLLERS), help='comma-separated registry names')
+    ap.add_argument('--contingencies', default=','.join(CONTINGENCIES), help=f'of {", ".join(CONTINGENCIES)}')
+    ap.add_argument('--delays', default='0,1,2,3,4,5', help='measurement delays (samples)')
+    ap.add_argument('--computation-delays', default='0,1,2', help='computation delays (samples)')
+    ap.add_argument('--losses', default='0,0.1,0.2,0.3', help='frame loss fractions')
+    ap.add_argument('--seeds', type=int, default=3, help='random seeds per loss level')
+    ap.add_argument('--noise-levels', default='0,1,3', help='multiples of the level-1 PMU noise')
+    ap.add_argument('--duration', type=float, default=10.0, help='simulated time per run (s)')
+    ap.add_argument('--gap-policy', default='fill', choices=('fill', 'naive', 'reset'),
+                    help='how a controller treats missing frames (tcsc_control.channel.policies)')
+    ap.add_argument('--no-small-signal', action='store_true',
+                    help=f'skip the LQR small-signal check of the linear prediction ({", ".join(SMALL_SIGNAL)})')
+    ap.add_argument('--out', default='', help='also write the JSON here')
+    ap.add_argument('--quiet', action='store_true', help='no progress lines on stderr')
+    ap.add_argument('--json', action='store_true', help='print one JSON object')
+    ap.set_defaults(func=_main)
