@@ -61,7 +61,7 @@ def test_reader_recovers_values_and_metrics(synthetic):
     np.testing.assert_array_equal(run.series['tcsc/susceptance_cmd'].values, truth['u_pu'])
     assert [e.name for e in run.events] == ['fault_applied', 'fault_cleared']
 
-    _, result = analyze_bags([str(path)], u_limits=(-0.2, 0.2))
+    result = analyze_bags([str(path)], u_limits=(-0.2, 0.2))
     (m,) = result['runs']
     assert ISSUE_KEYS <= set(m)
     assert m['stable'] is True
@@ -73,7 +73,7 @@ def test_reader_recovers_values_and_metrics(synthetic):
     assert [x['freq_hz'] for x in fitted] == pytest.approx([0.45, 1.2], rel=1e-4)
     assert [x['damping_ratio'] for x in fitted] == pytest.approx([0.04, 0.08], rel=1e-3)
     assert fitted[0]['residual'] < 1e-6
-    u = truth['u_pu']
+    u = truth['u_pu'][:-1]       # the command of the last sample is never applied
     assert m['control_energy'] == pytest.approx(float(np.sum(u ** 2) / 60.0), rel=1e-12)
     at_limit = np.count_nonzero(np.abs(np.abs(u[:, 0]) - 0.2) < 1e-6) / 60.0
     assert m['time_at_limit_s'] == pytest.approx(at_limit)
@@ -82,12 +82,12 @@ def test_reader_recovers_values_and_metrics(synthetic):
     # settling: from t_clear, every angle within 1 deg of its final value
     dev = np.max(np.abs(np.degrees(delta - delta[-1])), axis=1)
     last_out = np.flatnonzero(dev > 1.0)[-1]
-    assert m['settling_s'] == pytest.approx(truth['t_s'][last_out + 1] - 0.05, abs=1e-9)
+    assert m['settling_s'] == pytest.approx(truth['t_s'][last_out + 1], abs=1e-9)
 
 
 def test_lost_synchronism_event_makes_run_unstable(tmp_path):
     write_synthetic_run(tmp_path / 'lost', duration_s=2.0, modes=MODES, lost_synchronism=True)
-    (m,) = analyze_bags([str(tmp_path / 'lost')])[1]['runs']
+    (m,) = analyze_bags([str(tmp_path / 'lost')])['runs']
     assert m['stable'] is False and m['lost_synchronism'] is True
 
 

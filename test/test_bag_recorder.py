@@ -69,7 +69,8 @@ def test_round_trip_every_topic(ros_context, executor, spin, tmp_path):
     executor.add_node(rec)
     wanted = {'/' + s.name for s in SPECS} | {'/grid/events', '/clock'}
     assert spin(executor, lambda: wanted <= set(rec.recorded_topics), 10.0), rec.recorded_topics
-    assert spin(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), 5.0)
+    assert spin(executor, lambda: all(p.get_subscription_count() for p in pubs.values())
+                and clock_pub.get_subscription_count() > 0, 5.0)
     for k in range(N):
         for spec, (ids, width) in SPECS.items():
             pubs[spec].publish(encode(spec, k / 60, k, _values(spec, k, width), ids))
@@ -101,24 +102,29 @@ def test_round_trip_every_topic(ros_context, executor, spin, tmp_path):
 
 
 def test_late_topic_and_sim_time_stamps(ros_context, executor, spin, tmp_path):
-    from rclpy.parameter import Parameter
+    """Known topics are subscribed before any publisher exists; other selected topics (regex) are
+    discovered when they appear; stamps are the node clock, i.e. sim time from /clock."""
+    from rosbags.rosbag2 import Reader
     from rosgraph_msgs.msg import Clock
-    from std_msgs.msg import Float64MultiArray
+    from std_msgs.msg import Float64MultiArray, String
 
     from msg_defs.qos import CLOCK_PUB_QOS, MEASUREMENT_QOS
-    rec = _recorder(ros_context, tmp_path / 'late', use_sim_time=True, topics=['grid/rotor_speeds',
-                                                                                '/clock'])
+    rec = _recorder(ros_context, tmp_path / 'late', use_sim_time=True,
+                    topics=['grid/rotor_speeds', '/clock'], regex='/late/.*')
     executor.add_node(rec)
     spin(executor, lambda: False, 0.3)
-    assert rec.recorded_topics == []
+    assert rec.recorded_topics == ['/clock', '/grid/rotor_speeds']   # pre-subscribed
+    assert rec.topics_in_bag == []
     pub_node = _publisher_node(ros_context, 'late_pub')
     clock_pub = pub_node.create_publisher(Clock, '/clock', CLOCK_PUB_QOS)
     pub = pub_node.create_publisher(Float64MultiArray, 'grid/rotor_speeds', MEASUREMENT_QOS)
     other = pub_node.create_publisher(Float64MultiArray, 'grid/rotor_angles', MEASUREMENT_QOS)
+    late = pub_node.create_publisher(String, '/late/chatter', MEASUREMENT_QOS)
     executor.add_node(pub_node)
-    assert spin(executor, lambda: rec.recorded_topics == ['/clock', '/grid/rotor_speeds'], 10.0), \
-        rec.recorded_topics
-    assert spin(executor, lambda: pub.get_subscription_count() > 0, 5.0)
+    assert spin(executor, lambda: '/late/chatter' in rec.recorded_topics, 10.0), rec.recorded_topics
+    assert spin(executor, lambda: pub.get_subscription_count() > 0
+                and late.get_subscription_count() > 0 and clock_pub.get_subscription_count() > 1,
+                5.0)
     sim_ns = []
     for k in range(1, 11):
         ns = 100_000_000_000 + k * 16_666_667
@@ -129,14 +135,18 @@ def test_late_topic_and_sim_time_stamps(ros_context, executor, spin, tmp_path):
         assert spin(executor, lambda: rec.get_clock().now().nanoseconds == ns, 5.0)
         pub.publish(encode(ROTOR_SPEEDS, ns / 1e9, k, [1.0, 1.0]))
         other.publish(encode(ROTOR_ANGLES, ns / 1e9, k, [0.1], [2]))
-        assert spin(executor, lambda: rec.stats()['topics'].get('/grid/rotor_speeds', 0) == k, 5.0)
+        late.publish(String(data=f'late {k}'))
+        assert spin(executor, lambda: rec.stats()['topics'].get('/grid/rotor_speeds', 0) == k
+                    and rec.stats()['topics'].get('/late/chatter', 0) == k, 5.0)
         sim_ns.append(ns)
     rec.close()
-    from rosbags.rosbag2 import Reader
     with Reader(tmp_path / 'late') as r:
-        assert set(r.topics) == {'/clock', '/grid/rotor_speeds'}   # selection honoured
+        assert set(r.topics) == {'/clock', '/grid/rotor_speeds', '/late/chatter'}   # selection
         conn = [c for c in r.connections if c.topic == '/grid/rotor_speeds']
         stamps = [t for _, t, _ in r.messages(conn)]
+        (qos,) = conn[0].ext.offered_qos_profiles      # offered QoS stored at the first message
+        assert qos.reliability.name == 'RELIABLE' and qos.durability.name == 'VOLATILE'
+        assert r.topics['/late/chatter'].msgcount == 10
     assert stamps == sim_ns                                          # node clock = sim time
 
 

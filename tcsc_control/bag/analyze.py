@@ -20,11 +20,32 @@ from tcsc_control.bag.run_metrics import compute_metrics
 PROG = 'tcsc_analyze'
 
 
-def analyze_bags(paths: Sequence[str], *, strict: bool = True, **metric_options: Any
-                 ) -> tuple[list[RunData], dict[str, Any]]:
-    """Read and analyse ``paths``; returns the runs and the ``--json`` object ``{"runs": [...]}``."""
-    runs = [read_run(p, strict=strict) for p in paths]
-    return runs, {'runs': [compute_metrics(r, **metric_options) for r in runs]}
+def load_runs(paths: Sequence[str], *, strict: bool = True) -> list[RunData]:
+    """Read every bag (raises the first BagError)."""
+    return [read_run(p, strict=strict) for p in paths]
+
+
+def analyze_runs(runs: Sequence[RunData], **metric_options: Any) -> dict[str, Any]:
+    """The ``--json`` object ``{"runs": [...]}`` of already-read runs (JSON-safe: NaN -> null)."""
+    return _jsonable({'runs': [compute_metrics(r, **metric_options) for r in runs]})
+
+
+def analyze_bags(paths: Sequence[str], *, plot_dir: str | None = None, csv_dir: str | None = None,
+                 strict: bool = True, **metric_options: Any) -> dict[str, Any]:
+    """Read and analyse ``paths`` (optionally writing figures / CSV); returns ``{"runs": [...]}``.
+
+    ``metric_options``: ``settle_band_deg``, ``mode_window_s``, ``speed_window_s``, ``u_limits``
+    (see run_metrics.compute_metrics). Raises BagError subclasses with a specific message.
+    """
+    runs = load_runs(paths, strict=strict)
+    result = analyze_runs(runs, **metric_options)
+    if csv_dir:
+        for r in runs:
+            export_csv(r, csv_dir)
+    if plot_dir:
+        from tcsc_control.bag.plots import plot_runs
+        plot_runs(runs, plot_dir)
+    return result
 
 
 def _safe(name: str) -> str:
@@ -152,10 +173,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'{PROG}: error: --settle-band-deg and --mode-window-s must be > 0', file=sys.stderr)
         return 1
     try:
-        runs, result = analyze_bags(
-            args.bags, strict=not args.lenient, settle_band_deg=args.settle_band_deg,
-            mode_window_s=args.mode_window_s,
-            u_limits=tuple(args.u_limits) if args.u_limits else None)
+        runs = load_runs(args.bags, strict=not args.lenient)
+        result = analyze_runs(runs, settle_band_deg=args.settle_band_deg,
+                              mode_window_s=args.mode_window_s,
+                              u_limits=tuple(args.u_limits) if args.u_limits else None)
     except BagError as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 2
@@ -182,7 +203,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _print_result(args: argparse.Namespace, result: dict[str, Any]) -> None:
     if args.json:
-        json.dump(_jsonable(result), sys.stdout, indent=2)
+        json.dump(result, sys.stdout, indent=2)
         sys.stdout.write('\n')
     elif args.compare and len(result['runs']) > 1:
         print(format_compare(result['runs']))

@@ -41,6 +41,9 @@ from tcsc_control.bag.errors import BagError
 from tcsc_control.bag.writer import BagWriter, ThreadedBagWriter, make_qos, typestore
 
 NODE_NAME = 'tcsc_recorder'
+ARRAY_TYPE = 'std_msgs/msg/Float64MultiArray'
+CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
+DIAGNOSTICS_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
 
 
 class RecorderConfigError(BagError):
@@ -125,8 +128,10 @@ class RecorderNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         self._discovery_timer = self.create_timer(self._discovery_period, self.discover, clock=steady)
         self._diag_timer = self.create_timer(diag_period, self.publish_diagnostics, clock=steady)
+        self._registered: set[str] = set()
         self.context.on_shutdown(self.close)
         self.discover()
+        self._presubscribe()
         self.get_logger().info(f'recording into {output!r}')
 
     def _resolve(self, topic: str) -> str:
@@ -140,7 +145,13 @@ class RecorderNode(Node):
 
     @property
     def recorded_topics(self) -> list[str]:
+        """Topics subscribed (pre-subscribed ones included)."""
         return sorted(self._subs)
+
+    @property
+    def topics_in_bag(self) -> list[str]:
+        """Topics registered in the bag (a pre-subscribed topic once its first message came)."""
+        return sorted(self._registered)
 
     def _warn_once(self, key: str, text: str) -> None:
         if key not in self._warned:
@@ -162,30 +173,53 @@ class RecorderNode(Node):
                 self._warn_once(name, f'not recording {name}: type {msgtype} unknown to the bag '
                                       f'type store')
                 continue
-            pubs = [p for p in self.get_publishers_info_by_topic(name)
-                    if not (p.node_name == self.get_name()
-                            and p.node_namespace == self.get_namespace()
-                            and name != DIAGNOSTICS_TOPIC)]
+            pubs = self.get_publishers_info_by_topic(name)
             if not pubs:
                 continue  # wait for a publisher: its offered QoS go into the bag
-            self._subscribe(name, msgtype, pubs)
+            self._register(name, msgtype, pubs)
+            self._subscribe(name, msgtype, request_qos([p.qos_profile for p in pubs]),
+                            f'{len(pubs)} publisher(s)')
 
-    def _subscribe(self, name: str, msgtype: str, pubs: list) -> None:
-        offers = [p.qos_profile for p in pubs]
-        type_hash = str(pubs[0].topic_type_hash)
-        self._writer.add_topic(name, msgtype, [offered_qos(q) for q in offers],
+    def _presubscribe(self) -> None:
+        """Subscribe now to the selected contract topics, /clock and /diagnostics (known types)
+        that have no publisher yet, so that the first sample of a run starting after the
+        recorder is not lost to the discovery period. RELIABLE/VOLATILE as the contract offers
+        them; the offered QoS are stored when the first message arrives."""
+        known = {self._resolve(t): ARRAY_TYPE for t in TOPICS}
+        known.update({CLOCK_TOPIC: CLOCK_TYPE, DIAGNOSTICS_TOPIC: DIAGNOSTICS_TYPE})
+        qos = QoSProfile(history=RECORDER_QOS.history, depth=RECORDER_QOS.depth,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        for name in sorted(self._names):
+            if name in known and name not in self._subs:
+                self._subscribe(name, known[name], qos, 'waiting for publishers')
+
+    def _register(self, name: str, msgtype: str, pubs: list | None = None) -> None:
+        """Add the topic to the bag with the QoS its publishers offer (queued before its data)."""
+        if name in self._registered:
+            return
+        if pubs is None:
+            pubs = self.get_publishers_info_by_topic(name)
+        type_hash = str(pubs[0].topic_type_hash) if pubs else ''
+        self._writer.add_topic(name, msgtype, [offered_qos(p.qos_profile) for p in pubs],
                                type_hash if type_hash.startswith('RIHS01_') else None)
+        self._registered.add(name)
+
+    def _subscribe(self, name: str, msgtype: str, qos: QoSProfile, why: str) -> None:
         submit = self._writer.submit
         clock = self.get_clock()
+        registered = self._registered
+        register = self._register
 
         def on_message(data: bytes, topic: str = name) -> None:
+            if topic not in registered:  # pre-subscribed topic: first message
+                register(topic, msgtype)
             submit(topic, clock.now().nanoseconds, data)
 
         def on_lost(status) -> None:
             self._lost += int(status.total_count_change)
 
         cls = _message_class(msgtype)
-        qos = request_qos(offers)
         try:
             sub = self.create_subscription(
                 cls, name, on_message, qos, raw=True,
@@ -194,7 +228,7 @@ class RecorderNode(Node):
         except Exception:  # message_lost unsupported by this rmw
             sub = self.create_subscription(cls, name, on_message, qos, raw=True)
         self._subs[name] = sub
-        self.get_logger().info(f'recording {name} [{msgtype}] ({len(pubs)} publisher(s))')
+        self.get_logger().info(f'recording {name} [{msgtype}] ({why})')
 
     def stats(self) -> dict[str, Any]:
         s = self._writer.stats
@@ -239,6 +273,7 @@ class RecorderNode(Node):
                     timer.cancel()
                 if DIAGNOSTICS_TOPIC in self._subs:
                     # the bag ends with the recorder's final counters
+                    self._register(DIAGNOSTICS_TOPIC, DIAGNOSTICS_TYPE)
                     self._writer.submit(DIAGNOSTICS_TOPIC, self.get_clock().now().nanoseconds,
                                         serialize_message(self.diagnostics_message()))
                 self._writer.stop()

@@ -8,16 +8,20 @@ the formulas):
 - ``t_clear_s``: time of the first ``fault_cleared`` event (else of ``fault_applied``, else the
   first sample). Post-fault quantities start there.
 - ``peak_deg``: first-swing peak per machine, max |δi(t) − δi(0)| (deg) over the run.
-- ``settling_s``: time after ``t_clear_s`` from which every relative angle stays within
-  ±``settle_band_deg`` (default 1°) of its final value; None when not settled.
+- ``settling_s``: time from the start of the run (the scenario's t = 0) after which every relative
+  angle stays within ±``settle_band_deg`` (default 1°) of its final value; None when not settled
+  or unstable (as the scenario runner's summary computes it).
 - ``modes``: matrix-pencil fit (tcsc_sim.metrics.matrix_pencil_modes) of all relative angles on
   ``[t_clear_s, t_clear_s + mode_window_s]`` (decimated to <= 600 samples); the oscillatory modes
   (f > 0.05 Hz) by decreasing amplitude, at most 3, each with the fit's relative residual.
 - ``speed_dev_integral``: ∫|ωi − ω1| dt over 2–10 s (clipped to the run) per non-reference machine.
-- ``control_energy``: Σ u² h over the recorded commands (h = median command period).
-- ``time_at_limit_s``: time any TCSC command sits at a limit; limits from the CLI or from
+- ``control_energy``: Σ u² h over the applied commands, i.e. those answering samples before the
+  last measurement (the command of the last sample is never held over an interval); h = the
+  measurement sample period (median).
+- ``time_at_limit_s``: time any applied TCSC command sits at a limit; limits from the CLI or from
   diagnostics keys ``u_min_pu``/``u_max_pu``; None when unknown.
-- ``step_time_ms``: last reported diagnostics values whose key contains ``step_time``.
+- ``step_time_ms``: ``{median, p99, max, last}`` from the last controller diagnostics carrying
+  ``step_median_ms`` & co (msg_defs.runtime's step timer); empty when none was recorded.
 - ``rejected`` / ``missed``: sum over diagnostic statuses of the last value of keys containing
   ``rejected`` / ``missed``, plus malformed arrays skipped by the reader; ``dropped``: the
   recorder's dropped + lost counters; ``missing_samples``: gaps in the sample index per topic.
@@ -61,6 +65,19 @@ def _last_numeric(run: RunData, needle: str, exclude_prefix: str | None = None) 
     return last
 
 
+def _step_times(run: RunData) -> dict[str, float]:
+    for rec in reversed(run.diagnostics):
+        if 'step_median_ms' in rec.values:
+            out = {}
+            for key in ('median', 'p99', 'max', 'last'):
+                try:
+                    out[key] = float(rec.values[f'step_{key}_ms'])
+                except (KeyError, ValueError):
+                    pass
+            return out
+    return {}
+
+
 def _limits(run: RunData, u_limits: tuple[float, float] | None) -> tuple[float, float] | None:
     if u_limits is not None:
         return float(u_limits[0]), float(u_limits[1])
@@ -97,12 +114,14 @@ def compute_metrics(run: RunData, *, settle_band_deg: float = 1.0, mode_window_s
     order = np.argsort(t, kind='stable')
     t, delta = t[order], delta[order]
     deg = np.degrees(delta)
-    lost = any(e.name == 'lost_synchronism' for e in run.events)
+    lost = any(e.name == 'lost_synchronism' for e in run.events) or bool(
+        _last_numeric(run, 'lost_synchronism_at_s'))
     stable = (not lost) and bool(np.all(np.abs(deg) <= 180.0))
     t_clear = _first_event_time(run, 'fault_cleared', 'fault_applied')
     t_clear = float(t[0]) if t_clear is None else t_clear
     final = delta[-1]
-    settling = M.settling_time(t, delta, final, math.radians(settle_band_deg), t_from_s=t_clear)
+    settling = (M.settling_time(t, delta, final, math.radians(settle_band_deg), t_from_s=float(t[0]))
+                if stable else None)
     peak = M.peak_deviation(t, delta, delta[0])
 
     out: dict[str, Any] = {
@@ -117,9 +136,11 @@ def compute_metrics(run: RunData, *, settle_band_deg: float = 1.0, mode_window_s
         'messages': dict(sorted(run.messages.items())),
     }
     cmd = run.series.get('tcsc/susceptance_cmd')
-    if cmd is not None and cmd.count:
-        u = cmd.values[np.argsort(cmd.t_s, kind='stable')]
-        h = float(np.median(np.diff(np.sort(cmd.t_s)))) if cmd.count > 1 else 0.0
+    applied = None if cmd is None else cmd.sample < int(ang.sample.max())
+    if applied is not None and applied.any():
+        order_u = np.argsort(cmd.sample[applied], kind='stable')
+        u = cmd.values[applied][order_u]
+        h = float(np.median(np.diff(t))) if t.size > 1 else 0.0
         out['control_energy'] = M.control_energy(u, h)
         lim = _limits(run, u_limits)
         if lim is not None:
@@ -138,7 +159,7 @@ def compute_metrics(run: RunData, *, settle_band_deg: float = 1.0, mode_window_s
             out['speed_dev_integral'] = M.speed_deviation_integral(ts, w, lo, hi).tolist()
         except M.MetricsError:
             pass
-    out['step_time_ms'] = _last_numeric(run, 'step_time')
+    out['step_time_ms'] = _step_times(run)
     recorder = 'tcsc_recorder'
     out['rejected'] = int(sum(_last_numeric(run, 'rejected', recorder).values())
                           + sum(run.rejected.values()))

@@ -196,7 +196,7 @@ def analysis(hours: float, workdir: Path) -> None:
     write_synthetic_run(path, duration_s=hours * 3600.0, rate_hz=60.0)
     t_write = time.perf_counter() - t
     t = time.perf_counter()
-    runs, result = analyze_bags([str(path)])
+    result = analyze_bags([str(path)])
     t_total = time.perf_counter() - t
     n = sum(result['runs'][0]['messages'].values())
     size = sum(f.stat().st_size for f in path.iterdir()) / 2**20
