@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -155,6 +156,11 @@ def test_small_signal_rotor_mode(case):
         assert 1.0 < m.freq_hz < 3.0 and m.damping_ratio > 0.0
     assert np.all(r['eigenvalues_with_avr'].real < 0)
     assert len(r['eigenvalues_with_avr']) == 11
+    # Without its rate feedback the high-gain (KA = 400) regulator takes damping from the rotor
+    # mode (measured zeta 0.065 -> 0.043) and its own exciter mode goes unstable (§3.3.1).
+    bare = small_signal(replace(case, avr=replace(case.avr, KF=0.0)))
+    assert bare['rotor_with_avr'].damping_ratio < r['rotor_with_avr'].damping_ratio - 0.01
+    assert np.max(bare['eigenvalues_with_avr'].real) > 0.0
 
 
 def test_parameter_override_and_line_trip(case):
