@@ -11,16 +11,22 @@ Run: .venv/bin/python test/bench/bench_sim.py [--repeat 5] [--quick]
 """
 from __future__ import annotations
 
-import argparse
-import statistics
-import time
+import os
 
-import numpy as np
+# one BLAS thread: the matrices are tiny and threads only add contention on a shared box
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+os.environ.setdefault('OMP_NUM_THREADS', '1')
 
-from tcsc_sim.case import load_case
-from tcsc_sim.events import Fault, Scenario
-from tcsc_sim.simulator import make_simulator, run_closed_loop
-from tcsc_sim.synthetic import ring_case
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from tcsc_sim.case import load_case  # noqa: E402
+from tcsc_sim.events import Fault, Scenario  # noqa: E402
+from tcsc_sim.simulator import make_simulator, run_closed_loop  # noqa: E402
+from tcsc_sim.synthetic import ring_case  # noqa: E402
 
 
 class Dither:
@@ -81,8 +87,9 @@ def main() -> None:
     print(f'{"rk6 x1, new u/sample":<22} {best * 1e3:8.2f} {med * 1e3:10.2f} {cpu * 1e3:7.2f} '
           f'{10.0 / best:12.0f}')
 
-    print('\nSynthetic ring, 5-cycle fault at bus 2, 2 s simulated: wall ms per simulated second')
-    print(f'{"N":>4} {"TCSCs":>5} {"backend":>8} {"u fixed":>9} {"u/sample":>9} {"setup ms":>9}')
+    print('\nSynthetic ring, 5-cycle fault at bus 2, 2 s simulated: ms per simulated second '
+          '(wall / cpu)')
+    print(f'{"N":>4} {"TCSCs":>5} {"backend":>8} {"u fixed":>15} {"u/sample":>15} {"setup ms":>9}')
     sizes = [4, 16] if args.quick else [4, 16, 64]
     for N in sizes:
         for m in (1, 4):
@@ -92,10 +99,10 @@ def main() -> None:
             sim = make_simulator(c, sc)
             setup = time.perf_counter() - t0
             rep = max(1, args.repeat // (1 if N < 64 else 2))
-            b_fix, _, _, _ = timed(c, sc, rep)
-            b_dit, _, _, _ = timed(c, sc, rep, controller=Dither)
-            print(f'{N:>4} {m:>5} {sim.backend:>8} {b_fix / 2 * 1e3:9.2f} {b_dit / 2 * 1e3:9.2f} '
-                  f'{setup * 1e3:9.1f}')
+            b_fix, _, c_fix, _ = timed(c, sc, rep)
+            b_dit, _, c_dit, _ = timed(c, sc, rep, controller=Dither)
+            print(f'{N:>4} {m:>5} {sim.backend:>8} {b_fix / 2 * 1e3:7.2f}/{c_fix / 2 * 1e3:7.2f} '
+                  f'{b_dit / 2 * 1e3:7.2f}/{c_dit / 2 * 1e3:7.2f} {setup * 1e3:9.1f}')
 
 
 if __name__ == '__main__':
