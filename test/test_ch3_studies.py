@@ -27,6 +27,7 @@ def test_cli_json_keys_and_figures(tmp_path, capsys):
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out['coefficients']) == {'a1', 'a2', 'b1', 'c1', 'd'}
+    assert set(out['gpc_variants']['3.7.1']) == {'N2_box', 'N4_box', 'N10_box'}
     for key in ('lqr', 'dfl'):
         assert len(out[key]['K']) == 2
         assert all(len(p) == 2 for p in out[key]['eigenvalues'])

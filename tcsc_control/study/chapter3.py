@@ -52,6 +52,12 @@ INTEGRATORS = ('accurate', 'euler', 'euler_semi')
 INTEGRATION_LABEL = {'accurate': 'RK4, 1 ms sub-steps', 'euler': 'forward Euler, 10 ms',
                      'euler_semi': 'semi-implicit Euler, 10 ms'}
 
+GPC_VARIANTS = {
+    'N2_box': {'horizon': 2, 'constrained': True},
+    'N4_box': {'horizon': 4, 'constrained': True},
+    'N10_box': {'horizon': 10, 'constrained': True},
+}
+
 PUBLISHED = {
     'coefficients': {'a1': 1.99846, 'a2': -0.99846, 'b1': -0.00382, 'c1': -0.01147, 'd': 0.00293},
     'lqr_K': [0.758679, 48.8674], 'lqr_eigenvalues': [-5.7785, 7.613],
@@ -236,6 +242,16 @@ def run_all(case: SmibClassicalCase | None = None, duration_s: float = DURATION_
                 figures.append(plot_study(case, st, integ,
                                           {n: runs[(key, integ, n)] for n in CONTROLLER_NAMES},
                                           out_dir))
+    # Beyond the text: the bound-constrained GPC and longer horizons, on the accurate plant.
+    result['gpc_variants'] = {}
+    for key in keys:
+        st = all_studies[key]
+        result['gpc_variants'][key] = {}
+        for label, opts in GPC_VARIANTS.items():
+            run = simulate(case, st, 'gpc', 'accurate', duration_s, **opts)
+            row = run_metrics(run, case)
+            row['median_solve_ms'] = float(np.median(run.solve_ms)) if run.solve_ms else None
+            result['gpc_variants'][key][label] = row
     if out_dir is not None:
         result['figures'] = figures
     return result, runs
@@ -303,6 +319,15 @@ def format_table(result: dict[str, Any]) -> str:
                              f'{fmt(m["settling_s"]["0.1deg"]):>7}{m["control_energy"]:10.2e}'
                              f'{m["abs_control_integral"]:9.4f}{m["time_at_limit_s"]:7.2f}'
                              f'{m["final_offset_deg"]:8.2f}{m["final_offset_u"]:9.5f}')
+    lines.append('GPC variants (accurate plant; beyond the text):')
+    for key, per in result.get('gpc_variants', {}).items():
+        for label, m in per.items():
+            fmt = lambda v: '   -  ' if v is None else f'{v:6.2f}'
+            lines.append(f'{key:<12}{label:<12}{str(m["stable"]):<8}{m["peak_deg"]:8.1f}'
+                         f'{fmt(m["settling_s"]["1deg"]):>7}{fmt(m["settling_s"]["0.1deg"]):>7}'
+                         f'{m["control_energy"]:10.2e}{m["abs_control_integral"]:9.4f}'
+                         f'{m["time_at_limit_s"]:7.2f}{m["final_offset_deg"]:8.2f}'
+                         f'{m["final_offset_u"]:9.5f}')
     return '\n'.join(lines)
 
 
