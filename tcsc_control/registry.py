@@ -25,6 +25,7 @@ CONTROLLERS = {
     'coordinated-switch': 'tcsc_control.multimachine.coordinated:make_coordinated_switch',
     'coordinated-lyapunov': 'tcsc_control.multimachine.coordinated:make_coordinated_lyapunov',
     'coordinated-reference': 'tcsc_control.multimachine.coordinated:make_coordinated_reference',
+    'stc': 'tcsc_control.stc.self_tuning:make_stc',
 }
 
 
