@@ -18,7 +18,7 @@ CTLS = ('gpc', 'dfl', 'lqr')
 
 @pytest.fixture(scope='module')
 def result():
-    res, _ = chapter3.run_all(integrators=('accurate', 'euler'))
+    res, _ = chapter3.run_all(integrators=('accurate', 'euler'), gpc_variants=False)
     return res['studies']
 
 

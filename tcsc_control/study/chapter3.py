@@ -213,7 +213,7 @@ def design_summary(case: SmibClassicalCase, h_s: float = H_S) -> dict[str, Any]:
 
 def run_all(case: SmibClassicalCase | None = None, duration_s: float = DURATION_S,
             keys: list[str] | None = None, integrators=INTEGRATORS,
-            out_dir: str | None = None) -> tuple[dict[str, Any], dict]:
+            out_dir: str | None = None, gpc_variants: bool = True) -> tuple[dict[str, Any], dict]:
     """All studies: (JSON-ready result, {(study, integrator, controller): Run})."""
     case = case or load_chapter3_case()
     all_studies = studies(case)
@@ -244,7 +244,7 @@ def run_all(case: SmibClassicalCase | None = None, duration_s: float = DURATION_
                                           out_dir))
     # Beyond the text: the bound-constrained GPC and longer horizons, on the accurate plant.
     result['gpc_variants'] = {}
-    for key in keys:
+    for key in (keys if gpc_variants else []):
         st = all_studies[key]
         result['gpc_variants'][key] = {}
         for label, opts in GPC_VARIANTS.items():
