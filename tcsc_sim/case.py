@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.resources
+import importlib.util
 import math
 import os
 from dataclasses import dataclass, field
