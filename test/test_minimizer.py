@@ -202,3 +202,14 @@ def test_bad_objective_raises():
         minimize_cdfp(lambda u: (0.0, np.zeros(3)), [1.0, 2.0])
     with pytest.raises(MinimizerError, match='pair'):
         minimize_cdfp(lambda u: 0.0, [1.0])
+
+
+def test_restart_when_direction_is_not_descent():
+    # An indefinite H0 (accepted only with check_h0=False) gives dᵀg >= 0: restart with H = I.
+    Q = np.diag([2.0, 3.0])
+    b = np.array([1.0, -1.0])
+    res = minimize_cdfp(quadratic(Q, b), np.zeros(2), H0=-np.eye(2), check_h0=False,
+                        max_iter=50, tol=1e-12)
+    assert res.restarts == 1
+    assert res.converged
+    np.testing.assert_allclose(res.u, np.linalg.solve(Q, b), atol=1e-9)
