@@ -110,12 +110,13 @@ def run_closed_loop(sim: Simulator, controller=None, duration_s: float | None = 
             lost_at = sample.t_s
     wall = time.perf_counter() - t0
     commands.append(commands[-1] if commands else zero)
-    n_gen = len(sim.machine_ids)
+    n_gen = int(np.asarray(samples[0].speeds_pu).size)
+    n_rel = int(np.asarray(samples[0].rel_angles_rad).size)   # nG - 1, or nG for an infinite bus
     extra_keys = sorted(set().union(*(s.extra.keys() for s in samples)))
     extra = {k: np.array([s.extra.get(k, np.nan) for s in samples], dtype=float) for k in extra_keys}
     return Trajectory(
         t_s=np.array([s.t_s for s in samples]),
-        rel_angles_rad=_stack([s.rel_angles_rad for s in samples], (max(n_gen - 1, 0),)),
+        rel_angles_rad=_stack([s.rel_angles_rad for s in samples], (n_rel,)),
         speeds_pu=_stack([s.speeds_pu for s in samples], (n_gen,)),
         u_pu=_stack(commands, (sim.n_tcsc,)),
         tcsc_phasors=_stack([s.tcsc_phasors for s in samples], (sim.n_tcsc, 4)),

@@ -99,3 +99,14 @@ def test_cct_json(capsys):
 def test_bad_input_exit_code_2(capsys, argv, fragment):
     assert main(argv) == 2
     assert fragment in capsys.readouterr().err
+
+
+def test_simulate_other_plants_through_the_same_command(capsys, tmp_path):
+    """The CLI is plant-agnostic: an SMIB case (angles against the infinite bus) works too."""
+    pytest.importorskip('tcsc_sim.smib_classical')
+    p = tmp_path / 's.csv'
+    d = run_json(capsys, 'simulate', '--case', 'smib_classical', '--fault-bus', '1',
+                 '--fault-cycles', '10', '--duration', '2', '--csv', str(p))
+    assert d['rel_angle_deg']['machines'] == [1] and isinstance(d['stable'], bool)
+    assert list(csv.reader(open(p, newline='')))[0] == ['t_s', 'rel_angle_deg_1', 'speed_pu_1',
+                                                        'u_pu_1']

@@ -191,8 +191,11 @@ def cmd_simulate(args) -> int:
     rel = np.degrees(tr.rel_angles_rad)
     t0 = args.fault_at if args.fault_bus is not None else 0.0
     ids = list(sim.machine_ids)
-    ref = getattr(case, 'reference', 0)
-    others = [m for i, m in enumerate(ids) if i != ref]
+    if tr.rel_angles_rad.shape[1] == len(ids):     # angles against an infinite bus (SMIB)
+        others = ids
+    else:
+        ref = getattr(case, 'reference', 0)
+        others = [m for i, m in enumerate(ids) if i != ref]
     payload = {'case': case.name, 'controller': args.controller or 'none',
                'stable': bool(tr.stable), 'lost_synchronism_at_s': tr.lost_synchronism_at_s,
                'rel_angle_deg': {'machines': others,
