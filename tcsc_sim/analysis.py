@@ -82,6 +82,62 @@ def kron_g_free(net: PSPNetwork) -> PSPNetwork:
                       bus_order=[], phasor_index=-np.ones(2 * net.n_tcsc, dtype=int))
 
 
+class EquilibriumError(RuntimeError):
+    """Newton's method found no equilibrium (message gives the residual)."""
+
+
+@dataclass
+class Equilibrium:
+    delta_abs: np.ndarray        # absolute angles (reference machine at its case angle)
+    omega_pu: float              # common speed (1 unless the topology changes the power balance)
+    residual_pu: float
+    iterations: int
+
+
+def find_equilibrium(case: MultimachineCase, u=None, *, out_of_service=(),
+                     transconductances: bool = True, delta_guess: np.ndarray | None = None,
+                     tol: float = 1e-12, max_iter: int = 50) -> Equilibrium:
+    """Steady state of the plant (all machines integrated, damping D_i (omega_i - 1)).
+
+    Unknowns: the nG - 1 angles relative to the reference and the common speed omega_s; equations
+    Pm_i - Pe_i(delta, u) - D_i (omega_s - 1) = 0 for every machine (Newton, analytic Jacobian).
+    With the pre-fault topology and u = 0 this returns the case equilibrium (omega_s = 1); after a
+    line trip the losses change and the classical model without governors settles at omega_s != 1.
+    """
+    op = operating_conditions(case)
+    net = build_psp_network(case, transconductances=transconductances,
+                            out_of_service=out_of_service, op=op)
+    nG, m = case.n_gen, len(case.tcscs)
+    u = np.zeros(m) if u is None else np.asarray(u, dtype=float).reshape(m)
+    if transconductances:
+        Pm = op.Pm
+    else:      # as in the G = 0 plant: Pm = Pe of the pre-fault G = 0 network at the case angles
+        Pm = build_psp_network(case, transconductances=False, op=op).electrical_power(
+            np.angle(op.E), np.zeros(m))
+    Dv = np.array([g.D for g in case.generators])
+    d = np.angle(op.E) if delta_guess is None else np.array(delta_guess, dtype=float)
+    ref = case.reference
+    o = [i for i in range(nG) if i != ref]
+    w = 1.0
+    res = np.inf
+    for it in range(max_iter + 1):
+        F = Pm - net.electrical_power(d, u) - Dv * (w - 1.0)
+        res = float(np.max(np.abs(F)))
+        if res < tol:
+            return Equilibrium(d, w, res, it)
+        dP_dd, _ = power_jacobians(net, d, u)
+        J = np.hstack([-dP_dd[:, o], -Dv[:, None]])
+        try:
+            step = np.linalg.solve(J, -F)
+        except np.linalg.LinAlgError:
+            break
+        d = d.copy()
+        d[o] += step[:-1]
+        w += step[-1]
+    raise EquilibriumError(f'no equilibrium found (max mismatch {res:.3e} p.u. after {max_iter} '
+                           'Newton iterations)')
+
+
 def linearize(case: MultimachineCase, *, transconductances: bool = True, u0=None,
               formulation: str = 'absolute', delta_abs: np.ndarray | None = None,
               net: PSPNetwork | None = None, D: np.ndarray | None = None,
@@ -105,7 +161,11 @@ def linearize(case: MultimachineCase, *, transconductances: bool = True, u0=None
             net = kron_g_free(build_psp_network(case, op=op))
     nG, m = case.n_gen, len(case.tcscs)
     u0 = np.zeros(m) if u0 is None else np.asarray(u0, dtype=float).reshape(m)
-    d0 = np.angle(op.E) if delta_abs is None else np.asarray(delta_abs, dtype=float)
+    if delta_abs is None:
+        d0 = np.angle(op.E) if not np.any(u0) else \
+            find_equilibrium(case, u0, transconductances=net.transconductances).delta_abs
+    else:
+        d0 = np.asarray(delta_abs, dtype=float)
     M = np.array([g.M for g in case.generators])
     Dv = np.array([g.D for g in case.generators]) if D is None else np.asarray(D, dtype=float)
     dP_dd, dP_du = power_jacobians(net, d0, u0)

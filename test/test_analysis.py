@@ -134,3 +134,19 @@ def test_tcsc_sensitivity_by_location(case):
         norms[line] = float(np.linalg.norm(dP_du))
     assert norms[(6, 7)] > 0.09 and norms[(6, 8)] > 0.09
     assert norms[(7, 8)] < 0.05 and norms[(4, 8)] < 0.002
+
+
+def test_equilibrium_solver(case):
+    from tcsc_sim.analysis import find_equilibrium
+    from tcsc_sim.events import LineTrip
+    e = find_equilibrium(case)
+    assert e.iterations == 0 and e.omega_pu == 1.0          # the case point is an equilibrium
+    post = find_equilibrium(case, out_of_service=[(7, 8)])
+    assert post.residual_pu < 1e-12 and post.omega_pu < 1.0   # losses change, no governors
+    tr = run_closed_loop(make_simulator(case, Scenario((LineTrip(7, 8, 0.0),), 120.0)))
+    rel = post.delta_abs[1:] - post.delta_abs[0]
+    assert np.degrees(np.max(np.abs(tr.rel_angles_rad[-1] - rel))) < 0.05
+    assert np.max(np.abs(tr.speeds_pu[-1] - post.omega_pu)) < 1e-6
+    # linearization at u0 != 0 uses the equilibrium at u0
+    lm = linearize(case, u0=[0.02])
+    assert np.max(np.linalg.eigvals(lm.A).real) < 1e-9
