@@ -190,3 +190,27 @@ def test_switching_policies(sim, setup):
     lyap.reset()
     lyap.compute(_sample(0, far))
     assert lyap.diagnostics()['switched'] is False
+
+
+def test_two_tcscs_numpy_path():
+    """m = 2 (TCSCs in lines 6-7 and 4-8): exact gradient and a controller step, numpy path."""
+    from tcsc_control.multimachine.criterion import Criterion
+    from tcsc_sim.case import Tcsc, load_case
+
+    case = load_case('four_machine')
+    case2 = case.with_tcscs([case.tcscs[0], Tcsc(line=(4, 8), u_min=-0.5, u_max=0.5)])
+    sim2 = make_simulator(case2, Scenario(events=(Fault.cycles(3, 3),), duration_s=1.0))
+    st = build_setup(sim2)
+    assert st.model.m == 2 and st.lqr.F.shape == (2, 6)
+    crit = Criterion(st.model, st.weights)
+    ds = st.delta_s
+    dk, dkm1 = ds + np.array([0.1, -0.2, 0.3]), ds + np.array([0.09, -0.18, 0.29])
+    u = np.array([0.1, -0.2, 0.3, 0.05, -0.1, 0.2])
+    lqr = st.lqr.absorbed(st.u_min, st.u_max)
+    f, g = crit.cost_and_gradient(dk, dkm1, u, ds, lqr)
+    fd = np.array([(crit.cost(dk, dkm1, u + 1e-6 * e, ds, lqr) - crit.cost(dk, dkm1, u - 1e-6 * e, ds, lqr))
+                   / 2e-6 for e in np.eye(6)])
+    assert np.max(np.abs(g - fd)) <= 1e-6 * np.max(np.abs(g))
+    ctrl = make_controller('coordinated', sim2, horizon=3)
+    out = ctrl.compute(_sample(0, dk))
+    assert out.shape == (2,) and np.all(np.abs(out) <= 0.5)

@@ -174,6 +174,14 @@ def run_study(controllers=CONTROLLERS, duration_s: float = 10.0, cct: bool = Tru
     result['lqr'] = {'F': setup.lqr.F.tolist(),
                      'closed_loop_eigenvalues_abs': sorted(float(abs(z)) for z in
                                                            setup.lqr.closed_loop_eigenvalues)}
+    from tcsc_control.multimachine.delay import delayed_feedback_stability, split_gain_by_delay
+
+    result['lqr_delay'] = []
+    for d in range(0, 7):
+        ds_ = delayed_feedback_stability(setup.lqr.A, setup.lqr.B,
+                                         split_gain_by_delay(setup.lqr.F, [0, 0, 0], d))
+        result['lqr_delay'].append({'delay_samples': d, 'spectral_radius': ds_.spectral_radius,
+                                    'stable': ds_.stable})
     result['contingencies'] = {}
     figures: list[str] = []
     for key in CONTINGENCIES:
@@ -203,6 +211,12 @@ def _fmt(x, nd=3):
 
 
 def print_tables(res: dict[str, Any], file=sys.stdout) -> None:
+    if 'lqr_delay' in res:
+        print('LQR loop with the whole measurement/command delayed by d samples (4.45)-(4.49):',
+              file=file)
+        print('  ' + ', '.join(f'd={r["delay_samples"]}: ρ={r["spectral_radius"]:.4f}'
+                               f'{"" if r["stable"] else " (unstable)"}' for r in res['lqr_delay']),
+              file=file)
     for key, rows in res['contingencies'].items():
         print(f'\n{key}', file=file)
         print(f'{"controller":22s} {"stable":6s} {"peak_deg (2/3/4)":22s} {"settle_s":8s} '
