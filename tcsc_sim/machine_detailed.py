@@ -354,6 +354,7 @@ class MachineBank:
         self.rF_xad = self.rF / self.xad
         self.KF_TE = self.KF / self.TE
         self._shape_cache: dict = {}
+        self._build_operators()
 
     _PARAM_NAMES = ('xd', 'xq', 'xad', 'xaq', 'ra', 'rF', 'rkD', 'rkQ', 'M', 'D', 'omega_b', 'KA',
                     'KE', 'KF', 'TA', 'TE', 'TF', 'TR', 'xqd', 'rF_xad')
@@ -372,28 +373,78 @@ class MachineBank:
         b = self._shaped(x.ndim)
         return (b.xqd * x[ID] + b.xad * (x[IF] + x[IKD])) * x[IQ] - b.xaq * x[ID] * x[IKQ]
 
+    def _build_operators(self) -> None:
+        """Block matrices of the linear parts of (2.24)-(2.28) and (2.31)-(2.34) for all machines.
+
+        Per machine m (currents c = [id, iq, iF, ikD, ikQ]): ωb Lmat⁻¹ g = P c + p_EF EF + ω Q c
+        + l_d vd + l_q vq, and the AVR states a = [V1, EF, VR, V3] obey da/dt = A a + inputs. Rows
+        and columns are interleaved as k·n + m to match x[k, m] flattened row-major.
+        """
+        n = self.n
+        P = np.zeros((5 * n, 5 * n))
+        pef = np.zeros((5 * n, n))
+        Q = np.zeros((5 * n, 5 * n))
+        lv = np.zeros((5 * n, 2 * n))
+        A = np.zeros((4 * n, 4 * n))
+        for m, (p, a) in enumerate(zip(self.params, self.avrs)):
+            linv = self.wb_linv[m]
+            d = np.zeros((5, 5))
+            d[0, 0] = p.ra
+            d[1, 2] = -p.rF
+            d[2, 3] = -p.rkD
+            d[3, 1] = p.ra
+            d[4, 4] = -p.rkQ
+            w = np.zeros((5, 5))
+            w[0, 1], w[0, 4] = -p.xq, p.xaq
+            w[3, 0], w[3, 2], w[3, 3] = p.xd, -p.xad, -p.xad
+            e = np.zeros(5)
+            e[1] = p.rF / p.xad
+            rows = [k * n + m for k in range(5)]
+            P[np.ix_(rows, rows)] = linv @ d
+            Q[np.ix_(rows, rows)] = linv @ w
+            pef[rows, m] = linv @ e
+            lv[rows, m] = linv[:, 0]
+            lv[rows, n + m] = linv[:, 3]
+            av = np.array([
+                [-1.0 / a.TR, 0.0, 0.0, 0.0],
+                [0.0, -a.KE / a.TE, 1.0 / a.TE, 0.0],
+                [-a.KA / a.TA, 0.0, -1.0 / a.TA, -a.KA / a.TA],
+                [0.0, -a.KF * a.KE / (a.TE * a.TF), a.KF / (a.TE * a.TF), -1.0 / a.TF],
+            ])
+            ar = [k * n + m for k in range(4)]
+            A[np.ix_(ar, ar)] = av
+        self._P, self._pef, self._Q, self._lv, self._A = P, pef, Q, lv, A
+        self._inv_TR = 1.0 / self.TR
+        self._KA_TA = self.KA / self.TA
+
     def derivatives(self, x: np.ndarray, vd, vq, Tm: np.ndarray, Vref: np.ndarray,
                     vr_hold: np.ndarray) -> np.ndarray:
-        """dx/dt, x of shape (11, n, *batch); vd, vq of shape (n, *batch); Tm, Vref, vr_hold (n,)."""
+        """dx/dt, x of shape (11, n, *batch); vd, vq of shape (n, *batch); Tm, Vref, vr_hold (n,).
+
+        The same equations as ``DetailedMachine.derivatives`` written with the block operators of
+        ``_build_operators`` (a handful of matrix products instead of ~40 small array operations).
+        """
+        n = self.n
         b = self._shaped(x.ndim)
-        i_d, i_q, i_f, i_kd, i_kq, w = x[ID], x[IQ], x[IF], x[IKD], x[IKQ], x[OMEGA]
-        g = np.empty((5,) + x.shape[1:])
-        g[0] = vd + b.ra * i_d + w * (b.xaq * i_kq - b.xq * i_q)
-        g[1] = b.rF_xad * x[EF] - b.rF * i_f
-        g[2] = -b.rkD * i_kd
-        g[3] = vq + b.ra * i_q + w * (b.xd * i_d - b.xad * (i_f + i_kd))
-        g[4] = -b.rkQ * i_kq
+        tail = x.shape[2:]
+        cur = x[ID:IKQ + 1].reshape(5 * n, -1)
+        w = x[OMEGA]
+        v = np.concatenate((np.reshape(vd, (n, -1)), np.reshape(vq, (n, -1))))
+        di = self._P @ cur + self._pef @ x[EF].reshape(n, -1) + self._lv @ v
+        di += ((self._Q @ cur).reshape(5, n, -1) * w.reshape(1, n, -1)).reshape(5 * n, -1)
         dx = np.empty_like(x, dtype=float)
-        dx[ID:IKQ + 1] = (self.wb_linv_big @ g.reshape(5 * self.n, -1)).reshape(g.shape)
-        te = (b.xqd * i_d + b.xad * (i_f + i_kd)) * i_q - b.xaq * i_d * i_kq
+        dx[ID:IKQ + 1] = di.reshape((5, n) + tail)
+        i_d, i_q = x[ID], x[IQ]
+        te = (b.xqd * i_d + b.xad * (x[IF] + x[IKD])) * i_q - b.xaq * i_d * x[IKQ]
         dx[OMEGA] = (Tm.reshape(b.shape) - te - b.D * (w - 1.0)) / b.M
         dx[DELTA] = b.omega_b * (w - 1.0)
-        dx[V1] = (np.sqrt(vd * vd + vq * vq) - x[V1]) / b.TR
-        efd = (x[VR] - b.KE * x[EF]) / b.TE
-        dx[EF] = efd
-        dvr = (b.KA * (Vref.reshape(b.shape) - x[V1] - x[V3]) - x[VR]) / b.TA
-        dx[VR] = dvr * (~vr_hold).reshape(b.shape) if vr_hold.any() else dvr
-        dx[V3] = (b.KF * efd - x[V3]) / b.TF      # (2.34) = KF·dEF/dt - V3
+        da = self._A @ x[V1:V3 + 1].reshape(4 * n, -1)
+        vt = np.sqrt(v[:n] * v[:n] + v[n:] * v[n:])
+        da[:n] += vt * self._inv_TR.reshape(n, 1)
+        da[2 * n:3 * n] += (self._KA_TA * Vref).reshape(n, 1)
+        if vr_hold.any():
+            da[2 * n:3 * n] *= (~vr_hold).reshape(n, 1)
+        dx[V1:V3 + 1] = da.reshape((4, n) + tail)
         return dx
 
     def limiter_hold(self, x: np.ndarray, Vref: np.ndarray) -> np.ndarray:

@@ -135,3 +135,16 @@ def test_bad_input(case):
     with pytest.raises(CaseError, match='machine 1'):
         # Appendix A's +-2 regulator limits leave machine 1 without an equilibrium.
         MultimachineDetailedCase.from_dict({'model': 'multimachine_detailed'})
+
+
+def test_cli_simulate_json(capsys):
+    import json
+
+    from tcsc_control.study.cli import main
+
+    rc = main(['simulate', '--case', 'four_machine_detailed', '--fault-bus', '4', '--fault-cycles',
+               '1', '--duration', '1', '--json'])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out['stable'] is True and out['samples'] == 61
+    assert len(out['rel_angle_deg']['final']) == 3 and out['wall_time_s'] > 0
