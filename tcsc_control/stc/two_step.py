@@ -156,32 +156,59 @@ def solve_newton(E: TwoStepTerms, r_k: float, r_k1: float, rho1: float,
                          at_bound=(c1 != u1 or c2 != u2))
 
 
+def _pmul(p: Sequence[float], q: Sequence[float]) -> list[float]:
+    """Product of two polynomials given by ascending coefficients (plain floats: tiny sizes)."""
+    out = [0.0] * (len(p) + len(q) - 1)
+    for i, a in enumerate(p):
+        for j, b in enumerate(q):
+            out[i + j] += a * b
+    return out
+
+
+def _pval(p: Sequence[float], x: float) -> float:
+    acc = 0.0
+    for c in reversed(p):
+        acc = acc * x + c
+    return acc
+
+
 def stationary_points(E: TwoStepTerms, r_k: float, r_k1: float, rho1: float,
                       imag_tol: float = 1e-7) -> list[tuple[float, float]]:
     """All real solutions of (5.55)-(5.56) (Remark 5.2), via the degree-5 resultant in u_k."""
     r, s = rs_coefficients(E, r_k, r_k1, rho1)
-    P = np.polynomial.polynomial
-    num = np.array([r[0], r[2], r[4]])          # u_{k-1} = -num(u_k) / den(u_k)
-    den = np.array([r[1], r[3], r[5]])
-    poly = (P.polymul(np.array([s[0], s[2]]), P.polymul(den, den))
-            - P.polymul(np.array([s[1], s[3]]), P.polymul(num, den))
-            + P.polymul(np.array([s[4], s[5]]), P.polymul(num, num)))
-    poly = np.trim_zeros(np.asarray(poly, float), 'b')
-    if poly.size == 0:
+    num = [r[0], r[2], r[4]]                 # u_{k-1} = -num(u_k) / den(u_k)
+    den = [r[1], r[3], r[5]]
+    a = _pmul([s[0], s[2]], _pmul(den, den))
+    b = _pmul([s[1], s[3]], _pmul(num, den))
+    c = _pmul([s[4], s[5]], _pmul(num, num))
+    poly = [a[i] - b[i] + c[i] for i in range(6)]
+    scale = max(abs(v) for v in poly)
+    if scale == 0.0:
         raise ControllerConfigError('two-step stationarity is degenerate (identically zero resultant)')
-    roots = P.polyroots(poly) if poly.size > 1 else np.array([])
+    while abs(poly[-1]) <= 1e-14 * scale:    # drop vanishing leading coefficients
+        poly.pop()
+    deg = len(poly) - 1
+    if deg == 0:
+        return []
+    if deg == 1:
+        roots = [complex(-poly[0] / poly[1])]
+    else:                                    # companion-matrix eigenvalues
+        comp = np.zeros((deg, deg))
+        comp[0, :] = [-poly[deg - 1 - i] / poly[deg] for i in range(deg)]
+        comp[np.arange(1, deg), np.arange(deg - 1)] = 1.0
+        roots = np.linalg.eigvals(comp).tolist()
+    dpoly = [i * poly[i] for i in range(1, deg + 1)]
     pts = []
     for z in roots:
         if abs(z.imag) > imag_tol * (1.0 + abs(z.real)):
             continue
         u2 = float(z.real)
-        for _ in range(3):                       # polish on the univariate resultant
-            d = P.polyval(u2, P.polyder(poly))
-            if d == 0:
+        for _ in range(3):                   # polish on the univariate resultant
+            d = _pval(dpoly, u2)
+            if d == 0.0:
                 break
-            u2 -= P.polyval(u2, poly) / d
-        dval = P.polyval(u2, den)
-        pts.append((-float(P.polyval(u2, num)) / dval, u2))
+            u2 -= _pval(poly, u2) / d
+        pts.append((-_pval(num, u2) / _pval(den, u2), u2))
     return pts
 
 
