@@ -179,3 +179,36 @@ def test_console_script_starts_with_params_file_and_stops_on_sigint(tmp_path, mo
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+STC_SPEED = {'signals': ['speed:0'], 'order': 2, 'theta0': [0.0, 0.0, 1.0, 0.0, -1.5, 0.0], 'q0': 100.0,
+             'param_bounds': ['b1:0.1:2', 'c1:-3:-0.1'], 'controller': 'two_step', 'horizon': 2,
+             'rho1': 0.025, 'compensation': 10.0, 'deadzone_eps': 1e-4, 'yref': [1.0]}
+SMIB_SCENARIO = {'case': 'smib_detailed', 'fault_bus': 1, 'fault_cycles': 7.0, 'trip_line': '1-2',
+                 'duration_s': 2.0}
+
+
+def test_stc_lockstep_over_ros_equals_in_process_loop(ros_context, executor, spin):
+    from tcsc_control.nodes.stc_node import STCControllerNode
+    from tcsc_control.registry import make_controller
+    from tcsc_sim.nodes.simulator_node import SimulatorNode
+    from tcsc_sim.scenario_options import scenario_from_options
+    from tcsc_sim.simulator import make_simulator, run_closed_loop
+
+    sim_node = SimulatorNode(context=ros_context, parameter_overrides=_params(SMIB_SCENARIO))
+    ctrl_node = STCControllerNode(context=ros_context, parameter_overrides=_params(dict(SMIB_SCENARIO, **STC_SPEED)))
+    executor.add_node(sim_node)
+    executor.add_node(ctrl_node)
+    assert spin(executor, lambda: sim_node.done, timeout=60.0)
+    scen = scenario_from_options(fault_bus=1, fault_cycles=7, trip_line='1-2', duration_s=2.0)
+    params = dict(STC_SPEED, param_bounds={'b1': (0.1, 2.0), 'c1': (-3.0, -0.1)})
+    ref = run_closed_loop(make_simulator('smib_detailed', scen),
+                          make_controller('stc', make_simulator('smib_detailed', scen), **params))
+    ros_angles = np.array([h['rel_angles_rad'] for h in sim_node._history])
+    assert ros_angles.shape == ref.rel_angles_rad.shape
+    assert np.max(np.abs(ros_angles - ref.rel_angles_rad)) < 1e-9
+    assert ctrl_node.fallbacks == 0 and sim_node.missed == 0
+    executor.remove_node(sim_node)
+    executor.remove_node(ctrl_node)
+    sim_node.destroy_node()
+    ctrl_node.destroy_node()

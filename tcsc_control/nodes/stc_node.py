@@ -15,6 +15,7 @@ from __future__ import annotations
 from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.parameter import Parameter
 
 from msg_defs.runtime import NodeConfigError, run_node
@@ -54,7 +55,12 @@ class STCControllerNode(ControllerNode):
         return any(str(s).startswith('extra:It_pu') for s in self.get_parameter('signals').value)
 
     def controller_params(self) -> dict[str, Any]:
-        g = lambda name: self.get_parameter(name).value  # noqa: E731
+        def g(name: str):
+            try:
+                return self.get_parameter(name).value
+            except ParameterUninitializedException:  # array parameters left unset
+                return None
+
         out: dict[str, Any] = {
             'signals': list(g('signals')), 'order': g('order'), 'controller': g('controller'),
             'horizon': g('horizon'), 'rho1': g('rho1'), 'q0': g('q0'), 'form': g('form'),
