@@ -11,7 +11,6 @@ sized vectors, scalar code beats numpy call overhead).
 """
 from __future__ import annotations
 
-import cmath
 import math
 from dataclasses import dataclass
 
