@@ -49,7 +49,7 @@ import numpy as np
 
 from tcsc_sim.case import CaseError, MultimachineCase, _keys, _num, load_case
 from tcsc_sim.events import (Fault, LineTrip, MechanicalPowerModulation, ParameterOverride,
-                             Scenario, ScenarioError)
+                             Scenario, ScenarioError, VoltageModulation)
 from tcsc_sim.machine_detailed import (DELTA, EF, ID, IQ, N_STATES, OMEGA, VR, AvrParams,
                                        DetailedMachine, MachineBank, MachineDataError,
                                        MachineParams, avr_from_dict, machine_from_dict)
@@ -257,13 +257,21 @@ class MultimachineDetailedSimulator:
         for ev in self.scenario.of_type(Fault):
             if ev.bus not in self._idx:
                 raise ScenarioError(f'Fault.bus: unknown bus {ev.bus}; buses: {self.net.bus_numbers}')
-            changes.append((ev.t_s, 2, 'on', ev.bus))
-            changes.append((ev.clear_s, 0, 'off', ev.bus))
+            if ev.duration_s > 0.0:
+                changes.append((ev.t_s, 2, 'on', ev.bus))
+                changes.append((ev.clear_s, 0, 'off', ev.bus))
             if ev.trip_line is not None:
                 changes.append((ev.clear_s, 1, 'trip',
                                 self._line_key(*ev.trip_line, 'Fault.trip_line')))
         for ev in self.scenario.of_type(LineTrip):
             changes.append((ev.t_s, 1, 'trip', self._line_key(ev.from_bus, ev.to_bus, 'LineTrip')))
+        for ev in self.scenario.of_type(MechanicalPowerModulation):
+            if ev.machine is not None and not 1 <= ev.machine <= self.n_gen:
+                raise ScenarioError(f'MechanicalPowerModulation.machine must be in 1..{self.n_gen}, '
+                                    f'got {ev.machine}')
+        if self.scenario.of_type(VoltageModulation):
+            raise ScenarioError(f'{self.net.name}: VoltageModulation needs an infinite bus; the '
+                                'multimachine detailed plant has none')
         changes.sort(key=lambda c: (c[0], c[1]))
         faulted: dict[int, int] = {}
         tripped: set = set()

@@ -251,33 +251,47 @@ class SmibDetailedSimulator:
         return machine, avr
 
     def _build_timeline(self) -> list[tuple[float, _Config]]:
-        """[(t, config in force after t)], sorted; events at equal times applied together."""
-        changes: list[tuple[float, str, object]] = []
+        """[(t, config in force after t)], sorted; events at equal times applied together.
+
+        Faults are counted per bus, so overlapping faults and a zero-length fault (no effect, its
+        line trip still happens) are handled; with both buses faulted the terminal short dominates.
+        """
+        changes: list[tuple[float, int, str, object]] = []
         for ev in self.scenario.of_type(Fault):
             if ev.bus not in (TERMINAL_BUS, INFINITE_BUS):
                 raise ScenarioError(f'Fault.bus must be {TERMINAL_BUS} (generator terminal) or '
                                     f'{INFINITE_BUS} (infinite bus) in smib_detailed, got {ev.bus}')
-            changes.append((ev.t_s, 'on', ev.bus))
-            changes.append((ev.clear_s, 'off', ev.bus))
+            if ev.duration_s > 0.0:
+                changes.append((ev.t_s, 2, 'on', ev.bus))
+                changes.append((ev.clear_s, 0, 'off', ev.bus))
             if ev.trip_line is not None:
                 self._check_line(ev.trip_line, 'Fault.trip_line')
-                changes.append((ev.clear_s, 'trip', None))
+                changes.append((ev.clear_s, 1, 'trip', None))
         for ev in self.scenario.of_type(LineTrip):
             self._check_line((ev.from_bus, ev.to_bus), 'LineTrip')
-            changes.append((ev.t_s, 'trip', None))
-        changes.sort(key=lambda c: (c[0], {'off': 0, 'trip': 1, 'on': 2}[c[1]]))
-        cfg = _Config(None, 0)
-        timeline = [(-math.inf, cfg)]
-        for t, kind, bus in changes:
+            changes.append((ev.t_s, 1, 'trip', None))
+        for ev in self.scenario.of_type(MechanicalPowerModulation):
+            if ev.machine not in (None, 1):
+                raise ScenarioError(f'MechanicalPowerModulation.machine: the SMIB has machine 1 '
+                                    f'only, got {ev.machine}')
+        changes.sort(key=lambda c: (c[0], c[1]))
+        faulted: dict[int, int] = {}
+        tripped = 0
+        timeline = [(-math.inf, _Config(None, 0))]
+        for t, _, kind, bus in changes:
             if kind == 'on':
-                cfg = _Config(bus, cfg.tripped)
+                faulted[bus] = faulted.get(bus, 0) + 1
             elif kind == 'off':
-                cfg = _Config(None if cfg.fault_bus == bus else cfg.fault_bus, cfg.tripped)
+                faulted[bus] -= 1
+                if not faulted[bus]:
+                    del faulted[bus]
             else:
-                if cfg.tripped >= 1:
+                if tripped >= 1:
                     raise ScenarioError('smib_detailed: line 1-2 can be opened once (the TCSC line '
                                         'stays in service)')
-                cfg = _Config(cfg.fault_bus, cfg.tripped + 1)
+                tripped += 1
+            fb = TERMINAL_BUS if TERMINAL_BUS in faulted else (INFINITE_BUS if faulted else None)
+            cfg = _Config(fb, tripped)
             if timeline[-1][0] == t:
                 timeline[-1] = (t, cfg)
             else:

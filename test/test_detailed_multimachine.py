@@ -130,6 +130,9 @@ def test_bad_input(case):
         case.make_simulator(Scenario(events=(LineTrip(1, 2, 0.0),)))
     with pytest.raises(ValueError, match='finite'):
         case.make_simulator(Scenario()).step([float('nan')])
+    from tcsc_sim.events import VoltageModulation
+    with pytest.raises(ScenarioError, match='infinite bus'):
+        case.make_simulator(Scenario(events=(VoltageModulation(0.1, 1.0),)))
     with pytest.raises(CaseError, match='damping'):
         MultimachineDetailedCase.from_dict({'model': 'multimachine_detailed', 'damping': 'x'})
     with pytest.raises(CaseError, match='machine 1'):

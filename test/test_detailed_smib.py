@@ -171,6 +171,19 @@ def test_parameter_override_and_line_trip(case):
     assert out[-1].extra['I_line_pu'] == pytest.approx(out[-1].extra['It_pu'], rel=1e-9)
 
 
+def test_event_edge_cases(case):
+    # A zero-length fault does nothing (its line trip still happens); overlapping faults on both
+    # buses are a terminal short while they overlap.
+    sim, out = run(case, Scenario(events=(Fault(1, 0.0, 0.0),)), 30)
+    assert np.max(np.abs(sim.x - sim.eq.x0)) < 1e-9 and not any(s.fault_on for s in out)
+    sim, out = run(case, Scenario(events=(Fault(2, 0.0, 2 / 60), Fault(1, 1 / 60, 2 / 60))), 4)
+    assert [s.fault_on for s in out] == [False, True, True, True, False]
+    assert out[2].extra['Vt_pu'] == 0.0 and out[1].extra['vinf_pu'] == 0.0
+    with pytest.raises(ScenarioError, match='machine 1'):
+        from tcsc_sim.events import MechanicalPowerModulation
+        case.make_simulator(Scenario(events=(MechanicalPowerModulation(0.1, 1.0, machine=2),)))
+
+
 def test_bad_input(case):
     with pytest.raises(ScenarioError, match='Fault.bus'):
         case.make_simulator(Scenario(events=(Fault(3, 0.0, 0.1),)))
