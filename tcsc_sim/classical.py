@@ -51,9 +51,13 @@ def _wrap(a: float) -> float:
 class ClassicalMultimachineSimulator:
     """Step API (tcsc_sim.simulator.Simulator) for a classical multimachine case.
 
-    Options: ``substeps`` (integration steps per control interval, default 1), ``method``
-    ('rk6' default: Butcher's 7-stage 6th order | 'rk4'), ``backend`` ('auto' | 'python' | 'numpy'), ``transconductances`` (True; False
-    zeroes every G of the plant network, for studies of the design model).
+    Options:
+    * ``substeps``: integration steps per control interval (default 1; an interval split by an
+      event gets proportionally many per segment, at least one);
+    * ``method``: 'rk6' (default, Butcher's 7-stage 6th order) or 'rk4';
+    * ``backend``: 'auto' (plain Python up to 12 machines, else numpy), 'python' or 'numpy';
+    * ``transconductances``: True; False zeroes every G of the plant network (design-model
+      studies) and takes Pm from that network so that the start is still an equilibrium.
     """
 
     def __init__(self, case: MultimachineCase, scenario: Scenario | None = None, *,
