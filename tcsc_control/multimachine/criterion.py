@@ -279,8 +279,12 @@ class FastObjective:
                 Phi = Phis[t]
                 p1 = p[t + 1]
                 for i in rng_n:
-                    pt[i] += (v[i] * (d[i] - ref[i]) + w[i] * (2.0 * d[i] - dprev[i] - dn[i])
-                              + sum(Phi[r][i] * p1[r] for r in rng_n))
+                    pt[i] += v[i] * (d[i] - ref[i]) + w[i] * (2.0 * d[i] - dprev[i] - dn[i])
+                for r in rng_n:                          # += Φ_tᵀ p_{t+1}
+                    pr = p1[r]
+                    row = Phi[r]
+                    for i in rng_n:
+                        pt[i] += row[i] * pr
                 if t + 2 <= Mh:
                     p2 = p[t + 2]
                     for i in rng_n:
@@ -289,7 +293,9 @@ class FastObjective:
                 for i in rng_n:
                     pt[i] += v[i] * (d[i] - ref[i]) + w[i] * (d[i] - dprev[i])
             Psi = Psis[t - 1]
-            qt = sum(Psi[i] * pt[i] for i in rng_n)     # dJ/du_{k+t-1} through the dynamics
+            qt = 0.0                                     # dJ/du_{k+t-1} through the dynamics
+            for i in rng_n:
+                qt += Psi[i] * pt[i]
             if lqr and free[t - 1]:                      # a saturated LQR part has no δ feedback
                 # u_{t-1} = uN - Fa(δ_{t-1} - δs) - Fb(δ_{t-2} - δs); δ_0, δ_{-1} are measured
                 if t >= 2:
@@ -316,21 +322,26 @@ class FastObjective:
         for i in range(n):
             ci, si = C[i + 1], S[i + 1]
             G0i, B0i, Pri, Pii = G0[i], B0[i], Pr[i], Pim[i]
-            pe = dpe_u = diag = 0.0
+            # with c = cos δij, s = sin δij: Pe = Σ t0 + hr Σ t1 + hi Σ t2 and
+            # ∂Pe_i/∂δ_j (j ≠ i) = -(t0' - hr t2 + hi t1), t0 = G0c + B0s, t0' = B0c - G0s,
+            # t1 = Pr c + Pim s, t2 = Pr s - Pim c
+            s0 = s1 = s2 = diag = 0.0
             row = [0.0] * n
+            ii = i + 1
             for j in range(n + 1):
                 Cj, Sj = C[j], S[j]
-                cij = ci * Cj + si * Sj
-                sij = si * Cj - ci * Sj
-                pr, pim = Pri[j], Pii[j]
-                G = G0i[j] + hr * pr - hi * pim
-                B = B0i[j] + hr * pim + hi * pr
-                pe += G * cij + B * sij
-                dpe_u += (hpr * pr - hpi * pim) * cij + (hpr * pim + hpi * pr) * sij
-                if j != i + 1:
-                    dd = B * cij - G * sij
+                c = ci * Cj + si * Sj
+                sn = si * Cj - ci * Sj
+                g0, b0, pr, pim = G0i[j], B0i[j], Pri[j], Pii[j]
+                t1 = pr * c + pim * sn
+                t2 = pr * sn - pim * c
+                s0 += g0 * c + b0 * sn
+                s1 += t1
+                s2 += t2
+                if j != ii:
+                    dd = b0 * c - g0 * sn - hr * t2 + hi * t1
                     diag += dd
                     if j:
                         row[j - 1] = dd
-            rows.append((pe, dpe_u, diag, row))
+            rows.append((s0 + hr * s1 + hi * s2, hpr * s1 + hpi * s2, diag, row))
         return rows
