@@ -213,3 +213,19 @@ def test_factory_and_config_errors():
         make_stc(plant, signals=['voltage:0'])
     with pytest.raises(ControllerConfigError):
         make_stc(plant, rho1=0.0)
+
+
+def test_degenerate_control_step_holds_command_and_is_counted(monkeypatch):
+    plant = BilinearPlant()
+    ctrl = SelfTuningController(base_cfg(), -0.5, 0.5)
+    s = plant.reset()
+    ctrl.reset()
+    u0 = ctrl.compute(s)
+    s = plant.step(u0)
+
+    def boom():
+        raise ControllerConfigError('degenerate')
+
+    monkeypatch.setattr(ctrl, '_control', boom)
+    u1 = ctrl.compute(s)
+    assert u1[0] == u0[0] and ctrl.diagnostics()['control_failures'] == 1

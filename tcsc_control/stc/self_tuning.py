@@ -199,6 +199,7 @@ class SelfTuningController:
         self._u2_prev = (0.0, 0.0)
         self._yref = list(self.config.yref) if self.config.yref is not None else None
         self.rejected = 0
+        self.control_failures = 0
         self.steps = 0
         self.u_at_bound = 0
         self._diag: dict[str, Any] = {}
@@ -249,7 +250,15 @@ class SelfTuningController:
                 ident.update(bm.regressor(hy[1:n + 1], u_lags), hy[0], fault_on=bool(sample.fault_on))
             ident_ran = True
         # (iv)-(viii) control on the current models
-        u, info = self._control()
+        try:
+            u, info = self._control()
+            if not math.isfinite(u):
+                raise FloatingPointError('non-finite control from the predictive controller')
+        except (ControllerConfigError, FloatingPointError, ZeroDivisionError, np.linalg.LinAlgError) as exc:
+            # degenerate model at this sample: hold the last command, count and report it
+            self.control_failures += 1
+            u = self._last_cmd / cfg.compensation
+            info = {'control_failure': str(exc)}
         self.steps += 1
         if u <= self._lo or u >= self._hi:
             self.u_at_bound += 1
@@ -316,6 +325,7 @@ class SelfTuningController:
     def _record(self, info: dict[str, Any], ident_ran: bool, ms: float) -> None:
         d: dict[str, Any] = {'controller': self.config.controller, 'solve_ms': ms,
                              'rejected_inputs': self.rejected, 'rejected_this_step': False,
+                             'control_failures': self.control_failures,
                              'identification_ran': ident_ran, 'u_at_bound_count': self.u_at_bound,
                              'u_computed': self._last_cmd / self.config.compensation,
                              'u_command': self._last_cmd}

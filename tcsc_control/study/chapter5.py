@@ -26,7 +26,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from tcsc_control.stc import bilinear_model as bm
-from tcsc_control.stc.self_tuning import SelfTuningController, make_stc
+from tcsc_control.stc.self_tuning import make_stc
 from tcsc_sim import metrics
 from tcsc_sim.events import Fault, LineTrip, Scenario
 from tcsc_sim.simulator import make_simulator
