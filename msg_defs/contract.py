@@ -107,6 +107,11 @@ class LabelledArray:
         return self.values.reshape(-1)
 
 
+_ENCODED_LABELS: dict[tuple[str, tuple[int, ...]], str] = {}
+# Label strings already validated by decode -> item ids (a hot-path cache; bounded).
+_DECODED_LABELS: dict[tuple[str, str], tuple[int, ...]] = {}
+
+
 def encode(spec: TopicSpec, t_s: float, sample: int, values: Sequence[float] | np.ndarray,
            item_ids: Sequence[int] | None = None) -> Float64MultiArray:
     """Build the message of ``spec`` for sample ``sample`` at time ``t_s``.
@@ -125,10 +130,15 @@ def encode(spec: TopicSpec, t_s: float, sample: int, values: Sequence[float] | n
         raise MalformedMessage(f'{spec.name}: {len(ids)} item ids for {n_items} items')
     if not (math.isfinite(t_s) and np.all(np.isfinite(flat))):
         raise MalformedMessage(f'{spec.name}: refusing to encode non-finite values')
-    labels = list(HEADER_LABELS) + spec.labels(ids)
+    key = (spec.name, tuple(ids))
+    label = _ENCODED_LABELS.get(key)
+    if label is None:
+        label = LABEL_SEPARATOR.join(list(HEADER_LABELS) + spec.labels(ids))
+        if len(_ENCODED_LABELS) < 1024:
+            _ENCODED_LABELS[key] = label
+    n = flat.size + 2
     msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=LABEL_SEPARATOR.join(labels),
-                                          size=len(labels), stride=len(labels))]
+    msg.layout.dim = [MultiArrayDimension(label=label, size=n, stride=n)]
     msg.layout.data_offset = 0
     msg.data = [float(t_s), float(sample)] + flat.tolist()
     return msg
@@ -141,26 +151,9 @@ def _item_pattern(spec: TopicSpec) -> re.Pattern[str]:
 _PATTERNS = {name: _item_pattern(s) for name, s in TOPICS.items()}
 
 
-def decode(spec: TopicSpec, msg: Float64MultiArray, expected_items: int | None = None) -> LabelledArray:
-    """Validate ``msg`` against the layout of ``spec`` and return its content.
-
-    Checks: one layout dimension whose size and stride equal the data length, zero data offset,
-    the header labels, the item labels (same template, increasing item numbers), the item count
-    (when ``expected_items`` is given), an integral non-negative sample index and finite data.
-    Raises MalformedMessage naming the first violation.
-    """
-    dims = list(msg.layout.dim)
-    data = msg.data
-    n = len(data)
-    if len(dims) != 1:
-        raise MalformedMessage(f'{spec.name}: expected 1 layout dimension, got {len(dims)}')
-    dim = dims[0]
-    if msg.layout.data_offset != 0:
-        raise MalformedMessage(f'{spec.name}: data_offset must be 0, got {msg.layout.data_offset}')
-    if dim.size != n or dim.stride != n:
-        raise MalformedMessage(
-            f'{spec.name}: layout size/stride {dim.size}/{dim.stride} do not match {n} data elements')
-    labels = dim.label.split(LABEL_SEPARATOR)
+def _parse_labels(spec: TopicSpec, label: str, n: int, expected_items: int | None) -> list[int]:
+    """Item ids named by ``label`` (all label checks of decode); raises MalformedMessage."""
+    labels = label.split(LABEL_SEPARATOR)
     if len(labels) != n:
         raise MalformedMessage(f'{spec.name}: {len(labels)} labels for {n} data elements')
     if tuple(labels[:2]) != HEADER_LABELS:
@@ -186,8 +179,42 @@ def decode(spec: TopicSpec, msg: Float64MultiArray, expected_items: int | None =
         if ids and item <= ids[-1]:
             raise MalformedMessage(f'{spec.name}: item numbers must increase, got {ids[-1]} then {item}')
         ids.append(item)
+    return ids
+
+
+def decode(spec: TopicSpec, msg: Float64MultiArray, expected_items: int | None = None) -> LabelledArray:
+    """Validate ``msg`` against the layout of ``spec`` and return its content.
+
+    Checks: one layout dimension whose size and stride equal the data length, zero data offset,
+    the header labels, the item labels (same template, increasing item numbers), the item count
+    (when ``expected_items`` is given), an integral non-negative sample index and finite data.
+    Raises MalformedMessage naming the first violation.
+    """
+    dims = list(msg.layout.dim)
+    data = msg.data
+    n = len(data)
+    if len(dims) != 1:
+        raise MalformedMessage(f'{spec.name}: expected 1 layout dimension, got {len(dims)}')
+    dim = dims[0]
+    if msg.layout.data_offset != 0:
+        raise MalformedMessage(f'{spec.name}: data_offset must be 0, got {msg.layout.data_offset}')
+    if dim.size != n or dim.stride != n:
+        raise MalformedMessage(
+            f'{spec.name}: layout size/stride {dim.size}/{dim.stride} do not match {n} data elements')
+    cached = _DECODED_LABELS.get((spec.name, dim.label))
+    if cached is not None and len(cached) * spec.width + 2 == n:
+        ids = list(cached)
+        n_items = len(ids)
+        if expected_items is not None and n_items != expected_items:
+            raise MalformedMessage(f'{spec.name}: expected {expected_items} items, got {n_items}')
+    else:
+        ids = _parse_labels(spec, dim.label, n, expected_items)
+        n_items = len(ids)
+        if len(_DECODED_LABELS) < 1024:
+            _DECODED_LABELS[(spec.name, dim.label)] = tuple(ids)
     arr = np.asarray(data, dtype=float)
     if not np.all(np.isfinite(arr)):
+        labels = dim.label.split(LABEL_SEPARATOR)
         bad = [labels[i] for i in np.flatnonzero(~np.isfinite(arr))[:3]]
         raise MalformedMessage(f'{spec.name}: non-finite value(s) in {bad}')
     sample = arr[1]
