@@ -356,3 +356,20 @@ class LyapunovDamping:
 
     def diagnostics(self) -> dict[str, Any]:
         return dict(self._last)
+
+
+def step_convergence(case, scenario: Scenario, *, controller_factory: Callable | None = None,
+                     h_s: float = 1 / 60, substeps: int = 1, **sim_options) -> float:
+    """Max |relative-angle change| (rad) when the integration step is halved (substeps x 2).
+
+    The issue's accuracy criterion: < 1e-6 rad over the run. The control sampling h_s is
+    unchanged; only the integration sub-steps inside each interval are doubled.
+    """
+    from tcsc_sim.simulator import make_simulator, run_closed_loop
+
+    runs = []
+    for n in (substeps, 2 * substeps):
+        sim = make_simulator(case, scenario, h_s=h_s, substeps=n, **sim_options)
+        ctrl = controller_factory(sim) if controller_factory is not None else None
+        runs.append(run_closed_loop(sim, ctrl).rel_angles_rad)
+    return float(np.max(np.abs(runs[0] - runs[1])))

@@ -16,8 +16,8 @@ def ring_case_dict(n_machines: int, n_tcsc: int = 1, *, p_gen: float = 0.5,
                    xd_prime: float = 0.3, u_limit: float = 0.5) -> dict:
     """The YAML-equivalent mapping of an N-machine ring case."""
     N = int(n_machines)
-    if N < 2:
-        raise ValueError(f'n_machines must be >= 2, got {n_machines}')
+    if N < 3:
+        raise ValueError(f'a ring needs n_machines >= 3, got {n_machines}')
     if not 0 <= n_tcsc <= N:
         raise ValueError(f'n_tcsc must be in 0..{N}, got {n_tcsc}')
     buses = list(range(1, 2 * N + 1))

@@ -136,3 +136,20 @@ def test_registry():
         make_controller('nonsense', sim)
     with pytest.raises(ControllerConfigError, match='no parameters'):
         make_controller('none', sim, gain=3)
+
+
+def test_cases_without_tcsc_and_rings():
+    from tcsc_sim.synthetic import ring_case
+    sim = make_simulator(ring_case(3, 0), Scenario((Fault.cycles(2, 3),), 1.0))
+    tr = run_closed_loop(sim)
+    assert sim.n_tcsc == 0 and tr.tcsc_phasors.shape == (61, 0, 4) and tr.u_pu.shape == (61, 0)
+    with pytest.raises(ValueError, match='n_machines >= 3'):
+        ring_case(2, 0)
+
+
+def test_step_convergence_helper_under_closed_loop():
+    """Accuracy with a controller that switches every sample (bang-bang Lyapunov law)."""
+    from tcsc_sim.analysis import LyapunovDamping, step_convergence
+    err = step_convergence('four_machine', Scenario((Fault.cycles(4, 10),), 10.0),
+                           controller_factory=LyapunovDamping)
+    assert err < 1e-6
