@@ -11,7 +11,9 @@ Run: .venv/bin/python test/bench/bench_ch4.py [--quick]
    Σ_k ½|Y_k - Ys|²_V + ½|Y_k - Y_{k-1}|²_W + (ρ/2) u_k² over the run (and the mean optimal J).
    Rows: CDFP (the controller's default: ≤ 10 iterations, tol 1e-5, H = I each sample), CDFP+H
    (previous sample's H as H0), CDFP50 (≤ 50 iterations, tol 1e-8: converged CDFP).
-Targets (issue 6): coordinated median ≤ 0.5 ms, p99 ≤ 2 ms at horizon 4.
+Targets (issue 6): coordinated median ≤ 0.5 ms, p99 ≤ 2 ms at horizon 4. "median/p99 ms" are wall
+times (perf_counter, as in the controller's diagnostics); "cpu" columns use the thread's CPU time,
+which excludes the time the process is descheduled on a shared box.
 """
 from __future__ import annotations
 
@@ -62,11 +64,29 @@ def run(horizon: int, solver=None, duration=10.0, absorb=True, **kw):
     ctrl = PredictiveController(st.model, st.weights, delta_s=st.delta_s, u_min=st.u_min,
                                 u_max=st.u_max, lqr=st.lqr, absorb_lqr=absorb, horizon=horizon,
                                 solver=solver, **kw)
-    tr = run_closed_loop(sim, ctrl, duration)
+    cpu: list[float] = []
+
+    class CpuTimed:
+        """compute() timed by thread CPU time too (excludes descheduling on a loaded box)."""
+
+        def reset(self):
+            ctrl.reset()
+
+        def compute(self, sample):
+            c0 = time.thread_time()
+            u = ctrl.compute(sample)
+            cpu.append((time.thread_time() - c0) * 1e3)
+            return u
+
+        def diagnostics(self):
+            return ctrl.diagnostics()
+
+    tr = run_closed_loop(sim, CpuTimed(), duration)
     t = np.array([d['solve_time_ms'] for d in tr.diagnostics])
     it = np.array([d['iterations'] for d in tr.diagnostics])
     J = np.array([d['cost'] for d in tr.diagnostics])
     return {'median': np.median(t), 'p99': np.percentile(t, 99), 'mean_it': it.mean(),
+            'cpu_median': np.median(cpu), 'cpu_p99': np.percentile(cpu, 99), 'cpu_max': np.max(cpu),
             'stable': tr.stable, 'cl_cost': closed_loop_cost(tr, st.delta_s, st.weights),
             'mean_J': float(np.nanmean(J))}, st
 
@@ -79,8 +99,8 @@ def main() -> int:
     print(f'# bench_ch4 (python {sys.version.split()[0]}, {time.strftime("%Y-%m-%d %H:%M")}), '
           f'gen3_3c, {dur:g} s closed loop')
     print('\n## coordinated controller step time vs horizon (CDFP, ≤ 10 iterations)')
-    print(f'{"horizon":>7s} {"median ms":>10s} {"p99 ms":>8s} {"iters":>6s} {"stable":>6s} '
-          f'{"eval µs fast":>13s} {"eval µs numpy":>14s}')
+    print(f'{"horizon":>7s} {"median ms":>10s} {"p99 ms":>8s} {"cpu med":>8s} {"cpu p99":>8s} '
+          f'{"cpu max":>8s} {"iters":>6s} {"stable":>6s} {"eval µs fast":>13s} {"eval µs numpy":>14s}')
     st = None
     for M in (4, 8, 16):
         r, st = run(M, duration=dur)
@@ -94,7 +114,8 @@ def main() -> int:
         crit = Criterion(st.model, st.weights)
         lq = st.lqr.absorbed(st.u_min, st.u_max)
         t_np = timeit.timeit(lambda: crit.cost_and_gradient(dk, dk - 0.01, u, ds, lq), number=20) / 20 * 1e6
-        print(f'{M:7d} {r["median"]:10.3f} {r["p99"]:8.3f} {r["mean_it"]:6.1f} {str(r["stable"]):>6s} '
+        print(f'{M:7d} {r["median"]:10.3f} {r["p99"]:8.3f} {r["cpu_median"]:8.3f} {r["cpu_p99"]:8.3f} '
+              f'{r["cpu_max"]:8.3f} {r["mean_it"]:6.1f} {str(r["stable"]):>6s} '
               f'{t_fast:13.1f} {t_np:14.1f}')
     print('\n## same closed loop (horizon 4), per-sample problem solved by different solvers')
     print(f'{"solver":>10s} {"median ms":>10s} {"p99 ms":>8s} {"ratio":>6s} {"iters":>6s} '
