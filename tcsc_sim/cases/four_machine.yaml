@@ -6,8 +6,10 @@
 #   lines:       {from, to, r_pu (>= 0, default 0), x_pu (> 0), b_pu (total charging, default 0)};
 #                one entry per bus pair (merge parallel circuits). The printed data are the network as
 #                operated, i.e. with the TCSC at its nominal compensation (nominal_compensation_pu: 0).
-#   loads:       {bus, p_pu, q_pu} consumed power at the initialization voltage; the dynamics use the
-#                constant admittance y = (p - j q)/|V|^2.
+#   loads:       {bus, p_pu, q_pu} consumed power (the power-flow schedule). The dynamics use constant
+#                admittances y = -conj(S)/|V|^2 with S the injection the network gives at the
+#                initialization voltages (for Appendix B these differ from the printed loads by
+#                <= 7e-5 p.u.), so the initial state is an exact equilibrium.
 #   generators:  in machine order (machine 1 first): {bus, M (= 2H, s), D, xd_prime, p_pu (scheduled,
 #                PV buses), v_pu (scheduled terminal voltage)}.
 #   reference_machine: 1-based; the reference of the relative angles (and the power-flow slack bus
