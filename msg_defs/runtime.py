@@ -13,6 +13,28 @@ class NodeConfigError(ValueError):
     """A node parameter is invalid at start-up (message says what is allowed)."""
 
 
+EXECUTORS = ('events', 'single')
+
+
+def make_executor(kind: str | None = None):
+    """The executor of a node process: ``TCSC_WAC_EXECUTOR`` = events (default) | single.
+
+    rclpy's EventsExecutor was measured fastest here (about twice the lockstep rate of the
+    SingleThreadedExecutor); it hangs when spun without a timeout, so run_node only ever spins
+    with one.
+    """
+    import os
+
+    kind = kind or os.environ.get('TCSC_WAC_EXECUTOR', 'events')
+    if kind not in EXECUTORS:
+        raise NodeConfigError(f'TCSC_WAC_EXECUTOR must be one of {EXECUTORS}, got {kind!r}')
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor()
+
+
 def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
              done: Callable[[Any], bool] | None = None, spin_timeout_s: float = 0.05) -> int:
     """Console-script main: network defaults, rclpy.init(args), spin until shutdown or ``done(node)``.
@@ -23,14 +45,14 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
     """
     apply_network_defaults()
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
 
     rclpy.init(args=list(args) if args is not None else sys.argv)
     node = None
     code = 0
     try:
+        executor = make_executor()
         node = make_node()
-        executor = SingleThreadedExecutor()
         executor.add_node(node)
         while rclpy.ok():
             executor.spin_once(timeout_sec=spin_timeout_s)
