@@ -426,7 +426,10 @@ class MultimachineDetailedSimulator:
             key = (cfg, tuple(u), tuple(hold))
             if key != self._key:
                 self._rhs, self._jac = self._make_rhs(cfg, u, hold)
-                self.integrator.invalidate()
+                # A new u alone keeps the iteration matrix: Newton still converges to the exact
+                # step solution and the contraction test rebuilds it if it has become poor.
+                if self._key is None or key[0] != self._key[0] or key[2] != self._key[2]:
+                    self.integrator.invalidate()
                 self._key = key
                 fx = None
             if fx is None:

@@ -120,7 +120,8 @@ class ImplicitTrapezoid:
                 return xk, fk
             if not math.isfinite(err):
                 break
-            if it >= 2 and err > self.contraction * err_prev and refreshes < self.max_refresh:
+            if (it >= 2 and err > self.contraction * err_prev and err > 100.0 * self.tol
+                    and refreshes < self.max_refresh):
                 # Slow contraction: the frozen Jacobian is stale (large excursion); rebuild it here.
                 self._refresh(jac, t1, xk, rhs(t1, xk), h)
                 self.stats.rhs_evaluations += 1
