@@ -54,6 +54,9 @@ def test_593_rotor_speed_stc_with_and_without_delays(ref):
     assert cases['stc_delayed']['stable']
     assert cases['stc_delayed']['settling_s'] > cases['stc']['settling_s']   # "slightly worse"
     assert abs(cases['stc']['final_speed_offset_pu']) < 1e-4
+    # Algorithm 5.2 (CDFP, N = 2) and Appendix E Newton give the Remark 5.2 global solution here
+    for alt in ('stc_ngpc', 'stc_newton'):
+        assert cases[alt]['control_energy'] == pytest.approx(cases['stc']['control_energy'], rel=1e-4)
 
 
 def test_594_four_machine_stc():

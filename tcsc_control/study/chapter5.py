@@ -269,6 +269,11 @@ def study_591(duration_s: float = 6.0, scan: bool = True, keep: dict | None = No
             'linear': {'theta': lin, 'rms_rad': rms_lin, 'poles': _poles(lin),
                        'dc_gain_rad_per_u': (lin[2] + lin[3]) / (1 - lin[0] - lin[1])},
             'bilinear': {'theta': bil, 'rms_rad': rms_bil, 'poles': _poles(bil)},
+            'published_literal': {
+                'theta': [7.75895, -7.76355, 0.43793, 0.38096, 0.0, 2.2],
+                'poles': _poles([7.75895, -7.76355]),
+                'dc_gain': (0.43793 + 0.38096) / (1 - 7.75895 + 7.76355),
+                'note': 'SPEC 5.9.1 reading taken literally: unstable poles, not usable'},
             'identification_runs': len(data),
             'output': 'delta - delta_post_fault (rad)', 'input': 'u (incremental series susceptance, p.u.)'},
         'settings': {'rho1': rho1, 'published': PUBLISHED['5.9.1'],
@@ -360,7 +365,9 @@ def study_593(duration_s: float = 10.0, keep: dict | None = None, settings: dict
               ref: dict | None = None) -> dict[str, Any]:
     ref = ref or smib_post_fault_reference()
     return _stc_study(settings or STC_593, 1.0, duration_s, 7,
-                      {'stc': {}, 'stc_delayed': {'measurement_delay': 1, 'computation_delay': 1}},
+                      {'stc': {}, 'stc_delayed': {'measurement_delay': 1, 'computation_delay': 1},
+                       'stc_ngpc': {'controller': 'ngpc', 'ngpc_max_iter': 20},
+                       'stc_newton': {'controller': 'two_step_newton'}},
                       PUBLISHED['5.9.3'], '5.9.3', keep, ref)
 
 
