@@ -110,3 +110,9 @@ def test_simulate_other_plants_through_the_same_command(capsys, tmp_path):
     assert d['rel_angle_deg']['machines'] == [1] and isinstance(d['stable'], bool)
     assert list(csv.reader(open(p, newline='')))[0] == ['t_s', 'rel_angle_deg_1', 'speed_pu_1',
                                                         'u_pu_1']
+
+
+def test_simulate_check_convergence(capsys):
+    d = run_json(capsys, 'simulate', '--fault-bus', '2', '--fault-cycles', '20', '--duration', '10',
+                 '--check-convergence')
+    assert 0 <= d['step_halving_error_rad'] < 1e-6

@@ -213,11 +213,25 @@ def cmd_simulate(args) -> int:
                            + [f'{x:.12g}' for x in tr.speeds_pu[k]] + [f'{x:.9g}' for x in tr.u_pu[k]])
         payload['csv'] = args.csv
     if args.plot:
-        _plot(tr, others, ids, args.plot, f'{case.name}: {scen.events[0] if scen.events else "no event"}')
+        title = f'{case.name}: {scen.events[0] if scen.events else "no event"}'
+        _plot(tr, others, ids, args.plot, title)
         payload['plot'] = args.plot
+    if args.check_convergence:
+        from tcsc_sim.analysis import step_convergence
+
+        opts = _sim_options(args)
+        n = opts.pop('substeps', 1)
+        try:
+            payload['step_halving_error_rad'] = step_convergence(
+                case, scen, controller_factory=factory, h_s=h, substeps=n, **opts)
+        except TypeError as exc:
+            raise UsageError(f'--check-convergence needs a plant with sub-steps: {exc}') from None
     text = [f'{case.name}, controller {payload["controller"]}: '
             f'{"stable" if tr.stable else "LOST SYNCHRONISM at %.3f s" % tr.lost_synchronism_at_s}',
             f'samples {tr.samples}, wall {tr.wall_time_s * 1e3:.1f} ms']
+    if 'step_halving_error_rad' in payload:
+        text.append(f'halving the integration step changes the angles by '
+                    f'{payload["step_halving_error_rad"]:.2e} rad')
     text += [f'machine {m}: rel angle min {a:.2f} max {b:.2f} final {c:.2f} deg'
              for m, a, b, c in zip(others, payload['rel_angle_deg']['min'],
                                    payload['rel_angle_deg']['max'], payload['rel_angle_deg']['final'])]
@@ -309,7 +323,8 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser('simulate', help='simulate a fault (or no disturbance) with a controller')
     _common(p)
-    p.add_argument('--fault-bus', type=int, default=None, help='bus of the bolted fault (none: no event)')
+    p.add_argument('--fault-bus', type=int, default=None,
+                   help='bus of the bolted fault (none: no disturbance)')
     p.add_argument('--fault-cycles', type=float, default=3.0, help='fault duration in cycles')
     p.add_argument('--fault-at', type=float, default=0.0, help='fault time (s)')
     p.add_argument('--trip-line', default=None, metavar='FROM-TO', help='line opened at clearing')
@@ -318,6 +333,8 @@ def register(subparsers) -> None:
                    help='control sampling rate (default 60: one sample per cycle)')
     p.add_argument('--csv', default=None, metavar='PATH', help='write the trajectory as CSV')
     p.add_argument('--plot', default=None, metavar='PATH', help='write a PNG plot')
+    p.add_argument('--check-convergence', action='store_true',
+                   help='also run with half the integration step; report step_halving_error_rad')
     _controller_args(p)
     p.set_defaults(func=cmd_simulate)
 
