@@ -43,7 +43,7 @@ change of the line equivalent to u: Im(1/(y_line + j u)) - Im(1/y_line)).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 

@@ -161,6 +161,12 @@ class SmibDetailedCase:
         """xc(u) = xe - 1/(1/(xe - xc0) + u)."""
         return self.line_x_pu - 1.0 / (1.0 / self.x_net0 + u)
 
+    def susceptance_for_reactance(self, xc: float) -> float:
+        """Inverse map: the u that gives TCSC reactance xc, u = 1/(xe - xc) - 1/(xe - xc0)."""
+        if not 0.0 <= xc < self.line_x_pu:
+            raise ValueError(f'TCSC reactance must be in [0, xe = {self.line_x_pu}), got {xc}')
+        return 1.0 / (self.line_x_pu - xc) - 1.0 / self.x_net0
+
     def line_impedances(self, u: float) -> tuple[complex, complex]:
         """(z0(u), z1): the TCSC line and the plain parallel line."""
         return (complex(self.line_r_pu, 1.0 / (1.0 / self.x_net0 + u)),

@@ -1,7 +1,6 @@
 """Detailed four-machine plant (issue 4): 44 states, equilibrium, identities, contingencies."""
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest

@@ -12,7 +12,7 @@ from tcsc_sim.case import CaseError, load_case
 from tcsc_sim.detailed_smib import (SmibDetailedCase, critical_clearing_time, loses_synchronism,
                                     small_signal)
 from tcsc_sim.events import Fault, LineTrip, ParameterOverride, Scenario, ScenarioError
-from tcsc_sim.machine_detailed import (DELTA, EF, ID, IF, IQ, OMEGA, VR, V1, V3, DetailedMachine,
+from tcsc_sim.machine_detailed import (DELTA, EF, ID, IF, IQ, VR, V1, V3, DetailedMachine,
                                        MachineDataError, MachineParams, network_to_dq)
 
 
@@ -80,6 +80,8 @@ def test_sample_fields_and_mapping(case):
     assert case.tcsc_reactance(0.0) == pytest.approx(0.4)
     assert case.tcsc_reactance(case.u_min) == pytest.approx(0.0, abs=1e-12)
     assert case.tcsc_reactance(case.u_max) == pytest.approx(0.7)
+    for u in (case.u_min, -0.2, 0.0, 0.5, case.u_max):
+        assert case.susceptance_for_reactance(case.tcsc_reactance(u)) == pytest.approx(u)
     s = sim.step(10.0)
     assert sim.clamped_commands == 1 and s.u_pu[0] == pytest.approx(case.u_max)
     assert s.extra['x_tcsc_pu'] == pytest.approx(0.7)
