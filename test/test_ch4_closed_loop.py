@@ -94,3 +94,12 @@ def test_cli_registered():
     args = build_parser().parse_args(['chapter4', '--no-cct'])
     assert args.no_cct and callable(args.func)
     assert np.isclose(args.cct_tolerance, 1e-3)
+
+
+def test_figures_written(tmp_path, monkeypatch):
+    monkeypatch.setattr(chapter4, 'CONTINGENCIES', {'gen4_10c': (4, 10)})
+    res = chapter4.run_study(('none', 'nmpc'), duration_s=10.0, cct=False, out_dir=str(tmp_path))
+    names = sorted(p.split('/')[-1] for p in res['figures'])
+    assert names == ['gen4_10c_angles.png', 'gen4_10c_control.png', 'gen4_10c_speeds.png']
+    assert all((tmp_path / n).stat().st_size > 10_000 for n in names)
+    assert [r['stable'] for r in res['lqr_delay']][:4] == [True] * 4
