@@ -208,3 +208,18 @@ def test_bad_input(case):
         SmibDetailedCase.from_dict({**base, 'machine': {'xkD': 0.5}})
     with pytest.raises(MachineDataError):
         MachineParams(xd=-1.0)
+
+
+def test_cli_simulate_json(capsys, tmp_path):
+    import json
+
+    from tcsc_control.study.cli import main
+
+    csv = tmp_path / 'smib.csv'
+    rc = main(['simulate', '--case', 'smib_detailed', '--fault-bus', '1', '--fault-cycles', '7',
+               '--trip-line', '1-2', '--duration', '2', '--json', '--csv', str(csv)])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out['stable'] is False and out['lost_synchronism_at_s'] is not None
+    assert out['samples'] == 121 and out['rel_angle_deg']['machines'] == [1]
+    assert csv.read_text().splitlines()[0] == 't_s,rel_angle_deg_1,speed_pu_1,u_pu_1'
