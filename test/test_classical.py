@@ -156,3 +156,50 @@ def test_low_rank_u_update_is_exact(case, faulted):
         e = sim.E * np.exp(1j * d)
         assert np.max(np.abs(Y - net.reduced_admittance(u))) < 1e-13
         assert np.max(np.abs(W @ e - net.tcsc_voltages(d, u))) < 1e-13
+
+
+def test_against_an_independent_reference_solution(case):
+    """Full augmented network solved at every RHS call + scipy DOP853 (tight tolerances) vs the
+    simulator (PSP / Woodbury / generated RK6), with a fault, a line trip and a held u != 0."""
+    from scipy.integrate import solve_ivp
+
+    from tcsc_sim.network import full_bus_voltages, operating_conditions
+
+    op = operating_conditions(case)
+    E, Pm = np.abs(op.E), op.Pm
+    M = np.array([g.M for g in case.generators])
+    D = np.array([g.D for g in case.generators])
+    u = np.array([0.2])
+
+    def rhs(faulted, out):
+        def f(t, x):
+            d, s = x[:4], x[4:]
+            _, I = full_bus_voltages(case, d, u, faulted_bus=faulted, out_of_service=out, op=op)
+            pe = (E * np.exp(1j * d) * np.conj(I)).real
+            return np.concatenate([case.omega_b * s, (Pm - pe - D * s) / M])
+        return f
+
+    x = np.concatenate([np.angle(op.E), np.zeros(4)])
+    t_clear = 6 / 60
+    seg1 = solve_ivp(rhs(4, ()), (0, t_clear), x, method='DOP853', rtol=1e-12, atol=1e-13)
+    seg2 = solve_ivp(rhs(None, ((6, 8),)), (t_clear, 2.0), seg1.y[:, -1], method='DOP853',
+                     rtol=1e-12, atol=1e-13)
+    ref = seg2.y[:4, -1]
+
+    class Hold:
+        def reset(self):
+            pass
+
+        def compute(self, sample):
+            return u
+
+        def diagnostics(self):
+            return {}
+
+    scen = Scenario((Fault.cycles(4, 6, trip_line=(6, 8)),), 2.0)
+    for substeps, tol in ((1, 1e-7), (4, 1e-8)):     # default (RK6 x1): ~2e-8, its own error
+        sim = make_simulator(case, scen, substeps=substeps)
+        tr = run_closed_loop(sim, Hold())
+        d, _ = sim.state
+        assert np.max(np.abs((d[1:] - d[0]) - (ref[1:] - ref[0]))) < tol
+        assert np.max(np.abs(tr.rel_angles_rad[-1] - (ref[1:] - ref[0]))) < tol
