@@ -51,6 +51,10 @@ CONSOLE_SCRIPTS = [
     'tcsc_simulator = tcsc_sim.nodes.simulator_node:main',
     'tcsc_coordinated_controller = tcsc_control.nodes.coordinated_node:main',
     'tcsc_scenario = tcsc_control.scenario_runner:main',
+    'tcsc_stc_controller = tcsc_control.nodes.stc_node:main',
+    'tcsc_recorder = tcsc_control.bag.recorder_node:main',
+    'tcsc_analyze = tcsc_control.bag.analyze:main',
+    'tcsc_channel = tcsc_control.channel.channel_node:main',
 ]
 
 setup(
