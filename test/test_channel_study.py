@@ -164,7 +164,8 @@ def test_delay_study_json_schema_and_linear_prediction():
                           computation_delays=[0], losses=[0.0, 0.1], seeds=1, noise_levels=[0.0],
                           duration_s=2.0, small_signal=False)
     r = out['results']['none']['gen2_20cyc']
-    assert set(r) >= {'max_stable_measurement_delay_samples', 'max_stable_loss_fraction'}
+    assert set(r) >= {'max_stable_measurement_delay_samples', 'max_stable_loss_fraction',
+                      'stabilized_seed_fraction_by_loss'}
     assert out['linear_prediction']['gen2_20cyc']['max_stable_measurement_delay_samples'] == 3
     rho = out['linear_prediction']['gen2_20cyc']['spectral_radius_by_total_delay']
     assert rho['3'] < 1.0 < rho['4']

@@ -6,7 +6,8 @@ computation delay c samples) between the controller and the TCSC. For the three 
 contingencies (three-phase faults at the generator terminals, SPEC §4.8: gen 2 for 20 cycles,
 gen 3 for 3 cycles, gen 4 for 10 cycles, no line switching) and each controller, one-at-a-time
 sweeps: d = 0..5 (c = 0), c = 0..2 (d = 0), loss 0..30 % (d = c = 0, several seeds, frames lost as a
-whole, gap policy ``fill`` by default), measurement noise levels.
+whole, gap policy ``fill`` by default), measurement noise levels. The Chapter 5 case: the §5.9.3
+rotor-speed STC on the detailed SMIB (7-cycle fault, line 1-2 tripped), contingency ``smib_7cyc``.
 
 A run counts as *stabilized* when the plant never leaves the stability region (no loss of
 synchronism) and the oscillation decays: the largest speed deviation |ω_i − ω_1| over the last
@@ -40,6 +41,9 @@ CONTINGENCIES: dict[str, tuple[int, float]] = {
 # contingency already without delay (the dissertation reports the failure for gen 3), so its
 # delay margin is measured after a half-cycle fault at gen 2, close to the linearization point.
 SMALL_SIGNAL: dict[str, tuple[int, float]] = {'gen2_0p5cyc': (2, 0.5)}
+# The Chapter 5 case: the detailed SMIB, 7-cycle fault with the trip of line 1-2, rotor-speed STC of
+# §5.9.3 (tcsc_control.study.chapter5 settings). Only 'stc' and 'none' apply to it.
+SMIB_CONTINGENCIES: dict[str, float] = {'smib_7cyc': 7.0}
 DEFAULT_CONTROLLERS = ('lqr', 'nmpc', 'coordinated')
 # Noise level 1 ≈ a PMU at 0.3° / 0.5 mHz / 0.5 % (σ of angle, speed, voltage magnitude, phase).
 NOISE_BASE = {'angle_rad': math.radians(0.3), 'speed_pu': 0.5e-3 / 60.0, 'voltage_pu': 0.005,
@@ -62,17 +66,44 @@ class RunSpec:
 
 
 def _scenario(contingency: str, duration_s: float):
+    from tcsc_sim.events import Scenario
     from tcsc_sim.scenario_options import scenario_from_options
 
+    if contingency in SMIB_CONTINGENCIES:
+        from tcsc_control.study.chapter5 import smib_fault
+        return Scenario(events=smib_fault(SMIB_CONTINGENCIES[contingency]), duration_s=duration_s)
     bus, cycles = CONTINGENCIES.get(contingency) or SMALL_SIGNAL[contingency]
     return scenario_from_options(fault_bus=bus, fault_cycles=cycles, duration_s=duration_s)
+
+
+def _case(contingency: str) -> str:
+    return 'smib_detailed' if contingency in SMIB_CONTINGENCIES else 'four_machine'
+
+
+def _make_controller(name: str, contingency: str, scenario):
+    from tcsc_control.registry import make_controller
+    from tcsc_sim.simulator import make_simulator
+
+    if name == 'stc':
+        if contingency not in SMIB_CONTINGENCIES:
+            raise DelayStudyError('the STC of the study is the Chapter 5 SMIB setting (§5.9.3); '
+                                  f'use it with {sorted(SMIB_CONTINGENCIES)}')
+        from tcsc_control.stc.self_tuning import make_stc
+        from tcsc_control.study.chapter5 import STC_593, _Limits
+        return make_stc(_Limits('smib_detailed'), **dict(STC_593, yref=[1.0]))
+    if contingency in SMIB_CONTINGENCIES:
+        raise DelayStudyError(f'controller {name!r} is a Chapter 4 (four-machine) controller; '
+                              f'{contingency} is the SMIB case (use stc or none)')
+    return make_controller(name, make_simulator(_case(contingency), scenario))
 
 
 def stabilized(t_s: np.ndarray, speeds_pu: np.ndarray, lost: bool) -> bool:
     """No loss of synchronism and a decaying oscillation (see the module docstring)."""
     if lost:
         return False
-    dev = np.abs(speeds_pu[:, 1:] - speeds_pu[:, :1]).max(axis=1)
+    w = np.asarray(speeds_pu, float)
+    # multimachine: deviation from the reference machine; SMIB: from the infinite bus (ω = 1)
+    dev = (np.abs(w[:, 1:] - w[:, :1]) if w.shape[1] > 1 else np.abs(w - 1.0)).max(axis=1)
     tail = dev[int(0.75 * dev.size):]
     return bool(tail.size and tail.max() < 0.5 * dev.max()) or bool(dev.max() == 0.0)
 
@@ -97,14 +128,13 @@ def run_one(spec: RunSpec, duration_s: float, gap_policy: str = 'fill') -> dict[
     from tcsc_control.channel import ImpairmentConfig
     from tcsc_control.channel.loop import MeasurementNoise, run_impaired_loop
     from tcsc_control.channel.policies import GapPolicy
-    from tcsc_control.registry import make_controller
     from tcsc_sim.simulator import make_simulator
 
     scen = _scenario(spec.contingency, duration_s)
-    sim = make_simulator('four_machine', scen)
+    sim = make_simulator(_case(spec.contingency), scen, h_s=1 / 60)
     ctrl = None
     if spec.controller != 'none':
-        ctrl = GapPolicy(make_controller(spec.controller, make_simulator('four_machine', scen)), gap_policy)
+        ctrl = GapPolicy(_make_controller(spec.controller, spec.contingency, scen), gap_policy)
     lvl = spec.noise_level
     noise = MeasurementNoise(**{k: v * lvl for k, v in NOISE_BASE.items()})
     run = run_impaired_loop(sim, ctrl, measurement=ImpairmentConfig(delay_samples=spec.measurement_delay,
@@ -169,9 +199,10 @@ def run_study(controllers: Iterable[str] = DEFAULT_CONTROLLERS, contingencies: I
     controllers, contingencies = list(controllers), list(contingencies)
     delays, computation_delays = sorted(int(d) for d in delays), sorted(int(c) for c in computation_delays)
     losses, noise_levels = sorted(float(x) for x in losses), sorted(float(x) for x in noise_levels)
+    allowed = sorted(CONTINGENCIES) + sorted(SMIB_CONTINGENCIES)
     for c in contingencies:
-        if c not in CONTINGENCIES:
-            raise DelayStudyError(f'unknown contingency {c!r}; allowed: {sorted(CONTINGENCIES)}')
+        if c not in allowed:
+            raise DelayStudyError(f'unknown contingency {c!r}; allowed: {allowed}')
     if min(delays + computation_delays, default=0) < 0 or any(not 0 <= x < 1 for x in losses):
         raise DelayStudyError('delays must be >= 0 samples and loss fractions in [0, 1)')
     t0 = time.perf_counter()
@@ -179,6 +210,8 @@ def run_study(controllers: Iterable[str] = DEFAULT_CONTROLLERS, contingencies: I
     for ctrl in controllers:
         results[ctrl] = {}
         for cont in contingencies:
+            if (ctrl == 'stc') != (cont in SMIB_CONTINGENCIES) and ctrl != 'none':
+                continue   # Chapter 4 controllers on the four-machine system, the STC on the SMIB
             runs: list[dict[str, Any]] = []
 
             def go(**kw: Any) -> dict[str, Any]:
@@ -198,9 +231,12 @@ def run_study(controllers: Iterable[str] = DEFAULT_CONTROLLERS, contingencies: I
             ok_c.update({c: go(computation_delay=c)['stabilized'] for c in computation_delays if c > 0})
             sweep = 'loss'
             ok_l = {0.0: base['stabilized']}
+            frac_l = {'0.0': 1.0 if base['stabilized'] else 0.0}
             for p in losses:
                 if p > 0:
-                    ok_l[p] = all(go(loss=p, seed=s)['stabilized'] for s in range(seeds))
+                    oks = [go(loss=p, seed=s)['stabilized'] for s in range(seeds)]
+                    ok_l[p] = all(oks)
+                    frac_l[str(p)] = sum(oks) / len(oks)
             sweep = 'noise'
             ok_n = {0.0: base['stabilized']}
             for lvl in noise_levels:
@@ -212,6 +248,7 @@ def run_study(controllers: Iterable[str] = DEFAULT_CONTROLLERS, contingencies: I
                 'max_stable_loss_fraction': _max_contiguous(losses, ok_l),
                 'max_stable_noise_level': _max_contiguous(noise_levels, ok_n),
                 'stabilized_measurement_delays': [d for d in delays if ok_d[d]],
+                'stabilized_seed_fraction_by_loss': frac_l,
                 'min_damping_ratio_by_measurement_delay': {
                     str(r['measurement_delay_samples']): r['min_damping_ratio'] for r in runs
                     if r['sweep'] == 'measurement'},
@@ -220,9 +257,10 @@ def run_study(controllers: Iterable[str] = DEFAULT_CONTROLLERS, contingencies: I
             if ok_d and ok_d.get(0) is not None:
                 d_max = results[ctrl][cont]['max_stable_measurement_delay_samples']
                 results[ctrl][cont]['max_stable_measurement_delay_samples'] = None if d_max is None else int(d_max)
-    linear = {cont: linear_prediction(cont, computation_delays=computation_delays) for cont in contingencies}
+    linear = {cont: linear_prediction(cont, computation_delays=computation_delays) for cont in contingencies
+              if cont in CONTINGENCIES}
     comparison: dict[str, Any] = {}
-    for cont in contingencies:
+    for cont in linear:
         obs = results.get('lqr', {}).get(cont)
         comparison[cont] = {'predicted': linear[cont]['max_stable_measurement_delay_samples'],
                             'observed': None if obs is None else obs['max_stable_measurement_delay_samples']}
@@ -241,9 +279,11 @@ def run_study(controllers: Iterable[str] = DEFAULT_CONTROLLERS, contingencies: I
                                 'observed_by_computation_delay': sweep}
             linear[cont] = lin
     return {
-        'config': {'case': 'four_machine', 'contingencies': {c: {'fault_bus': CONTINGENCIES[c][0],
-                                                                  'fault_cycles': CONTINGENCIES[c][1]}
-                                                              for c in contingencies},
+        'config': {'case': {c: _case(c) for c in contingencies},
+                   'contingencies': {c: ({'fault_bus': CONTINGENCIES[c][0], 'fault_cycles': CONTINGENCIES[c][1]}
+                                         if c in CONTINGENCIES else
+                                         {'fault_bus': 1, 'fault_cycles': SMIB_CONTINGENCIES[c], 'trip_line': [1, 2]})
+                                     for c in contingencies},
                    'controllers': controllers, 'measurement_delays_samples': delays,
                    'computation_delays_samples': computation_delays, 'loss_fractions': losses, 'seeds': seeds,
                    'noise_levels': noise_levels, 'noise_level_1': NOISE_BASE, 'duration_s': duration_s,
@@ -263,7 +303,7 @@ def format_table(study: dict[str, Any]) -> str:
              '|---|---|---|---|---|---|---|---|']
     for ctrl, per in study['results'].items():
         for cont, r in per.items():
-            lin = study['linear_prediction'][cont]['max_stable_measurement_delay_samples'] if ctrl == 'lqr' else None
+            lin = study['linear_prediction'].get(cont, {}).get('max_stable_measurement_delay_samples')
             z = r['min_damping_ratio_by_measurement_delay'].get('0')
             lines.append(f"| {ctrl} | {cont} | {fmt(r['max_stable_measurement_delay_samples'])} | "
                          f"{fmt(r['max_stable_computation_delay_samples'])} | {fmt(r['max_stable_loss_fraction'])} | "
@@ -322,8 +362,10 @@ def _main(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     ap = subparsers.add_parser('delay', help='controller robustness to measurement/computation delay, loss, noise',
                                description=__doc__.splitlines()[0])
-    ap.add_argument('--controllers', default=','.join(DEFAULT_CONTROLLERS), help='comma-separated registry names')
-    ap.add_argument('--contingencies', default=','.join(CONTINGENCIES), help=f'of {", ".join(CONTINGENCIES)}')
+    ap.add_argument('--controllers', default=','.join(DEFAULT_CONTROLLERS + ('stc',)),
+                    help='comma-separated registry names (stc: the §5.9.3 SMIB STC)')
+    ap.add_argument('--contingencies', default=','.join(tuple(CONTINGENCIES) + tuple(SMIB_CONTINGENCIES)),
+                    help=f'of {", ".join(tuple(CONTINGENCIES) + tuple(SMIB_CONTINGENCIES))}')
     ap.add_argument('--delays', default='0,1,2,3,4,5', help='measurement delays (samples)')
     ap.add_argument('--computation-delays', default='0,1,2', help='computation delays (samples)')
     ap.add_argument('--losses', default='0,0.1,0.2,0.3', help='frame loss fractions')
