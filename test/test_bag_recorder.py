@@ -167,14 +167,22 @@ def _env() -> dict[str, str]:
     return env
 
 
-def test_existing_output_cli_message(tmp_path):
+@pytest.mark.parametrize('param,expected', [
+    (None, 'exists already'),
+    ('regex:=([', 'not a valid regular expression'),
+    ('topics:=grid/rotor_angles', "expecting type 'STRING_ARRAY'"),
+], ids=['existing', 'bad-regex', 'topics-not-a-list'])
+def test_cli_refusals_are_one_line_errors(tmp_path, param, expected):
     out = tmp_path / 'exists'
-    out.mkdir()
+    if param is None:
+        out.mkdir()
+    extra = ['-p', param] if param else []
     proc = subprocess.run([sys.executable, '-m', 'tcsc_control.bag.recorder_node', '--ros-args',
-                           '-p', f'output:={out}'], capture_output=True, text=True, timeout=60,
-                          env=_env())
+                           '-p', f'output:={out}'] + extra, capture_output=True, text=True,
+                          timeout=60, env=_env())
     assert proc.returncode == 2
-    assert 'exists already' in proc.stderr and 'Traceback' not in proc.stderr
+    assert expected in proc.stderr and 'Traceback' not in proc.stderr
+    assert (out.exists()) == (param is None)     # nothing created on a refused start
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])

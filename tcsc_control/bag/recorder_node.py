@@ -301,9 +301,10 @@ def main(args: list[str] | None = None) -> int:
     node = None
     code = 0
     try:
+        from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
         try:
             node = RecorderNode()
-        except BagError as exc:
+        except (BagError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
             print(f'{NODE_NAME}: {exc}', file=sys.stderr)
             return 2
         # The EventsExecutor costs about a third of the CPU of the SingleThreadedExecutor at
