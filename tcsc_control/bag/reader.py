@@ -6,7 +6,6 @@ topic and the message index (or, with ``strict=False``, a counted rejection).
 """
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from rosbags.rosbag2 import Reader, ReaderError
 
-from msg_defs.contract import (CLOCK_TOPIC, DIAGNOSTICS_TOPIC, EVENT_NAMES, GRID_EVENTS, TOPICS,
+from msg_defs.contract import (DIAGNOSTICS_TOPIC, EVENT_NAMES, GRID_EVENTS, TOPICS,
                                MalformedMessage, TopicSpec, decode)
 from tcsc_control.bag.errors import BagContentError, BagReadError
 from tcsc_control.bag.writer import typestore
@@ -244,10 +243,3 @@ def _reject(run: RunData, strict: bool, name: str, topic: str, index: int, stamp
                               f'{stamp / 1e9:.6f} s) rejected: {why}')
     run.rejected[topic] = run.rejected.get(topic, 0) + 1
 
-
-def clock_topics(run: RunData) -> list[str]:
-    return [t for t in run.messages if t == CLOCK_TOPIC or t.endswith(CLOCK_TOPIC)]
-
-
-def finite_or_none(x: float | None) -> float | None:
-    return None if x is None or not math.isfinite(x) else float(x)
