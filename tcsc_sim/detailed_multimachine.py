@@ -490,3 +490,27 @@ class MultimachineDetailedSimulator:
         rhs, _ = self._make_rhs(_Config(frozenset(), frozenset()), u,
                                 np.zeros(self.n_gen, dtype=bool))
         return rhs(self.t_s, self.x if x is None else x)
+
+
+# ---- analysis --------------------------------------------------------------------------------
+
+def linearize(case: MultimachineDetailedCase, u=None, eps: float = 1e-6) -> np.ndarray:
+    """A = ∂f/∂x (44 × 44) at the equilibrium, pre-fault network, central differences."""
+    sim = case.make_simulator(Scenario())
+    u = np.zeros(sim.n_tcsc) if u is None else np.asarray(u, dtype=float)
+    rhs, _ = sim._make_rhs(_Config(frozenset(), frozenset()), u, np.zeros(sim.n_gen, dtype=bool))
+    x0 = sim.eq.x0.reshape(-1)
+    n = x0.size
+    e = eps * np.eye(n)
+    return (rhs(0.0, x0[:, None] + e) - rhs(0.0, x0[:, None] - e)) / (2.0 * eps)
+
+
+def electromechanical_modes(case: MultimachineDetailedCase, min_rotor_share: float = 0.3):
+    """Oscillatory modes of the 44-state linearization whose participation is mostly in the
+    machines' ω and δ (detailed_smib.Mode records, by frequency)."""
+    from tcsc_sim.detailed_smib import modes
+
+    ng = case.n_gen
+    rotor = tuple(OMEGA * ng + m for m in range(ng)) + tuple(DELTA * ng + m for m in range(ng))
+    return [m for m in modes(linearize(case), rotor_states=rotor)
+            if m.rotor_participation >= min_rotor_share]

@@ -503,7 +503,7 @@ def linearize(case: SmibDetailedCase, u: float = 0.0, eps: float = 1e-6) -> np.n
     return a
 
 
-def modes(a: np.ndarray, rotor_states: tuple[int, int] = (OMEGA, DELTA)) -> list[Mode]:
+def modes(a: np.ndarray, rotor_states: tuple[int, ...] = (OMEGA, DELTA)) -> list[Mode]:
     """Oscillatory modes (Im λ > 0) of A, with the rotor states' participation share."""
     lam, v = np.linalg.eig(a)
     w = np.linalg.inv(v)

@@ -150,3 +150,16 @@ def test_cli_simulate_json(capsys):
     out = json.loads(capsys.readouterr().out)
     assert out['stable'] is True and out['samples'] == 61
     assert len(out['rel_angle_deg']['final']) == 3 and out['wall_time_s'] > 0
+
+
+def test_small_signal_electromechanical_modes(case):
+    from tcsc_sim.detailed_multimachine import electromechanical_modes, linearize
+
+    lam = np.linalg.eigvals(linearize(case))
+    assert lam.size == 44
+    # Stable except the near-zero common-angle/frequency mode (no infinite bus).
+    assert np.sum(lam.real > -1e-3) == 1 and np.max(lam.real) < 1e-6
+    em = electromechanical_modes(case, min_rotor_share=0.1)
+    # Three inter-machine modes (classical model: 1.02, 0.69, 0.26 Hz); measured 0.84, 0.64, 0.22.
+    assert len(em) == 3
+    assert all(0.1 < m.freq_hz < 1.5 and m.damping_ratio > 0.0 for m in em)
