@@ -226,6 +226,22 @@ def fit_arx(data: Sequence[tuple[np.ndarray, np.ndarray]], order: int = 2, bilin
     return theta, rms
 
 
+def fit_c2_on_linear(data: Sequence[tuple[np.ndarray, np.ndarray]], linear: Sequence[float],
+                     skip: int = 30) -> list[float]:
+    """The text's construction of (5.76): the linear model (5.75) plus one fitted y_{k-2}u_{k-2} term
+    (least squares on the linear model's residual)."""
+    num = den = 0.0
+    for y, u in data:
+        for k in range(skip, len(y)):
+            phi = bm.regressor([y[k - 1], y[k - 2]], [u[k - 1], u[k - 2]])
+            e = y[k] - bm.predict_one(linear, phi)
+            num += e * phi[5]
+            den += phi[5] * phi[5]
+    theta = list(linear)
+    theta[5] = float(num / den)
+    return theta
+
+
 def _fixed_model_controller(sim_like, theta, rho1, delta_ref):
     return make_stc(sim_like, signals=['extra:delta_rad'], order=2, theta0=theta, adapt=False,
                     rho1=rho1, controller='one_step', y_offset=[delta_ref], yref=[0.0])
@@ -280,6 +296,13 @@ def study_591(duration_s: float = 6.0, scan: bool = True, keep: dict | None = No
                      'post_fault_reference': ref,
                      'rho1_note': 'rho1 = (0.1 / 0.43793^2) * b1_linear^2: the text\'s rho1/b1^2 kept'},
     }
+    c2only = fit_c2_on_linear(data, lin)
+    out['models']['bilinear_c2_only'] = {'theta': c2only, 'note': 'text structure (5.76): (5.75) + c2 term'}
+    out['bilinear_c2_only_cases'] = {}
+    for n_cyc in (7, 8):
+        r = simulate(SMIB, smib_fault(n_cyc), duration_s,
+                     controller=_fixed_model_controller(lim, c2only, rho1, ref['delta_rad']), extra_keys=keys)
+        out['bilinear_c2_only_cases'][f'{n_cyc}c'] = smib_metrics(r, ref, n_cyc / 60.0)
     if scan:
         table = {}
         for rho in SCAN_RHO:
