@@ -245,3 +245,26 @@ def test_signal_leaves_complete_bag(ros_context, executor, spin, tmp_path, sig):
     np.testing.assert_array_equal(s.values[:, 1], 1.0 + s.sample * 1e-6)
     final = [d for d in run.diagnostics if d.name.startswith('tcsc_recorder')][-1]
     assert final.values['messages_dropped'] == '0'
+
+
+def test_best_effort_publisher_on_a_presubscribed_topic(ros_context, executor, spin, tmp_path):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64MultiArray
+
+    rec = _recorder(ros_context, tmp_path / 'be')
+    node = _publisher_node(ros_context, 'be_pub')
+    pub = node.create_publisher(Float64MultiArray, ROTOR_SPEEDS.name, QoSProfile(
+        depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    executor.add_node(rec)
+    executor.add_node(node)
+    assert spin(executor, lambda: pub.get_subscription_count() > 0, 10.0)   # re-subscribed
+    spin(executor, lambda: False, 0.3)
+    for k in range(5):
+        pub.publish(encode(ROTOR_SPEEDS, k / 60, k, [1.0]))
+        spin(executor, lambda: False, 0.02)
+    assert spin(executor, lambda: rec.stats()['topics'].get('/grid/rotor_speeds', 0) == 5, 5.0)
+    rec.close()
+    from rosbags.rosbag2 import Reader
+    with Reader(tmp_path / 'be') as r:
+        (conn,) = [c for c in r.connections if c.topic == '/grid/rotor_speeds']
+        assert conn.ext.offered_qos_profiles[0].reliability.name == 'BEST_EFFORT'

@@ -163,7 +163,11 @@ class RecorderNode(Node):
         if self._closed:
             return
         for name, types in self.get_topic_names_and_types():
-            if name in self._subs or not self.wanted(name):
+            if name in self._subs:
+                if name not in self._registered:
+                    self._adapt_presubscription(name)
+                continue
+            if not self.wanted(name):
                 continue
             if len(types) != 1:
                 self._warn_once(name, f'not recording {name}: several types {types}')
@@ -193,6 +197,18 @@ class RecorderNode(Node):
         for name in sorted(self._names):
             if name in known and name not in self._subs:
                 self._subscribe(name, known[name], qos, 'waiting for publishers')
+
+    def _adapt_presubscription(self, name: str) -> None:
+        """A pre-subscribed (RELIABLE) topic whose publishers are all BEST_EFFORT never matches:
+        subscribe again with the request adapted to the offers."""
+        pubs = self.get_publishers_info_by_topic(name)
+        if not pubs:
+            return
+        qos = request_qos([p.qos_profile for p in pubs])
+        if qos.reliability == ReliabilityPolicy.RELIABLE:
+            return
+        self.destroy_subscription(self._subs.pop(name))
+        self._subscribe(name, pubs[0].topic_type, qos, 'best-effort publishers')
 
     def _register(self, name: str, msgtype: str, pubs: list | None = None) -> None:
         """Add the topic to the bag with the QoS its publishers offer (queued before its data)."""
