@@ -87,8 +87,11 @@ def _run(case, scenario, steps, **opts):
 @pytest.mark.slow
 def test_contingencies(case):
     # §5.9.4: 2-cycle terminal fault at gen 4 (captions: gen 2) -> unstable; 1 cycle -> stable.
-    for bus in (4, 2):
-        sim, _ = _run(case, Scenario(events=(Fault.cycles(bus, 2),)), 600)
+    for bus, lost_by in ((4, 3.5), (2, 2.0)):     # measured 3.40 s and 1.83 s
+        sim = case.make_simulator(Scenario(events=(Fault.cycles(bus, 2),)))
+        sim.reset()
+        while sim.lost_at is None and sim.t_s < lost_by:
+            sim.step([0.0])
         assert sim.lost_at is not None, bus
     sim, out = _run(case, Scenario(events=(Fault.cycles(4, 1),)), 600)
     assert sim.lost_at is None
