@@ -11,8 +11,9 @@ is A-stable and second order; it neither damps nor amplifies the lightly damped 
 its physical decay rate, with its frequency warped for large ωh. Each step solves the implicit
 equation by simplified Newton iterations with the iteration matrix W = I - (h/2)·J, J a Jacobian of
 f that is reused across steps: it is rebuilt only when the caller says the system changed
-(``invalidate``: network switching, new control value, new step length) or when the iterations stop
-contracting (update ratio above ``contraction``).
+(``invalidate``: network switching, limiter switching; a new step length also rebuilds it) or when the
+iterations stop contracting (update ratio above ``contraction`` while the update is still large). A
+new control value alone keeps it: the iterations still converge to the exact step solution.
 
 The Jacobian comes from the caller (analytic or finite differences). ``batched_fd_jacobian`` builds one
 from a right-hand side that accepts a batch of states of shape (n, B) in one call, which keeps the
