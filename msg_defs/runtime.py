@@ -49,6 +49,7 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
 
     rclpy.init(args=list(args) if args is not None else sys.argv)
     node = None
+    executor = None
     code = 0
     try:
         executor = make_executor()
@@ -68,7 +69,11 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
             close = getattr(node, 'close', None)
             if close is not None:
                 close()
+            if executor is not None:
+                executor.remove_node(node)  # EventsExecutor aborts if a node dies under it
             node.destroy_node()
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown()
     return code
 

@@ -155,7 +155,9 @@ def test_invalid_parameters_refused(ros_context):
 
 @pytest.mark.parametrize('module,node_name,params', [
     ('tcsc_sim.nodes.simulator_node', 'tcsc_simulator', dict(SCENARIO, duration_s=600.0)),
-    ('tcsc_control.nodes.coordinated_node', 'tcsc_coordinated_controller', dict(SCENARIO, policy='none')),
+    ('tcsc_control.nodes.coordinated_node', 'tcsc_coordinated_controller', dict(SCENARIO, policy='coordinated')),
+    ('tcsc_control.nodes.stc_node', 'tcsc_stc_controller',
+     {'case': 'smib_detailed', 'fault_bus': 1, 'fault_cycles': 7.0, 'trip_line': '1-2', 'signals': ['speed:0']}),
 ])
 def test_console_script_starts_with_params_file_and_stops_on_sigint(tmp_path, module, node_name, params):
     pfile = tmp_path / 'params.yaml'
