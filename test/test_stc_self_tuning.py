@@ -229,3 +229,20 @@ def test_degenerate_control_step_holds_command_and_is_counted(monkeypatch):
     monkeypatch.setattr(ctrl, '_control', boom)
     u1 = ctrl.compute(s)
     assert u1[0] == u0[0] and ctrl.diagnostics()['control_failures'] == 1
+
+
+def test_forgetting_schedule_and_fault_freeze_follow_sample_fault_flag():
+    plant = BilinearPlant()
+    ctrl = SelfTuningController(base_cfg(lambda_fault=0.5, deadzone_eps=None), -0.5, 0.5)
+    frozen = SelfTuningController(base_cfg(identify_during_fault=False), -0.5, 0.5)
+    s = plant.reset()
+    ctrl.reset()
+    frozen.reset()
+    for k in range(8):
+        s.fault_on = 3 <= k < 6
+        u = ctrl.compute(s)
+        frozen.compute(s)
+        if k >= 3:                                   # histories full: identification runs
+            assert ctrl.identifiers[0].last.lam == (0.5 if s.fault_on else 1.0)
+            assert frozen.diagnostics()['identification_ran'] == (not s.fault_on)
+        s = plant.step(u)

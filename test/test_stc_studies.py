@@ -69,12 +69,12 @@ def test_594_four_machine_stc():
 
 
 def test_cli_json_and_figures(tmp_path, capsys):
-    rc = cli_main(['chapter5', '--study', '5.9.3', '--json', '--out', str(tmp_path)])
+    rc = cli_main(['chapter5', '--study', '5.9.2', '--json', '--out', str(tmp_path)])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out['studies']) == {'5.9.3'}
-    assert {'none', 'stc', 'stc_delayed'} <= set(out['studies']['5.9.3'])
-    for m in out['studies']['5.9.3'].values():
+    assert set(out['studies']) == {'5.9.2'}
+    assert {'none', 'stc', 'stc_published'} <= set(out['studies']['5.9.2'])
+    for m in out['studies']['5.9.2'].values():
         assert {'stable', 'settling_s', 'control_energy'} <= set(m)
     assert any(p.endswith('_parameters.png') for p in out['figures'])
     assert all((tmp_path / p.split('/')[-1]).exists() for p in out['figures'])
