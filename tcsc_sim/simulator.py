@@ -36,14 +36,19 @@ class Simulator(Protocol):
     def step(self, u) -> Sample: ...
 
 
-def make_simulator(case: str | object, scenario: Scenario | None = None, h_s: float = 1 / 60,
+def make_simulator(case: str | object, scenario: Scenario | None = None, h_s: float | None = None,
                    **options) -> Simulator:
-    """A simulator for ``case`` (a built-in name, a YAML path or a loaded case object)."""
+    """A simulator for ``case`` (a built-in name, a YAML path or a loaded case object).
+
+    ``h_s`` None: the case's own control sample (1 cycle for the multimachine and detailed
+    cases, 0.01 s for the Chapter 3 SMIB).
+    """
     from tcsc_sim.case import load_case
 
     case_obj = load_case(case) if isinstance(case, str) else case
-    return case_obj.make_simulator(scenario if scenario is not None else Scenario(), h_s=h_s,
-                                   **options)
+    if h_s is not None:
+        options['h_s'] = h_s
+    return case_obj.make_simulator(scenario if scenario is not None else Scenario(), **options)
 
 
 @dataclass
