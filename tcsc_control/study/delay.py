@@ -325,6 +325,43 @@ def format_comparison(study: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+def plot_study(study: dict[str, Any], path: str) -> str:
+    """Two panels: ζ_min against the measurement delay per controller/contingency (missing = not
+    stabilized), and the LQR's spectral radius of A^a (4.49) against the total delay."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
+    styles = {'gen2_20cyc': '-o', 'gen3_3cyc': '-s', 'gen4_10cyc': '-^', 'smib_7cyc': '-d'}
+    for ctrl, per in study['results'].items():
+        for cont, r in per.items():
+            zs = r['min_damping_ratio_by_measurement_delay']
+            d = [int(k) for k in zs]
+            z = [np.nan if zs[k] is None else zs[k] for k in zs]
+            if np.all(np.isnan(z)):
+                continue
+            ax1.plot(d, z, styles.get(cont, '-'), label=f'{ctrl}, {cont}')
+    ax1.set_xlabel('measurement delay (samples of 1/60 s)')
+    ax1.set_ylabel('smallest damping ratio of the fitted modes')
+    ax1.set_title('stabilized runs (a gap = not stabilized)')
+    ax1.grid(True, alpha=0.3)
+    ax1.legend(fontsize=7)
+    for cont, lin in study['linear_prediction'].items():
+        rho = lin['spectral_radius_by_total_delay']
+        ax2.plot([int(k) for k in rho], list(rho.values()), '-', label=cont)
+    ax2.axhline(1.0, color='k', lw=0.8)
+    ax2.set_xlabel('total delay d + c (samples)')
+    ax2.set_ylabel('spectral radius of A^a (4.49)')
+    ax2.set_title('LQR: linear prediction (4.45)-(4.49)')
+    ax2.grid(True, alpha=0.3)
+    ax2.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _ints(text: str) -> list[int]:
     return [int(x) for x in text.split(',') if x.strip()]
 
@@ -337,6 +374,13 @@ def _main(args: argparse.Namespace) -> int:
     from tcsc_control.interface import ControllerConfigError
 
     progress = None if args.json or args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
+    if args.from_json:
+        with open(args.from_json) as fh:
+            study = json.load(fh)
+        if args.plot:
+            plot_study(study, args.plot)
+        print(json.dumps(study) if args.json else format_table(study) + '\n\n' + format_comparison(study))
+        return 0
     try:
         study = run_study(controllers=args.controllers.split(','), contingencies=args.contingencies.split(','),
                           delays=_ints(args.delays), computation_delays=_ints(args.computation_delays),
@@ -349,6 +393,8 @@ def _main(args: argparse.Namespace) -> int:
     if args.out:
         with open(args.out, 'w') as fh:
             json.dump(study, fh, indent=1)
+    if args.plot:
+        study['figure'] = plot_study(study, args.plot)
     if args.json:
         print(json.dumps(study))
     else:
@@ -377,6 +423,8 @@ def register(subparsers) -> None:
     ap.add_argument('--no-small-signal', action='store_true',
                     help=f'skip the LQR small-signal check of the linear prediction ({", ".join(SMALL_SIGNAL)})')
     ap.add_argument('--out', default='', help='also write the JSON here')
+    ap.add_argument('--plot', default='', help='write the figure (PNG) here')
+    ap.add_argument('--from-json', default='', help='re-render the table/figure of a saved --out JSON (no runs)')
     ap.add_argument('--quiet', action='store_true', help='no progress lines on stderr')
     ap.add_argument('--json', action='store_true', help='print one JSON object')
     ap.set_defaults(func=_main)
