@@ -131,15 +131,54 @@ def _projected_identity(m: int, state: list[int]) -> np.ndarray:
     return H
 
 
+def _expand(fun, u, d, g, f, trial, sigma, u_new, lam_max, blocking, mu, omega, m,
+            max_tries, box):
+    """Expansion after an accepted full step with non-positive curvature (``expand=True``):
+    λ = 1/ω, 1/ω², … while (4.62) holds and f keeps decreasing; returns the best trial."""
+    evals = 0
+    best = (trial[0], trial[1], sigma, u_new, False)
+    if float((trial[1] - g) @ sigma) > 0.0:
+        return (trial[0], trial[1], 0), sigma, u_new, False
+    lam = 1.0
+    for _ in range(max_tries):
+        lam /= omega
+        hit = lam >= lam_max
+        step = lam_max if hit else lam
+        cand = u + d * step
+        if box is not None:
+            lo, up, lo_l, up_l = box
+            np.clip(cand, lo, up, out=cand)
+            if hit:
+                cand[blocking] = lo_l[blocking] if d[blocking] < 0.0 else up_l[blocking]
+        sig = cand - u
+        gs = float(g @ sig)
+        if not gs < 0.0:
+            break
+        res = _evaluate(fun, cand, m)
+        evals += 1
+        if res is None or res[0] >= best[0] or (res[0] - f) / gs < mu:
+            break
+        best = (res[0], res[1], sig, cand, hit)
+        if hit:
+            break
+    return (best[0], best[1], evals), best[2], best[3], best[4]
+
+
 def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int = 10,
                   tol: float = 1e-8, mu: float = 1e-4, omega: float = 0.1,
-                  max_backtracks: int = 30, H0=None, check_h0: bool = True) -> MinimizeResult:
+                  max_backtracks: int = 30, H0=None, check_h0: bool = True,
+                  expand: bool = False) -> MinimizeResult:
     """Minimize ``fun`` (returning ``(f, gradient)``) from ``u0``, optionally within bounds.
 
     ``lower``/``upper``: None (unbounded on that side), a scalar, or one value per variable.
     With bounds, ``u0`` is first projected into the box and every iterate stays feasible.
     ``H0``: symmetric positive-definite initial inverse Hessian (default I); it is checked
     (symmetry, Cholesky) unless ``check_h0=False`` (for hot loops whose H0 is SPD by construction).
+    ``expand``: when the full step λ = 1 is accepted but the curvature along it is not positive
+    (γᵀσ ≤ 0, no update of H, so the next step would be as short), also try λ = 1/ω, 1/ω², …
+    (capped at the box) and keep the last one that still satisfies (4.62) and lowers f — not in
+    the text; off by default. Without it, H = I on a nearly linear or concave stretch crawls by
+    ‖g‖ per iteration.
     Raises :class:`MinimizerError` on invalid arguments or a non-finite objective at ``u0``.
     """
     u = np.array(u0, dtype=float, copy=True)
@@ -319,6 +358,12 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
             else:
                 status = 'line_search_failed'
             break
+        if expand and lam == 1.0 and not hit:
+            trial, sigma, u_new, hit = _expand(fun, u, d, g, f, trial, sigma, u_new, lam_max,
+                                               blocking, mu, omega, m, max_backtracks,
+                                               (lo, up, lo_l, up_l) if bounded else None)
+            evaluations += trial[2]
+            trial = trial[:2]
         f_new, g_new = trial
         gamma = g_new - g
         u, f, g = u_new, f_new, g_new

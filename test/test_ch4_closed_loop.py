@@ -56,6 +56,18 @@ def test_gen4_10_cycles(results):
     assert not r['lqr']['stable']
 
 
+def test_constrained_mode_stabilizes_all_three():
+    """mode='constrained' (active-set bounds, the predicted total command saturated): NMPC and
+    the coordinated law keep synchronism in all three contingencies (4 s runs: the losses of
+    synchronism this guards against came at 2.6-3.4 s)."""
+    for key in chapter4.CONTINGENCIES:
+        for name in ('nmpc', 'coordinated'):
+            m = chapter4.run_contingency(key, name, duration_s=4.0,
+                                         params={'mode': 'constrained'})[0]
+            assert m['stable'], (key, name)
+            assert m['fallbacks'] == 0
+
+
 def test_metrics_schema(results):
     m = results['gen3_3c']['coordinated']
     for key in ('stable', 'peak_deg', 'settling_s', 'speed_dev_integral', 'control_energy',

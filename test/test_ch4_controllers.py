@@ -151,6 +151,26 @@ def test_constrained_controller_respects_shifted_bounds(sim, setup):
     d = ctrl.diagnostics()
     assert -0.5 - 1e-12 <= d['u_unclipped'] <= 0.5 + 1e-12
     assert d['clipped'] is False and -0.5 <= u[0] <= 0.5
+    # the predictions use only commands the plant can get: the total uN + uL is saturated at
+    # every predicted step, and the first (applied) step is exact
+    a = ctrl._absorbed
+    assert a.total_min is not None
+    uN = ctrl._u_prev
+    d0 = setup.delta_s + np.array([0.2, -0.1, 0.3])
+    pred = setup.model.predict(d0, d0, uN, a)
+    assert np.all(pred.u >= -0.5 - 1e-12) and np.all(pred.u <= 0.5 + 1e-12)
+    assert pred.u[0, 0] == pytest.approx(u[0], abs=1e-12)
+
+
+def test_constrained_coordinated_first_step_bounds(sim, setup):
+    """Bounds on uN: first step u_min - uL_k .. u_max - uL_k, later steps ±(u_max - u_min)."""
+    ctrl = make_controller('coordinated', sim, mode='constrained')
+    uL = np.array([0.3])
+    lo, hi = ctrl._bounds(uL, 4)
+    assert np.allclose(lo, [-0.8, -1.0, -1.0, -1.0]) and np.allclose(hi, [0.2, 1.0, 1.0, 1.0])
+    plain = make_controller('nmpc', sim, mode='constrained')
+    lo, hi = plain._bounds(np.zeros(1), 4)
+    assert np.allclose(lo, -0.5) and np.allclose(hi, 0.5)
 
 
 def test_warm_start_and_shrinking_horizon(sim, setup):

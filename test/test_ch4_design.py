@@ -79,7 +79,7 @@ def test_simulator_network_gives_same_design_model(net):
 
 
 @pytest.mark.parametrize('opts', [dict(), dict(transconductances=True)])
-@pytest.mark.parametrize('with_lqr', [None, 'free', 'saturating'])
+@pytest.mark.parametrize('with_lqr', [None, 'free', 'saturating', 'total'])
 def test_gradient_matches_finite_differences(net, opts, with_lqr):
     """(4.28) through the exact sensitivities (4.23)-(4.26) vs central differences, 1e-6 relative."""
     mdl = _model(net, **opts)
@@ -96,6 +96,9 @@ def test_gradient_matches_finite_differences(net, opts, with_lqr):
         elif with_lqr == 'saturating':
             lqr = AbsorbedLQR(rng.normal(0, 0.8, (1, 3)), rng.normal(0, 0.8, (1, 3)), ds,
                               np.array([-0.5]), np.array([0.5]))
+        elif with_lqr == 'total':      # constrained mode: the total uN + uL saturates as well
+            lqr = AbsorbedLQR(rng.normal(0, 0.8, (1, 3)), rng.normal(0, 0.8, (1, 3)), ds,
+                              np.array([-0.5]), np.array([0.5]), np.array([-0.5]), np.array([0.5]))
         f, g = crit.cost_and_gradient(dk, dkm1, u, ds, lqr)
         eps = 1e-6
         fd = np.array([(crit.cost(dk, dkm1, u + eps * e, ds, lqr)

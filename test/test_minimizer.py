@@ -213,3 +213,23 @@ def test_restart_when_direction_is_not_descent():
     assert res.restarts == 1
     assert res.converged
     np.testing.assert_allclose(res.u, np.linalg.solve(Q, b), atol=1e-9)
+
+
+def test_expand_leaves_a_nearly_linear_stretch_in_few_iterations():
+    """f = -c u + ε u² on [0, 1] (c = 1e-3): with H = I and no positive curvature along the steps
+    (ε < 0 here) the plain search crawls by ‖g‖ per iteration; expand=True reaches the bound."""
+    c, eps = 1e-3, -1e-5
+
+    def fun(u):
+        return float(-c * u[0] + eps * u[0] ** 2), np.array([-c + 2 * eps * u[0]])
+
+    plain = minimize_cdfp(fun, np.array([0.0]), lower=0.0, upper=1.0, max_iter=10, tol=1e-8)
+    assert plain.u[0] < 0.02
+    fast = minimize_cdfp(fun, np.array([0.0]), lower=0.0, upper=1.0, max_iter=10, tol=1e-8,
+                         expand=True)
+    assert fast.u[0] == 1.0 and fast.active_upper[0]
+    # on a convex quadratic the expansion never triggers (γᵀσ > 0): same result as without it
+    q = lambda u: (float(0.5 * u @ u - u.sum()), u - 1.0)  # noqa: E731
+    a = minimize_cdfp(q, np.zeros(3), max_iter=20)
+    b = minimize_cdfp(q, np.zeros(3), max_iter=20, expand=True)
+    assert np.array_equal(a.u, b.u) and a.evaluations == b.evaluations

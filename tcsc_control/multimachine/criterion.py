@@ -160,9 +160,13 @@ class FastObjective:
             sat = lqr.u_min is not None
             self.u_lo = float(np.asarray(lqr.u_min).reshape(-1)[0]) if sat else -math.inf
             self.u_hi = float(np.asarray(lqr.u_max).reshape(-1)[0]) if sat else math.inf
+            tot = lqr.total_min is not None
+            self.t_lo = float(np.asarray(lqr.total_min).reshape(-1)[0]) if tot else -math.inf
+            self.t_hi = float(np.asarray(lqr.total_max).reshape(-1)[0]) if tot else math.inf
         else:
             self.Fa = self.Fb = self.ys = None
             self.u_lo, self.u_hi = -math.inf, math.inf
+            self.t_lo, self.t_hi = -math.inf, math.inf
         self.dk: list[float] = [0.0] * n
         self.dkm1: list[float] = [0.0] * n
         self.ref: list[list[float]] = []
@@ -184,7 +188,9 @@ class FastObjective:
         n = self.n
         nG = n + 1
         u_lo, u_hi = self.u_lo, self.u_hi
-        free: list[bool] = []
+        t_lo, t_hi = self.t_lo, self.t_hi
+        free: list[bool] = []       # the LQR part feeds back the predicted angles
+        through: list[bool] = []    # the total command is not clipped (∂u/∂uN = 1)
         Mh = len(self.ref)
         if len(u_seq) != Mh:
             raise ValueError(f'control sequence has {len(u_seq)} entries, horizon is {Mh}')
@@ -208,15 +214,22 @@ class FastObjective:
                 uL = 0.0
                 for i in rng_n:
                     uL -= Fa_[i] * (d[i] - ys_[i]) + Fb_[i] * (dp[i] - ys_[i])
+                fb = True
                 if uL < u_lo or uL > u_hi:
                     uL = u_lo if uL < u_lo else u_hi
-                    free.append(False)
-                else:
-                    free.append(True)
+                    fb = False
                 u = uN + uL
+                if u < t_lo or u > t_hi:          # constrained mode: the total saturates
+                    u = t_lo if u < t_lo else t_hi
+                    free.append(False)
+                    through.append(False)
+                else:
+                    free.append(fb)
+                    through.append(True)
             else:
                 u = uN
                 free.append(True)
+                through.append(True)
             J += 0.5 * rho * uN * uN
             C = [1.0] + [cos(x) for x in d]
             S = [0.0] + [sin(x) for x in d]
@@ -306,7 +319,7 @@ class FastObjective:
                     pm2 = p[t - 2]
                     for i in rng_n:
                         pm2[i] -= Fb[i] * qt
-            grad[t - 1] = qt + rho * float(u_seq[t - 1])
+            grad[t - 1] = (qt if through[t - 1] else 0.0) + rho * float(u_seq[t - 1])
         return J, grad
 
     def _rows_complex(self, u: float, C: list[float], S: list[float]) -> list:

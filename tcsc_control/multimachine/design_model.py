@@ -60,23 +60,47 @@ class AbsorbedLQR:
     With ``u_min``/``u_max`` the LQR part is limited to the TCSC range, uL = sat(-Fa ΔY_t - Fb ΔY_{t-1}),
     as the applied LQR command is (clipping inside the predictions is not specified by the text,
     SPEC §4.10 [NS]). Without it the predictions credit the LQR — whose gain saturates the TCSC for
-    deviations of a fraction of a degree — with commands far outside the range; saturating the
-    *sum* instead would leave the NMPC no gradient while the LQR is saturated. A saturated LQR
-    element has zero sensitivity to the predicted angles; ∂u/∂uN = 1 always."""
+    deviations of a fraction of a degree — with commands far outside the range. A saturated LQR
+    element has zero sensitivity to the predicted angles.
+
+    With ``total_min``/``total_max`` (the constrained mode) the predicted *total* command is
+    saturated as well, u_t = sat(uN_t + uL_t): the predictions then use only commands the plant can
+    receive. A clipped total has zero sensitivity to uN and to the angles; otherwise ∂u/∂uN = 1.
+    (Saturating only the total, with an unlimited uL, would leave the NMPC no gradient whenever the
+    high-gain LQR part alone leaves the range; with uL limited first and uN bounded to
+    [u_min - u_max, u_max - u_min] the total is clipped only when uN itself pushes it out.)"""
 
     Fa: np.ndarray  # (m, n)
     Fb: np.ndarray  # (m, n)
     ys: np.ndarray  # (n,)
     u_min: np.ndarray | None = None
     u_max: np.ndarray | None = None
+    total_min: np.ndarray | None = None
+    total_max: np.ndarray | None = None
 
-    def command(self, uN: np.ndarray, d: np.ndarray, d_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(u, free): the total command uN + uL and a mask of the LQR elements not saturated."""
+    def lqr_part(self, d: np.ndarray, d_prev: np.ndarray) -> np.ndarray:
+        """uL = -Fa(Y_t - Ys) - Fb(Y_{t-1} - Ys), limited to [u_min, u_max] when given."""
+        uL = -self.Fa @ (d - self.ys) - self.Fb @ (d_prev - self.ys)
+        return uL if self.u_min is None else np.clip(uL, self.u_min, self.u_max)
+
+    def command(self, uN: np.ndarray, d: np.ndarray, d_prev: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(u, feedback, through): the total command, a mask of the elements whose LQR part
+        feeds back the predicted angles (neither uL nor the total saturated), and a mask of the
+        elements whose total is not clipped (∂u/∂uN = 1 there, 0 elsewhere)."""
         uL = -self.Fa @ (d - self.ys) - self.Fb @ (d_prev - self.ys)
         if self.u_min is None:
-            return uN + uL, np.ones(uL.shape, bool)
-        uLc = np.clip(uL, self.u_min, self.u_max)
-        return uN + uLc, uLc == uL
+            fb = np.ones(uL.shape, bool)
+        else:
+            uLc = np.clip(uL, self.u_min, self.u_max)
+            fb = uLc == uL
+            uL = uLc
+        u = uN + uL
+        if self.total_min is None:
+            return u, fb, np.ones(u.shape, bool)
+        uc = np.clip(u, self.total_min, self.total_max)
+        through = uc == u
+        return uc, fb & through, through
 
 
 class DesignModel:
@@ -231,7 +255,7 @@ class DesignModel:
         for t in range(Mh):
             u = U[t]
             if lqr is not None:
-                u, _ = lqr.command(u, delta[t], prev)
+                u, _, _ = lqr.command(u, delta[t], prev)
             Uapp[t] = u
             V[t] = self.tcsc_phasors(delta[t], u)
             delta[t + 1] = self.step(delta[t], prev, u)
@@ -242,7 +266,8 @@ class DesignModel:
                       lqr: AbsorbedLQR | None = None) -> tuple[Prediction, np.ndarray]:
         """(4.23)-(4.26): Λ[p, i, j, l] = ∂δ_{i,k+p}/∂u_{l,k+j} for p = 0..M (Λ[0] = 0; zero for
         p ≤ j by causality), vectorized over machines. With ``lqr`` the control dependence is
-        ∂u_t/∂uN_j = 1[t=j] - Fa Λ_t - Fb Λ_{t-1} (SPEC §4.7 [R])."""
+        ∂u_t/∂uN_j = 1[t=j] - Fa Λ_t - Fb Λ_{t-1} (SPEC §4.7 [R]); each term is dropped where the
+        LQR part or the total command saturates (see ``AbsorbedLQR``)."""
         dk, dkm1, U = self._check(delta_k, delta_km1, u_seq)
         Mh, n, m = U.shape[0], self.n, self.m
         delta = np.empty((Mh + 1, n))
@@ -257,8 +282,8 @@ class DesignModel:
             du[:, t * m:(t + 1) * m] = np.eye(m)
             u = U[t]
             if lqr is not None:
-                u, free = lqr.command(u, delta[t], prev)
-                du = du - (lqr.Fa @ Lam[t] + lqr.Fb @ lam_prev) * free[:, None]
+                u, fb, through = lqr.command(u, delta[t], prev)
+                du = du * through[:, None] - (lqr.Fa @ Lam[t] + lqr.Fb @ lam_prev) * fb[:, None]
             Uapp[t] = u
             Phi, Psi, V[t], _ = self.step_jacobians(delta[t], u)
             delta[t + 1] = self.step(delta[t], prev, u)

@@ -45,12 +45,15 @@ class LQRDesign:
         n = self.delta_s.size
         return self.F[:, n:]
 
-    def absorbed(self, u_min: np.ndarray | None = None, u_max: np.ndarray | None = None
+    def absorbed(self, u_min: np.ndarray | None = None, u_max: np.ndarray | None = None, *,
+                 total_min: np.ndarray | None = None, total_max: np.ndarray | None = None
                  ) -> AbsorbedLQR:
-        """The gain split for (4.55); with limits the predicted total command saturates."""
+        """The gain split for (4.55); with ``u_min``/``u_max`` the predicted LQR part saturates,
+        with ``total_min``/``total_max`` the predicted total command uN + uL as well."""
+        def arr(x):
+            return None if x is None else np.asarray(x, float)
         return AbsorbedLQR(self.Fa.copy(), self.Fb.copy(), self.delta_s.copy(),
-                           None if u_min is None else np.asarray(u_min, float),
-                           None if u_max is None else np.asarray(u_max, float))
+                           arr(u_min), arr(u_max), arr(total_min), arr(total_max))
 
     def lyapunov(self, dX: np.ndarray) -> float:
         """V(X) = ΔXᵀ P ΔX, the LQR's Lyapunov function (used by the indicator switching, §4.6.2)."""

@@ -7,9 +7,15 @@ with μ = 1e-4, ω = 0.1, restart with H = I when dᵀg ≥ 0), warm-started fro
 solution, and apply the first control (plus the LQR part for the coordinated law), clipped.
 
 Modes: ``mode='clip'`` (the dissertation's runs: unconstrained minimization, command clipped) or
-``mode='constrained'`` (bounds by the active-set projection (4.63)-(4.72); for the coordinated law
-the bounds on uN are the TCSC range shifted by the measured uL_k, exact for the applied first
-element and an approximation for the later ones). Horizon policies: ``'fixed'`` or ``'shrinking'``
+``mode='constrained'`` (bounds by the active-set projection (4.63)-(4.72)). For the coordinated
+law the first (applied) uN is bounded by the TCSC range shifted by the measured uL_k, so the
+applied total is in range without clipping; along the rest of the horizon the predicted LQR part
+changes, so there the predicted total u_t = sat(uN_t + uL_t) is saturated inside the predictions
+(zero sensitivity where clipped, see ``AbsorbedLQR``) and uN_t is only bounded to ±(u_max - u_min).
+The constrained mode also lets the line search expand (``minimize_cdfp(expand=True)``): the
+coordinated criterion is nearly linear or concave along uN during the first swing, where H = I
+with no positive-curvature update otherwise moves by only ‖g‖ ~ 1e-3 p.u. per iteration and the
+10-iteration cap stops far from the bound (this made gen4_10c lose synchronism). Horizon policies: ``'fixed'`` or ``'shrinking'``
 (moving horizon (4.16)-(4.17), (4.40): M, M-1, …, 1 samples after reset, then one-step-ahead).
 
 Tolerance: ``tol`` = 1e-5 p.u. on the CDFP step/direction (Algorithm 4.2 step 7; the text gives
@@ -108,8 +114,9 @@ class PredictiveController:
         self.saturate_predictions = bool(saturate_predictions)
         absorbed = None
         if lqr is not None and self.absorb_lqr:
-            absorbed = (lqr.absorbed(self.u_min, self.u_max) if self.saturate_predictions
-                        else lqr.absorbed())
+            lim = (self.u_min, self.u_max) if self.saturate_predictions else (None, None)
+            tot = (self.u_min, self.u_max) if mode == 'constrained' else (None, None)
+            absorbed = lqr.absorbed(*lim, total_min=tot[0], total_max=tot[1])
         self._absorbed = absorbed
         if self.m == 1:
             self._fast: FastObjective | None = FastObjective(model, weights, absorbed)
@@ -147,8 +154,25 @@ class PredictiveController:
         if self._absorbed is None:
             return np.zeros(self.m)
         a = self._absorbed
-        uL = -(a.Fa @ (dk - a.ys) + a.Fb @ (dkm1 - a.ys))
-        return uL if a.u_min is None else np.clip(uL, a.u_min, a.u_max)
+        return a.lqr_part(dk, dkm1)
+
+    def _bounds(self, uL: np.ndarray, Mk: int) -> tuple[np.ndarray, np.ndarray]:
+        """Constrained-mode bounds on the stacked uN. NMPC: the TCSC range at every step.
+        Coordinated: the first (applied) step u_min - uL_k ≤ uN_k ≤ u_max - uL_k, so the applied
+        total is in range; the later steps' total is saturated inside the predictions (the
+        predicted uL changes along the horizon), and their uN is only kept where it can matter,
+        [u_min - u_max, u_max - u_min] (beyond it the total is clipped whatever uL is) — or
+        unbounded when the predicted LQR part is not limited (saturate_predictions=False)."""
+        if self._absorbed is None:
+            return np.tile(self.u_min, Mk), np.tile(self.u_max, Mk)
+        span = self.u_max - self.u_min
+        if self._absorbed.u_min is None:
+            later_lo, later_hi = np.full(self.m, -np.inf), np.full(self.m, np.inf)
+        else:
+            later_lo, later_hi = -span, span
+        lower = np.concatenate([self.u_min - uL, np.tile(later_lo, Mk - 1)])
+        upper = np.concatenate([self.u_max - uL, np.tile(later_hi, Mk - 1)])
+        return lower, upper
 
     def _objective(self, dk, dkm1, ref):
         if self._fast is not None:
@@ -179,8 +203,7 @@ class PredictiveController:
         u0 = self._initial_guess(Mk)
         lower = upper = None
         if self.mode == 'constrained':
-            lower = np.tile(self.u_min - uL, Mk)
-            upper = np.tile(self.u_max - uL, Mk)
+            lower, upper = self._bounds(uL, Mk)
             u0 = np.clip(u0, lower, upper)
         H0 = self._H if (self.reuse_hessian and self._H is not None
                          and self._H.shape == (u0.size, u0.size)) else None
@@ -188,8 +211,9 @@ class PredictiveController:
         res = None
         try:
             solve = self.solver if self.solver is not None else minimize_cdfp
+            kw = {'expand': True} if self.mode == 'constrained' and self.solver is None else {}
             res = solve(fun, u0, lower=lower, upper=upper, max_iter=self.max_iter,
-                        tol=self.tol, H0=H0)
+                        tol=self.tol, H0=H0, **kw)
             if not (np.all(np.isfinite(res.u)) and math.isfinite(res.f)):
                 fallback_reason = 'minimizer returned a non-finite control'
         except Exception as exc:  # noqa: BLE001 - any solver failure must not stop the loop
