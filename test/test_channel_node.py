@@ -136,3 +136,11 @@ def test_invalid_link_parameters_refused(ros_context):
         ChannelNode(context=ros_context, parameter_overrides=_params({'mode': 'fast'}))
     with pytest.raises(NodeConfigError, match='h_s'):
         ChannelNode(context=ros_context, parameter_overrides=_params({'h_s': 0.0}))
+
+
+def test_delay_study_ros_variant_equals_offline():
+    from tcsc_control.study.delay import ros_check
+
+    (row,) = ros_check(['lqr'], ['gen2_20cyc'], delays=[1], loss=0.1, seed=3, duration_s=1.0)
+    assert row['finished'] and row['missed'] == 0 and row['controller_timeouts'] == 0
+    assert row['max_angle_difference_rad'] < 1e-9

@@ -295,6 +295,99 @@ def run_study(controllers: Iterable[str] = DEFAULT_CONTROLLERS, contingencies: I
     }
 
 
+def ros_check(controllers: Iterable[str], contingencies: Iterable[str], delays: Iterable[int] = (0, 2, 4),
+              computation_delay: int = 0, loss: float = 0.0, duration_s: float = 10.0, seed: int = 0,
+              timeout_s: float = 300.0, progress=None) -> list[dict[str, Any]]:
+    """The scenario variant over ROS 2: simulator node (lockstep) → tcsc_channel (lockstep) → the
+    controller node (in a ``/remote`` namespace), one process, localhost DDS. Each run is compared
+    with the offline loop under the same seed; the controller node uses frames as they come, so the
+    offline reference is the ``naive`` gap policy (identical to ``fill`` when nothing is lost)."""
+    import os
+
+    import msg_defs
+    msg_defs.apply_network_defaults()
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from tcsc_control.channel.channel_node import ChannelNode
+    from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
+    from tcsc_sim.nodes.simulator_node import SimulatorNode
+
+    rows: list[dict[str, Any]] = []
+    for ctrl in controllers:
+        for cont in contingencies:
+            if cont not in CONTINGENCIES:
+                continue   # the STC node is not part of this check
+            bus, cycles = CONTINGENCIES[cont]
+            for d in delays:
+                ns = f'/delaystudy{os.getpid()}_{len(rows)}'
+                scen = {'case': 'four_machine', 'fault_bus': bus, 'fault_cycles': cycles, 'duration_s': duration_s}
+                P = lambda dd: [Parameter(k, value=v) for k, v in dd.items()]  # noqa: E731
+                ctx = Context()
+                rclpy.init(context=ctx)
+                ex = SingleThreadedExecutor(context=ctx)
+                nodes = []
+                t0 = time.perf_counter()
+                try:
+                    sim = SimulatorNode(context=ctx, namespace=ns, parameter_overrides=P(dict(scen, mode='lockstep')))
+                    relay = ChannelNode(context=ctx, namespace=ns, parameter_overrides=P(
+                        {'meas_delay_samples': int(d), 'meas_loss': float(loss),
+                         'cmd_delay_samples': int(computation_delay), 'seed': int(seed)}))
+                    node = CoordinatedControllerNode(context=ctx, namespace=ns + '/remote',
+                                                     parameter_overrides=P(dict(scen, policy=ctrl)))
+                    nodes = [sim, relay, node]
+                    for n in nodes:
+                        ex.add_node(n)
+                    deadline = time.monotonic() + timeout_s
+                    while not sim.done and time.monotonic() < deadline:
+                        ex.spin_once(timeout_sec=0.05)
+                    hist = list(sim._history)
+                    counters = sim.counters()
+                    timeouts = relay.controller_timeouts
+                finally:
+                    for n in nodes:
+                        ex.remove_node(n)
+                        n.destroy_node()
+                    rclpy.shutdown(context=ctx)
+                wall = time.perf_counter() - t0
+                off = run_one(RunSpec(ctrl, cont, measurement_delay=int(d), computation_delay=int(computation_delay),
+                                      loss=float(loss), seed=int(seed)), duration_s, 'naive')
+                t = np.array([h['t_s'] for h in hist])
+                w = np.array([h['speeds_pu'] for h in hist])
+                a = np.array([h['rel_angles_rad'] for h in hist])
+                lost = counters['lost_synchronism_at_s'] is not None
+                ref = _offline_angles(ctrl, cont, d, computation_delay, loss, seed, duration_s)
+                n_cmp = min(len(a), len(ref))
+                row = {'controller': ctrl, 'contingency': cont, 'measurement_delay_samples': int(d),
+                       'computation_delay_samples': int(computation_delay), 'loss_fraction': float(loss),
+                       'finished': bool(hist) and counters['samples'] * 1.0 >= round(duration_s * 60) - 1,
+                       'stabilized_ros': stabilized(t, w, lost) if len(t) else False,
+                       'stabilized_offline': off['stabilized'],
+                       'max_angle_difference_rad': float(np.max(np.abs(a[:n_cmp] - ref[:n_cmp]))) if n_cmp else None,
+                       'missed': counters['missed'], 'controller_timeouts': timeouts, 'wall_time_s': wall}
+                rows.append(row)
+                if progress:
+                    progress(f'ROS {ctrl:12s} {cont:11s} d={d}: stabilized {row["stabilized_ros"]} '
+                             f'(offline {row["stabilized_offline"]}), max |Δδ| {row["max_angle_difference_rad"]:.2e} rad, '
+                             f'{wall:.1f} s wall')
+    return rows
+
+
+def _offline_angles(ctrl: str, cont: str, d: int, c: int, loss: float, seed: int, duration_s: float) -> np.ndarray:
+    """The offline trajectory of the ROS check (full length: no stop on loss, like the simulator node)."""
+    from tcsc_control.channel import ImpairmentConfig
+    from tcsc_control.channel.loop import run_impaired_loop
+    from tcsc_sim.simulator import make_simulator
+
+    scen = _scenario(cont, duration_s)
+    run = run_impaired_loop(make_simulator('four_machine', scen, h_s=1 / 60), _make_controller(ctrl, cont, scen),
+                            measurement=ImpairmentConfig(delay_samples=int(d), loss=float(loss)),
+                            command=ImpairmentConfig(delay_samples=int(c)), seed=seed)
+    return run.rel_angles_rad
+
+
 def format_table(study: dict[str, Any]) -> str:
     """Markdown table: per controller and contingency, the largest stabilized impairment."""
     fmt = (lambda v: '—' if v is None else (f'{v:g}' if isinstance(v, float) else str(v)))
@@ -362,6 +455,15 @@ def plot_study(study: dict[str, Any], path: str) -> str:
     return path
 
 
+def format_ros_check(study: dict[str, Any]) -> str:
+    lines = ['| controller | contingency | meas. delay | stabilized over ROS | offline | max abs angle difference (rad) | missed |',
+             '|---|---|---|---|---|---|---|']
+    for r in study.get('ros_check', []):
+        lines.append(f"| {r['controller']} | {r['contingency']} | {r['measurement_delay_samples']} | "
+                     f"{r['stabilized_ros']} | {r['stabilized_offline']} | {r['max_angle_difference_rad']:.1e} | {r['missed']} |")
+    return '\n'.join(lines)
+
+
 def _ints(text: str) -> list[int]:
     return [int(x) for x in text.split(',') if x.strip()]
 
@@ -390,6 +492,10 @@ def _main(args: argparse.Namespace) -> int:
     except (DelayStudyError, ControllerConfigError) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
+    if args.ros_check:
+        study['ros_check'] = ros_check([c for c in study['config']['controllers'] if c not in ('stc', 'none')],
+                                       [c for c in study['config']['contingencies'] if c in CONTINGENCIES],
+                                       delays=_ints(args.ros_delays), duration_s=args.duration, progress=progress)
     if args.out:
         with open(args.out, 'w') as fh:
             json.dump(study, fh, indent=1)
@@ -401,6 +507,9 @@ def _main(args: argparse.Namespace) -> int:
         print(format_table(study))
         print()
         print(format_comparison(study))
+        if study.get('ros_check'):
+            print()
+            print(format_ros_check(study))
         print(f'\n({study["wall_time_s"]:.1f} s wall)')
     return 0
 
@@ -423,6 +532,10 @@ def register(subparsers) -> None:
     ap.add_argument('--no-small-signal', action='store_true',
                     help=f'skip the LQR small-signal check of the linear prediction ({", ".join(SMALL_SIGNAL)})')
     ap.add_argument('--out', default='', help='also write the JSON here')
+    ap.add_argument('--ros-check', action='store_true',
+                    help='also run the Chapter 4 controllers over ROS 2 (lockstep simulator → tcsc_channel → '
+                         'controller node) at --ros-delays and compare with the offline loop')
+    ap.add_argument('--ros-delays', default='0,2,4', help='measurement delays of the ROS check (samples)')
     ap.add_argument('--plot', default='', help='write the figure (PNG) here')
     ap.add_argument('--from-json', default='', help='re-render the table/figure of a saved --out JSON (no runs)')
     ap.add_argument('--quiet', action='store_true', help='no progress lines on stderr')
