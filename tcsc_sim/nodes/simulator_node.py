@@ -344,6 +344,8 @@ class SimulatorNode(Node):
                 'clamped': int(self.sim.clamped_commands), 'watchdog_trips': self.watchdog_trips,
                 'watchdog_active': self._watchdog_active, 'mode': self.mode,
                 'lost_synchronism_at_s': self.lost_synchronism_at_s,
+                'u_min_pu': [float(x) for x in np.asarray(self.sim.u_min).reshape(-1)],
+                'u_max_pu': [float(x) for x in np.asarray(self.sim.u_max).reshape(-1)],
                 'wall_time_s': time.monotonic() - self._t_wall_start,
                 **{f'latency_{k}': v for k, v in self.latency.stats().items()},
                 **({f'period_{k}': v for k, v in self.period.stats().items()} if self.mode == 'realtime' else {})}
