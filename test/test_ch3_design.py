@@ -107,6 +107,11 @@ def test_controllers_clip_to_the_tcsc_range(model):
     (dict(rho2=-0.1), 'rho2'),
     (dict(max_iter=0), 'max_iter'),
     (dict(tol=0.0), 'tol'),
+    (dict(tol=-1.0), 'tol'),
+    (dict(tol=float('inf')), 'tol'),     # used to build, then raise MinimizerError in compute()
+    (dict(tol=float('nan')), 'tol'),
+    (dict(max_iter=10.0), 'max_iter'),
+    (dict(rho1=float('nan')), 'rho1'),
 ])
 def test_gpc_bad_settings(model, kwargs, match):
     with pytest.raises(ControllerConfigError, match=match):

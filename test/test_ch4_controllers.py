@@ -87,6 +87,40 @@ def test_bad_configuration(sim, setup):
         bad_ref.compute(_sample(0, setup.delta_s))
 
 
+@pytest.mark.parametrize('tol', [-1.0, 0.0, float('nan'), float('inf'), 'x', True])
+def test_bad_tolerance_rejected_at_construction(sim, tol):
+    """A bad tol used to build fine and then make every sample fall back to the LQR."""
+    for name in ('nmpc', 'coordinated', 'coordinated-switch'):
+        with pytest.raises(ControllerConfigError, match='tol'):
+            make_controller(name, sim, tol=tol)
+
+
+def test_non_finite_bounds_and_reference_rejected(setup):
+    from tcsc_control.multimachine.lqr import LQRController
+
+    kw = dict(delta_s=setup.delta_s)
+    for lo, hi in ((np.nan, 0.5), (-0.5, np.nan), (-np.inf, 0.5), (-0.5, np.inf)):
+        with pytest.raises(ControllerConfigError, match='finite'):
+            PredictiveController(setup.model, setup.weights, u_min=lo, u_max=hi, **kw)
+        with pytest.raises(ControllerConfigError, match='finite'):
+            LQRController(setup.lqr, lo, hi)
+    with pytest.raises(ControllerConfigError, match='u_min must be < u_max'):
+        LQRController(setup.lqr, 0.5, -0.5)
+    with pytest.raises(ControllerConfigError, match='reference must be finite'):
+        PredictiveController(setup.model, setup.weights, u_min=-0.5, u_max=0.5,
+                             reference=np.full(3, np.nan), **kw)
+    with pytest.raises(ControllerConfigError, match='reference must have shape'):
+        PredictiveController(setup.model, setup.weights, u_min=-0.5, u_max=0.5,
+                             reference=np.zeros((2, 3)), **kw)
+    with pytest.raises(ControllerConfigError, match='delta_s must be finite'):
+        PredictiveController(setup.model, setup.weights, u_min=-0.5, u_max=0.5,
+                             delta_s=np.full(3, np.nan))
+    nan_ref = PredictiveController(setup.model, setup.weights, u_min=-0.5, u_max=0.5,
+                                   reference=lambda k, M, d: np.full((M, 3), np.nan), **kw)
+    with pytest.raises(ControllerConfigError, match='reference must be finite'):
+        nan_ref.compute(_sample(0, setup.delta_s))
+
+
 @pytest.mark.parametrize('name,source', [('coordinated', 'lqr'), ('nmpc', 'lqr')])
 def test_minimizer_failure_falls_back_to_lqr(sim, setup, monkeypatch, name, source):
     ctrl = make_controller(name, sim)

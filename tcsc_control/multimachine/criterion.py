@@ -54,8 +54,14 @@ def state_weight(weights: Weights) -> np.ndarray:
 
 
 def check_reference(reference: np.ndarray, horizon: int, n: int) -> np.ndarray:
-    """Broadcast Yr to (M, n); a constant (n,) reference is repeated. Wrong sizes raise."""
-    r = np.asarray(reference, float)
+    """Broadcast Yr to (M, n); a constant (n,) reference is repeated. Wrong sizes or non-finite
+    entries raise ControllerConfigError."""
+    try:
+        r = np.asarray(reference, float)
+    except (TypeError, ValueError) as exc:
+        raise ControllerConfigError(f'reference must be numeric, got {reference!r}') from exc
+    if not np.all(np.isfinite(r)):
+        raise ControllerConfigError(f'reference must be finite, got {r.tolist()}')
     if r.shape == (n,):
         return np.broadcast_to(r, (horizon, n)).copy()
     if r.shape == (horizon, n):

@@ -107,13 +107,29 @@ def solve_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np
     return P
 
 
+def check_bounds(u_min, u_max, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The TCSC range as two (m,) arrays: finite, u_min < u_max elementwise, else
+    ControllerConfigError (a NaN bound would make every clipped command NaN)."""
+    try:
+        lo = np.broadcast_to(np.asarray(u_min, float), (m,)).copy()
+        hi = np.broadcast_to(np.asarray(u_max, float), (m,)).copy()
+    except (TypeError, ValueError) as exc:
+        raise ControllerConfigError(f'u_min/u_max must be numbers or {m} values, got '
+                                    f'{u_min!r}, {u_max!r}') from exc
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ControllerConfigError(f'u_min and u_max must be finite (the TCSC range), got '
+                                    f'{lo.tolist()} and {hi.tolist()}')
+    if np.any(lo >= hi):
+        raise ControllerConfigError(f'u_min must be < u_max, got {lo.tolist()} and {hi.tolist()}')
+    return lo, hi
+
+
 class LQRController:
     """u_k = -F(X_k - Xs) (4.44) from the measured relative angles, clipped to [u_min, u_max]."""
 
     def __init__(self, design: LQRDesign, u_min: np.ndarray, u_max: np.ndarray) -> None:
         self.design = design
-        self.u_min = np.asarray(u_min, float)
-        self.u_max = np.asarray(u_max, float)
+        self.u_min, self.u_max = check_bounds(u_min, u_max, design.F.shape[0])
         self.buffer = MeasurementBuffer(design.delta_s.size)
         self._diag: dict[str, Any] = {}
 

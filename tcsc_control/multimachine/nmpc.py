@@ -38,7 +38,7 @@ from tcsc_control.minimizer import minimize_cdfp
 from tcsc_control.multimachine.criterion import (Criterion, FastObjective, Weights,
                                                  check_reference)
 from tcsc_control.multimachine.design_model import DesignModel
-from tcsc_control.multimachine.lqr import LQRDesign
+from tcsc_control.multimachine.lqr import LQRDesign, check_bounds
 from tcsc_control.multimachine.measurement import MeasurementBuffer
 
 #: reference provider: (samples since reset, horizon, δ_k) -> Yr over the horizon, shape (M, n)
@@ -53,6 +53,8 @@ class ExponentialReference:
         if not (tau_s > 0 and math.isfinite(tau_s)):
             raise ControllerConfigError(f'reference time constant tau_s must be > 0, got {tau_s}')
         self.delta_s = np.asarray(delta_s, float)
+        if not np.all(np.isfinite(self.delta_s)):
+            raise ControllerConfigError(f'reference equilibrium must be finite, got {self.delta_s}')
         self.alpha = math.exp(-h_s / tau_s)
 
     def __call__(self, k: int, horizon: int, delta_k: np.ndarray) -> np.ndarray:
@@ -88,13 +90,19 @@ class PredictiveController:
         self.delta_s = np.asarray(delta_s, float).reshape(-1)
         if self.delta_s.size != self.n:
             raise ControllerConfigError(f'delta_s must have {self.n} entries, got {self.delta_s.size}')
-        self.u_min = np.broadcast_to(np.asarray(u_min, float), (self.m,)).copy()
-        self.u_max = np.broadcast_to(np.asarray(u_max, float), (self.m,)).copy()
-        if np.any(self.u_min >= self.u_max):
-            raise ControllerConfigError(f'u_min must be < u_max, got {self.u_min} and {self.u_max}')
+        if not np.all(np.isfinite(self.delta_s)):
+            raise ControllerConfigError(f'delta_s must be finite, got {self.delta_s.tolist()}')
+        self.u_min, self.u_max = check_bounds(u_min, u_max, self.m)
+        try:
+            tol_f = float(tol)
+        except (TypeError, ValueError):
+            tol_f = math.nan
+        if isinstance(tol, bool) or not (tol_f > 0 and math.isfinite(tol_f)):
+            raise ControllerConfigError(f'tol must be a finite number > 0 (CDFP step/direction '
+                                        f'tolerance, p.u.), got {tol!r}')
         self.horizon = int(horizon)
         self.max_iter = int(max_iter)
-        self.tol = float(tol)
+        self.tol = tol_f
         self.mode = mode
         self.horizon_policy = horizon_policy
         self.lqr = lqr

@@ -80,7 +80,7 @@ class SmibGPC:
 
     Output feedback: uses only the measured rotor angle (δk and the previous δk-1; at the first
     sample δk-1 = δk). Raises ControllerConfigError for horizon < 1, negative weights, a
-    non-positive max_iter/tol, or a singular design model (see SmibDesignModel).
+    non-positive max_iter, a tol that is not finite and > 0, or a singular design model (see SmibDesignModel).
     """
 
     def __init__(self, model: SmibDesignModel, horizon: int = 2, rho1: float = 100.0,
@@ -99,8 +99,9 @@ class SmibGPC:
         if initial_hessian not in ('gauss_newton', 'warm', 'identity'):
             raise ControllerConfigError("initial_hessian must be 'gauss_newton', 'warm' or "
                                         f"'identity', got {initial_hessian!r}")
-        if not (isinstance(tol, (int, float)) and tol > 0):
-            raise ControllerConfigError(f'tol must be > 0, got {tol!r}')
+        if (isinstance(tol, bool) or not isinstance(tol, (int, float))
+                or not (tol > 0 and math.isfinite(tol))):
+            raise ControllerConfigError(f'tol must be a finite number > 0, got {tol!r}')
         if constrained and not (math.isfinite(model.u_min) and math.isfinite(model.u_max)):
             raise ControllerConfigError('constrained=True needs finite u_min and u_max in the model')
         self.model = model
