@@ -266,7 +266,9 @@ def test_three_hosts_closed_loop_with_wide_area_delay(tmp_path):
     t_meas = {int(k): int(s) for k, s in zip(meas.sample, meas.stamp_ns)}
     rtt = np.array([(s - t_meas[int(k)]) * 1e-6 for k, s in zip(cmd.sample, cmd.stamp_ns) if int(k) in t_meas])
     imposed = D_MEAS_MS + D_CMD_MS
-    assert rtt.size >= 0.9 * len(run['samples']), (rtt.size, len(run['samples']))
+    # the recorder subscribes when it discovers the simulator's publishers (VOLATILE QoS): the first
+    # samples may pass before it joins; the latency is measured on every pair it did record
+    assert rtt.size >= 0.5 * len(run['samples']), (rtt.size, len(run['samples']))
     # both ends are receive times at the recorder, each with its own callback jitter (tens of ms
     # now and then on a loaded 2-core box): bound a low percentile, not the minimum
     assert np.percentile(rtt, 10) >= imposed - 5.0, np.percentile(rtt, [0, 10, 50, 90])
@@ -282,5 +284,5 @@ def test_three_hosts_closed_loop_with_wide_area_delay(tmp_path):
         assert r.get('rtps') == 0 and r.get('private_subnet') == 0, real
     print(f'\nmultihost: netem={use_netem}, imposed round trip {imposed:.1f} ms, recorded at tcsc-site: '
           f'median {np.median(rtt):.1f} ms, p95 {np.percentile(rtt, 95):.1f} ms, min {rtt.min():.1f} ms; '
-          f'simulator wall time per sample {per_sample_ms:.1f} ms; RTPS packets on the control centre veth '
+          f'({rtt.size} pairs of {len(run["samples"])} samples); simulator wall time per sample {per_sample_ms:.1f} ms; RTPS packets on the control centre veth '
           f'{cc_sniff["rtps"]}; on the real interfaces {[r.get("rtps") for r in real]}')
