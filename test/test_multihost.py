@@ -286,3 +286,26 @@ def test_three_hosts_closed_loop_with_wide_area_delay(tmp_path):
           f'median {np.median(rtt):.1f} ms, p95 {np.percentile(rtt, 95):.1f} ms, min {rtt.min():.1f} ms; '
           f'({rtt.size} pairs of {len(run["samples"])} samples); simulator wall time per sample {per_sample_ms:.1f} ms; RTPS packets on the control centre veth '
           f'{cc_sniff["rtps"]}; on the real interfaces {[r.get("rtps") for r in real]}')
+
+
+def test_teardown_after_a_failed_build_leaves_nothing(monkeypatch):
+    """A build that fails halfway (here: attaching a veth to the bridge) is cleaned up completely."""
+    reason = _netns_unavailable()
+    if reason:
+        pytest.skip(reason)
+    real = _nsexec
+
+    def failing(ns, *args, check=True):
+        if 'master' in args:
+            raise subprocess.CalledProcessError(1, ['ip', *args], stderr='injected failure')
+        return real(ns, *args, check=check)
+
+    monkeypatch.setattr(sys.modules[__name__], '_nsexec', failing)
+    try:
+        with pytest.raises(subprocess.CalledProcessError):
+            _build_network()
+        assert NS['sub'] in _sh('ip', 'netns', 'list').stdout   # something was created
+    finally:
+        left = _teardown_network()
+    assert not left, left
+    assert not any(name.startswith(('b-sub', 'b-cc', 'b-site')) for _, name in socket.if_nameindex())
