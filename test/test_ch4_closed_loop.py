@@ -21,19 +21,40 @@ def results():
     return out
 
 
+#: differences below this fraction in ∫|ωi - ω1| are not significant (round-off in the
+#: iteration-capped solves moves them by up to ~30 %, docs/issue6.md)
+NOISE = 0.30
+CONVERGED = {'max_iter': 50, 'tol': 1e-8}
+
+
 def test_gen2_20_cycles(results):
     r = results['gen2_20c']
     assert r['none']['stable']                       # stable but poorly damped without control
     assert r['nmpc']['stable'] and r['coordinated']['stable']
-    # coordinated damps generators 3 and 4 better than NMPC alone (∫|ωi - ω1| over 2-10 s)
-    for i in (1, 2):
-        assert r['coordinated']['speed_dev_integral'][i] < r['nmpc']['speed_dev_integral'][i]
-    # both controllers damp every generator better than no control
+    n, c = r['nmpc']['speed_dev_integral'], r['coordinated']['speed_dev_integral']
+    # With the text's 10-iteration cap: coordinated damps gens 2 and 4 better than NMPC by more
+    # than the noise; gen 3 (1.84 vs 2.00 e-3) is inside it — not asserted as an ordering.
+    assert c[0] < (1 - NOISE) * n[0] and c[2] < (1 - NOISE) * n[2]
+    assert abs(c[1] / n[1] - 1) < NOISE
+    # both controllers damp gens 2 and 4 far better than no control; gen 3 ordering only
     for name in ('nmpc', 'coordinated'):
-        assert all(a < b for a, b in zip(r[name]['speed_dev_integral'],
-                                         r['none']['speed_dev_integral']))
+        m, none = r[name]['speed_dev_integral'], r['none']['speed_dev_integral']
+        assert m[0] < (1 - NOISE) * none[0] and m[2] < (1 - NOISE) * none[2]
+        assert m[1] < none[1]
     # not reproduced: LQR alone (not reported in the text) loses synchronism here
     assert not r['lqr']['stable']
+
+
+def test_gen2_20_cycles_converged_solves():
+    """With converged per-sample solves (≤ 50 iterations, tol 1e-8) the picture changes: the
+    coordinated law now damps gen 3 better than NMPC by more than the noise, and its gen-4
+    advantage of the capped runs is gone (0.84 vs 0.79 e-3: the ordering flips)."""
+    n = chapter4.run_contingency('gen2_20c', 'nmpc', params=CONVERGED)[0]
+    c = chapter4.run_contingency('gen2_20c', 'coordinated', params=CONVERGED)[0]
+    assert n['stable'] and c['stable']
+    n, c = n['speed_dev_integral'], c['speed_dev_integral']
+    assert c[1] < (1 - NOISE) * n[1]
+    assert c[2] > 0.9 * n[2]
 
 
 def test_gen3_3_cycles(results):
@@ -75,6 +96,10 @@ def test_metrics_schema(results):
         assert key in m
     assert set(m['step_time_ms']) == {'median', 'p99'} and len(m['peak_deg']) == 3
     assert 0 < m['iterations_mean'] <= 10 and m['fallbacks'] == 0
+    # an unstable run reports no swing metrics (they would measure the pole slip)
+    u = results['gen3_3c']['none']
+    assert u['stable'] is False and u['peak_deg'] is None and u['speed_dev_integral'] is None
+    assert u['lost_synchronism_at_s'] is not None
 
 
 def test_g0_design_model_destabilizes():

@@ -239,7 +239,9 @@ def estimate_lqr_level(setup: Chapter4Setup, n_dirs: int = 200, seed: int = 0) -
 
 # ---------------------------------------------------------------------- registry factories
 def make_lqr(sim: Any, **params: Any) -> LQRController:
-    """'lqr': u = -F(X - Xs) (4.44) on the G = 0 design model, Q (4.31), R = ρ."""
+    """'lqr': u = -F(X - Xs) (4.44), Q (4.31), R = ρ, linearized from the design model of
+    ``build_setup`` — by default the one that keeps the transconductances (the text's G = 0
+    model with ``transconductances=False``)."""
     design, _ = _split(params, (), 'lqr')
     setup = build_setup(sim, **design)
     return LQRController(setup.lqr, setup.u_min, setup.u_max)

@@ -8,9 +8,10 @@ TCSC in line 6-7 with u ∈ [-0.5, 0.5] p.u. Settings of the text: v = (1, 1, 10
 Controllers act during the fault too (they see only the measurements).
 
 Metrics (tcsc_sim.metrics; documented choices): ``peak_deg``: max |δi - δis| over the run per
-machine (the first-swing peak for a stable run); ``settling_s``: time after which every relative
+machine (the first-swing peak; null for an unstable run); ``settling_s``: time after which every relative
 angle stays within ±1° of the post-fault equilibrium (null: not settled / unstable);
-``speed_dev_integral``: ∫|ωi - ω1| dt over 2-10 s per machine (p.u.·s); ``control_energy``: Σu²h;
+``speed_dev_integral``: ∫|ωi - ω1| dt over 2-10 s per machine (p.u.·s; null when unstable or
+shorter than 10 s); ``control_energy``: Σu²h;
 ``time_at_limit_s``; ``step_time_ms``: median / p99 of the controller's compute() wall time;
 ``iterations_mean``: CDFP iterations per sample. The CCT table bisects the clearing time of a fault at
 each generator terminal (tcsc_sim.analysis.critical_clearing_time, 5 s runs).
@@ -65,14 +66,16 @@ def trajectory_metrics(traj, delta_s: np.ndarray, sim) -> dict[str, Any]:
     diags = traj.diagnostics
     times = np.array([d.get('solve_time_ms', np.nan) for d in diags], float)
     iters = np.array([d.get('iterations', 0) for d in diags], float)
+    stable = bool(traj.stable)
     return {
-        'stable': bool(traj.stable),
+        'stable': stable,
         'lost_synchronism_at_s': traj.lost_synchronism_at_s,
-        'peak_deg': [float(x) for x in metrics.peak_deviation(t, dev_deg, 0.0)],
+        # null when unstable: after a pole slip they measure the slip (10^4 deg), not the swing
+        'peak_deg': [float(x) for x in metrics.peak_deviation(t, dev_deg, 0.0)] if stable else None,
         'settling_s': settle,
         'speed_dev_integral': [float(x) for x in
                                metrics.speed_deviation_integral(t, traj.speeds_pu, 2.0, 10.0)]
-        if t[-1] >= 10.0 - 1e-9 else None,
+        if stable and t[-1] >= 10.0 - 1e-9 else None,
         'control_energy': metrics.control_energy(traj.u_pu[:-1], h),
         'time_at_limit_s': metrics.time_at_limit(traj.u_pu[:-1], sim.u_min, sim.u_max, h),
         'step_time_ms': {'median': float(np.median(times)) if times.size else 0.0,
