@@ -182,12 +182,14 @@ def _parse_labels(spec: TopicSpec, label: str, n: int, expected_items: int | Non
     return ids
 
 
-def decode(spec: TopicSpec, msg: Float64MultiArray, expected_items: int | None = None) -> LabelledArray:
+def decode(spec: TopicSpec, msg: Float64MultiArray, expected_items: int | None = None,
+           expected_ids: Sequence[int] | None = None) -> LabelledArray:
     """Validate ``msg`` against the layout of ``spec`` and return its content.
 
     Checks: one layout dimension whose size and stride equal the data length, zero data offset,
     the header labels, the item labels (same template, increasing item numbers), the item count
-    (when ``expected_items`` is given), an integral non-negative sample index and finite data.
+    (when ``expected_items`` is given), the item numbers themselves (when ``expected_ids`` is
+    given), an integral non-negative sample index and finite data.
     Raises MalformedMessage naming the first violation.
     """
     dims = list(msg.layout.dim)
@@ -212,6 +214,8 @@ def decode(spec: TopicSpec, msg: Float64MultiArray, expected_items: int | None =
         n_items = len(ids)
         if len(_DECODED_LABELS) < 1024:
             _DECODED_LABELS[(spec.name, dim.label)] = tuple(ids)
+    if expected_ids is not None and tuple(ids) != tuple(expected_ids):
+        raise MalformedMessage(f'{spec.name}: items {tuple(ids)} are not the expected {tuple(expected_ids)}')
     arr = np.asarray(data, dtype=float)
     if not np.all(np.isfinite(arr)):
         labels = dim.label.split(LABEL_SEPARATOR)

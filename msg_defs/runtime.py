@@ -40,11 +40,14 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
     """Console-script main: network defaults, rclpy.init(args), spin until shutdown or ``done(node)``.
 
     SIGINT and SIGTERM shut the context down (rclpy's default signal handlers); the node's
-    ``close()`` (if any) runs before it is destroyed, so files are flushed. A NodeConfigError while
-    building the node prints the message and returns 2 (no traceback).
+    ``close()`` (if any) runs before it is destroyed, so files are flushed. A NodeConfigError or an
+    invalid parameter (wrong type, out of range) while building the node prints the message and
+    returns 2 (no traceback).
     """
     apply_network_defaults()
     import rclpy
+    from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                                  ParameterException)
     from rclpy.executors import ExternalShutdownException
 
     rclpy.init(args=list(args) if args is not None else sys.argv)
@@ -59,8 +62,11 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
             executor.spin_once(timeout_sec=spin_timeout_s)
             if done is not None and done(node):
                 break
-    except NodeConfigError as exc:
-        print(f'error: {exc}', file=sys.stderr)
+    except (NodeConfigError, InvalidParameterTypeException, InvalidParameterValueException,
+            ParameterException) as exc:
+        hint = (' (a floating-point parameter needs a decimal point, e.g. 5.0)'
+                if isinstance(exc, InvalidParameterTypeException) else '')
+        print(f'error: {exc}{hint}', file=sys.stderr)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

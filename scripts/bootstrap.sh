@@ -14,7 +14,7 @@ HASH="$(cat "$ROOT/requirements.txt" "$ROOT/setup.py" "$ROOT/setup.cfg" | "$VENV
 if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$HASH" ]; then
   echo "[bootstrap] installing tcsc_wac and its pinned dependencies into $VENV" >&2
   "$VENV/bin/python" -m pip install --quiet --upgrade pip >&2 || true
-  "$VENV/bin/python" -m pip install --quiet -e "$ROOT[plot,test]" >&2
+  "$VENV/bin/python" -m pip install --quiet -e "$ROOT[test]" >&2
   echo "$HASH" > "$STAMP"
 fi
 echo "$VENV"

@@ -96,6 +96,13 @@ def resolve_params_file(name: str) -> str:
                            f'(see tcsc_sim/params/)')
 
 
+def private_domain_id(seed: int | None = None) -> int:
+    """A domain id in 1..101 (the ids whose DDS ports stay below Linux's ephemeral range),
+    avoiding the package default 42 and the test suite's 87."""
+    d = 1 + (os.getpid() if seed is None else seed) % 100
+    return d + 1 if d in (42, 87) else d
+
+
 def _node_params(args: argparse.Namespace, out: Path) -> tuple[dict, dict, dict]:
     common = {'case': args.case, 'fault_bus': args.fault_bus, 'fault_cycles': float(args.fault_cycles),
               'fault_at_s': float(args.fault_at), 'trip_line': args.trip_line,
@@ -217,7 +224,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     env = dict(os.environ)
     if args.domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(args.domain_id)
-    apply_network_defaults(domain_id=100 + os.getpid() % 100, env=env)
+    apply_network_defaults(domain_id=private_domain_id(), env=env)
     extra = apply_params_file(args)
     sim_p, ctrl_p, rec_p = _node_params(args, out)
     sim_p.update(extra.get('tcsc_simulator', {}))
@@ -229,6 +236,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     ctrl_name = 'tcsc_stc_controller' if args.controller in STC_POLICIES else 'tcsc_coordinated_controller'
     procs: dict[str, subprocess.Popen] = {}
     record = not args.no_record and _recorder_available()
+    # The simulator publishes sample 0 only when the controller (and the recorder) have matched.
+    sim_p['wait_for_nodes'] = [ctrl_name] + (['tcsc_recorder'] if record else [])
     t0 = time.monotonic()
     try:
         if record:
@@ -311,10 +320,18 @@ def format_summary(s: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+def _terminate(signum, frame) -> None:
+    raise KeyboardInterrupt  # unwinds run(): its finally stops the node processes
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         summary = run(args)
+    except KeyboardInterrupt:
+        print('interrupted: node processes stopped', file=sys.stderr)
+        return 130
     except ScenarioRunError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 1

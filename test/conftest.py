@@ -7,9 +7,11 @@ from typing import Callable, Iterator
 
 import pytest
 
-# Before anything can import rclpy: stay on loopback, in the suite's own domain.
+# Before anything can import rclpy: stay on loopback, in the suite's own domain (never the
+# user's: TCSC_WAC_TEST_DOMAIN_ID chooses it, default 87).
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-os.environ.setdefault('ROS_DOMAIN_ID', os.environ.get('TCSC_WAC_TEST_DOMAIN_ID', '87'))
+TEST_DOMAIN_ID = os.environ.get('TCSC_WAC_TEST_DOMAIN_ID', '87')
+os.environ['ROS_DOMAIN_ID'] = TEST_DOMAIN_ID
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 os.environ.setdefault('MPLBACKEND', 'Agg')
 

@@ -94,6 +94,9 @@ def test_wrong_item_count_and_wrong_topic_rejected():
     with pytest.raises(MalformedMessage, match='not a topic'):
         msg_defs.decode_any(_good(), 'grid/unknown')
     assert msg_defs.decode_any(_good(), '/ns/grid/rotor_angles').item_ids == (2, 3, 4)
+    with pytest.raises(MalformedMessage, match='not the expected'):
+        decode(msg_defs.ROTOR_ANGLES, _good(), expected_ids=(2, 3, 5))
+    assert decode(msg_defs.ROTOR_ANGLES, _good(), expected_ids=(2, 3, 4)).item_ids == (2, 3, 4)
 
 
 def test_encode_refuses_bad_values():

@@ -39,11 +39,12 @@ def _in_process(policy: str, duration_s: float):
     return run_closed_loop(sim, ctrl)
 
 
-def _lockstep_over_ros(ros_context, executor, spin, policy: str):
+def _lockstep_over_ros(ros_context, executor, spin, policy: str, traj: str):
     from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
     from tcsc_sim.nodes.simulator_node import SimulatorNode
 
-    sim_node = SimulatorNode(context=ros_context, parameter_overrides=_params(dict(SCENARIO, mode='lockstep')))
+    sim_node = SimulatorNode(context=ros_context, parameter_overrides=_params(dict(SCENARIO, mode='lockstep',
+                                                                                 trajectory_out=traj)))
     ctrl_node = CoordinatedControllerNode(context=ros_context,
                                           parameter_overrides=_params(dict(SCENARIO, policy=policy)))
     executor.add_node(sim_node)
@@ -57,12 +58,12 @@ def _lockstep_over_ros(ros_context, executor, spin, policy: str):
 
 
 @pytest.mark.parametrize('policy', ['none', 'coordinated'])
-def test_lockstep_over_ros_equals_in_process_loop(ros_context, executor, spin, policy):
+def test_lockstep_over_ros_equals_in_process_loop(ros_context, executor, spin, policy, tmp_path):
     from tcsc_control.registry import available_controllers
 
     if policy not in available_controllers():
         pytest.fail(f'controller {policy!r} is not registered')
-    sim_node, ctrl_node = _lockstep_over_ros(ros_context, executor, spin, policy)
+    sim_node, ctrl_node = _lockstep_over_ros(ros_context, executor, spin, policy, str(tmp_path / 'traj.json'))
     ref = _in_process(policy, SCENARIO['duration_s'])
     hist = sim_node._history
     assert len(hist) == ref.samples
@@ -113,12 +114,13 @@ def test_controller_counts_bad_measurements_and_keeps_running(ros_context, execu
     tester.destroy_node()
 
 
-def test_stalled_controller_triggers_watchdog(ros_context, executor, spin):
+def test_stalled_controller_triggers_watchdog(ros_context, executor, spin, tmp_path):
     import rclpy
     from tcsc_sim.nodes.simulator_node import SimulatorNode
 
     sim = SimulatorNode(context=ros_context, parameter_overrides=_params(dict(
-        SCENARIO, duration_s=0.5, command_timeout_s=0.01, watchdog_samples=3, start_timeout_s=0.0)))
+        SCENARIO, duration_s=0.5, command_timeout_s=0.01, watchdog_samples=3, start_timeout_s=0.0,
+        trajectory_out=str(tmp_path / 'traj.json'))))
     stalled = rclpy.create_node('stalled_controller', context=ros_context)
     pub = stalled.create_publisher(Float64MultiArray, msg_defs.SUSCEPTANCE_CMD.name, COMMAND_QOS)
     executor.add_node(sim)
@@ -190,14 +192,15 @@ SMIB_SCENARIO = {'case': 'smib_detailed', 'fault_bus': 1, 'fault_cycles': 7.0, '
                  'duration_s': 2.0}
 
 
-def test_stc_lockstep_over_ros_equals_in_process_loop(ros_context, executor, spin):
+def test_stc_lockstep_over_ros_equals_in_process_loop(ros_context, executor, spin, tmp_path):
     from tcsc_control.nodes.stc_node import STCControllerNode
     from tcsc_control.registry import make_controller
     from tcsc_sim.nodes.simulator_node import SimulatorNode
     from tcsc_sim.scenario_options import scenario_from_options
     from tcsc_sim.simulator import make_simulator, run_closed_loop
 
-    sim_node = SimulatorNode(context=ros_context, parameter_overrides=_params(SMIB_SCENARIO))
+    sim_node = SimulatorNode(context=ros_context, parameter_overrides=_params(
+        dict(SMIB_SCENARIO, trajectory_out=str(tmp_path / 'traj.json'))))
     ctrl_node = STCControllerNode(context=ros_context, parameter_overrides=_params(dict(SMIB_SCENARIO, **STC_SPEED)))
     executor.add_node(sim_node)
     executor.add_node(ctrl_node)
@@ -214,3 +217,69 @@ def test_stc_lockstep_over_ros_equals_in_process_loop(ros_context, executor, spi
     executor.remove_node(ctrl_node)
     sim_node.destroy_node()
     ctrl_node.destroy_node()
+
+
+def test_simulator_rejects_future_and_foreign_commands(ros_context, executor, spin):
+    import rclpy
+    from tcsc_sim.nodes.simulator_node import SimulatorNode
+
+    sim = SimulatorNode(context=ros_context, parameter_overrides=_params(dict(
+        SCENARIO, mode='realtime', duration_s=600.0, realtime_factor=10.0, start_timeout_s=0.0)))
+    tester = rclpy.create_node('commander', context=ros_context)
+    pub = tester.create_publisher(Float64MultiArray, msg_defs.SUSCEPTANCE_CMD.name, COMMAND_QOS)
+    executor.add_node(sim)
+    executor.add_node(tester)
+    assert spin(executor, lambda: sim.started and pub.get_subscription_count() > 0, 5.0)
+    pub.publish(msg_defs.encode(msg_defs.SUSCEPTANCE_CMD, 1e4, 10**6, [0.3]))          # future sample
+    pub.publish(msg_defs.encode(msg_defs.SUSCEPTANCE_CMD, 0.0, 1, [0.25], item_ids=(7,)))  # no TCSC 7
+    assert spin(executor, lambda: sim.rejected >= 2, 5.0)
+    k = sim.sample.k
+    pub.publish(msg_defs.encode(msg_defs.SUSCEPTANCE_CMD, k / 60, k, [0.1]))
+    assert spin(executor, lambda: sim._last_cmd_sample == k, 5.0)
+    assert float(sim._held_u[0]) == 0.1 and sim.rejected == 2
+    sim.destroy_node()
+    tester.destroy_node()
+
+
+def test_controller_starts_over_on_a_new_run(ros_context, executor, spin):
+    from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
+    from tcsc_sim.nodes.simulator_node import SimulatorNode
+
+    ctrl = CoordinatedControllerNode(context=ros_context, parameter_overrides=_params(dict(SCENARIO, policy='lqr')))
+    executor.add_node(ctrl)
+    for run in range(2):
+        sim = SimulatorNode(context=ros_context, parameter_overrides=_params(dict(SCENARIO, duration_s=0.3)))
+        executor.add_node(sim)
+        assert spin(executor, lambda: sim.done, 30.0)
+        assert sim.missed == 0, f'run {run}: {sim.missed} commands missed'
+        executor.remove_node(sim)
+        sim.destroy_node()
+    assert ctrl.restarts == 1
+    ctrl.destroy_node()
+
+
+def test_wrong_parameter_type_exits_with_code_2(tmp_path):
+    proc = subprocess.run([sys.executable, '-m', 'tcsc_sim.nodes.simulator_node', '--ros-args',
+                           '-p', 'duration_s:=5'], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert 'duration_s' in proc.stderr and 'Traceback' not in proc.stderr
+
+
+def test_scenario_runner_stops_its_nodes_on_sigterm(tmp_path):
+    domain = str(int(os.environ['ROS_DOMAIN_ID']) % 100 + 2)
+    proc = subprocess.Popen([sys.executable, '-m', 'tcsc_control.scenario_runner', '--mode', 'realtime',
+                             '--duration', '300', '--no-record', '--controller', 'none',
+                             '--out', str(tmp_path / 'run'), '--domain-id', domain],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = tmp_path / 'run' / 'simulator.log'
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (log.exists() and 'simulation of' in log.read_text()):
+        time.sleep(0.2)
+    children = subprocess.run(['pgrep', '-P', str(proc.pid)], capture_output=True, text=True).stdout.split()
+    assert len(children) == 2, children
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=20)
+    time.sleep(0.5)
+    alive = [c for c in children if os.path.exists(f'/proc/{c}') and
+             'Z' not in open(f'/proc/{c}/stat').read().split()[2]]
+    assert not alive, f'node processes left running: {alive}'

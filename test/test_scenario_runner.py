@@ -19,7 +19,7 @@ def test_scenario_across_processes_matches_in_process(tmp_path):
     from tcsc_sim.simulator import make_simulator, run_closed_loop
 
     out = tmp_path / 'run'
-    domain = str(150 + os.getpid() % 80)  # a domain of its own: no other test's traffic
+    domain = str(int(os.environ['ROS_DOMAIN_ID']) % 100 + 1)  # next to the suite's: no other test's traffic
     proc = subprocess.run([sys.executable, '-m', 'tcsc_control.scenario_runner', '--case', 'four_machine',
                            '--fault-bus', '3', '--fault-cycles', '3', '--controller', 'coordinated',
                            '--mode', 'lockstep', '--duration', '10', '--out', str(out), '--json',
@@ -43,3 +43,16 @@ def test_scenario_across_processes_matches_in_process(tmp_path):
     assert summary['control_energy'] == pytest.approx(metrics.control_energy(ref.u_pu[:-1], ref.t_s[1]), rel=1e-9)
     assert (out / 'run.png').stat().st_size > 10_000
     assert summary['bag'] and (out / 'bag' / 'metadata.yaml').exists()
+    # The bag holds the whole run (the simulator waited for the recorder) and analyses alike.
+    from tcsc_control.bag.reader import read_run
+    run = read_run(str(out / 'bag'))
+    assert run.require('grid/rotor_angles').sample.tolist() == list(range(ref.samples))
+    np.testing.assert_allclose(run.require('grid/rotor_angles').values, ref.rel_angles_rad, atol=1e-12)
+    bag = summary['bag_analysis']
+    assert isinstance(bag, dict), bag
+    r = bag['runs'][0]
+    assert r['stable'] is True
+    np.testing.assert_allclose(r['rel_angle_deg']['max'], deg.max(axis=0), atol=1e-7)
+    events = [(e.name, e.bus_from) for e in run.events]
+    assert events[:2] == [('fault_applied', 3), ('fault_cleared', 3)], events
+    assert events[-1][0] == 'scenario_end'

@@ -99,8 +99,9 @@ class ControllerNode(Node):
         self.create_subscription(Float64MultiArray, msg_defs.TCSC_PHASORS.name,
                                  lambda m: self._on_part('phasors', msg_defs.TCSC_PHASORS, m), MEASUREMENT_QOS)
         n_angles = int(np.asarray(self.design_sim.reset().rel_angles_rad).size)
-        self._expected = {'angles': n_angles, 'speeds': self.n_machines, 'phasors': self.n_tcsc,
-                          'currents': self.n_machines}
+        machine_ids = tuple(self.design_sim.machine_ids)
+        self._expected_ids = {'angles': machine_ids[len(machine_ids) - n_angles:], 'speeds': machine_ids,
+                              'phasors': tuple(range(1, self.n_tcsc + 1)), 'currents': machine_ids}
         self._required = ['angles', 'speeds', 'phasors']
         if self.needs_armature_currents():
             self._required.append('currents')
@@ -114,6 +115,7 @@ class ControllerNode(Node):
         self.out_of_order = 0
         self.duplicates = 0
         self.fallbacks = 0
+        self.restarts = 0
         self.over_budget = 0
         self.last_fallback_reason = ''
         self.timer = StepTimer()
@@ -170,13 +172,21 @@ class ControllerNode(Node):
     # -- measurement path --------------------------------------------------------------------
     def _on_part(self, part: str, spec: msg_defs.TopicSpec, msg: Float64MultiArray) -> None:
         try:
-            arr = decode(spec, msg, expected_items=self._expected[part])
+            arr = decode(spec, msg, expected_ids=self._expected_ids[part])
         except MalformedMessage as exc:
             self.rejected += 1
             if self._log_throttle():
                 self.get_logger().warning(f'rejected measurement ({self.rejected} so far): {exc}')
             return
         k = arr.sample
+        if k == 0 and self._last_k > 0:
+            # A new simulator run (sample 0 again): start over instead of ignoring it.
+            self.restarts += 1
+            previous, self._last_k = self._last_k, -1
+            self._parts.clear()
+            self._last_u = np.zeros(self.n_tcsc)
+            self.controller.reset()
+            self.get_logger().info(f'sample 0 after sample {previous}: new run, controller reset')
         if k <= self._last_k:
             if k == self._last_k:
                 self.duplicates += 1
@@ -241,6 +251,7 @@ class ControllerNode(Node):
         out: dict[str, Any] = {'policy': self.policy, 'last_sample': self._last_k, 'rejected': self.rejected,
                                'out_of_order': self.out_of_order, 'duplicates': self.duplicates,
                                'fallbacks': self.fallbacks, 'over_budget': self.over_budget,
+                               'restarts': self.restarts,
                                'last_fallback_reason': self.last_fallback_reason}
         out.update({f'step_{k}': v for k, v in self.timer.stats().items()})
         for key, value in self._last_diag.items():

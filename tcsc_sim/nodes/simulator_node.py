@@ -73,6 +73,9 @@ class SimulatorNode(Node):
         self.declare_parameter('start_timeout_s', 10.0,
                                _fdesc('wait this long (wall) for a command publisher before starting', 0.0, 600.0))
         self.declare_parameter('trajectory_out', '', d(description='write the run (JSON) here at the end'))
+        self.declare_parameter('wait_for_nodes', [''], d(
+            description='names of nodes (e.g. the recorder) that must subscribe to every measurement '
+                        'topic before sample 0 is published, besides the command publishers'))
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         p = self.get_parameter
@@ -96,6 +99,7 @@ class SimulatorNode(Node):
         self.realtime_factor = float(p('realtime_factor').value)
         self.start_timeout_s = float(p('start_timeout_s').value)
         self.trajectory_out = p('trajectory_out').value
+        self.wait_for_nodes = {n.strip().lstrip('/') for n in p('wait_for_nodes').value if n.strip()}
         self.machine_ids = tuple(self.sim.machine_ids)
         self.tcsc_ids = tuple(range(1, self.sim.n_tcsc + 1))
 
@@ -139,7 +143,8 @@ class SimulatorNode(Node):
         self._current_keys = self._armature_current_keys(self.sample)
         self.pub_currents = (self.create_publisher(Float64MultiArray, msg_defs.ARMATURE_CURRENTS.name,
                                                    MEASUREMENT_QOS) if self._current_keys else None)
-        self._prev_fault_on = False
+        self._pending_events = self._scenario_events(scenario)
+        self.start_retries = 0
         if self.mode == 'lockstep':
             self._timer = self.create_timer(0.005, self._lockstep_tick)
         else:
@@ -168,7 +173,8 @@ class SimulatorNode(Node):
     # -- command path ------------------------------------------------------------------------
     def _on_command(self, msg: Float64MultiArray) -> None:
         try:
-            cmd = decode(msg_defs.SUSCEPTANCE_CMD, msg, expected_items=self.sim.n_tcsc)
+            cmd = decode(msg_defs.SUSCEPTANCE_CMD, msg, expected_items=self.sim.n_tcsc,
+                         expected_ids=self.tcsc_ids)
         except MalformedMessage as exc:
             self.rejected += 1
             if self._log_throttle():
@@ -176,6 +182,12 @@ class SimulatorNode(Node):
             return
         if cmd.sample <= self._last_cmd_sample:
             self.stale += 1
+            return
+        if cmd.sample > self.sample.k:
+            self.rejected += 1
+            if self._log_throttle():
+                self.get_logger().warning(f'rejected command for future sample {cmd.sample} '
+                                          f'(current sample {self.sample.k})')
             return
         t_pub = self._t_published.pop(cmd.sample, None)
         if t_pub is not None:
@@ -230,9 +242,6 @@ class SimulatorNode(Node):
         if self.pub_currents is not None:
             self.pub_currents.publish(encode(msg_defs.ARMATURE_CURRENTS, t, k,
                                              [s.extra[key] for key in self._current_keys], self.machine_ids))
-        if s.fault_on != self._prev_fault_on:
-            self._publish_event('fault_applied' if s.fault_on else 'fault_cleared')
-            self._prev_fault_on = s.fault_on
         if s.lost_synchronism and not self._lost_published:
             self._lost_published = True
             self.lost_synchronism_at_s = t
@@ -240,9 +249,10 @@ class SimulatorNode(Node):
         self._t_published[k] = time.monotonic()
         if len(self._t_published) > 256:
             self._t_published.pop(min(self._t_published))
-        self._history.append({'k': k, 't_s': t, 'rel_angles_rad': s.rel_angles_rad.tolist(),
-                              'speeds_pu': s.speeds_pu.tolist(), 'u_pu': s.u_pu.tolist(),
-                              'tcsc_phasors': np.asarray(s.tcsc_phasors).tolist()})
+        if self.trajectory_out:
+            self._history.append({'k': k, 't_s': t, 'rel_angles_rad': s.rel_angles_rad.tolist(),
+                                  'speeds_pu': s.speeds_pu.tolist(), 'u_pu': s.u_pu.tolist(),
+                                  'tcsc_phasors': np.asarray(s.tcsc_phasors).tolist()})
 
     def _armature_current_keys(self, s: Sample) -> list[str]:
         """Sample.extra keys of the armature currents (detailed plants), in machine order, or []."""
@@ -251,27 +261,54 @@ class SimulatorNode(Node):
         keys = [f'It_pu_{m}' for m in self.machine_ids]
         return keys if all(k in s.extra for k in keys) else []
 
-    def _publish_event(self, name: str, bus_from: int = 0, bus_to: int = 0) -> None:
-        self.pub_events.publish(encode(msg_defs.GRID_EVENTS, self.sample.t_s, self.sample.k,
-                                       [msg_defs.EVENT_CODES[name], bus_from, bus_to]))
+    @staticmethod
+    def _scenario_events(scenario) -> list[tuple[float, str, int, int]]:
+        """(time, event name, bus_from, bus_to) of the scenario's discrete events, in time order."""
+        from tcsc_sim.events import Fault, LineTrip
+
+        out: list[tuple[float, str, int, int]] = []
+        for ev in scenario.events:
+            if isinstance(ev, Fault):
+                out.append((ev.t_s, 'fault_applied', ev.bus, 0))
+                out.append((ev.clear_s, 'fault_cleared', ev.bus, 0))
+                if ev.trip_line is not None:
+                    out.append((ev.clear_s, 'line_tripped', ev.trip_line[0], ev.trip_line[1]))
+            elif isinstance(ev, LineTrip):
+                out.append((ev.t_s, 'line_tripped', ev.from_bus, ev.to_bus))
+        return sorted(out, key=lambda e: e[0])
+
+    def _publish_scenario_events(self, t_from: float, t_to: float) -> None:
+        """Events taking effect in [t_from, t_to) (the interval being simulated), stamped with
+        their own time and the index of the sample that starts the interval."""
+        while self._pending_events and self._pending_events[0][0] < t_to - 1e-12:
+            t_ev, name, a, b = self._pending_events.pop(0)
+            self._publish_event(name, a, b, t_s=max(t_ev, t_from))
+
+    def _publish_event(self, name: str, bus_from: int = 0, bus_to: int = 0, t_s: float | None = None) -> None:
+        self.pub_events.publish(encode(msg_defs.GRID_EVENTS, self.sample.t_s if t_s is None else t_s,
+                                       self.sample.k, [msg_defs.EVENT_CODES[name], bus_from, bus_to]))
 
     def _ready_to_start(self) -> bool:
         """Start when every node publishing the command also subscribes to all measurements.
 
         Checking the graph (not just "some subscriber") avoids publishing sample 0 before the
-        controller has matched, e.g. when the recorder was discovered first. After
+        controller has matched, e.g. when the recorder was discovered first; nodes named in
+        ``wait_for_nodes`` (the scenario runner names the recorder) must have matched too. After
         ``start_timeout_s`` the run starts anyway (the watchdog then handles a missing controller).
         """
         if time.monotonic() - self._t_wall_start > self.start_timeout_s:
             return True
         commanders = {(i.node_namespace, i.node_name)
                       for i in self.get_publishers_info_by_topic(self.sub_cmd.topic_name)}
-        if not commanders:
+        if not commanders or self.sub_cmd.get_publisher_count() < len(commanders):
             return False
-        for pub in (self.pub_angles, self.pub_speeds, self.pub_phasors):
+        for pub in (self.pub_angles, self.pub_speeds, self.pub_phasors, self.pub_events):
             listeners = {(i.node_namespace, i.node_name)
                          for i in self.get_subscriptions_info_by_topic(pub.topic_name)}
-            if not commanders <= listeners or pub.get_subscription_count() < len(listeners):
+            names = {n for _, n in listeners}
+            if pub is not self.pub_events and not commanders <= listeners:
+                return False
+            if not self.wait_for_nodes <= names or pub.get_subscription_count() < len(listeners):
                 return False
         return True
 
@@ -282,6 +319,7 @@ class SimulatorNode(Node):
         self._t_wait = time.monotonic()
 
     def _advance(self) -> None:
+        self._publish_scenario_events(self.sample.t_s, self.sample.t_s + self.sim.h_s)
         self.sample = self.sim.step(self._held_u)
         if self.sample.k >= self.n_samples:
             self._publish_sample(self.sample)
@@ -299,6 +337,13 @@ class SimulatorNode(Node):
                 self._start()
             return
         if time.monotonic() - self._t_wait >= self.command_timeout_s:
+            if self.sample.k == 0 and self.start_retries < 3:
+                # A command publisher matched in the graph may still miss a VOLATILE sample 0.
+                self.start_retries += 1
+                self._history.clear()
+                self._publish_sample(self.sample)
+                self._t_wait = time.monotonic()
+                return
             self.missed += 1
             if self._log_throttle():
                 self.get_logger().warning(
@@ -342,6 +387,7 @@ class SimulatorNode(Node):
         return {'samples': self.sample.k, 'sim_time_s': self.sample.t_s, 'missed': self.missed, 'late': self.late,
                 'rejected': self.rejected, 'stale': self.stale,
                 'clamped': int(self.sim.clamped_commands), 'watchdog_trips': self.watchdog_trips,
+                'start_retries': self.start_retries, 'finished': self.done,
                 'watchdog_active': self._watchdog_active, 'mode': self.mode,
                 'lost_synchronism_at_s': self.lost_synchronism_at_s,
                 'u_min_pu': [float(x) for x in np.asarray(self.sim.u_min).reshape(-1)],
@@ -349,6 +395,11 @@ class SimulatorNode(Node):
                 'wall_time_s': time.monotonic() - self._t_wall_start,
                 **{f'latency_{k}': v for k, v in self.latency.stats().items()},
                 **({f'period_{k}': v for k, v in self.period.stats().items()} if self.mode == 'realtime' else {})}
+
+    def close(self) -> None:
+        """On shutdown before the end (SIGINT/SIGTERM): keep what was simulated."""
+        if not self.done:
+            self.write_trajectory()
 
     def write_trajectory(self) -> None:
         if not self.trajectory_out:

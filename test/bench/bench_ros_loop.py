@@ -21,7 +21,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 import msg_defs  # noqa: E402
 
-msg_defs.apply_network_defaults(domain_id=190)
+msg_defs.apply_network_defaults(domain_id=90)
 
 
 def in_process(duration: float, executor_kind: str, policy: str) -> dict:
@@ -67,7 +67,7 @@ def across_processes(duration: float, record: bool, mode: str = 'lockstep', poli
 
     with tempfile.TemporaryDirectory() as tmp:
         argv = ['--duration', str(duration), '--mode', mode, '--controller', policy, '--out', tmp,
-                '--domain-id', '191', '--timeout', str(duration * 3 + 120)]
+                '--domain-id', '91', '--timeout', str(duration * 3 + 120)]
         if not record:
             argv.append('--no-record')
         summary = run(build_parser().parse_args(argv))
