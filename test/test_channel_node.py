@@ -144,3 +144,26 @@ def test_delay_study_ros_variant_equals_offline():
     (row,) = ros_check(['lqr'], ['gen2_20cyc'], delays=[1], loss=0.1, seed=3, duration_s=1.0)
     assert row['finished'] and row['missed'] == 0 and row['controller_timeouts'] == 0
     assert row['max_angle_difference_rad'] < 1e-9
+
+
+def test_link_statistics_on_diagnostics(ros_context, executor, spin):
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from tcsc_control.channel.channel_node import ChannelNode
+    from msg_defs.qos import DIAGNOSTICS_QOS
+
+    relay = ChannelNode(context=ros_context, namespace=NS, parameter_overrides=_params({'meas_loss': 0.25}))
+    peer = rclpy.create_node('diag_listener', context=ros_context, namespace=NS)
+    mine: list = []
+    peer.create_subscription(DiagnosticArray, '/diagnostics', lambda m: mine.extend(
+        s for s in m.status if s.hardware_id == relay.get_fully_qualified_name()), DIAGNOSTICS_QOS)
+    executor.add_node(relay)
+    executor.add_node(peer)
+    assert spin(executor, lambda: bool(mine), 5.0)
+    values = {kv.key: kv.value for kv in mine[-1].values}
+    for key in ('rejected', 'held', 'controller_timeouts', 'measurement.loss_fraction',
+                'measurement.expected_loss_fraction', 'measurement.latency_ms_mean', 'command.dropped'):
+        assert key in values, key
+    assert float(values['measurement.expected_loss_fraction']) == pytest.approx(0.25)
+    relay.destroy_node()
+    peer.destroy_node()
