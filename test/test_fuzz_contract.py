@@ -123,12 +123,12 @@ def random_msg(draw):
 ANY_MSG = st.one_of(near_valid(), random_msg())
 
 
-def _decodes(spec, msg, expected_items=None) -> bool:
+def _decodes(spec, msg, expected_items=None, expected_ids=None, max_sample=None) -> bool:
     try:
-        decode(spec, msg, expected_items)
-        return True
+        arr = decode(spec, msg, expected_items, expected_ids=expected_ids)
     except MalformedMessage:
         return False
+    return max_sample is None or arr.sample <= max_sample
 
 
 # -- decoders ------------------------------------------------------------------------------
@@ -188,7 +188,8 @@ def _params(d: dict) -> list[Parameter]:
 SCEN = {'case': 'four_machine', 'fault_bus': 3, 'fault_cycles': 3.0, 'duration_s': 1.0}
 
 
-def _fuzz_callback(callback, counter, spec, expected_items, msgs_strategy=None):
+def _fuzz_callback(callback, counter, spec, expected_items, msgs_strategy=None, expected_ids=None,
+                   max_sample=None):
     """Run ``callback`` on fuzzed messages; every decode rejection adds exactly one to ``counter()``."""
     strategy = msgs_strategy if msgs_strategy is not None else st.one_of(near_valid(spec), near_valid(), random_msg())
 
@@ -197,7 +198,7 @@ def _fuzz_callback(callback, counter, spec, expected_items, msgs_strategy=None):
     def run(msg):
         before = counter()
         callback(msg)
-        assert counter() - before == (0 if _decodes(spec, msg, expected_items) else 1)
+        assert counter() - before == (0 if _decodes(spec, msg, expected_items, expected_ids, max_sample) else 1)
 
     run()
 
@@ -207,20 +208,23 @@ def test_simulator_command_callback_fuzzed(ros_context):
 
     node = SimulatorNode(context=ros_context, parameter_overrides=_params(dict(SCEN, start_timeout_s=600.0)))
     try:
-        _fuzz_callback(node._on_command, lambda: node.rejected, msg_defs.SUSCEPTANCE_CMD, node.sim.n_tcsc)
+        # The simulator also rejects commands for other TCSCs and for samples it has not published.
+        _fuzz_callback(node._on_command, lambda: node.rejected, msg_defs.SUSCEPTANCE_CMD, node.sim.n_tcsc,
+                       expected_ids=(1,), max_sample=0)
         assert not node.started  # nothing advanced the plant
     finally:
         node.destroy_node()
 
 
-@pytest.mark.parametrize('part,spec,n', [('angles', msg_defs.ROTOR_ANGLES, 3), ('speeds', msg_defs.ROTOR_SPEEDS, 4),
-                                         ('phasors', msg_defs.TCSC_PHASORS, 1)])
-def test_controller_measurement_callback_fuzzed(ros_context, part, spec, n):
+@pytest.mark.parametrize('part,spec,n,ids', [('angles', msg_defs.ROTOR_ANGLES, 3, (2, 3, 4)),
+                                             ('speeds', msg_defs.ROTOR_SPEEDS, 4, (1, 2, 3, 4)),
+                                             ('phasors', msg_defs.TCSC_PHASORS, 1, (1,))])
+def test_controller_measurement_callback_fuzzed(ros_context, part, spec, n, ids):
     from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
 
     node = CoordinatedControllerNode(context=ros_context, parameter_overrides=_params(dict(SCEN, policy='lqr')))
     try:
-        _fuzz_callback(lambda m: node._on_part(part, spec, m), lambda: node.rejected, spec, n)
+        _fuzz_callback(lambda m: node._on_part(part, spec, m), lambda: node.rejected, spec, n, expected_ids=ids)
         assert len(node._parts) <= 65  # bounded buffering of incomplete samples
     finally:
         node.destroy_node()
