@@ -248,14 +248,15 @@ class CctResult:
     unstable_at_s: float | None
     evaluations: int
     bracket_hit: str = ''           # 'upper' if still stable at t_max, 'lower' if unstable at t_min
+    f_hz: float = 60.0              # system frequency of the case (for cct_cycles)
 
     @property
     def cct_cycles(self) -> float | None:
-        return None if self.cct_s is None else self.cct_s * 60.0
+        return None if self.cct_s is None else self.cct_s * self.f_hz
 
 
 def is_stable_after_fault(case, fault_bus: int, clearing_s: float, *, controller_factory=None,
-                          trip_line=None, duration_s: float = 5.0, h_s: float = 1 / 60,
+                          trip_line=None, duration_s: float = 5.0, h_s: float | None = None,
                           **sim_options) -> bool:
     """True if the run with a fault at t = 0 cleared after ``clearing_s`` stays inside Omega_x."""
     from tcsc_sim.simulator import make_simulator, run_closed_loop
@@ -271,7 +272,7 @@ def is_stable_after_fault(case, fault_bus: int, clearing_s: float, *, controller
 def critical_clearing_time(case, fault_bus: int, *, controller_factory: Callable | None = None,
                            trip_line=None, t_min_s: float = 0.0, t_max_s: float = 1.0,
                            tolerance_s: float = 1e-3, duration_s: float = 5.0,
-                           h_s: float = 1 / 60, **sim_options) -> CctResult:
+                           h_s: float | None = None, **sim_options) -> CctResult:
     """CCT of a bolted fault at ``fault_bus`` (applied at t = 0) by bisection to ``tolerance_s``.
 
     Assumes stability is monotone in the clearing time over [t_min_s, t_max_s]. A run is stable if
@@ -281,7 +282,17 @@ def critical_clearing_time(case, fault_bus: int, *, controller_factory: Callable
     """
     if not tolerance_s > 0:
         raise ValueError(f'tolerance_s must be > 0, got {tolerance_s}')
+    if isinstance(case, str):
+        from tcsc_sim.case import load_case
+        case = load_case(case)
+    result = _bisect_clearing_time(case, fault_bus, controller_factory, trip_line, t_min_s, t_max_s,
+                                   tolerance_s, duration_s, h_s, sim_options)
+    result.f_hz = float(getattr(case, 'f_hz', 60.0))
+    return result
 
+
+def _bisect_clearing_time(case, fault_bus, controller_factory, trip_line, t_min_s, t_max_s,
+                          tolerance_s, duration_s, h_s, sim_options) -> CctResult:
     def ok(t: float) -> bool:
         return is_stable_after_fault(case, fault_bus, t, controller_factory=controller_factory,
                                      trip_line=trip_line, duration_s=duration_s, h_s=h_s,
@@ -359,7 +370,7 @@ class LyapunovDamping:
 
 
 def step_convergence(case, scenario: Scenario, *, controller_factory: Callable | None = None,
-                     h_s: float = 1 / 60, substeps: int = 1, **sim_options) -> float:
+                     h_s: float | None = None, substeps: int = 1, **sim_options) -> float:
     """Max |relative-angle change| (rad) when the integration step is halved (substeps x 2).
 
     The issue's accuracy criterion: < 1e-6 rad over the run. The control sampling h_s is

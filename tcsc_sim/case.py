@@ -194,7 +194,8 @@ class Tcsc:
     line: tuple[int, int]      # (from, to) of the line it sits in; "from"/"to" order of the phasors
     u_min: float
     u_max: float
-    nominal_compensation_pu: float = 0.0   # series capacitive reactance already in the line data
+    nominal_compensation_pu: float = 0.0   # series capacitive reactance of the TCSC at u = 0; it is
+                                           # subtracted from the line's x_pu (x_pu = uncompensated line)
 
 
 @dataclass(frozen=True)

@@ -56,7 +56,10 @@ def operating_conditions(case: MultimachineCase) -> OperatingPoint:
             s = S[idx[b]]
             if abs(s) > 0:
                 loads[b] = -np.conj(s) / abs(V[idx[b]]) ** 2
-    local = {ld.bus: complex(ld.p_pu, ld.q_pu) for ld in case.loads if ld.bus in gen_buses}
+    local: dict[int, complex] = {}
+    for ld in case.loads:          # several loads on one bus add up, as in the power flow
+        if ld.bus in gen_buses:
+            local[ld.bus] = local.get(ld.bus, 0j) + complex(ld.p_pu, ld.q_pu)
     for b, s in local.items():
         loads[b] = np.conj(s) / abs(V[idx[b]]) ** 2
     S_gen = np.array([S[idx[g.bus]] + local.get(g.bus, 0.0) for g in case.generators])

@@ -21,6 +21,7 @@ def _declared_console_scripts() -> list[str]:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1200)
 def test_plain_pip_install_in_empty_venv(tmp_path):
     venv = tmp_path / 'venv'
     subprocess.run([sys.executable, '-m', 'venv', str(venv)], check=True)
@@ -45,3 +46,8 @@ def test_plain_pip_install_in_empty_venv(tmp_path):
     assert (share / 'package.xml').exists()
     assert (venv / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'tcsc_wac').exists()
     assert (share / 'cases' / 'four_machine.yaml').exists()
+    assert (share / 'params' / 'ch4_gen3_3c_coordinated.yaml').exists()
+    # The installed console scripts run (no ROS needed for the study tool).
+    modes = subprocess.run([str(venv / 'bin' / 'tcsc_study'), 'modes', '--json'], check=True,
+                           capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120).stdout
+    assert '"modes"' in modes

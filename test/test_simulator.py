@@ -65,7 +65,7 @@ def test_u_changes_the_tcsc_branch_flow():
     sim.reset()
     base = sim.step([0.0]).extra['tcsc1_p_pu']
     more = sim.step([0.04]).extra['tcsc1_p_pu']   # j u added to the line admittance: smaller |b|
-    assert abs(more - base) > 1e-3
+    assert more < base - 1e-3                      # a weaker tie carries less power (literal (2.62))
 
 
 def test_reset_restarts(sim):

@@ -75,7 +75,7 @@ def _guard(func):
 
         try:
             return func(args)
-        except (CaseError, ScenarioError, ControllerConfigError, UsageError) as exc:
+        except (CaseError, ScenarioError, ControllerConfigError, UsageError, ValueError) as exc:
             print(f'tcsc_study {args.command}: error: {exc}', file=sys.stderr)
             return 2
     return wrapper
@@ -147,6 +147,8 @@ def _scenario(args, duration: float):
     from tcsc_sim.events import Fault, Scenario
 
     events = []
+    if args.fault_bus is not None and args.fault_at >= duration:
+        raise UsageError(f'--fault-at {args.fault_at} s is not inside the run (--duration {duration} s)')
     if args.fault_bus is not None:
         events.append(Fault.cycles(args.fault_bus, args.fault_cycles, t_s=args.fault_at,
                                    trip_line=_trip_line(args.trip_line)))
@@ -165,6 +167,15 @@ def _controller_factory(args):
     return lambda sim: factory(sim, **params)
 
 
+def _sample_period(args) -> float | None:
+    """--samples-per-second as a period; None = the case's own control sample."""
+    if args.samples_per_second is None:
+        return None
+    if not args.samples_per_second > 0:
+        raise UsageError(f'--samples-per-second must be > 0, got {args.samples_per_second}')
+    return 1.0 / args.samples_per_second
+
+
 def _sim_options(args) -> dict[str, Any]:
     opts: dict[str, Any] = {}
     if args.substeps is not None:
@@ -180,7 +191,7 @@ def cmd_simulate(args) -> int:
 
     case = _load(args.case)
     scen = _scenario(args, args.duration)
-    h = 1.0 / args.samples_per_second if args.samples_per_second else 1 / 60
+    h = _sample_period(args)
     try:
         sim = make_simulator(case, scen, h_s=h, **_sim_options(args))
     except TypeError as exc:
