@@ -46,12 +46,14 @@ def _offline(policy: str):
 
 
 @pytest.mark.parametrize('policy', ['lqr'])
-def test_lockstep_relay_equals_offline_impaired_loop(ros_context, executor, spin, policy):
+def test_lockstep_relay_equals_offline_impaired_loop(ros_context, executor, spin, policy, tmp_path):
     from tcsc_control.channel.channel_node import ChannelNode
     from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
     from tcsc_sim.nodes.simulator_node import SimulatorNode
 
-    sim = SimulatorNode(context=ros_context, namespace=NS, parameter_overrides=_params(dict(SCENARIO, mode='lockstep')))
+    # trajectory_out: the node keeps its per-sample history only when it will write it
+    sim = SimulatorNode(context=ros_context, namespace=NS, parameter_overrides=_params(dict(
+        SCENARIO, mode='lockstep', trajectory_out=str(tmp_path / 'trajectory.json'))))
     relay = ChannelNode(context=ros_context, namespace=NS, parameter_overrides=_params(LINK))
     ctrl = CoordinatedControllerNode(context=ros_context, namespace=NS + '/remote',
                                      parameter_overrides=_params(dict(SCENARIO, policy=policy)))

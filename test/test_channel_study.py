@@ -23,7 +23,7 @@ class LinearPlant:
         self.dx0 = np.asarray(dx0, float)
         self.h_s = 1 / 60
         self.n_tcsc = B.shape[1]
-        self.u_min, self.u_max = np.full(self.n_tcsc, -np.inf), np.full(self.n_tcsc, np.inf)
+        self.u_min, self.u_max = np.full(self.n_tcsc, -1e300), np.full(self.n_tcsc, 1e300)  # finite, never reached
         self.scenario = SimpleNamespace(duration_s=n_steps * self.h_s)
         self.clamped_commands = 0
 

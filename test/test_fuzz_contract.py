@@ -36,25 +36,29 @@ MUTATIONS = ('none', 'nan', 'inf', 'huge', 'size', 'stride', 'offset', 'extra_di
              'sample_negative', 'wrong_template', 'duplicate_label')
 
 
-def _valid_parts(draw, spec):
-    n_items = draw(st.integers(1, 5))
-    ids = sorted(draw(st.sets(st.integers(1, 40), min_size=n_items, max_size=n_items)))
+def _valid_parts(draw, spec, ids=None, k_max=10**9):
+    if ids is None:
+        n_items = draw(st.integers(1, 5))
+        ids = sorted(draw(st.sets(st.integers(1, 40), min_size=n_items, max_size=n_items)))
+    n_items = len(ids)
     values = draw(st.lists(st.floats(-1e6, 1e6), min_size=n_items * spec.width, max_size=n_items * spec.width))
     t_s = draw(st.floats(0, 1e5))
-    k = draw(st.integers(0, 10**9))
-    return ids, values, t_s, k
+    k = draw(st.integers(0, k_max))
+    return list(ids), values, t_s, k
 
 
 @st.composite
-def near_valid(draw, spec=None):
-    """A valid message of ``spec`` (drawn if None) with one random mutation."""
+def near_valid(draw, spec=None, ids=None, k_max=10**9, p_clean=0.0):
+    """A valid message of ``spec`` (drawn if None; items ``ids`` if given, sample index <= k_max)
+    with one random mutation, or none with probability ``p_clean``."""
     spec = spec or draw(st.sampled_from(SPECS))
-    ids, values, t_s, k = _valid_parts(draw, spec)
+    ids, values, t_s, k = _valid_parts(draw, spec, ids, k_max)
     msg = encode(spec, t_s, k, values, ids)
     data = list(msg.data)
     dim = msg.layout.dim[0]
     labels = dim.label.split(',')
-    m = draw(st.sampled_from(MUTATIONS))
+    clean = p_clean > 0 and draw(st.floats(0, 1)) < p_clean
+    m = 'none' if clean else draw(st.sampled_from(MUTATIONS))
     pos = draw(st.integers(0, len(data) - 1))
     if m == 'nan':
         data[pos] = math.nan
@@ -188,43 +192,52 @@ def _params(d: dict) -> list[Parameter]:
 SCEN = {'case': 'four_machine', 'fault_bus': 3, 'fault_cycles': 3.0, 'duration_s': 1.0}
 
 
-def _fuzz_callback(callback, counter, spec, expected_items, msgs_strategy=None, expected_ids=None,
-                   max_sample=None):
-    """Run ``callback`` on fuzzed messages; every decode rejection adds exactly one to ``counter()``."""
-    strategy = msgs_strategy if msgs_strategy is not None else st.one_of(near_valid(spec), near_valid(), random_msg())
+def _fuzz_callback(callback, counter, rejects, strategy):
+    """Run ``callback`` on fuzzed messages; ``counter()`` must grow by exactly one when
+    ``rejects(msg)`` (what the node's documented checks refuse) and stay put otherwise."""
+    seen = {'accepted': 0, 'rejected': 0}
 
     @NODE_FUZZ
     @given(msg=strategy)
     def run(msg):
+        expected = 1 if rejects(msg) else 0
         before = counter()
         callback(msg)
-        assert counter() - before == (0 if _decodes(spec, msg, expected_items, expected_ids, max_sample) else 1)
+        assert counter() - before == expected
+        seen['rejected' if expected else 'accepted'] += 1
 
     run()
+    # both paths are exercised (a property that only ever sees rejections proves little)
+    assert seen['accepted'] >= 10 and seen['rejected'] >= 10, seen
 
 
 def test_simulator_command_callback_fuzzed(ros_context):
     from tcsc_sim.nodes.simulator_node import SimulatorNode
 
     node = SimulatorNode(context=ros_context, parameter_overrides=_params(dict(SCEN, start_timeout_s=600.0)))
+    spec = msg_defs.SUSCEPTANCE_CMD
     try:
-        # The simulator also rejects commands for other TCSCs and for samples it has not published.
-        _fuzz_callback(node._on_command, lambda: node.rejected, msg_defs.SUSCEPTANCE_CMD, node.sim.n_tcsc,
-                       expected_ids=(1,), max_sample=0)
+        # The simulator also rejects commands for other TCSCs and for samples it has not published
+        # (sample 0 is the current one before the start).
+        _fuzz_callback(node._on_command, lambda: node.rejected,
+                       lambda m: not _decodes(spec, m, expected_ids=node.tcsc_ids, max_sample=node.sample.k),
+                       st.one_of(near_valid(spec, ids=(1,), k_max=2, p_clean=0.5), near_valid(), random_msg()))
         assert not node.started  # nothing advanced the plant
     finally:
         node.destroy_node()
 
 
-@pytest.mark.parametrize('part,spec,n,ids', [('angles', msg_defs.ROTOR_ANGLES, 3, (2, 3, 4)),
-                                             ('speeds', msg_defs.ROTOR_SPEEDS, 4, (1, 2, 3, 4)),
-                                             ('phasors', msg_defs.TCSC_PHASORS, 1, (1,))])
-def test_controller_measurement_callback_fuzzed(ros_context, part, spec, n, ids):
+@pytest.mark.parametrize('part,spec,ids', [('angles', msg_defs.ROTOR_ANGLES, (2, 3, 4)),
+                                           ('speeds', msg_defs.ROTOR_SPEEDS, (1, 2, 3, 4)),
+                                           ('phasors', msg_defs.TCSC_PHASORS, (1,))])
+def test_controller_measurement_callback_fuzzed(ros_context, part, spec, ids):
     from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
 
     node = CoordinatedControllerNode(context=ros_context, parameter_overrides=_params(dict(SCEN, policy='lqr')))
     try:
-        _fuzz_callback(lambda m: node._on_part(part, spec, m), lambda: node.rejected, spec, n, expected_ids=ids)
+        _fuzz_callback(lambda m: node._on_part(part, spec, m), lambda: node.rejected,
+                       lambda m: not _decodes(spec, m, expected_ids=ids),
+                       st.one_of(near_valid(spec, ids=ids, p_clean=0.5), near_valid(), random_msg()))
         assert len(node._parts) <= 65  # bounded buffering of incomplete samples
     finally:
         node.destroy_node()
@@ -238,12 +251,13 @@ def test_channel_relay_callbacks_fuzzed(ros_context, mode):
         {'mode': mode, 'meas_delay_samples': 1, 'meas_loss': 0.2, 'meas_duplicate': 0.1, 'meas_jitter_ms': 5.0,
          'noise_angle_rad': 0.01, 'noise_voltage_pu': 0.01}))
     try:
-        for spec in MEAS_SPECS:
-            _fuzz_callback(lambda m, spec=spec: node.on_measurement(spec, m), lambda: node.rejected, spec, None)
-        _fuzz_callback(node.on_command, lambda: node.rejected, msg_defs.SUSCEPTANCE_CMD, None,
-                       st.one_of(near_valid(msg_defs.SUSCEPTANCE_CMD), random_msg()))
+        # the relay forwards any well-formed contract message (the receivers check the item sets)
+        for spec in MEAS_SPECS + (msg_defs.SUSCEPTANCE_CMD,):
+            cb = node.on_command if spec is msg_defs.SUSCEPTANCE_CMD else (lambda m, spec=spec: node.on_measurement(spec, m))
+            _fuzz_callback(cb, lambda: node.rejected, lambda m, spec=spec: not _decodes(spec, m),
+                           st.one_of(near_valid(spec, p_clean=0.5), near_valid(), random_msg()))
         if mode == 'lockstep':
             assert len(node._inbox) <= INBOX_LIMIT + 1 and len(node._ready_frames) <= INBOX_LIMIT + 1
-        assert node.forwarded == 0 or mode == 'realtime'
+            assert node.forwarded == 0   # no controller side: nothing may leave in lockstep
     finally:
         node.destroy_node()

@@ -220,7 +220,7 @@ def test_three_hosts_closed_loop_with_wide_area_delay(tmp_path):
         traj = tmp_path / 'trajectory.json'
         procs['simulator'] = _spawn(NS['sub'], 'tcsc_sim.nodes.simulator_node', 'tcsc_simulator',
                                     dict(SCEN, mode='lockstep', start_timeout_s=30.0, command_timeout_s=2.0,
-                                         trajectory_out=str(traj)), tmp_path)
+                                         wait_for_nodes=['tcsc_recorder'], trajectory_out=str(traj)), tmp_path)
         procs['simulator'].wait(timeout=50)
         time.sleep(1.0)
         for name in ('controller', 'relay', 'recorder'):
@@ -266,9 +266,8 @@ def test_three_hosts_closed_loop_with_wide_area_delay(tmp_path):
     t_meas = {int(k): int(s) for k, s in zip(meas.sample, meas.stamp_ns)}
     rtt = np.array([(s - t_meas[int(k)]) * 1e-6 for k, s in zip(cmd.sample, cmd.stamp_ns) if int(k) in t_meas])
     imposed = D_MEAS_MS + D_CMD_MS
-    # the recorder subscribes when it discovers the simulator's publishers (VOLATILE QoS): the first
-    # samples may pass before it joins; the latency is measured on every pair it did record
-    assert rtt.size >= 0.5 * len(run['samples']), (rtt.size, len(run['samples']))
+    # the simulator waits for the recorder (wait_for_nodes) before sample 0: every pair is in the bag
+    assert rtt.size >= 0.95 * len(run['samples']), (rtt.size, len(run['samples']))
     # both ends are receive times at the recorder, each with its own callback jitter (tens of ms
     # now and then on a loaded 2-core box): bound a low percentile, not the minimum
     assert np.percentile(rtt, 10) >= imposed - 5.0, np.percentile(rtt, [0, 10, 50, 90])

@@ -26,6 +26,7 @@ import argparse
 import json
 import math
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from typing import Any, Iterable
@@ -316,6 +317,8 @@ def ros_check(controllers: Iterable[str], contingencies: Iterable[str], delays: 
     from tcsc_sim.nodes.simulator_node import SimulatorNode
 
     rows: list[dict[str, Any]] = []
+    tmp_dir = tempfile.TemporaryDirectory(prefix='tcsc_delay_ros_')
+    tmp = tmp_dir.name
     for ctrl in controllers:
         for cont in contingencies:
             if cont not in CONTINGENCIES:
@@ -331,7 +334,9 @@ def ros_check(controllers: Iterable[str], contingencies: Iterable[str], delays: 
                 nodes = []
                 t0 = time.perf_counter()
                 try:
-                    sim = SimulatorNode(context=ctx, namespace=ns, parameter_overrides=P(dict(scen, mode='lockstep')))
+                    # trajectory_out: the node keeps its per-sample history only when it writes it
+                    sim = SimulatorNode(context=ctx, namespace=ns, parameter_overrides=P(dict(
+                        scen, mode='lockstep', trajectory_out=os.path.join(tmp, f'run{len(rows)}.json'))))
                     relay = ChannelNode(context=ctx, namespace=ns, parameter_overrides=P(
                         {'meas_delay_samples': int(d), 'meas_loss': float(loss),
                          'cmd_delay_samples': int(computation_delay), 'seed': int(seed)}))
@@ -372,6 +377,7 @@ def ros_check(controllers: Iterable[str], contingencies: Iterable[str], delays: 
                     progress(f'ROS {ctrl:12s} {cont:11s} d={d}: stabilized {row["stabilized_ros"]} '
                              f'(offline {row["stabilized_offline"]}), max |Δδ| {row["max_angle_difference_rad"]:.2e} rad, '
                              f'{wall:.1f} s wall')
+    tmp_dir.cleanup()
     return rows
 
 

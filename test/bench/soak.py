@@ -9,9 +9,8 @@ time; at the end it reads the bag back. Reported: memory growth after warm-up (f
 step-time drift (median of the last window / median of the first post-warm-up window), missed
 samples (simulator command timeouts) and sample gaps/duplicates in the bag.
 
-The simulator node keeps every sample in memory for its trajectory file (``_history``); for a soak
-that is unbounded by design, so this script bounds it (see ``BoundedSimulatorNode``) and reports
-the growth without it. ``--keep-history`` measures the node as it is.
+The simulator node keeps every sample in memory only when it is to write a trajectory file
+(``trajectory_out``); ``--keep-history`` sets it (the history then grows with the run, by design).
 
     .venv/bin/python test/bench/soak.py                    # one hour simulated (≈ 20–40 min wall here)
     .venv/bin/python test/bench/soak.py --sim-time 300     # the shortened run of docs/issue10.md
@@ -66,7 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--meas-delay', type=int, default=1, help='link: measurement delay (samples)')
     ap.add_argument('--meas-loss', type=float, default=0.02, help='link: frame loss fraction')
     ap.add_argument('--out', default='', help='folder for the bag and the report (default: a temp dir, removed)')
-    ap.add_argument('--keep-history', action='store_true', help='leave the simulator node\'s history unbounded')
+    ap.add_argument('--keep-history', action='store_true',
+                    help='write the simulator trajectory (the node then keeps every sample in memory)')
     ap.add_argument('--json', action='store_true')
     args = ap.parse_args(argv)
 
@@ -84,14 +84,6 @@ def main(argv: list[str] | None = None) -> int:
     from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
     from tcsc_sim.nodes.simulator_node import SimulatorNode
 
-    class BoundedSimulatorNode(SimulatorNode):
-        """The lead's simulator node with its in-memory trajectory bounded to the last 1000 samples."""
-
-        def __init__(self, *a, **kw):
-            super().__init__(*a, **kw)
-            if not args.keep_history:
-                self._history = collections.deque(self._history, maxlen=1000)
-
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix='tcsc_soak_'))
     out.mkdir(parents=True, exist_ok=True)
     scen_file = out / 'scenario.yaml'
@@ -102,8 +94,11 @@ def main(argv: list[str] | None = None) -> int:
     ctx = Context()
     rclpy.init(context=ctx)
     ex = SingleThreadedExecutor(context=ctx)
-    sim = BoundedSimulatorNode(context=ctx, namespace=ns, parameter_overrides=P(dict(
-        common, mode='lockstep', command_timeout_s=2.0, watchdog_samples=30)))
+    sim_params = dict(common, mode='lockstep', command_timeout_s=2.0, watchdog_samples=30,
+                      wait_for_nodes=['tcsc_recorder'])
+    if args.keep_history:   # the node keeps its per-sample history only when it will write it
+        sim_params['trajectory_out'] = str(out / 'trajectory.json')
+    sim = SimulatorNode(context=ctx, namespace=ns, parameter_overrides=P(sim_params))
     relay = ChannelNode(context=ctx, namespace=ns, parameter_overrides=P(
         {'meas_delay_samples': args.meas_delay, 'meas_loss': args.meas_loss, 'seed': 1}))
     ctrl = CoordinatedControllerNode(context=ctx, namespace=ns + '/remote',
@@ -165,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         'lost_synchronism_at_s': counters['simulator']['lost_synchronism_at_s'],
         'relay_held': counters['relay']['held'], 'relay_dropped': counters['relay']['measurement.dropped'],
         'controller_fallbacks': counters['controller']['fallbacks'], 'bag': series, 'windows': windows,
-        'history_bounded': not args.keep_history,
+        'trajectory_history_kept': bool(args.keep_history),
     }
     (out / 'soak_report.json').write_text(json.dumps(report, indent=1))
     if args.json:
