@@ -26,8 +26,8 @@ def cost_direct(gpc: SmibGPC, u, dk, dkm1) -> float:
                         + 0.5 * gpc.rho2 * np.asarray(u) ** 2))
 
 
-def sample(angle: float) -> Sample:
-    return Sample(k=0, t_s=0.0, rel_angles_rad=np.array([angle]), speeds_pu=np.ones(1),
+def sample(angle: float, k: int = 0) -> Sample:
+    return Sample(k=k, t_s=0.01 * k, rel_angles_rad=np.array([angle]), speeds_pu=np.ones(1),
                   tcsc_phasors=np.zeros((1, 4)), u_pu=np.zeros(1))
 
 
@@ -100,7 +100,7 @@ def test_warm_start_and_receding_horizon(model):
     d1 = gpc.diagnostics()
     assert d1['converged'] and d1['iterations'] >= 1 and 'solve_ms' in d1
     # The second call uses δk-1 from the first one (different problem from a fresh controller).
-    u2 = gpc.compute(sample(model.delta_e_rad + 0.28))
+    u2 = gpc.compute(sample(model.delta_e_rad + 0.28, k=1))
     fresh = SmibGPC(model, horizon=4)
     fresh.reset()
     u2_fresh = fresh.compute(sample(model.delta_e_rad + 0.28))
@@ -121,3 +121,20 @@ def test_closed_loop_stabilizes_3_7_1(model, N, constrained):
         s = sim.step(gpc.compute(s))
     assert not sim.lost_synchronism
     assert abs(s.extra['delta_dev_rad']) < math.radians(0.1)
+
+
+def test_gpc_sample_index(model):
+    """Duplicate/older k refused; a gap re-seeds δk-1 := δk (the same command as after reset)."""
+    from tcsc_control.interface import ControllerInputError
+
+    gpc = SmibGPC(model)
+    gpc.compute(sample(model.delta_e_rad + 0.3, k=0))
+    with pytest.raises(ControllerInputError, match='duplicate'):
+        gpc.compute(sample(model.delta_e_rad + 0.3, k=0))
+    gpc.compute(sample(model.delta_e_rad + 0.28, k=1))
+    assert gpc.diagnostics()['measurement_gaps'] == 0
+    u_gap = gpc.compute(sample(model.delta_e_rad + 0.2, k=5))
+    d = gpc.diagnostics()
+    assert d['measurement_gap'] and d['measurement_gaps'] == 1 and d['rejected_samples'] == 1
+    fresh = SmibGPC(model, warm_start=False)
+    assert u_gap[0] == pytest.approx(fresh.compute(sample(model.delta_e_rad + 0.2))[0], abs=1e-6)

@@ -100,10 +100,15 @@ def test_non_finite_bounds_and_reference_rejected(setup):
 
     kw = dict(delta_s=setup.delta_s)
     for lo, hi in ((np.nan, 0.5), (-0.5, np.nan), (-np.inf, 0.5), (-0.5, np.inf)):
-        with pytest.raises(ControllerConfigError, match='finite'):
+        with pytest.raises(ControllerConfigError, match='finite|NaN'):
             PredictiveController(setup.model, setup.weights, u_min=lo, u_max=hi, **kw)
-        with pytest.raises(ControllerConfigError, match='finite'):
+    for lo, hi in ((np.nan, 0.5), (-0.5, np.nan)):
+        with pytest.raises(ControllerConfigError, match='NaN'):
             LQRController(setup.lqr, lo, hi)
+    # the unsaturated linear law stays available (linear delay analysis)
+    free = LQRController(setup.lqr, -np.inf, np.inf)
+    dk = setup.delta_s + 0.1
+    assert np.allclose(free.compute(_sample(0, dk)), free.command(dk, dk))
     with pytest.raises(ControllerConfigError, match='u_min must be < u_max'):
         LQRController(setup.lqr, 0.5, -0.5)
     with pytest.raises(ControllerConfigError, match='reference must be finite'):
@@ -268,3 +273,48 @@ def test_two_tcscs_numpy_path():
     ctrl = make_controller('coordinated', sim2, horizon=3)
     out = ctrl.compute(_sample(0, dk))
     assert out.shape == (2,) and np.all(np.abs(out) <= 0.5)
+
+
+def test_sample_index_duplicate_older_and_gap(sim, setup):
+    """δ_{k-1} must be the angle one sample before: a duplicate or older k is refused (state
+    unchanged), a gap re-seeds δ_{k-1} := δ_k and is counted (measurement_gaps)."""
+    ds = setup.delta_s
+    traj = [ds + np.array([0.05, -0.02, 0.1]) + 0.03 * k * np.array([1, 0.5, 1]) for k in range(4)]
+    for name in ('lqr', 'coordinated', 'nmpc', 'coordinated-switch'):
+        ref = make_controller(name, sim)
+        us = [ref.compute(_sample(k, a))[0] for k, a in enumerate(traj)]
+        ctrl = make_controller(name, sim)
+        ctrl.compute(_sample(0, traj[0]))
+        ctrl.compute(_sample(1, traj[1]))
+        with pytest.raises(ControllerInputError, match='duplicate'):
+            ctrl.compute(_sample(1, traj[1]))
+        with pytest.raises(ControllerInputError, match='older'):
+            ctrl.compute(_sample(0, traj[0]))
+        assert ctrl.compute(_sample(2, traj[2]))[0] == pytest.approx(us[2], abs=1e-9), name
+        d = ctrl.diagnostics()
+        assert d['measurement_gaps'] == 0 and d['rejected_samples'] == 2 and not d['measurement_gap']
+        # gap k = 2 -> 4: δ_{k-1} := δ_k, i.e. the same command as a fresh controller at rest
+        u_gap = ctrl.compute(_sample(4, traj[3]))[0]
+        d = ctrl.diagnostics()
+        assert d['measurement_gap'] and d['measurement_gaps'] == 1, name
+        if name == 'lqr':
+            fresh = make_controller(name, sim)
+            assert u_gap == pytest.approx(fresh.compute(_sample(0, traj[3]))[0], abs=1e-12)
+        ctrl.reset()
+        assert ctrl.compute(_sample(0, traj[0]))[0] == pytest.approx(us[0], abs=1e-9)
+    lqr = make_controller('lqr', sim)
+    with pytest.raises(ControllerInputError, match='integer'):
+        lqr.compute(_sample(1.5, traj[0]))
+
+
+def test_gap_would_have_shifted_the_lqr_part_by_pu(setup):
+    """Why: with the LQR's ~50-70 p.u./rad gains on δ_k - δ_{k-1}, treating δ_{k-2} as δ_{k-1}
+    moves the unclipped LQR command by several p.u. for a 1 rad/s swing."""
+    from tcsc_control.multimachine.lqr import LQRController
+
+    c = LQRController(setup.lqr, -np.inf, np.inf)
+    step = np.full(3, 1.0 / 60)                      # 1 rad/s relative speed: 1/60 rad per sample
+    d0 = setup.delta_s
+    right = c.command(d0 + 2 * step, d0 + step)
+    wrong = c.command(d0 + 2 * step, d0)
+    assert np.max(np.abs(wrong - right)) > 0.5       # more than the whole TCSC range

@@ -187,7 +187,10 @@ class SwitchingController:
             diag = dict(self.lqr.diagnostics())
             diag['source'] = 'lqr'
         diag = dict(diag)
-        diag.update({'switched': self._switched_at is not None,
+        diag.update({'measurement_gap': self.buffer.last_gap,
+                     'measurement_gaps': self.buffer.gaps,
+                     'rejected_samples': self.buffer.rejected,
+                     'switched': self._switched_at is not None,
                      'switched_at_s': self._switched_at if self._switched_at is not None else float('nan'),
                      'lyapunov': V, 'solve_time_ms': (time.perf_counter() - t0) * 1e3})
         self._diag = diag

@@ -107,16 +107,21 @@ def solve_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np
     return P
 
 
-def check_bounds(u_min, u_max, m: int) -> tuple[np.ndarray, np.ndarray]:
-    """The TCSC range as two (m,) arrays: finite, u_min < u_max elementwise, else
-    ControllerConfigError (a NaN bound would make every clipped command NaN)."""
+def check_bounds(u_min, u_max, m: int, *, allow_infinite: bool = False
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The TCSC range as two (m,) arrays: finite (or, with ``allow_infinite``, ±inf for an
+    unsaturated side — never NaN), u_min < u_max elementwise, else ControllerConfigError (a NaN
+    bound would make every clipped command NaN)."""
     try:
         lo = np.broadcast_to(np.asarray(u_min, float), (m,)).copy()
         hi = np.broadcast_to(np.asarray(u_max, float), (m,)).copy()
     except (TypeError, ValueError) as exc:
         raise ControllerConfigError(f'u_min/u_max must be numbers or {m} values, got '
                                     f'{u_min!r}, {u_max!r}') from exc
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
+        raise ControllerConfigError(f'u_min and u_max must not be NaN, got {lo.tolist()} and '
+                                    f'{hi.tolist()}')
+    if not allow_infinite and not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
         raise ControllerConfigError(f'u_min and u_max must be finite (the TCSC range), got '
                                     f'{lo.tolist()} and {hi.tolist()}')
     if np.any(lo >= hi):
@@ -125,11 +130,14 @@ def check_bounds(u_min, u_max, m: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 class LQRController:
-    """u_k = -F(X_k - Xs) (4.44) from the measured relative angles, clipped to [u_min, u_max]."""
+    """u_k = -F(X_k - Xs) (4.44) from the measured relative angles, clipped to [u_min, u_max]
+    (±inf for no limit; NaN or u_min ≥ u_max raise ControllerConfigError)."""
 
     def __init__(self, design: LQRDesign, u_min: np.ndarray, u_max: np.ndarray) -> None:
         self.design = design
-        self.u_min, self.u_max = check_bounds(u_min, u_max, design.F.shape[0])
+        # ±inf allowed: the unsaturated linear law (delay analysis on the linear loop)
+        self.u_min, self.u_max = check_bounds(u_min, u_max, design.F.shape[0],
+                                              allow_infinite=True)
         self.buffer = MeasurementBuffer(design.delta_s.size)
         self._diag: dict[str, Any] = {}
 
@@ -150,7 +158,9 @@ class LQRController:
         self._diag = {'solve_time_ms': (time.perf_counter() - t0) * 1e3, 'iterations': 0,
                       'u_unclipped': float(raw[0]), 'clipped': bool(np.any(u != raw)),
                       'active_constraints': int(np.sum(u != raw)), 'fallback': False,
-                      'fallback_reason': ''}
+                      'fallback_reason': '', 'measurement_gap': self.buffer.last_gap,
+                      'measurement_gaps': self.buffer.gaps,
+                      'rejected_samples': self.buffer.rejected}
         return u
 
     def diagnostics(self) -> dict[str, Any]:

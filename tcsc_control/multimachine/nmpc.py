@@ -1,6 +1,7 @@
 """Multimachine nonlinear predictive controller, Algorithms 4.3 (NMPC) and 4.4 (coordinated).
 
-Per sample k: measure δ_k (δ_{k-1} is stored), predict over the horizon with the design model
+Per sample k: measure δ_k (δ_{k-1} is stored; a gap in the sample index re-seeds it and a duplicate
+or older index is refused, see ``measurement``), predict over the horizon with the design model
 (4.20)-(4.22), minimize (4.19) — or (4.56) with the LQR absorbed (4.54)-(4.55) — with the shared
 complementary-DFP minimizer (`tcsc_control.minimizer.minimize_cdfp`: (4.61), line search (4.62)
 with μ = 1e-4, ω = 0.1, restart with H = I when dᵀg ≥ 0), warm-started from the shifted previous
@@ -265,5 +266,8 @@ class PredictiveController:
             'fallback': bool(fallback_reason),
             'fallback_reason': fallback_reason,
             'source': source,
+            'measurement_gap': self.buffer.last_gap,
+            'measurement_gaps': self.buffer.gaps,
+            'rejected_samples': self.buffer.rejected,
         }
         return u

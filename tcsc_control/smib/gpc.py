@@ -31,6 +31,7 @@ import numpy as np
 
 from tcsc_control.interface import ControllerConfigError
 from tcsc_control.minimizer import MinimizeResult, MinimizerError, minimize_cdfp
+from tcsc_control.multimachine.measurement import SampleSequence
 from tcsc_control.smib.model import SmibDesignModel, measured_state
 from tcsc_sim.sample import Sample
 
@@ -79,7 +80,8 @@ class SmibGPC:
     """Receding-horizon nonlinear GPC for the SMIB TCSC (Controller protocol).
 
     Output feedback: uses only the measured rotor angle (δk and the previous δk-1; at the first
-    sample δk-1 = δk). Raises ControllerConfigError for horizon < 1, negative weights, a
+    sample, and after a gap in the sample index k, δk-1 := δk; a duplicate or older k raises
+    ControllerInputError). Raises ControllerConfigError for horizon < 1, negative weights, a
     non-positive max_iter, a tol that is not finite and > 0, or a singular design model (see SmibDesignModel).
     """
 
@@ -208,13 +210,19 @@ class SmibGPC:
     # ------------------------------------------------------------------ Controller protocol
     def reset(self) -> None:
         self._prev_delta: float | None = None
+        if not hasattr(self, '_sequence'):
+            self._sequence = SampleSequence()
+        self._sequence.reset()
         self._u = np.zeros(self.horizon)
         self._H: np.ndarray | None = None
         self._diag: dict[str, Any] = {}
 
     def compute(self, sample: Sample) -> np.ndarray:
         delta, _ = measured_state(sample, self.model)
-        dm1 = delta if self._prev_delta is None else self._prev_delta
+        k, gap = self._sequence.check(sample)     # duplicate/older k: ControllerInputError
+        self._sequence.accept(k, gap)
+        # a gap in k re-seeds δ_{k-1} := δ_k (see tcsc_control.multimachine.measurement)
+        dm1 = delta if (self._prev_delta is None or gap) else self._prev_delta
         self._prev_delta = delta
         u0 = H0 = None
         if self.warm_start:
@@ -239,7 +247,9 @@ class SmibGPC:
         self._diag = {'iterations': res.iterations, 'evaluations': res.evaluations,
                       'converged': res.converged, 'status': res.status, 'restarts': res.restarts,
                       'releases': res.releases, 'cost': res.f, 'solve_ms': solve_ms,
-                      'u_unclipped': float(res.u[0]), 'clipped': u_cmd != float(res.u[0])}
+                      'u_unclipped': float(res.u[0]), 'clipped': u_cmd != float(res.u[0]),
+                      'measurement_gap': gap, 'measurement_gaps': self._sequence.gaps,
+                      'rejected_samples': self._sequence.rejected}
         return np.array([u_cmd])
 
     def diagnostics(self) -> dict[str, Any]:
