@@ -7,6 +7,7 @@ at the 0.01 s sample.
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 
@@ -58,9 +59,12 @@ def test_3_7_1_bounded_control(result):
         # DFL uses more control than LQR (both integrations).
         assert r['dfl']['abs_control_integral'] > r['lqr']['abs_control_integral']
         assert r['dfl']['control_energy'] > r['lqr']['control_energy']
-        # GPC damps fastest (first to stay within ±1°).
+        # GPC damps fastest into ±1° ...
         assert r['gpc']['settling_s']['1deg'] < min(r['dfl']['settling_s']['1deg'],
                                                     r['lqr']['settling_s']['1deg'])
+        # ... but NOT into ±0.1°: there it is the slowest (only partly reproduced)
+        assert r['gpc']['settling_s']['0.1deg'] > max(r['dfl']['settling_s']['0.1deg'],
+                                                      r['lqr']['settling_s']['0.1deg'])
     acc = result['3.7.1']['accurate']
     # Accurate plant: GPC uses the least control (energy and ∫|u|).
     assert acc['gpc']['control_energy'] < min(acc['dfl']['control_energy'],
@@ -73,15 +77,56 @@ def test_3_7_1_bounded_control(result):
     assert eu['gpc']['positive_control_peaks'] > 20
 
 
+def wrong_be_fixed_points() -> dict[str, tuple[float, float]]:
+    """Independent of the closed-loop runs: the equilibria (δ∞ in deg, u∞) where each wrong-model
+    controller's steady command equals the command the plant needs to be at rest there,
+    u = Tm/(E V sin(δe + δ)) - Be (plant: Pe = E V (Be + u) sin(δe + δ) = Tm).
+
+    DFL (3.31) at ω = 0 with v = -k1 δ: -k1 δ = E V sin(δe + δ)(Be - Be').
+    GPC: at rest δk = δk-1 = δ, the command is the first move of its N = 2 solve from (δ, δ)."""
+    from scipy.optimize import brentq
+
+    from tcsc_control.smib.dfl import SmibDFL
+    from tcsc_control.smib.gpc import SmibGPC
+    from tcsc_control.smib.model import SmibDesignModel
+    from tcsc_sim.case import load_case
+
+    case = load_case('smib_classical')
+    E, V, Be, Tm, de = case.E, case.V, case.Be, case.Tm, case.delta_e_rad
+    model = SmibDesignModel.from_case(case, Be=0.8 * Be)
+    k1 = SmibDFL(model).K[0]
+
+    def needed(d):
+        return Tm / (E * V * math.sin(de + d)) - Be
+
+    d_dfl = brentq(lambda d: k1 * d + E * V * math.sin(de + d) * (Be - model.Be), -0.5, 0.5)
+    gpc = SmibGPC(model, horizon=2, max_iter=100, tol=1e-14)
+    d_gpc = brentq(lambda d: gpc.solve(d, d).u[0] - needed(d), -0.2, 0.1)
+    return {'dfl': (math.degrees(d_dfl), needed(d_dfl)), 'gpc': (math.degrees(d_gpc), needed(d_gpc))}
+
+
+def test_wrong_be_fixed_points():
+    fp = wrong_be_fixed_points()
+    assert fp['dfl'][0] == pytest.approx(-2.7757, abs=1e-3)
+    assert fp['gpc'][0] == pytest.approx(-1.6765, abs=1e-3)
+    assert fp['gpc'][1] == pytest.approx(0.008539, abs=2e-6)
+
+
 @pytest.mark.slow
 def test_3_7_2_wrong_be(result):
+    fp = wrong_be_fixed_points()
     for integ in ('accurate', 'euler'):
         r = result['3.7.2'][integ]
         assert all(r[c]['stable'] for c in CTLS)
-        # DFL and GPC converge to a wrong equilibrium (offsets in δ and u); LQR to the origin.
-        assert r['dfl']['final_offset_deg'] == pytest.approx(-2.78, abs=0.05)
-        assert r['gpc']['final_offset_deg'] == pytest.approx(-1.68, abs=0.05)
-        assert abs(r['dfl']['final_offset_u']) > 0.01 and abs(r['gpc']['final_offset_u']) > 0.005
+        # DFL and GPC converge to a wrong equilibrium (offsets in δ and u) — the fixed points
+        # computed independently above; LQR to the origin. (Forward Euler: the GPC chatters
+        # ±0.03°, so its mean over the last second sits 0.02° off.)
+        tol_deg = 0.005 if integ == 'accurate' else 0.03
+        for c in ('dfl', 'gpc'):
+            assert r[c]['final_offset_deg'] == pytest.approx(fp[c][0], abs=tol_deg), (integ, c)
+        assert r['dfl']['final_offset_u'] == pytest.approx(fp['dfl'][1], abs=1e-4)
+        if integ == 'accurate':
+            assert r['gpc']['final_offset_u'] == pytest.approx(fp['gpc'][1], abs=1e-4)
         assert abs(r['lqr']['final_offset_deg']) < 0.01 and abs(r['lqr']['final_offset_u']) < 1e-4
     # LQR damps worse than GPC (accurate plant: later into the ±1° band).
     acc = result['3.7.2']['accurate']
