@@ -109,12 +109,17 @@ def test_g0_design_model_destabilizes():
     assert not m['stable']
 
 
-def test_cct_enlarged_by_coordinated_gen3():
-    table = chapter4.cct_table(controllers=('none', 'lqr', 'coordinated'), buses=(3,),
-                               tolerance_s=1 / 60)
-    row = table['gen3']
-    assert row['coordinated']['cct_s'] > row['none']['cct_s'] + 1 / 60
-    assert row['coordinated']['cct_s'] > row['lqr']['cct_s'] + 1 / 60
+def test_cct_enlarged_by_coordinated_all_terminals():
+    """CCT with the coordinated law larger than with no control and than with the LQR alone, at
+    every generator terminal (coarse 1-cycle bisection here; the docs table uses 1 ms)."""
+    tol = 1 / 60
+    table = chapter4.cct_table(controllers=('none', 'lqr', 'coordinated'), buses=(2, 3, 4),
+                               tolerance_s=tol)
+    for bus in ('gen2', 'gen3', 'gen4'):
+        row = table[bus]
+        assert row['coordinated']['bracket_hit'] != 'upper', bus
+        assert row['coordinated']['cct_s'] > row['none']['cct_s'] + tol, bus
+        assert row['coordinated']['cct_s'] > row['lqr']['cct_s'] + tol, bus
 
 
 def test_cli_json(capsys, monkeypatch):

@@ -172,6 +172,33 @@ def test_g0_model_has_wrong_control_sign(net):
     assert abs(g0.Pm[1] - net[7][2]) > 0.5 and abs(full.Pm[1] - net[7][2]) < 1e-3
 
 
+def test_open_loop_step_plant_vs_design_model():
+    """The one direct check that u has the same meaning (sign, size) in the plant and in the
+    controllers' prediction model: +0.1 p.u. held for 1 s from the equilibrium. Plant (with its
+    own integration): δ2, δ3, δ4 move +4.98°, -1.36°, +2.82°; the default design model (with G)
+    +4.78°, -1.53°, +2.64° (within 0.25°); the text's G = 0 model -2.14°, -4.51°, -3.30°: the
+    signs of δ2 and δ4 wrong."""
+    from tcsc_control.multimachine.coordinated import build_setup
+    from tcsc_sim.events import Scenario
+    from tcsc_sim.simulator import make_simulator
+
+    sim = make_simulator('four_machine', Scenario(duration_s=1.0))
+    d0 = np.array(sim.reset().rel_angles_rad)
+    n = int(round(1.0 / sim.h_s))
+    for _ in range(n):
+        s = sim.step(np.array([0.1]))
+    plant = np.degrees(np.array(s.rel_angles_rad) - d0)
+    assert np.allclose(plant, [4.98, -1.36, 2.82], atol=0.01)
+    st = build_setup(sim)
+    model = np.degrees(st.model.predict(st.delta_s, st.delta_s, np.full(n, 0.1)).delta[-1] - st.delta_s)
+    assert np.allclose(model, [4.78, -1.53, 2.64], atol=0.01)
+    assert np.all(np.sign(model) == np.sign(plant)) and np.max(np.abs(model - plant)) < 0.25
+    g0 = build_setup(sim, transconductances=False)
+    m0 = np.degrees(g0.model.predict(g0.delta_s, g0.delta_s, np.full(n, 0.1)).delta[-1] - g0.delta_s)
+    assert np.allclose(m0, [-2.14, -4.51, -3.30], atol=0.01)
+    assert np.sign(m0[0]) != np.sign(plant[0]) and np.sign(m0[2]) != np.sign(plant[2])
+
+
 def test_state_weight_matches_431():
     Q = state_weight(DISSERTATION_WEIGHTS)
     expected = np.diag([101.0, 101.0, 110.0, 100.0, 100.0, 100.0])
