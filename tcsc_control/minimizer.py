@@ -21,8 +21,10 @@ SPEC §4.8 (dissertation Sec 4.7), used by the Chapter 3, 4 and 5 predictive con
   b = [lower; -upper] (b is 2M×1, SPEC [A]), the projected matrix (4.67)-(4.68)
   H_q = H - H C_q (C_qᵀ H C_q)⁻¹ C_qᵀ H has zero rows/columns on the active bounds; a new bound met
   by a step is added with (4.66); the multipliers are (4.69) L = (C_qᵀC_q)⁻¹C_qᵀ g (for bounds:
-  L = g_i at a lower bound, -g_i at an upper bound) and only the most negative one is released,
-  with (4.70)-(4.71), which for a bound reduces to H ← H_q + e_r e_rᵀ. A bound is released when
+  L = g_i at a lower bound, -g_i at an upper bound; multipliers above -1e-12·max(1, |f|) count as
+  zero) and only the most negative one is released, with (4.70)-(4.71), which for a bound reduces
+  to H ← H_q + e_r e_rᵀ — here H ← H_q + s e_r e_rᵀ with s the mean free diagonal of H (or the
+  last γᵀσ/γᵀγ), so the released direction gets H's scale (not in the text). A bound is released when
   the search on the current face has converged, or earlier when its multiplier dominates the free
   gradient (|L_r| ≥ ‖g_free‖∞, a standard anti-stalling rule; the text does not say when).
 
@@ -254,9 +256,13 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
     stall_guard = 0  # releases/additions without a step, bounded to avoid cycling
     stall_limit = 4 * m + 4
 
+    scale_hint = 1.0  # γᵀσ/γᵀγ of the last curvature update: the scale of H's diagonal
+
     def release_candidate(gl: list[float]) -> tuple[int, float, float]:
-        """(index, multiplier) of the most negative multiplier (4.69) or (-1, 0), and ‖g_free‖∞."""
-        r, best, gfree = -1, 0.0, 0.0
+        """(index, multiplier) of the most negative multiplier (4.69) or (-1, 0), and ‖g_free‖∞.
+        Multipliers above -1e-12·max(1, |f|) (f's round-off per unit step, as for
+        'precision_limit') count as zero: a -1e-17 from round-off releases nothing."""
+        r, best, gfree = -1, -1e-12 * max(1.0, abs(f)), 0.0
         for i, st in enumerate(state):
             if st == 0:
                 a = abs(gl[i])
@@ -272,7 +278,11 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
         nonlocal releases, n_active
         state[r] = 0
         n_active -= 1
-        H[r, r] += 1.0  # (4.70): H_q + P c_r c_rᵀ P/(c_rᵀ P c_r) = H_q + e_r e_rᵀ for bounds
+        # (4.70): H_q + P c_r c_rᵀ P/(c_rᵀ P c_r) = H_q + e_r e_rᵀ for bounds, scaled here to H:
+        # the mean diagonal of the free block (or the last γᵀσ/γᵀγ when nothing else is free),
+        # since after the Shanno–Phua scaling H's diagonal can be far from 1 (not in the text)
+        diag = [H[i, i] for i, st in enumerate(state) if st == 0 and i != r and H[i, i] > 0.0]
+        H[r, r] += sum(diag) / len(diag) if diag else scale_hint
         releases += 1
 
     def activate(i: int, at_lower: bool) -> None:
@@ -371,8 +381,10 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
         stall_guard = 0
         gam_sig = float(gamma @ sigma)
         if gam_sig > 1e-300:
+            gg = float(gamma @ gamma)
+            if gg > 0.0:
+                scale_hint = gam_sig / gg
             if fresh_identity:
-                gg = float(gamma @ gamma)
                 if gg > 0.0:
                     H *= gam_sig / gg
                 fresh_identity = False

@@ -233,3 +233,30 @@ def test_expand_leaves_a_nearly_linear_stretch_in_few_iterations():
     a = minimize_cdfp(q, np.zeros(3), max_iter=20)
     b = minimize_cdfp(q, np.zeros(3), max_iter=20, expand=True)
     assert np.array_equal(a.u, b.u) and a.evaluations == b.evaluations
+
+
+def test_release_takes_the_scale_of_h():
+    """(4.70) release on a problem whose inverse Hessian is 1e-3: the released direction gets
+    H's scale (mean free diagonal), not 1 — no 1000x overshoot and backtracking (6 evaluations,
+    9 with H_rr += 1)."""
+    a = 1e3
+    target = np.array([0.5, 0.5, 0.2])
+
+    def fun(u):
+        e = u - target
+        return 0.5 * a * float(e @ e), a * e
+
+    res = minimize_cdfp(fun, np.array([0.0, 0.9, 0.2]), lower=np.array([0.0, -1.0, -1.0]),
+                        upper=np.array([1.0, 0.9, 1.0]), max_iter=50, tol=1e-10)
+    assert res.converged and np.allclose(res.u, target, atol=1e-9)
+    assert res.releases == 2 and res.evaluations <= 6
+
+
+def test_round_off_multiplier_does_not_release():
+    """A multiplier of -1e-17 (round-off) is zero: the bound stays active."""
+    def fun(u):
+        return float(0.5 * (u[1] - 0.3) ** 2 - 1e-17 * u[0]), np.array([-1e-17, u[1] - 0.3])
+
+    res = minimize_cdfp(fun, np.zeros(2), lower=0.0, upper=1.0, max_iter=20, tol=1e-10)
+    assert res.converged and res.active_lower[0] and res.releases == 1
+    assert res.u[1] == pytest.approx(0.3, abs=1e-9)
