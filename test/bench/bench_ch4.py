@@ -11,7 +11,9 @@ Run: .venv/bin/python test/bench/bench_ch4.py [--quick]
    Σ_k ½|Y_k - Ys|²_V + ½|Y_k - Y_{k-1}|²_W + (ρ/2) u_k² over the run (and the mean optimal J).
    Rows: CDFP (the controller's default: ≤ 10 iterations, tol 1e-5, H = I each sample), CDFP+H
    (previous sample's H as H0), CDFP50 (≤ 50 iterations, tol 1e-8: converged CDFP).
-Targets (issue 6): coordinated median ≤ 0.5 ms, p99 ≤ 2 ms at horizon 4. "median/p99 ms" are wall
+Targets (issue 6): coordinated median ≤ 0.5 ms, p99 ≤ 2 ms at horizon 4. The whole-run median is
+over a 10 s run whose quiet tail needs few iterations; the "0-3s" columns are the transient window
+(fault and first swings) alone. "median/p99 ms" are wall
 times (perf_counter, as in the controller's diagnostics); "cpu" columns use the thread's CPU time,
 which excludes the time the process is descheduled on a shared box.
 """
@@ -33,6 +35,9 @@ from tcsc_control.multimachine.criterion import Criterion, FastObjective, check_
 from tcsc_control.multimachine.nmpc import PredictiveController  # noqa: E402
 from tcsc_sim.events import Fault, Scenario  # noqa: E402
 from tcsc_sim.simulator import make_simulator, run_closed_loop  # noqa: E402
+
+
+TRANSIENT_S = 3.0
 
 
 def scipy_solver(method: str):
@@ -85,7 +90,14 @@ def run(horizon: int, solver=None, duration=10.0, absorb=True, **kw):
     t = np.array([d['solve_time_ms'] for d in tr.diagnostics])
     it = np.array([d['iterations'] for d in tr.diagnostics])
     J = np.array([d['cost'] for d in tr.diagnostics])
+    # the transient window (first 3 s after the fault): the quiet tail needs few iterations and
+    # pulls the whole-run median down
+    ts = np.asarray(tr.t_s[:t.size])
+    win = ts < TRANSIENT_S
+    cpu_a = np.asarray(cpu[:t.size])
     return {'median': np.median(t), 'p99': np.percentile(t, 99), 'mean_it': it.mean(),
+            'tr_median': np.median(t[win]), 'tr_cpu_median': np.median(cpu_a[win]),
+            'tr_cpu_p99': np.percentile(cpu_a[win], 99), 'tr_it': it[win].mean(),
             'cpu_median': np.median(cpu), 'cpu_p99': np.percentile(cpu, 99), 'cpu_max': np.max(cpu),
             'stable': tr.stable, 'cl_cost': closed_loop_cost(tr, st.delta_s, st.weights),
             'mean_J': float(np.nanmean(J))}, st
@@ -100,7 +112,9 @@ def main() -> int:
           f'gen3_3c, {dur:g} s closed loop')
     print('\n## coordinated controller step time vs horizon (CDFP, ≤ 10 iterations)')
     print(f'{"horizon":>7s} {"median ms":>10s} {"p99 ms":>8s} {"cpu med":>8s} {"cpu p99":>8s} '
-          f'{"cpu max":>8s} {"iters":>6s} {"stable":>6s} {"eval µs fast":>13s} {"eval µs numpy":>14s}')
+          f'{"cpu max":>8s} {"iters":>6s} {"0-3s med":>9s} {"0-3s cpu med":>13s} '
+          f'{"0-3s cpu p99":>13s} {"0-3s it":>8s} {"stable":>6s} {"eval µs fast":>13s} '
+          f'{"eval µs numpy":>14s}')
     st = None
     for M in (4, 8, 16):
         r, st = run(M, duration=dur)
@@ -115,8 +129,9 @@ def main() -> int:
         lq = st.lqr.absorbed(st.u_min, st.u_max)
         t_np = timeit.timeit(lambda: crit.cost_and_gradient(dk, dk - 0.01, u, ds, lq), number=20) / 20 * 1e6
         print(f'{M:7d} {r["median"]:10.3f} {r["p99"]:8.3f} {r["cpu_median"]:8.3f} {r["cpu_p99"]:8.3f} '
-              f'{r["cpu_max"]:8.3f} {r["mean_it"]:6.1f} {str(r["stable"]):>6s} '
-              f'{t_fast:13.1f} {t_np:14.1f}')
+              f'{r["cpu_max"]:8.3f} {r["mean_it"]:6.1f} {r["tr_median"]:9.3f} '
+              f'{r["tr_cpu_median"]:13.3f} {r["tr_cpu_p99"]:13.3f} {r["tr_it"]:8.1f} '
+              f'{str(r["stable"]):>6s} {t_fast:13.1f} {t_np:14.1f}')
     print('\n## same closed loop (horizon 4), per-sample problem solved by different solvers')
     print(f'{"solver":>10s} {"median ms":>10s} {"p99 ms":>8s} {"ratio":>6s} {"iters":>6s} '
           f'{"stable":>6s} {"closed-loop cost":>17s} {"mean J*":>10s}')
