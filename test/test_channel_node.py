@@ -169,3 +169,38 @@ def test_link_statistics_on_diagnostics(ros_context, executor, spin):
     assert float(values['measurement.expected_loss_fraction']) == pytest.approx(0.25)
     relay.destroy_node()
     peer.destroy_node()
+
+
+def test_realtime_jitter_and_loss_statistics_over_dds(ros_context, executor, spin):
+    import rclpy
+    from tcsc_control.channel.channel_node import ChannelNode
+
+    relay = ChannelNode(context=ros_context, namespace=NS, parameter_overrides=_params(
+        {'mode': 'realtime', 'meas_delay_ms': 20.0, 'meas_jitter_ms': 30.0, 'meas_loss': 0.3, 'seed': 4}))
+    peer = rclpy.create_node('jitter_peer', context=ros_context, namespace=NS)
+    executor.add_node(relay)
+    executor.add_node(peer)
+    got: dict[int, float] = {}
+    peer.create_subscription(Float64MultiArray, 'remote/grid/rotor_speeds',
+                             lambda m: got.setdefault(msg_defs.decode(msg_defs.ROTOR_SPEEDS, m).sample, time.monotonic()),
+                             MEASUREMENT_QOS)
+    pub = peer.create_publisher(Float64MultiArray, 'grid/rotor_speeds', MEASUREMENT_QOS)
+    assert spin(executor, lambda: pub.get_subscription_count() and
+                relay.pub_meas['grid/rotor_speeds'].get_subscription_count(), 5.0)
+    sent: dict[int, float] = {}
+    n = 200
+    for k in range(n):
+        sent[k] = time.monotonic()
+        pub.publish(msg_defs.encode(msg_defs.ROTOR_SPEEDS, k / 60, k, [1.0, 1.0, 1.0, 1.0]))
+        spin(executor, lambda: False, 0.005)
+    link = relay.links['grid/rotor_speeds']
+    assert spin(executor, lambda: link.submitted == n and link.pending == 0 and len(got) == link.delivered, 10.0)
+    p = 0.3
+    assert abs(link.dropped / n - p) < 4 * (p * (1 - p) / n) ** 0.5
+    lat = np.array([got[k] - sent[k] for k in got]) * 1e3
+    assert lat.min() >= 20.0 and np.median(lat) < 20.0 + 30.0 + 20.0
+    # jitter reorders: some later samples overtake earlier ones on the wire
+    order = sorted(got, key=got.get)
+    assert order != sorted(order) and link.reordered > 0
+    relay.destroy_node()
+    peer.destroy_node()
