@@ -18,7 +18,6 @@ The simulator node keeps every sample in memory only when it is to write a traje
 from __future__ import annotations
 
 import argparse
-import collections
 import json
 import os
 import shutil
