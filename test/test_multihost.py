@@ -48,7 +48,6 @@ ADDR = {'sub': '10.77.0.1', 'cc': '10.77.0.2', 'site': '10.77.0.3'}
 DOMAIN = 150 + os.getpid() % 80          # RTPS ports 7400 + 250·D … (D <= 232)
 D_MEAS_MS, D_CMD_MS = 40.0, 25.0
 SCEN = {'case': 'four_machine', 'fault_bus': 2, 'fault_cycles': 20.0, 'duration_s': 1.5}
-ETH_P_ALL = 0x0003
 
 
 def _sh(*args: str, check: bool = True) -> subprocess.CompletedProcess:
