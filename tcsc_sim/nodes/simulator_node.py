@@ -306,9 +306,14 @@ class SimulatorNode(Node):
             listeners = {(i.node_namespace, i.node_name)
                          for i in self.get_subscriptions_info_by_topic(pub.topic_name)}
             names = {n for _, n in listeners}
-            if pub is not self.pub_events and not commanders <= listeners:
-                return False
-            if not self.wait_for_nodes <= names or pub.get_subscription_count() < len(listeners):
+            if pub is self.pub_events:
+                # Controllers need not listen to events; the other awaited nodes (recorder) must.
+                required = self.wait_for_nodes - {n for _, n in commanders}
+            else:
+                required = self.wait_for_nodes
+                if not commanders <= listeners:
+                    return False
+            if not required <= names or pub.get_subscription_count() < len(listeners):
                 return False
         return True
 
