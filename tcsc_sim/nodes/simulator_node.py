@@ -115,7 +115,7 @@ class SimulatorNode(Node):
         # Counters reported in diagnostics and in the trajectory file.
         self.rejected = 0
         self.stale = 0
-        self.missed = 0          # lockstep: command deadline passed; realtime: sample periods skipped
+        self.missed = 0          # lockstep: command deadline passed; realtime: samples published late
         self.late = 0            # realtime: no new command by the next sample
         self.watchdog_trips = 0
         self._log_throttle = Throttle(2.0)
@@ -366,17 +366,22 @@ class SimulatorNode(Node):
             return
         now = time.monotonic()
         if self._t_last_tick is not None:
-            dt = now - self._t_last_tick
-            self.period.add(dt * 1e3)
-            skipped = int(round(dt * self.realtime_factor / self.sim.h_s)) - 1
-            if skipped > 0:  # rclpy timers skip missed periods instead of queueing them
-                self.missed += skipped
+            self.period.add((now - self._t_last_tick) * 1e3)
         self._t_last_tick = now
-        got = self._take_command(None)
-        if not got:
-            self.late += 1
-        self._watchdog(got)
-        self._advance()
+        # The plant follows the wall clock: rclpy timers skip (not queue) missed periods, so a late
+        # tick advances every sample that is due, holding the command; the extra ones are counted
+        # as missed (their measurements went out late).
+        due = int((now - self._t_wall_start) * self.realtime_factor / self.sim.h_s + 1e-9)
+        steps = max(1, due - self.sample.k)
+        self.missed += steps - 1
+        for _ in range(steps):
+            got = self._take_command(None)
+            if not got:
+                self.late += 1
+            self._watchdog(got)
+            self._advance()
+            if self.done:
+                return
 
     def _finish(self) -> None:
         self.done = True
