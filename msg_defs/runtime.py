@@ -39,18 +39,27 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
              done: Callable[[Any], bool] | None = None, spin_timeout_s: float = 0.05) -> int:
     """Console-script main: network defaults, rclpy.init(args), spin until shutdown or ``done(node)``.
 
-    SIGINT and SIGTERM shut the context down (rclpy's default signal handlers); the node's
+    SIGINT and SIGTERM end the spin loop (the node's own handlers, not rclpy's); the node's
     ``close()`` (if any) runs before it is destroyed, so files are flushed. A NodeConfigError or an
     invalid parameter (wrong type, out of range) while building the node prints the message and
     returns 2 (no traceback).
     """
     apply_network_defaults()
+    import signal
+    import threading
+
     import rclpy
     from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                                   ParameterException)
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=list(args) if args is not None else sys.argv)
+    # Our own SIGINT/SIGTERM handling: a flag the spin loop checks, so that the context is never
+    # shut down under a spinning executor (that crashed the EventsExecutor here).
+    rclpy.init(args=list(args) if args is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda signum, frame: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
     executor = None
     code = 0
@@ -58,7 +67,7 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
         executor = make_executor()
         node = make_node()
         executor.add_node(node)
-        while rclpy.ok():
+        while rclpy.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=spin_timeout_s)
             if done is not None and done(node):
                 break
@@ -68,7 +77,7 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
                 if isinstance(exc, InvalidParameterTypeException) else '')
         print(f'error: {exc}{hint}', file=sys.stderr)
         code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except KeyboardInterrupt:
         pass
     finally:
         if node is not None:
@@ -81,6 +90,8 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return code
 
 

@@ -161,7 +161,8 @@ def test_invalid_parameters_refused(ros_context):
     ('tcsc_control.nodes.stc_node', 'tcsc_stc_controller',
      {'case': 'smib_detailed', 'fault_bus': 1, 'fault_cycles': 7.0, 'trip_line': '1-2', 'signals': ['speed:0']}),
 ])
-def test_console_script_starts_with_params_file_and_stops_on_sigint(tmp_path, module, node_name, params):
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_console_script_starts_with_params_file_and_stops_on_signal(tmp_path, module, node_name, params, sig):
     pfile = tmp_path / 'params.yaml'
     pfile.write_text(yaml.safe_dump({node_name: {'ros__parameters': params}}))
     proc = subprocess.Popen([sys.executable, '-m', module, '--ros-args', '--params-file', str(pfile)],
@@ -176,7 +177,7 @@ def test_console_script_starts_with_params_file_and_stops_on_sigint(tmp_path, mo
                 break
         assert proc.poll() is None, out
         t0 = time.monotonic()
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         proc.wait(timeout=5)
         assert time.monotonic() - t0 < 2.0
         assert proc.returncode == 0, out + proc.stdout.read()
