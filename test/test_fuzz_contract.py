@@ -221,7 +221,8 @@ def test_simulator_command_callback_fuzzed(ros_context):
         # (sample 0 is the current one before the start).
         _fuzz_callback(node._on_command, lambda: node.rejected,
                        lambda m: not _decodes(spec, m, expected_ids=node.tcsc_ids, max_sample=node.sample.k),
-                       st.one_of(near_valid(spec, ids=(1,), k_max=2, p_clean=0.5), near_valid(), random_msg()))
+                       st.one_of(near_valid(spec, ids=(1,), k_max=0, p_clean=0.5),
+                                 near_valid(spec, ids=(1,), k_max=3, p_clean=0.5), near_valid(), random_msg()))
         assert not node.started  # nothing advanced the plant
     finally:
         node.destroy_node()
