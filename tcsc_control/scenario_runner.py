@@ -236,8 +236,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     ctrl_name = 'tcsc_stc_controller' if args.controller in STC_POLICIES else 'tcsc_coordinated_controller'
     procs: dict[str, subprocess.Popen] = {}
     record = not args.no_record and _recorder_available()
-    # The simulator publishes sample 0 only when the controller (and the recorder) have matched.
-    sim_p['wait_for_nodes'] = [ctrl_name] + (['tcsc_recorder'] if record else [])
+    # The simulator publishes sample 0 only when the controller and the recorder have matched.
+    if record:
+        sim_p['wait_for_nodes'] = ['tcsc_recorder']
     t0 = time.monotonic()
     try:
         if record:

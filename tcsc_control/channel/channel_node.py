@@ -212,7 +212,8 @@ class ChannelNode(Node):
 
     # -- lockstep ----------------------------------------------------------------------------
     def _downstream_ready(self) -> bool:
-        return (all(p.get_subscription_count() > 0 for p in self.pub_meas.values())
+        # A controller subscribes only to the measurements it feeds back (e.g. the rotor angles).
+        return (any(p.get_subscription_count() > 0 for p in self.pub_meas.values())
                 and self.sub_cmd.get_publisher_count() > 0)
 
     def _lockstep_tick(self) -> None:

@@ -1,13 +1,14 @@
 """Controller nodes: measurements in (msg_defs), one core Controller call per sample, command out.
 
-The node assembles sample k from ``grid/rotor_angles``, ``grid/rotor_speeds`` and
-``grid/tcsc_phasors`` (all three carrying sample index k), calls ``controller.compute(sample)`` and
+The node assembles sample k from the measurement topics it needs (all carrying sample index k), calls ``controller.compute(sample)`` and
 publishes ``tcsc/susceptance_cmd`` tagged with the same t_s and k.
 
 Bad input and faults (documented behaviour):
-Plants with stator models also publish ``grid/armature_currents``; nodes whose controller feeds
-back the armature current wait for it too (``needs_armature_currents``) and pass it in
-``Sample.extra`` as ``It_pu_<i>`` (and ``It_pu`` for a single machine), the plants' own keys.
+A node subscribes only to the measurements its controller feeds back (``measurement_parts``): the
+Chapter 4 controllers telemeter the relative rotor angles only (SPEC §4.10); the STC node what
+its ``signals`` name. Sample fields of topics not subscribed are NaN. Plants with stator models
+also publish ``grid/armature_currents``, passed in ``Sample.extra`` as ``It_pu_<i>`` (and
+``It_pu`` for a single machine), the plants' own keys.
 
 * a malformed or non-finite message is rejected by msg_defs.decode, counted and logged (throttled);
   no command is produced for it (the simulator holds the last command until its deadline/watchdog);
@@ -51,6 +52,10 @@ def int_param(text: str, lo: int, hi: int) -> ParameterDescriptor:
     return ParameterDescriptor(description=text, integer_range=[IntegerRange(from_value=lo, to_value=hi, step=1)])
 
 
+_PART_SPECS = {'angles': msg_defs.ROTOR_ANGLES, 'speeds': msg_defs.ROTOR_SPEEDS,
+               'phasors': msg_defs.TCSC_PHASORS, 'currents': msg_defs.ARMATURE_CURRENTS}
+
+
 class ControllerNode(Node):
     """Generic controller node; subclasses declare their controller parameters.
 
@@ -92,21 +97,15 @@ class ControllerNode(Node):
 
         self.pub_cmd = self.create_publisher(Float64MultiArray, msg_defs.SUSCEPTANCE_CMD.name, COMMAND_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, msg_defs.DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
-        self.create_subscription(Float64MultiArray, msg_defs.ROTOR_ANGLES.name,
-                                 lambda m: self._on_part('angles', msg_defs.ROTOR_ANGLES, m), MEASUREMENT_QOS)
-        self.create_subscription(Float64MultiArray, msg_defs.ROTOR_SPEEDS.name,
-                                 lambda m: self._on_part('speeds', msg_defs.ROTOR_SPEEDS, m), MEASUREMENT_QOS)
-        self.create_subscription(Float64MultiArray, msg_defs.TCSC_PHASORS.name,
-                                 lambda m: self._on_part('phasors', msg_defs.TCSC_PHASORS, m), MEASUREMENT_QOS)
         n_angles = int(np.asarray(self.design_sim.reset().rel_angles_rad).size)
         machine_ids = tuple(self.design_sim.machine_ids)
         self._expected_ids = {'angles': machine_ids[len(machine_ids) - n_angles:], 'speeds': machine_ids,
                               'phasors': tuple(range(1, self.n_tcsc + 1)), 'currents': machine_ids}
-        self._required = ['angles', 'speeds', 'phasors']
-        if self.needs_armature_currents():
-            self._required.append('currents')
-            self.create_subscription(Float64MultiArray, msg_defs.ARMATURE_CURRENTS.name,
-                                     lambda m: self._on_part('currents', msg_defs.ARMATURE_CURRENTS, m),
+        self._required = list(self.measurement_parts())
+        for part in self._required:
+            spec = _PART_SPECS[part]
+            self.create_subscription(Float64MultiArray, spec.name,
+                                     lambda m, part=part, spec=spec: self._on_part(part, spec, m),
                                      MEASUREMENT_QOS)
         self._parts: dict[int, dict[str, msg_defs.LabelledArray]] = {}
         self._last_k = -1
@@ -132,9 +131,10 @@ class ControllerNode(Node):
         """Keyword arguments for the registry factory of ``self.policy``."""
         return {}
 
-    def needs_armature_currents(self) -> bool:
-        """True if samples must also wait for ``grid/armature_currents``."""
-        return False
+    def measurement_parts(self) -> tuple[str, ...]:
+        """The measurement topics a sample is assembled from (subset of _PART_SPECS); the
+        Sample fields of the others are NaN. Default: angles, speeds and TCSC phasors."""
+        return ('angles', 'speeds', 'phasors')
 
     # -- construction ------------------------------------------------------------------------
     def _build_controller(self):
@@ -209,9 +209,15 @@ class ControllerNode(Node):
             del self._parts[min(self._parts)]
 
     def _compute(self, k: int, parts: dict[str, msg_defs.LabelledArray]) -> None:
-        t_s = parts['angles'].t_s
-        sample = Sample(k=k, t_s=t_s, rel_angles_rad=parts['angles'].flat.copy(),
-                        speeds_pu=parts['speeds'].flat.copy(), tcsc_phasors=parts['phasors'].values.copy(),
+        t_s = next(iter(parts.values())).t_s
+        nan = math.nan
+        sample = Sample(k=k, t_s=t_s,
+                        rel_angles_rad=(parts['angles'].flat.copy() if 'angles' in parts
+                                        else np.full(len(self._expected_ids['angles']), nan)),
+                        speeds_pu=(parts['speeds'].flat.copy() if 'speeds' in parts
+                                   else np.full(self.n_machines, nan)),
+                        tcsc_phasors=(parts['phasors'].values.copy() if 'phasors' in parts
+                                      else np.full((self.n_tcsc, 4), nan)),
                         u_pu=self._last_u.copy())
         if 'currents' in parts:
             it = parts['currents'].flat

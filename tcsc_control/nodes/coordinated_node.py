@@ -33,6 +33,11 @@ class CoordinatedControllerNode(ControllerNode):
     def __init__(self, node_name: str = 'tcsc_coordinated_controller', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
 
+    def measurement_parts(self) -> tuple[str, ...]:
+        # Algorithm 4.3/4.4 and the LQR use the measured relative rotor angles only (SPEC §4.10:
+        # "measurements: δ2, δ3, δ4"); the TCSC bus phasors are predicted by the design model.
+        return ('angles',)
+
     def declare_controller_parameters(self) -> None:
         self.declare_parameter('horizon', 4, int_param('prediction horizon (samples)', 1, 64))
         self.declare_parameter('max_iter', 10, int_param('complementary-DFP iterations per sample', 1, 1000))

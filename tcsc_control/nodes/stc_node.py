@@ -51,8 +51,22 @@ class STCControllerNode(ControllerNode):
         self.declare_parameter('computation_delay', 0, int_param('extra samples of computation delay', 0, 1))
         self.declare_parameter('adapt', True, d(description='False: fixed model theta0'))
 
-    def needs_armature_currents(self) -> bool:
-        return any(str(s).startswith('extra:It_pu') for s in self.get_parameter('signals').value)
+    def measurement_parts(self) -> tuple[str, ...]:
+        """The topics the configured output signals come from."""
+        parts = []
+        for spec in self.get_parameter('signals').value:
+            kind, _, arg = str(spec).partition(':')
+            part = {'speed': 'speeds', 'rel_angle': 'angles'}.get(kind)
+            if kind == 'extra' and arg.startswith('It_pu'):
+                part = 'currents'
+            if part is None:
+                raise NodeConfigError(f"signal {spec!r} is not measured over ROS; use 'speed:i', "
+                                      f"'rel_angle:j' or 'extra:It_pu[_i]' (armature current)")
+            if part not in parts:
+                parts.append(part)
+        if not parts:
+            raise NodeConfigError('parameter signals must name at least one output signal')
+        return tuple(parts)
 
     def controller_params(self) -> dict[str, Any]:
         def g(name: str):

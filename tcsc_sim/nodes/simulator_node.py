@@ -75,7 +75,7 @@ class SimulatorNode(Node):
         self.declare_parameter('trajectory_out', '', d(description='write the run (JSON) here at the end'))
         self.declare_parameter('wait_for_nodes', [''], d(
             description='names of nodes (e.g. the recorder) that must subscribe to every measurement '
-                        'topic before sample 0 is published, besides the command publishers'))
+                        'and event topic before sample 0 is published'))
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         p = self.get_parameter
@@ -289,11 +289,12 @@ class SimulatorNode(Node):
                                        self.sample.k, [msg_defs.EVENT_CODES[name], bus_from, bus_to]))
 
     def _ready_to_start(self) -> bool:
-        """Start when every node publishing the command also subscribes to all measurements.
+        """Start when every node publishing the command listens to (some of) the measurements.
 
         Checking the graph (not just "some subscriber") avoids publishing sample 0 before the
         controller has matched, e.g. when the recorder was discovered first; nodes named in
-        ``wait_for_nodes`` (the scenario runner names the recorder) must have matched too. After
+        ``wait_for_nodes`` (the scenario runner names the recorder) must listen to every
+        measurement and event topic. Every discovered listener must be matched. After
         ``start_timeout_s`` the run starts anyway (the watchdog then handles a missing controller).
         """
         if time.monotonic() - self._t_wall_start > self.start_timeout_s:
@@ -302,20 +303,20 @@ class SimulatorNode(Node):
                       for i in self.get_publishers_info_by_topic(self.sub_cmd.topic_name)}
         if not commanders or self.sub_cmd.get_publisher_count() < len(commanders):
             return False
-        for pub in (self.pub_angles, self.pub_speeds, self.pub_phasors, self.pub_events):
+        listening_commanders: set = set()
+        for pub in (self.pub_angles, self.pub_speeds, self.pub_phasors, self.pub_currents, self.pub_events):
+            if pub is None:
+                continue
             listeners = {(i.node_namespace, i.node_name)
                          for i in self.get_subscriptions_info_by_topic(pub.topic_name)}
-            names = {n for _, n in listeners}
-            if pub is self.pub_events:
-                # Controllers need not listen to events; the other awaited nodes (recorder) must.
-                required = self.wait_for_nodes - {n for _, n in commanders}
-            else:
-                required = self.wait_for_nodes
-                if not commanders <= listeners:
-                    return False
-            if not required <= names or pub.get_subscription_count() < len(listeners):
+            if pub.get_subscription_count() < len(listeners):
+                return False  # discovered but not matched yet
+            if pub is not self.pub_events:
+                listening_commanders |= commanders & listeners
+            if not self.wait_for_nodes <= {n for _, n in listeners}:
                 return False
-        return True
+        # every commanding node listens to the measurements it needs (at least one topic)
+        return listening_commanders == commanders
 
     def _start(self) -> None:
         self.started = True
