@@ -105,11 +105,11 @@ def test_controller_counts_bad_measurements_and_keeps_running(ros_context, execu
     send(5)
     assert spin(executor, lambda: len(cmds) == 1, 5.0)
     assert msg_defs.decode(msg_defs.SUSCEPTANCE_CMD, cmds[0]).sample == 5
-    send(3)  # out of order: ignored
-    assert spin(executor, lambda: ctrl.out_of_order >= 3, 5.0)
+    send(3)  # out of order: ignored (the Chapter 4 node listens to the rotor angles only)
+    assert spin(executor, lambda: ctrl.out_of_order >= 1, 5.0)
     send(6)
     assert spin(executor, lambda: len(cmds) == 2, 5.0)
-    assert ctrl.rejected == 2 and len(cmds) == 2
+    assert ctrl.rejected == 2 and len(cmds) == 2 and ctrl.out_of_order == 1
     ctrl.destroy_node()
     tester.destroy_node()
 
