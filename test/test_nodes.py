@@ -89,7 +89,8 @@ def test_controller_counts_bad_measurements_and_keeps_running(ros_context, execu
     tester.create_subscription(Float64MultiArray, msg_defs.SUSCEPTANCE_CMD.name, cmds.append, COMMAND_QOS)
     pubs = {s.name: tester.create_publisher(Float64MultiArray, s.name, MEASUREMENT_QOS)
             for s in (msg_defs.ROTOR_ANGLES, msg_defs.ROTOR_SPEEDS, msg_defs.TCSC_PHASORS)}
-    assert spin(executor, lambda: all(p.get_subscription_count() for p in pubs.values()), 5.0)
+    assert spin(executor, lambda: pubs[msg_defs.ROTOR_ANGLES.name].get_subscription_count() > 0, 5.0)
+    assert pubs[msg_defs.ROTOR_SPEEDS.name].get_subscription_count() == 0  # not fed back
 
     def send(k: int, angles=(-1.2, -0.98, -1.5)):
         pubs[msg_defs.ROTOR_ANGLES.name].publish(msg_defs.encode(msg_defs.ROTOR_ANGLES, k / 60, k, angles, (2, 3, 4)))
