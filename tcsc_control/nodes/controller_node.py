@@ -30,7 +30,7 @@ from typing import Any, Sequence
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
@@ -39,17 +39,8 @@ from msg_defs import MalformedMessage, decode, encode
 from msg_defs.qos import COMMAND_QOS, DIAGNOSTICS_QOS, MEASUREMENT_QOS
 from msg_defs.runtime import NodeConfigError, StepTimer, Throttle, check_choice, diagnostic_array
 from tcsc_sim.sample import Sample
-from tcsc_sim.scenario_options import scenario_from_options
+from tcsc_sim.nodes.grid_params import declare_grid_parameters, float_param, simulator_from_parameters
 
-
-
-def float_param(text: str, lo: float, hi: float) -> ParameterDescriptor:
-    return ParameterDescriptor(description=text, floating_point_range=[
-        FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
-
-
-def int_param(text: str, lo: int, hi: int) -> ParameterDescriptor:
-    return ParameterDescriptor(description=text, integer_range=[IntegerRange(from_value=lo, to_value=hi, step=1)])
 
 
 _PART_SPECS = {'angles': msg_defs.ROTOR_ANGLES, 'speeds': msg_defs.ROTOR_SPEEDS,
@@ -70,15 +61,8 @@ class ControllerNode(Node):
     def __init__(self, node_name: str, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         d = ParameterDescriptor
-        self.declare_parameter('case', 'four_machine', d(description='built-in case name or YAML path'))
+        declare_grid_parameters(self)  # the design model's case and post-fault topology
         self.declare_parameter('policy', self.default_policy, d(description=f'one of {list(self.policies)}'))
-        self.declare_parameter('h_s', 0.0, float_param('control sample (s); 0 = the case default', 0.0, 1.0))
-        self.declare_parameter('scenario_file', '', d(description='YAML scenario (design: post-fault topology)'))
-        self.declare_parameter('fault_bus', 0, int_param('fault bus of the scenario (0 = none)', 0, 100000))
-        self.declare_parameter('fault_cycles', 0.0, float_param('fault duration (cycles)', 0.0, 1e4))
-        self.declare_parameter('fault_at_s', 0.0, float_param('fault time (s)', 0.0, 1e6))
-        self.declare_parameter('trip_line', '', d(description='line FROM-TO opened at clearing'))
-        self.declare_parameter('duration_s', 10.0, float_param('scenario duration (s)', 0.0, 1e6))
         self.declare_parameter('step_budget_ms', 0.0,
                                float_param('publish the fallback if a step takes longer (0 = no budget)', 0.0, 1e4))
         self.declare_parameter('stats_out', '', d(description='write step-time statistics (JSON) here on close'))
@@ -139,18 +123,11 @@ class ControllerNode(Node):
     # -- construction ------------------------------------------------------------------------
     def _build_controller(self):
         from tcsc_control.registry import make_controller
-        from tcsc_sim.simulator import make_simulator
 
-        p = self.get_parameter
+        design_sim = simulator_from_parameters(self)
         try:
-            scenario = scenario_from_options(
-                scenario_file=p('scenario_file').value, fault_bus=p('fault_bus').value,
-                fault_cycles=p('fault_cycles').value, fault_at_s=p('fault_at_s').value,
-                trip_line=p('trip_line').value, duration_s=p('duration_s').value)
-            h = p('h_s').value
-            design_sim = make_simulator(p('case').value, scenario, **({'h_s': h} if h > 0 else {}))
             controller = make_controller(self.policy, design_sim, **self.controller_params())
-        except (ValueError, OSError) as exc:
+        except ValueError as exc:  # ControllerConfigError
             raise NodeConfigError(str(exc)) from exc
         controller.reset()
         return controller, design_sim

@@ -12,7 +12,8 @@ from typing import Any
 from rcl_interfaces.msg import ParameterDescriptor
 
 from msg_defs.runtime import NodeConfigError, check_choice, run_node
-from tcsc_control.nodes.controller_node import ControllerNode, float_param, int_param
+from tcsc_control.nodes.controller_node import ControllerNode
+from tcsc_sim.nodes.grid_params import float_param, int_param
 
 # Which node parameters each policy's factory takes.
 POLICY_PARAMS: dict[str, tuple[str, ...]] = {

@@ -19,7 +19,8 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.parameter import Parameter
 
 from msg_defs.runtime import NodeConfigError, run_node
-from tcsc_control.nodes.controller_node import ControllerNode, float_param, int_param
+from tcsc_control.nodes.controller_node import ControllerNode
+from tcsc_sim.nodes.grid_params import float_param, int_param
 
 
 class STCControllerNode(ControllerNode):

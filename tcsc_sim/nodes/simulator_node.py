@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 from diagnostic_msgs.msg import DiagnosticArray
@@ -33,20 +33,11 @@ from diagnostic_msgs.msg import DiagnosticArray
 import msg_defs
 from msg_defs import MalformedMessage, decode, encode
 from msg_defs.qos import CLOCK_PUB_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENT_QOS, MEASUREMENT_QOS
-from msg_defs.runtime import NodeConfigError, StepTimer, Throttle, check_choice, diagnostic_array, run_node
+from msg_defs.runtime import StepTimer, Throttle, check_choice, diagnostic_array, run_node
 from tcsc_sim.sample import Sample
-from tcsc_sim.scenario_options import scenario_from_options
+from tcsc_sim.nodes.grid_params import declare_grid_parameters, float_param, int_param, simulator_from_parameters
 
 MODES = ('lockstep', 'realtime')
-
-
-def _fdesc(text: str, lo: float, hi: float) -> ParameterDescriptor:
-    return ParameterDescriptor(description=text, floating_point_range=[
-        FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
-
-
-def _idesc(text: str, lo: int, hi: int) -> ParameterDescriptor:
-    return ParameterDescriptor(description=text, integer_range=[IntegerRange(from_value=lo, to_value=hi, step=1)])
 
 
 class SimulatorNode(Node):
@@ -55,23 +46,15 @@ class SimulatorNode(Node):
     def __init__(self, node_name: str = 'tcsc_simulator', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         d = ParameterDescriptor
-        self.declare_parameter('case', 'four_machine', d(description='built-in case name or YAML path'))
+        declare_grid_parameters(self)
         self.declare_parameter('mode', 'lockstep', d(description='lockstep | realtime'))
-        self.declare_parameter('h_s', 0.0, _fdesc('control sample (s); 0 = the case default', 0.0, 1.0))
-        self.declare_parameter('duration_s', 10.0, _fdesc('simulated time after the start (s)', 0.0, 1e6))
-        self.declare_parameter('scenario_file', '', d(description='YAML scenario (Scenario.to_dict); '
-                                                              'overrides the fault_* parameters'))
-        self.declare_parameter('fault_bus', 0, _idesc('bus of a three-phase fault (0 = none)', 0, 100000))
-        self.declare_parameter('fault_cycles', 0.0, _fdesc('fault duration (cycles)', 0.0, 1e4))
-        self.declare_parameter('fault_at_s', 0.0, _fdesc('fault time (s)', 0.0, 1e6))
-        self.declare_parameter('trip_line', '', d(description='line FROM-TO opened at clearing ("" = none)'))
         self.declare_parameter('command_timeout_s', 2.0,
-                               _fdesc('lockstep: wall time to wait for a command', 0.001, 60.0))
+                               float_param('lockstep: wall time to wait for a command', 0.001, 60.0))
         self.declare_parameter('watchdog_samples', 30,
-                               _idesc('samples without a valid command before nominal compensation', 1, 10**9))
-        self.declare_parameter('realtime_factor', 1.0, _fdesc('realtime: simulated/wall speed', 0.01, 100.0))
+                               int_param('samples without a valid command before nominal compensation', 1, 10**9))
+        self.declare_parameter('realtime_factor', 1.0, float_param('realtime: simulated/wall speed', 0.01, 100.0))
         self.declare_parameter('start_timeout_s', 10.0,
-                               _fdesc('wait this long (wall) for a command publisher before starting', 0.0, 600.0))
+                               float_param('wait this long (wall) for a command publisher before starting', 0.0, 600.0))
         self.declare_parameter('trajectory_out', '', d(description='write the run (JSON) here at the end'))
         self.declare_parameter('wait_for_nodes', [''], d(
             description='names of nodes (e.g. the recorder) that must subscribe to every measurement '
@@ -80,18 +63,8 @@ class SimulatorNode(Node):
 
         p = self.get_parameter
         self.mode = check_choice('mode', p('mode').value, MODES)
-        try:
-            scenario = scenario_from_options(
-                scenario_file=p('scenario_file').value, fault_bus=p('fault_bus').value,
-                fault_cycles=p('fault_cycles').value, fault_at_s=p('fault_at_s').value,
-                trip_line=p('trip_line').value, duration_s=p('duration_s').value)
-            from tcsc_sim.simulator import make_simulator
-            h = p('h_s').value
-            kwargs = {'h_s': h} if h > 0 else {}
-            self.sim = make_simulator(p('case').value, scenario, **kwargs)
-        except (ValueError, OSError) as exc:  # CaseError, ScenarioError are ValueErrors
-            raise NodeConfigError(str(exc)) from exc
-        self.scenario = scenario
+        self.sim = simulator_from_parameters(self)
+        scenario = self.scenario = self.sim.scenario
         self.duration_s = float(scenario.duration_s)
         self.n_samples = int(round(self.duration_s / self.sim.h_s))
         self.command_timeout_s = float(p('command_timeout_s').value)
@@ -334,13 +307,19 @@ class SimulatorNode(Node):
         self._publish_sample(self.sample)
         self._t_wait = time.monotonic()
 
-    def _lockstep_tick(self) -> None:
-        """Start-up and the command deadline; a timely command advances from _on_command."""
+    def _waiting_to_start(self) -> bool:
+        """True while the run has not started (starting it when ready) or is over."""
         if self.done:
-            return
+            return True
         if not self.started:
             if self._ready_to_start():
                 self._start()
+            return True
+        return False
+
+    def _lockstep_tick(self) -> None:
+        """Start-up and the command deadline; a timely command advances from _on_command."""
+        if self._waiting_to_start():
             return
         if time.monotonic() - self._t_wait >= self.command_timeout_s:
             if self.sample.k == 0 and self.start_retries < 3:
@@ -359,11 +338,7 @@ class SimulatorNode(Node):
             self._advance()
 
     def _realtime_tick(self) -> None:
-        if self.done:
-            return
-        if not self.started:
-            if self._ready_to_start():
-                self._start()
+        if self._waiting_to_start():
             return
         now = time.monotonic()
         if self._t_last_tick is not None:
