@@ -86,6 +86,24 @@ def across_processes(duration: float, record: bool, mode: str = 'lockstep', poli
     return row
 
 
+def sleep_loop_baseline(seconds: float, h: float = 1 / 60) -> dict:
+    """Period jitter of a bare Python loop sleeping to a 60 Hz schedule (no ROS): the floor the
+    machine itself sets for any realtime node."""
+    t0 = last = time.monotonic()
+    nxt = t0 + h
+    periods = []
+    while time.monotonic() - t0 < seconds:
+        time.sleep(max(0.0, nxt - time.monotonic()))
+        now = time.monotonic()
+        periods.append((now - last) * 1e3)
+        last = now
+        nxt += h
+    periods.sort()
+    n = len(periods)
+    return {'median_ms': periods[n // 2], 'p99_ms': periods[int(0.99 * n)], 'max_ms': periods[-1],
+            'late_periods': sum(1 for p in periods if p > 1.5 * h * 1e3), 'n': n}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--duration', type=float, default=10.0)
@@ -98,7 +116,9 @@ def main() -> None:
             in_process(args.duration, 'single', 'none'),
             across_processes(args.duration, record=False),
             across_processes(args.duration, record=True)]
+    baseline = None
     if not args.skip_realtime:
+        baseline = sleep_loop_baseline(min(args.realtime_seconds, 60.0))
         rows.append(across_processes(args.realtime_seconds, record=True, mode='realtime'))
     print(f'{"configuration":52s} {"loop wall s":>11s} {"× real time":>11s} {"missed":>6s} '
           f'{"ctrl step ms":>12s} {"latency med/p99 ms":>19s} {"extra":s}')
@@ -110,6 +130,10 @@ def main() -> None:
             extra = f'incl. process start-up {r["total_wall_s"]:.1f} s'
         print(f'{r["row"]:52s} {r["wall_s"]:11.2f} {r["x_realtime"]:11.1f} {r["missed"]:6d} '
               f'{(r["step_median_ms"] or 0):12.3f} {r["latency_median_ms"]:8.3f} / {r["latency_p99_ms"]:8.3f} {extra}')
+    if baseline:
+        print(f"\nbare 60 Hz sleep loop, no ROS ({baseline['n']} periods): median {baseline['median_ms']:.2f} ms, "
+              f"p99 {baseline['p99_ms']:.2f} ms, max {baseline['max_ms']:.1f} ms, "
+              f"{baseline['late_periods']} periods > 1.5 h")
     print(f'\nmachine load average: {os.getloadavg()}')
     _ = np
 
