@@ -178,6 +178,7 @@ def summarize(trajectory: dict, controller_stats: dict | None, bag: str | None,
         'watchdog_trips': int(counters.get('watchdog_trips', 0)),
         'bag': bag,
         'wall_time_s': wall_time_s,
+        'loop_wall_time_s': float(counters.get('wall_time_s', wall_time_s)),
         'sim_time_s': float(t[-1]),
         'samples': int(t.size),
     }
@@ -314,10 +315,19 @@ def format_summary(s: dict[str, Any]) -> str:
         f"  controller step time: median {fmt(step['median'])} ms, p99 {fmt(step['p99'])} ms",
         f"  messages rejected {s['rejected']}, commands missed {s['missed']}, fallbacks {s['fallbacks']}, "
         f"watchdog trips {s['watchdog_trips']}",
-        f"  {s['samples']} samples, {s['sim_time_s']:.2f} s simulated in {s['wall_time_s']:.2f} s wall "
-        f"({s['sim_time_s'] / max(s['wall_time_s'], 1e-9):.1f}× real time)",
+        f"  {s['samples']} samples, {s['sim_time_s']:.2f} s simulated: closed loop {s['loop_wall_time_s']:.2f} s wall "
+        f"({s['sim_time_s'] / max(s['loop_wall_time_s'], 1e-9):.1f}× real time), "
+        f"{s['wall_time_s']:.2f} s with process start-up",
         f"  outputs: {s['out']} (figure run.png, summary.json" + (', bag' if s['bag'] else '') + ')',
     ]
+    bag = s.get('bag_analysis')
+    if isinstance(bag, dict) and bag.get('runs'):
+        modes = bag['runs'][0].get('modes') or []
+        lines.insert(-1, '  from the bag: stable ' + str(bag['runs'][0].get('stable')) + '; post-fault modes '
+                     + (', '.join(f"{m['freq_hz']:.2f} Hz ζ={m['damping_ratio']:.3f}" for m in modes[:3]) or 'none')
+                     + (f" (fit residual {modes[0]['residual']:.3f})" if modes else ''))
+    elif bag:
+        lines.insert(-1, f'  bag analysis: {bag}')
     return '\n'.join(lines)
 
 
