@@ -152,7 +152,7 @@ def diagnostic_array(stamp, name: str, hardware_id: str, values: dict[str, Any],
 
 def _fmt(v: Any) -> str:
     if isinstance(v, float):
-        return f'{v:.6g}'
+        return repr(v)  # full precision: bag analysis reads limits and counters back
     if isinstance(v, (list, tuple)):
         return ','.join(_fmt(x) for x in v)
     return str(v)

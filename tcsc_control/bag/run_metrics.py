@@ -48,20 +48,23 @@ def _first_event_time(run: RunData, *names: str) -> float | None:
     return None
 
 
-def _last_numeric(run: RunData, needle: str, exclude_prefix: str | None = None) -> dict[str, float]:
-    """Last value per (status, key) over the diagnostics for keys containing ``needle``."""
+def _last_numeric(run: RunData, needle: str, exclude_prefix: str | None = None,
+                  exact: bool = False) -> dict[str, float]:
+    """Last value per (status, key) over the diagnostics for keys containing ``needle`` (equal to
+    it with ``exact``). A comma-separated list (one value per TCSC) gives one entry per element."""
     last: dict[str, float] = {}
     for rec in run.diagnostics:
         if exclude_prefix and rec.name.startswith(exclude_prefix):
             continue
         for key, value in rec.values.items():
-            if needle in key:
-                try:
-                    v = float(value)
-                except ValueError:
-                    continue
-                if math.isfinite(v):
-                    last[f'{rec.name}/{key}'] = v
+            if key == needle if exact else needle in key:
+                for j, text in enumerate(str(value).split(',')):
+                    try:
+                        v = float(text)
+                    except ValueError:
+                        continue
+                    if math.isfinite(v):
+                        last[f'{rec.name}/{key}/{j}'] = v
     return last
 
 
@@ -81,8 +84,8 @@ def _step_times(run: RunData) -> dict[str, float]:
 def _limits(run: RunData, u_limits: tuple[float, float] | None) -> tuple[float, float] | None:
     if u_limits is not None:
         return float(u_limits[0]), float(u_limits[1])
-    lo = _last_numeric(run, 'u_min_pu')
-    hi = _last_numeric(run, 'u_max_pu')
+    lo = _last_numeric(run, 'u_min_pu', exact=True)
+    hi = _last_numeric(run, 'u_max_pu', exact=True)
     if lo and hi:
         return min(lo.values()), max(hi.values())
     return None
@@ -161,9 +164,10 @@ def compute_metrics(run: RunData, *, settle_band_deg: float = 1.0, mode_window_s
             pass
     out['step_time_ms'] = _step_times(run)
     recorder = 'tcsc_recorder'
-    out['rejected'] = int(sum(_last_numeric(run, 'rejected', recorder).values())
+    # The nodes' own counters (as the scenario runner sums them), not e.g. ctrl_rejected_samples.
+    out['rejected'] = int(sum(_last_numeric(run, 'rejected', recorder, exact=True).values())
                           + sum(run.rejected.values()))
-    out['missed'] = int(sum(_last_numeric(run, 'missed', recorder).values()))
+    out['missed'] = int(sum(_last_numeric(run, 'missed', recorder, exact=True).values()))
     dropped = _last_numeric(run, 'messages_dropped')
     lost_dds = _last_numeric(run, 'messages_lost')
     custom = run.custom_data.get('tcsc_wac.messages_dropped')

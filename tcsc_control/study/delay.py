@@ -10,10 +10,14 @@ whole, gap policy ``fill`` by default), measurement noise levels. The Chapter 5 
 rotor-speed STC on the detailed SMIB (7-cycle fault, line 1-2 tripped), contingency ``smib_7cyc``.
 
 A run counts as *stabilized* when the plant never leaves the stability region (no loss of
-synchronism) and the oscillation decays: the largest speed deviation |ω_i − ω_1| over the last
-quarter of the run is below half of the largest one over the run. The reported maximum delay is the
-largest d such that every d' <= d is stabilized (None if d = 0 already fails); the largest loss
-fraction likewise, every seed stabilized.
+synchronism) and the post-fault oscillation is not growing: the largest speed deviation
+|ω_i − ω_1| over the last quarter of the run is smaller than over the quarter before it (or below
+1e-5 p.u., settled). A slowly decaying oscillation therefore counts as stabilized — the same
+question the spectral radius of (4.45)-(4.49) answers for the linear loop — while a growing or
+sustained one does not; with a 10 s run the verdict rests on 5–7.5 s vs 7.5–10 s. The reported
+maximum delay is the largest d such that every d' <= d is stabilized (None if d = 0 already
+fails); the sweeps must therefore start at 0 and be consecutive; the largest loss fraction and
+noise level likewise, over the swept values, every seed stabilized.
 
 Linear prediction (4.45)-(4.49), LQR only: with the measurement d and computation c samples late
 the LQR law is u_k = −F ΔX_{k−d−c}; the augmented loop matrix A^a of (4.49) is built by
@@ -105,8 +109,11 @@ def stabilized(t_s: np.ndarray, speeds_pu: np.ndarray, lost: bool) -> bool:
     w = np.asarray(speeds_pu, float)
     # multimachine: deviation from the reference machine; SMIB: from the infinite bus (ω = 1)
     dev = (np.abs(w[:, 1:] - w[:, :1]) if w.shape[1] > 1 else np.abs(w - 1.0)).max(axis=1)
-    tail = dev[int(0.75 * dev.size):]
-    return bool(tail.size and tail.max() < 0.5 * dev.max()) or bool(dev.max() == 0.0)
+    n = dev.size
+    tail, before = dev[int(0.75 * n):], dev[int(0.5 * n):int(0.75 * n)]
+    if not tail.size or not before.size:
+        return False
+    return bool(tail.max() < 1e-5 or tail.max() < before.max())
 
 
 def min_damping_ratio(t_s: np.ndarray, angles: np.ndarray, t_from_s: float = 1.0) -> float | None:
@@ -206,6 +213,10 @@ def run_study(controllers: Iterable[str] = DEFAULT_CONTROLLERS, contingencies: I
             raise DelayStudyError(f'unknown contingency {c!r}; allowed: {allowed}')
     if min(delays + computation_delays, default=0) < 0 or any(not 0 <= x < 1 for x in losses):
         raise DelayStudyError('delays must be >= 0 samples and loss fractions in [0, 1)')
+    for name, sweep in (('measurement delays', delays), ('computation delays', computation_delays)):
+        if sweep and sweep != list(range(sweep[-1] + 1)):
+            raise DelayStudyError(f'{name} must be 0, 1, ..., n (a maximum stable delay needs every '
+                                  f'smaller delay checked), got {sweep}')
     t0 = time.perf_counter()
     results: dict[str, Any] = {}
     for ctrl in controllers:
