@@ -232,13 +232,18 @@ def test_simulator_command_callback_fuzzed(ros_context):
                                            ('speeds', msg_defs.ROTOR_SPEEDS, (1, 2, 3, 4)),
                                            ('phasors', msg_defs.TCSC_PHASORS, (1,))])
 def test_controller_measurement_callback_fuzzed(ros_context, part, spec, ids):
+    from tcsc_control.nodes.controller_node import ControllerNode
     from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
 
-    node = CoordinatedControllerNode(context=ros_context, parameter_overrides=_params(dict(SCEN, policy='lqr')))
+    if part == 'angles':  # the Chapter 4 node feeds back the rotor angles only
+        node = CoordinatedControllerNode(context=ros_context, parameter_overrides=_params(dict(SCEN, policy='lqr')))
+    else:                 # the generic node assembles angles, speeds and TCSC phasors
+        node = ControllerNode('fuzzed_controller', context=ros_context, parameter_overrides=_params(SCEN))
     try:
         _fuzz_callback(lambda m: node._on_part(part, spec, m), lambda: node.rejected,
                        lambda m: not _decodes(spec, m, expected_ids=ids),
-                       st.one_of(near_valid(spec, ids=ids, p_clean=0.5), near_valid(), random_msg()))
+                       st.one_of(near_valid(spec, ids=ids, p_clean=0.5), near_valid(spec, ids=ids, p_clean=0.8),
+                                 near_valid(), random_msg()))
         assert len(node._parts) <= 65  # bounded buffering of incomplete samples
     finally:
         node.destroy_node()

@@ -89,6 +89,18 @@ class ChannelNode(Node):
             raise NodeConfigError(f'parameter h_s must be in (0, 1] s, got {self.h_s}')
         self.seed = int(p('seed'))
         self.answer_timeout_s = float(p('answer_timeout_s'))
+        if self.seed < 0:
+            raise NodeConfigError(f'parameter seed must be >= 0, got {self.seed}')
+        if not (math.isfinite(self.answer_timeout_s) and self.answer_timeout_s > 0):
+            raise NodeConfigError(f'parameter answer_timeout_s must be a positive number of seconds, '
+                                  f'got {self.answer_timeout_s}')
+        poll = float(p('poll_period_s'))
+        if not (math.isfinite(poll) and poll > 0):
+            raise NodeConfigError(f'parameter poll_period_s must be > 0 s, got {poll}')
+        for name in ('noise_angle_rad', 'noise_speed_pu', 'noise_voltage_pu', 'noise_phase_rad'):
+            v = float(p(name))
+            if not (math.isfinite(v) and v >= 0):
+                raise NodeConfigError(f'parameter {name} must be a finite standard deviation >= 0, got {v}')
         try:
             self.meas_cfg = ImpairmentConfig(**{f.name: (int(p(f'meas_{f.name}')) if f.name == 'delay_samples'
                                                          else float(p(f'meas_{f.name}'))) for f in _CFG_FIELDS})

@@ -148,6 +148,8 @@ class ControllerNode(Node):
 
     # -- measurement path --------------------------------------------------------------------
     def _on_part(self, part: str, spec: msg_defs.TopicSpec, msg: Float64MultiArray) -> None:
+        if part not in self._required:
+            return  # not a topic this controller feeds back (the node does not subscribe to it)
         try:
             arr = decode(spec, msg, expected_ids=self._expected_ids[part])
         except MalformedMessage as exc:
