@@ -246,3 +246,13 @@ def test_forgetting_schedule_and_fault_freeze_follow_sample_fault_flag():
             assert ctrl.identifiers[0].last.lam == (0.5 if s.fault_on else 1.0)
             assert frozen.diagnostics()['identification_ran'] == (not s.fault_on)
         s = plant.step(u)
+
+
+@pytest.mark.parametrize('bad', [{'yref': [float('nan')]}, {'y_offset': [float('inf')]}, {'v': [-1.0]},
+                                 {'rho1': float('inf')}])
+def test_non_finite_or_negative_settings_refused(bad):
+    from tcsc_control.interface import ControllerConfigError
+    from tcsc_control.stc.self_tuning import STCConfig
+
+    with pytest.raises(ControllerConfigError):
+        STCConfig(signals=('speed:0',), **bad).validate()

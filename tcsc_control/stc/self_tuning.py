@@ -121,8 +121,8 @@ class STCConfig:
         if self.controller in ('two_step', 'two_step_newton'):
             if len(self.signals) != 1:
                 raise ControllerConfigError('the two-step controller (5.54) is single-output')
-        if not self.rho1 > 0:
-            raise ControllerConfigError(f'rho1 must be > 0, got {self.rho1}')
+        if not (self.rho1 > 0 and math.isfinite(self.rho1)):
+            raise ControllerConfigError(f'rho1 must be a finite number > 0, got {self.rho1}')
         if not (self.compensation > 0 and math.isfinite(self.compensation)):
             raise ControllerConfigError(f'compensation (5.36) must be > 0, got {self.compensation}')
         if self.measurement_delay not in (0, 1) or self.computation_delay not in (0, 1):
@@ -133,6 +133,10 @@ class STCConfig:
         for name, vec in (('v', self.v), ('w', self.w), ('yref', self.yref), ('y_offset', self.y_offset)):
             if vec is not None and len(vec) != M:
                 raise ControllerConfigError(f'{name} needs one entry per signal ({M}), got {len(vec)}')
+            if vec is not None and not all(math.isfinite(float(x)) for x in vec):
+                raise ControllerConfigError(f'{name} must be finite, got {list(vec)}')
+            if vec is not None and name in ('v', 'w') and min(float(x) for x in vec) < 0:
+                raise ControllerConfigError(f'weights {name} must be >= 0, got {list(vec)}')
         for s in self.signals:
             kind = s.partition(':')[0]
             if kind not in ('speed', 'rel_angle', 'power', 'extra'):

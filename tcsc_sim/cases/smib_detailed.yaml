@@ -15,9 +15,9 @@
 #             u in [1/xe - 1/(xe - xc0), 1/((1 - c_max) xe) - 1/(xe - xc0)] = [-0.6667, +1.6667].
 #   operating_point: terminal p_pu, q_pu (lagging > 0), vt_pu with both lines in service, u = 0.
 #             The dissertation does not print the Chapter 5 point. This one is heavily loaded for the
-#             Appendix A exciter (EF0 = 1.79 of the VRmax = 2.0 ceiling; delta0 = 53.4 deg) and makes
+#             Appendix A exciter (EF0 = 1.79 of the VRmax = 2.0 ceiling; delta0 = 62.4 deg, q-axis) and makes
 #             the 7-cycle terminal fault cleared by opening line 1-2 lose synchronism without control
-#             (CCT 0.1016 s = 6.1 cycles, see docs/issue4.md).
+#             (CCT 0.1047 s = 6.28 cycles, see docs/issue4.md).
 #   integration: substeps = implicit-trapezoid steps per control sample (default 16, i.e. 1.04 ms at
 #             h = 1/60 s).
 model: smib_detailed
