@@ -18,9 +18,8 @@ SCENARIO = {'case': 'four_machine', 'fault_bus': 3, 'fault_cycles': 3.0, 'durati
 @pytest.fixture(autouse=True)
 def private_domain(monkeypatch):
     """Exact message counts: keep other suites running at the same time off this domain."""
-    domain = 5 + (os.getpid() + 40) % 80
-    if str(domain) in ('42', '87'):
-        domain += 1
+    # next to the suite's own domain (TCSC_WAC_TEST_DOMAIN_ID): private, and <= 101
+    domain = int(os.environ['ROS_DOMAIN_ID']) % 100 + 4
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
 
 

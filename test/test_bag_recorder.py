@@ -23,9 +23,8 @@ def private_domain(monkeypatch):
     """A domain of this test process only (set before ros_context starts rclpy): these tests
     count exact messages on /clock and the contract topics, so another suite running at the same
     time on the shared test domain must not be heard."""
-    domain = 5 + os.getpid() % 80
-    if str(domain) in ('42', '87'):
-        domain += 1
+    # next to the suite's own domain (TCSC_WAC_TEST_DOMAIN_ID): private, and <= 101
+    domain = int(os.environ['ROS_DOMAIN_ID']) % 100 + 3
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
 
 N = 40
