@@ -10,14 +10,14 @@ whole, gap policy ``fill`` by default), measurement noise levels. The Chapter 5 
 rotor-speed STC on the detailed SMIB (7-cycle fault, line 1-2 tripped), contingency ``smib_7cyc``.
 
 A run counts as *stabilized* when the plant never leaves the stability region (no loss of
-synchronism) and the post-fault oscillation is not growing: the largest speed deviation
-|ω_i − ω_1| over the last quarter of the run is smaller than over the quarter before it (or below
-1e-5 p.u., settled). A slowly decaying oscillation therefore counts as stabilized — the same
-question the spectral radius of (4.45)-(4.49) answers for the linear loop — while a growing or
-sustained one does not; with a 10 s run the verdict rests on 5–7.5 s vs 7.5–10 s. The reported
-maximum delay is the largest d such that every d' <= d is stabilized (None if d = 0 already
-fails); the sweeps must therefore start at 0 and be consecutive; the largest loss fraction and
-noise level likewise, over the swept values, every seed stabilized.
+synchronism) and the post-fault oscillation decays: the envelope of the speed deviation
+|ω_i − ω_1| (its maximum in 1-s windows from t = 2 s) has a negative least-squares growth rate on
+a log scale. A slowly decaying oscillation therefore counts as stabilized — the question the
+spectral radius of (4.45)-(4.49) answers for the linear loop — while a growing or sustained
+(saturated limit cycle) one does not; beats between modes average out over the windows. Runs last
+20 s by default. The reported maximum delay is the largest d such that every d' <= d is
+stabilized (None if d = 0 already fails); the sweeps must therefore start at 0 and be consecutive;
+the largest loss fraction and noise level likewise, over the swept values, every seed stabilized.
 
 Linear prediction (4.45)-(4.49), LQR only: with the measurement d and computation c samples late
 the LQR law is u_k = −F ΔX_{k−d−c}; the augmented loop matrix A^a of (4.49) is built by
@@ -102,18 +102,33 @@ def _make_controller(name: str, contingency: str, scenario):
     return make_controller(name, make_simulator(_case(contingency), scenario))
 
 
+def envelope_growth_rate(t_s: np.ndarray, speeds_pu: np.ndarray, t_from_s: float = 2.0,
+                         window_s: float = 1.0) -> float | None:
+    """Growth rate (1/s) of the speed-deviation envelope after ``t_from_s``: the least-squares slope
+    of log(max |ω_i − ω_1| per window). Beats between modes average out over the windows.
+    None when fewer than 4 windows are available."""
+    t = np.asarray(t_s, float)
+    w = np.asarray(speeds_pu, float)
+    # multimachine: deviation from the reference machine; SMIB: from the infinite bus (ω = 1)
+    dev = (np.abs(w[:, 1:] - w[:, :1]) if w.shape[1] > 1 else np.abs(w - 1.0)).max(axis=1)
+    edges = np.arange(t_from_s, t[-1] + 1e-9, window_s)
+    centres, peaks = [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        m = (t >= a) & (t < b)
+        if m.any():
+            centres.append(0.5 * (a + b))
+            peaks.append(max(float(dev[m].max()), 1e-12))
+    if len(peaks) < 4:
+        return None
+    return float(np.polyfit(centres, np.log(peaks), 1)[0])
+
+
 def stabilized(t_s: np.ndarray, speeds_pu: np.ndarray, lost: bool) -> bool:
     """No loss of synchronism and a decaying oscillation (see the module docstring)."""
     if lost:
         return False
-    w = np.asarray(speeds_pu, float)
-    # multimachine: deviation from the reference machine; SMIB: from the infinite bus (ω = 1)
-    dev = (np.abs(w[:, 1:] - w[:, :1]) if w.shape[1] > 1 else np.abs(w - 1.0)).max(axis=1)
-    n = dev.size
-    tail, before = dev[int(0.75 * n):], dev[int(0.5 * n):int(0.75 * n)]
-    if not tail.size or not before.size:
-        return False
-    return bool(tail.max() < 1e-5 or tail.max() < before.max())
+    rate = envelope_growth_rate(t_s, speeds_pu)
+    return rate is not None and rate < 0.0
 
 
 def min_damping_ratio(t_s: np.ndarray, angles: np.ndarray, t_from_s: float = 1.0) -> float | None:
@@ -201,7 +216,7 @@ def linear_prediction(contingency: str, max_delay: int = 30, computation_delays:
 def run_study(controllers: Iterable[str] = DEFAULT_CONTROLLERS, contingencies: Iterable[str] = tuple(CONTINGENCIES),
               delays: Iterable[int] = range(6), computation_delays: Iterable[int] = range(3),
               losses: Iterable[float] = (0.0, 0.1, 0.2, 0.3), seeds: int = 3,
-              noise_levels: Iterable[float] = (0.0, 1.0, 3.0), duration_s: float = 10.0,
+              noise_levels: Iterable[float] = (0.0, 1.0, 3.0), duration_s: float = 20.0,
               gap_policy: str = 'fill', small_signal: bool = True, progress=None) -> dict[str, Any]:
     """The sweeps for every (controller, contingency) and the LQR's linear prediction."""
     controllers, contingencies = list(controllers), list(contingencies)
@@ -543,7 +558,7 @@ def register(subparsers) -> None:
     ap.add_argument('--losses', default='0,0.1,0.2,0.3', help='frame loss fractions')
     ap.add_argument('--seeds', type=int, default=3, help='random seeds per loss level')
     ap.add_argument('--noise-levels', default='0,1,3', help='multiples of the level-1 PMU noise')
-    ap.add_argument('--duration', type=float, default=10.0, help='simulated time per run (s)')
+    ap.add_argument('--duration', type=float, default=20.0, help='simulated time per run (s)')
     ap.add_argument('--gap-policy', default='fill', choices=('fill', 'naive', 'reset'),
                     help='how a controller treats missing frames (tcsc_control.channel.policies)')
     ap.add_argument('--no-small-signal', action='store_true',
