@@ -45,7 +45,7 @@ pytestmark = [pytest.mark.multihost, pytest.mark.ros]
 TAG = f'{os.getpid() % 100000}'
 NS = {'sub': f'tcsc_sub_{TAG}', 'cc': f'tcsc_cc_{TAG}', 'site': f'tcsc_site_{TAG}', 'wan': f'tcsc_wan_{TAG}'}
 ADDR = {'sub': '10.77.0.1', 'cc': '10.77.0.2', 'site': '10.77.0.3'}
-DOMAIN = 150 + os.getpid() % 80          # RTPS ports 7400 + 250·D … (D <= 232)
+DOMAIN = int(os.environ.get('ROS_DOMAIN_ID', '87')) % 100 + 6   # <= 101: RTPS ports below the ephemeral range
 D_MEAS_MS, D_CMD_MS = 40.0, 25.0
 SCEN = {'case': 'four_machine', 'fault_bus': 2, 'fault_cycles': 20.0, 'duration_s': 1.5}
 
@@ -158,7 +158,7 @@ while time.monotonic() - t0 < seconds and not stop:
     if f[23] == 17:
         ihl = (f[14] & 0x0F) * 4
         port = struct.unpack('!H', f[14 + ihl + 2:14 + ihl + 4])[0]
-        if lo <= port <= hi or f[14 + ihl + 8:14 + ihl + 12] == b'RTPS' and lo <= port <= hi:
+        if lo <= port <= hi or f[14 + ihl + 8:14 + ihl + 12] == b'RTPS':   # RTPS on any port
             rtps += 1
 print(json.dumps({'dev': dev, 'rtps': rtps, 'private_subnet': private, 'frames': total}), flush=True)
 '''

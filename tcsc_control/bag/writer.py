@@ -66,8 +66,9 @@ def make_qos(*, history: int, depth: int, reliability: int, durability: int,
 def _looks_like_bag(path: Path) -> bool:
     """True for an empty folder or one holding only rosbag2 files (what overwrite may delete)."""
     entries = list(path.iterdir())
-    allowed = ('.mcap', '.db3', '.yaml', '.zstd', '.tmp')
-    return all(e.is_file() and e.name.endswith(allowed) for e in entries) and (
+    allowed = ('.mcap', '.db3', '.zstd', '.tmp')
+    return all(e.is_file() and (e.name == 'metadata.yaml' or e.name.endswith(allowed))
+               for e in entries) and (
         not entries or (path / 'metadata.yaml').exists()
         or any(e.name.endswith(('.mcap', '.db3')) for e in entries))
 
