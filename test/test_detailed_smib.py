@@ -141,13 +141,18 @@ def _classical_first_swing(case, fault_s, t_end=1.5):
     return np.max(s2.y[0]) - d0
 
 
-def test_first_swing_matches_classical_for_small_fault(case):
-    fault_s = 3 / 60
-    _, out = run(case, Scenario(events=(Fault(1, 0.0, fault_s),), duration_s=1.5), 90, substeps=8)
+@pytest.mark.parametrize('cycles', [1, 2, 3, 4])
+def test_first_swing_matches_classical_for_small_fault(case, cycles):
+    """Detailed vs classical (E' behind x'd) first swing, 1–4-cycle terminal faults, 32 steps per
+    sample. The difference changes sign with the fault length (about +3.8° at 1 cycle, −5.2° at 4:
+    DC-offset braking during the fault and the machine's transient saliency x'q = xq >> x'd are not
+    in the classical model); it stays within 6°."""
+    fault_s = cycles / 60
+    _, out = run(case, Scenario(events=(Fault(1, 0.0, fault_s),), duration_s=1.5), 90, substeps=32)
     d = np.array([s.rel_angles_rad[0] for s in out])
     detailed = np.max(d) - d[0]
     classical = _classical_first_swing(case, fault_s)
-    assert abs(math.degrees(detailed - classical)) < 3.0
+    assert abs(math.degrees(detailed - classical)) < 6.0
     assert math.degrees(detailed) > 5.0    # a real swing, not a trivially small one
 
 
