@@ -267,3 +267,20 @@ def test_channel_relay_callbacks_fuzzed(ros_context, mode):
             assert node.forwarded == 0   # no controller side: nothing may leave in lockstep
     finally:
         node.destroy_node()
+
+
+def test_stc_node_measurement_callback_fuzzed(ros_context):
+    """The Chapter 5 STC node (detailed SMIB, rotor-speed feedback): same property."""
+    from tcsc_control.nodes.stc_node import STCControllerNode
+
+    spec = msg_defs.ROTOR_SPEEDS
+    node = STCControllerNode(context=ros_context, parameter_overrides=_params(
+        {'case': 'smib_detailed', 'fault_bus': 1, 'fault_cycles': 7.0, 'trip_line': '1-2',
+         'signals': ['speed:0']}))
+    try:
+        _fuzz_callback(lambda m: node._on_part('speeds', spec, m), lambda: node.rejected,
+                       lambda m: not _decodes(spec, m, expected_ids=(1,)),
+                       st.one_of(near_valid(spec, ids=(1,), p_clean=0.5), near_valid(spec, ids=(1,), p_clean=0.8),
+                                 near_valid(), random_msg()))
+    finally:
+        node.destroy_node()
