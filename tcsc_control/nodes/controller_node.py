@@ -1,19 +1,20 @@
 """Controller nodes: measurements in (msg_defs), one core Controller call per sample, command out.
 
-The node assembles sample k from the measurement topics it needs (all carrying sample index k), calls ``controller.compute(sample)`` and
-publishes ``tcsc/susceptance_cmd`` tagged with the same t_s and k.
+The node assembles sample k from the measurement topics its controller feeds back
+(``measurement_parts``; all carrying sample index k), calls ``controller.compute(sample)`` and
+publishes ``tcsc/susceptance_cmd`` tagged with the same t_s and k. The Chapter 4 controllers
+telemeter the relative rotor angles only (SPEC §4.10); the STC node what its ``signals`` name.
+Sample fields of topics not subscribed are NaN. Plants with stator models also publish
+``grid/armature_currents``, passed in ``Sample.extra`` as ``It_pu_<i>`` (and ``It_pu`` for a
+single machine), the plants' own keys.
 
 Bad input and faults (documented behaviour):
-A node subscribes only to the measurements its controller feeds back (``measurement_parts``): the
-Chapter 4 controllers telemeter the relative rotor angles only (SPEC §4.10); the STC node what
-its ``signals`` name. Sample fields of topics not subscribed are NaN. Plants with stator models
-also publish ``grid/armature_currents``, passed in ``Sample.extra`` as ``It_pu_<i>`` (and
-``It_pu`` for a single machine), the plants' own keys.
-
-* a malformed or non-finite message is rejected by msg_defs.decode, counted and logged (throttled);
-  no command is produced for it (the simulator holds the last command until its deadline/watchdog);
+* a malformed or non-finite message, or one naming other machines/TCSCs, is rejected by
+  msg_defs.decode, counted and logged (throttled); no command is produced for it (the simulator
+  holds the last command until its deadline, then its watchdog applies);
 * a sample older than the last one computed is ignored and counted (``out_of_order``), a repeated
-  one too (``duplicates``);
+  one too (``duplicates``); sample 0 after a later sample is a new run: the controller is reset
+  (``restarts``);
 * an exception in the controller, a non-finite or wrongly sized command, or (when
   ``step_budget_ms`` > 0) a step slower than the budget publishes the fallback: nominal
   compensation u = 0, counted (``fallbacks``) and reported in diagnostics.
@@ -40,8 +41,6 @@ from msg_defs.qos import COMMAND_QOS, DIAGNOSTICS_QOS, MEASUREMENT_QOS
 from msg_defs.runtime import NodeConfigError, StepTimer, Throttle, check_choice, diagnostic_array
 from tcsc_sim.sample import Sample
 from tcsc_sim.nodes.grid_params import declare_grid_parameters, float_param, simulator_from_parameters
-
-
 
 _PART_SPECS = {'angles': msg_defs.ROTOR_ANGLES, 'speeds': msg_defs.ROTOR_SPEEDS,
                'phasors': msg_defs.TCSC_PHASORS, 'currents': msg_defs.ARMATURE_CURRENTS}
