@@ -56,6 +56,7 @@ from tcsc_sim.machine_detailed import (DELTA, EF, ID, IQ, N_STATES, OMEGA, VR, A
 from tcsc_sim.network import operating_conditions
 from tcsc_sim.powerflow import build_ybus
 from tcsc_sim.sample import Sample
+from tcsc_sim.timeline import config_at, integrate_interval
 from tcsc_sim.stiff import ImplicitTrapezoid, batched_fd_jacobian
 
 
@@ -294,16 +295,7 @@ class MultimachineDetailedSimulator:
         return timeline
 
     def _config_at(self, t: float) -> _Config:
-        cfg = self._timeline[0][1]
-        for te, c in self._timeline:
-            if te <= t + 1e-12:
-                cfg = c
-            else:
-                break
-        return cfg
-
-    def _breakpoints(self, t0: float, t1: float) -> list[float]:
-        return [te for te, _ in self._timeline if t0 + 1e-12 < te < t1 - 1e-12]
+        return config_at(self._timeline, t)
 
     # ---- network (2.40)-(2.44) ---------------------------------------------------------------
     def reduced(self, cfg: _Config, u: np.ndarray) -> _Reduced:
@@ -404,13 +396,9 @@ class MultimachineDetailedSimulator:
         self.clamped_commands += int(np.any(uc != u_arr))
         self.u = uc
         t0, t1 = self.k * self.h_s, (self.k + 1) * self.h_s
-        cuts = [t0] + self._breakpoints(t0, t1) + [t1]
-        fault_seen = False
-        cfg = self._config_at(t0)
-        for ta, tb in zip(cuts[:-1], cuts[1:]):
-            cfg = self._config_at(ta)
-            fault_seen = fault_seen or bool(cfg.faulted)
-            self._integrate(cfg, uc, ta, tb)
+        cfg, fault_seen = integrate_interval(
+            self._timeline, t0, t1, lambda c, ta, tb: self._integrate(c, uc, ta, tb),
+            faulted=lambda c: bool(c.faulted))
         self.k += 1
         self.t_s = t1
         return self._sample(cfg, fault_seen)

@@ -51,6 +51,7 @@ from tcsc_sim.machine_detailed import (DELTA, EF, ID, IF, IQ, OMEGA, VR, AvrPara
                                        DetailedMachine, MachineDataError, MachineParams,
                                        avr_from_dict, machine_from_dict)
 from tcsc_sim.sample import Sample
+from tcsc_sim.timeline import config_at, integrate_interval
 from tcsc_sim.stiff import ImplicitTrapezoid, batched_fd_jacobian
 
 TERMINAL_BUS = 1
@@ -311,16 +312,7 @@ class SmibDetailedSimulator:
                                 f'{line[0]}-{line[1]}')
 
     def _config_at(self, t: float) -> _Config:
-        cfg = self._timeline[0][1]
-        for te, c in self._timeline:
-            if te <= t + 1e-12:
-                cfg = c
-            else:
-                break
-        return cfg
-
-    def _breakpoints(self, t0: float, t1: float) -> list[float]:
-        return [te for te, _ in self._timeline if t0 + 1e-12 < te < t1 - 1e-12]
+        return config_at(self._timeline, t)
 
     # ---- network -----------------------------------------------------------------------------
     def _network(self, cfg: _Config, u: float) -> tuple[float, float, bool, bool]:
@@ -392,13 +384,9 @@ class SmibDetailedSimulator:
         self.u = uc
         t0 = self.k * self.h_s
         t1 = (self.k + 1) * self.h_s
-        cuts = [t0] + self._breakpoints(t0, t1) + [t1]
-        fault_seen = False
-        cfg = self._config_at(t0)
-        for ta, tb in zip(cuts[:-1], cuts[1:]):
-            cfg = self._config_at(ta)
-            fault_seen = fault_seen or cfg.fault_bus is not None
-            self._integrate(cfg, uc, ta, tb)
+        cfg, fault_seen = integrate_interval(
+            self._timeline, t0, t1, lambda c, ta, tb: self._integrate(c, uc, ta, tb),
+            faulted=lambda c: c.fault_bus is not None)
         self.k += 1
         self.t_s = t1
         return self._sample(cfg, fault_seen)
@@ -446,7 +434,6 @@ class SmibDetailedSimulator:
             vd = re * i_d - xn * i_q + vinf * math.sin(d)
             vq = xn * i_d + re * i_q + vinf * math.cos(d)
         vt_net = complex(vd, vq) * complex(math.sin(d), -math.cos(d))   # ·e^{j(δ-π/2)}
-        it_net = complex(i_d, i_q) * complex(math.sin(d), -math.cos(d))
         z0, _ = self.case.line_impedances(self.u)
         i_line = abs((vt_net - vinf) / z0)
         te = float(self.machine.electrical_torque(x))
