@@ -150,6 +150,10 @@ def test_invalid_parameters_refused(ros_context):
         CoordinatedControllerNode(context=ros_context, parameter_overrides=_params({'horizon': 0}))
     with pytest.raises(NodeConfigError, match='policy'):
         CoordinatedControllerNode(context=ros_context, parameter_overrides=_params({'policy': 'magic'}))
+    from tcsc_control.nodes.stc_node import STCControllerNode
+    with pytest.raises(NodeConfigError, match='speed:5'):
+        STCControllerNode(context=ros_context, parameter_overrides=_params(
+            {'case': 'smib_detailed', 'signals': ['speed:5']}))
     node = CoordinatedControllerNode(context=ros_context, parameter_overrides=_params({'policy': 'none'}))
     result = node.set_parameters([Parameter('horizon', value=8)])[0]
     assert not result.successful and 'start-up' in result.reason
