@@ -267,3 +267,26 @@ def test_best_effort_publisher_on_a_presubscribed_topic(ros_context, executor, s
     with Reader(tmp_path / 'be') as r:
         (conn,) = [c for c in r.connections if c.topic == '/grid/rotor_speeds']
         assert conn.ext.offered_qos_profiles[0].reliability.name == 'BEST_EFFORT'
+
+
+def test_contract_topic_with_a_foreign_type_is_reported(ros_context, executor, spin, tmp_path):
+    """A default-set topic published with another type never matches the pre-subscription: the
+    recorder says so (once) instead of silently recording nothing."""
+    import rclpy
+    from rclpy.context import Context
+    from std_msgs.msg import String
+
+    other = Context()  # one DDS participant cannot hold a topic with two types
+    rclpy.init(context=other)
+    rec = _recorder(ros_context, tmp_path / 'foreign', discovery_period_s=0.1)
+    pub_node = _publisher_node(other, 'foreign_pub')
+    pub_node.create_publisher(String, 'grid/rotor_angles', 10)
+    executor.add_node(rec)
+    try:
+        assert spin(executor, lambda: '/grid/rotor_angles' in rec._warned, 10.0)
+        assert '/grid/rotor_angles' not in rec.topics_in_bag
+    finally:
+        executor.remove_node(rec)
+        rec.destroy_node()
+        pub_node.destroy_node()
+        rclpy.shutdown(context=other)

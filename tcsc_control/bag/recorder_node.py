@@ -120,6 +120,7 @@ class RecorderNode(Node):
         self._writer = ThreadedBagWriter(writer, max_queue=max_queue)
         self._writer.start()
         self._subs: dict[str, Any] = {}
+        self._sub_types: dict[str, str] = {}
         self._warned: set[str] = set()
         self._lost = 0
         self._closed = False
@@ -166,6 +167,11 @@ class RecorderNode(Node):
             if name in self._subs:
                 if name not in self._registered:
                     self._adapt_presubscription(name)
+                    expected = self._sub_types.get(name)
+                    foreign = [t for t in types if t != expected]
+                    if expected and foreign and self.get_publishers_info_by_topic(name):
+                        self._warn_once(name, f'not recording {name}: published as {foreign}, the '
+                                              f'contract type is {expected}')
                 continue
             if not self.wanted(name):
                 continue
@@ -222,6 +228,7 @@ class RecorderNode(Node):
         self._registered.add(name)
 
     def _subscribe(self, name: str, msgtype: str, qos: QoSProfile, why: str) -> None:
+        self._sub_types[name] = msgtype
         submit = self._writer.submit
         clock = self.get_clock()
         registered = self._registered
