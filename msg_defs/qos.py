@@ -13,6 +13,14 @@ MEASUREMENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              durability=DurabilityPolicy.VOLATILE)
 COMMAND_QOS = MEASUREMENT_QOS
 
+# Publishers keep a deeper history than subscribers read: a RELIABLE writer can only repair what it
+# still holds, and a late-matching reader (the recorder) in a lockstep run at hundreds of samples
+# per second otherwise lost the first samples (seen: 33 of 601 missing from a bag with depth 10).
+MEASUREMENT_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.VOLATILE)
+COMMAND_PUB_QOS = MEASUREMENT_PUB_QOS
+
 # Events are rare and must all arrive, also to a recorder that starts a little late.
 EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                        reliability=ReliabilityPolicy.RELIABLE,

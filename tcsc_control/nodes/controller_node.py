@@ -37,7 +37,7 @@ from std_msgs.msg import Float64MultiArray
 
 import msg_defs
 from msg_defs import MalformedMessage, decode, encode
-from msg_defs.qos import COMMAND_QOS, DIAGNOSTICS_QOS, MEASUREMENT_QOS
+from msg_defs.qos import COMMAND_PUB_QOS, DIAGNOSTICS_QOS, MEASUREMENT_QOS
 from msg_defs.runtime import NodeConfigError, StepTimer, Throttle, check_choice, diagnostic_array
 from tcsc_sim.sample import Sample
 from tcsc_sim.nodes.grid_params import declare_grid_parameters, float_param, simulator_from_parameters
@@ -78,7 +78,7 @@ class ControllerNode(Node):
         self.u_min = np.asarray(self.design_sim.u_min, dtype=float)
         self.u_max = np.asarray(self.design_sim.u_max, dtype=float)
 
-        self.pub_cmd = self.create_publisher(Float64MultiArray, msg_defs.SUSCEPTANCE_CMD.name, COMMAND_QOS)
+        self.pub_cmd = self.create_publisher(Float64MultiArray, msg_defs.SUSCEPTANCE_CMD.name, COMMAND_PUB_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, msg_defs.DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         n_angles = int(np.asarray(self.design_sim.reset().rel_angles_rad).size)
         machine_ids = tuple(self.design_sim.machine_ids)

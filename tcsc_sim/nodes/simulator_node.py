@@ -32,7 +32,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 import msg_defs
 from msg_defs import MalformedMessage, decode, encode
-from msg_defs.qos import CLOCK_PUB_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENT_QOS, MEASUREMENT_QOS
+from msg_defs.qos import CLOCK_PUB_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENT_QOS, MEASUREMENT_PUB_QOS
 from msg_defs.runtime import StepTimer, Throttle, check_choice, diagnostic_array, run_node
 from tcsc_sim.sample import Sample
 from tcsc_sim.nodes.grid_params import declare_grid_parameters, float_param, int_param, simulator_from_parameters
@@ -76,9 +76,9 @@ class SimulatorNode(Node):
         self.machine_ids = tuple(self.sim.machine_ids)
         self.tcsc_ids = tuple(range(1, self.sim.n_tcsc + 1))
 
-        self.pub_angles = self.create_publisher(Float64MultiArray, msg_defs.ROTOR_ANGLES.name, MEASUREMENT_QOS)
-        self.pub_speeds = self.create_publisher(Float64MultiArray, msg_defs.ROTOR_SPEEDS.name, MEASUREMENT_QOS)
-        self.pub_phasors = self.create_publisher(Float64MultiArray, msg_defs.TCSC_PHASORS.name, MEASUREMENT_QOS)
+        self.pub_angles = self.create_publisher(Float64MultiArray, msg_defs.ROTOR_ANGLES.name, MEASUREMENT_PUB_QOS)
+        self.pub_speeds = self.create_publisher(Float64MultiArray, msg_defs.ROTOR_SPEEDS.name, MEASUREMENT_PUB_QOS)
+        self.pub_phasors = self.create_publisher(Float64MultiArray, msg_defs.TCSC_PHASORS.name, MEASUREMENT_PUB_QOS)
         self.pub_events = self.create_publisher(Float64MultiArray, msg_defs.GRID_EVENTS.name, EVENT_QOS)
         self.pub_clock = self.create_publisher(Clock, msg_defs.CLOCK_TOPIC, CLOCK_PUB_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, msg_defs.DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
@@ -115,9 +115,10 @@ class SimulatorNode(Node):
         self.angle_ids = self.machine_ids[len(self.machine_ids) - self.sample.rel_angles_rad.size:]
         self._current_keys = self._armature_current_keys(self.sample)
         self.pub_currents = (self.create_publisher(Float64MultiArray, msg_defs.ARMATURE_CURRENTS.name,
-                                                   MEASUREMENT_QOS) if self._current_keys else None)
+                                                   MEASUREMENT_PUB_QOS) if self._current_keys else None)
         self._pending_events = self._scenario_events(scenario)
         self.start_retries = 0
+        self._ready_since: float | None = None
         if self.mode == 'lockstep':
             self._timer = self.create_timer(0.005, self._lockstep_tick)
         else:
@@ -308,11 +309,17 @@ class SimulatorNode(Node):
         self._t_wait = time.monotonic()
 
     def _waiting_to_start(self) -> bool:
-        """True while the run has not started (starting it when ready) or is over."""
+        """True while the run has not started (starting it once the graph has been ready for
+        0.2 s, so that both ends of every match are set up) or is over."""
         if self.done:
             return True
         if not self.started:
-            if self._ready_to_start():
+            now = time.monotonic()
+            if not self._ready_to_start():
+                self._ready_since = None
+            elif self._ready_since is None:
+                self._ready_since = now
+            elif now - self._ready_since >= 0.2 or now - self._t_wall_start > self.start_timeout_s:
                 self._start()
             return True
         return False
