@@ -257,14 +257,19 @@ class CctResult:
 
 def is_stable_after_fault(case, fault_bus: int, clearing_s: float, *, controller_factory=None,
                           trip_line=None, duration_s: float = 5.0, h_s: float | None = None,
-                          **sim_options) -> bool:
-    """True if the run with a fault at t = 0 cleared after ``clearing_s`` stays inside Omega_x."""
+                          member=None, **sim_options) -> bool:
+    """True if the run with a fault at t = 0 cleared after ``clearing_s`` stays inside Omega_x.
+
+    ``member``: a ``tcsc_sim.ensemble.Member`` whose initial-angle offsets the plant starts from.
+    """
     from tcsc_sim.simulator import make_simulator, run_closed_loop
 
     scen = Scenario(events=(Fault(bus=fault_bus, t_s=0.0, duration_s=clearing_s,
                                   trip_line=trip_line),), duration_s=duration_s,
                     name=f'cct bus {fault_bus} {clearing_s:.4f}s')
     sim = make_simulator(case, scen, h_s=h_s, **sim_options)
+    if member is not None:
+        member.apply(sim)
     ctrl = controller_factory(sim) if controller_factory is not None else None
     return run_closed_loop(sim, ctrl, stop_on_loss=True).stable
 

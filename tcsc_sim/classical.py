@@ -93,6 +93,8 @@ class ClassicalMultimachineSimulator:
                 .electrical_power(self.delta0, np.zeros(self.n_tcsc))
         self.M = np.array([g.M for g in case.generators], dtype=float)
         self.D = np.array([g.D for g in case.generators], dtype=float)
+        #: added to the equilibrium rotor angles at reset (round-off ensembles, tcsc_sim.ensemble)
+        self.angle_offset_rad = np.zeros(case.n_gen)
         self._apply_overrides()
         self._E_list = self.E.tolist()
         self._flow_keys = [(f'tcsc{k + 1}_p_pu', f'tcsc{k + 1}_q_pu') for k in range(self.n_tcsc)]
@@ -239,7 +241,7 @@ class ClassicalMultimachineSimulator:
         self.k = 0
         self.t_s = 0.0
         self.clamped_commands = 0
-        self._d = self.delta0.tolist()
+        self._d = (self.delta0 + self.angle_offset_rad).tolist()
         self._s = [0.0] * self.case.n_gen
         self._u = np.zeros(self.n_tcsc)
         self._topo = self._topo_initial

@@ -221,6 +221,8 @@ class MultimachineDetailedSimulator:
         self._reduced_cache: dict = {}
         self.integrator = ImplicitTrapezoid(tol=newton_tol)
         self._rel0 = self.eq.x0[DELTA] - self.eq.x0[DELTA, self.ref]
+        #: added to the equilibrium rotor angles at reset (round-off ensembles, tcsc_sim.ensemble)
+        self.angle_offset_rad = np.zeros(self.eq.x0.shape[1])
         self.reset()
 
     # ---- scenario ----------------------------------------------------------------------------
@@ -380,7 +382,9 @@ class MultimachineDetailedSimulator:
         self.k = 0
         self.t_s = 0.0
         self.clamped_commands = 0
-        self.x = self.eq.x0.reshape(-1).copy()
+        x0 = self.eq.x0.copy()
+        x0[DELTA] += self.angle_offset_rad
+        self.x = x0.reshape(-1)
         self.u = np.zeros(self.n_tcsc)
         self.lost_at: float | None = None
         self.integrator.invalidate()

@@ -235,6 +235,8 @@ class SmibDetailedSimulator:
         self._vmods = scenario.of_type(VoltageModulation)
         self._pmods = scenario.of_type(MechanicalPowerModulation)
         self.integrator = ImplicitTrapezoid(tol=newton_tol)
+        #: added to the equilibrium rotor angles at reset (round-off ensembles, tcsc_sim.ensemble)
+        self.angle_offset_rad = np.zeros(1)
         self.reset()
 
     # ---- scenario ----------------------------------------------------------------------------
@@ -367,6 +369,7 @@ class SmibDetailedSimulator:
         self.t_s = 0.0
         self.clamped_commands = 0
         self.x = self.eq.x0.copy()
+        self.x[DELTA] += float(self.angle_offset_rad[0])
         self.u = 0.0
         self.lost_at: float | None = None
         self.integrator.invalidate()

@@ -210,6 +210,8 @@ class SmibClassicalSimulator:
         self.slip_limit_rad = float(slip_limit_rad)
         self.u_min = np.array([case.u_min])
         self.u_max = np.array([case.u_max])
+        #: added to the equilibrium rotor angle at reset (round-off ensembles, tcsc_sim.ensemble)
+        self.angle_offset_rad = np.zeros(1)
         self._faults: list[Fault] = []
         self._vmods: list[VoltageModulation] = []
         self._pmods: list[MechanicalPowerModulation] = []
@@ -344,7 +346,7 @@ class SmibClassicalSimulator:
         """Back to the equilibrium (δ = ω = 0) at t = 0, k = 0."""
         self.k = 0
         self.t_s = 0.0
-        self.delta = 0.0
+        self.delta = float(self.angle_offset_rad[0])
         self.omega = 0.0
         self.u_held = np.zeros(1)
         self.clamped_commands = 0

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from tcsc_sim import metrics
+from tcsc_sim.ensemble import NOMINAL, Member
 from tcsc_sim.events import Fault, Scenario
 
 CASE = 'four_machine'
@@ -47,12 +48,14 @@ def _controller(name: str, sim, params: dict):
 
 
 def run_contingency(key: str, controller: str, *, duration_s: float = 10.0,
-                    params: dict | None = None) -> tuple[dict[str, Any], Any, np.ndarray]:
-    """One closed-loop run: (metrics dict, trajectory, δs)."""
+                    params: dict | None = None, member: Member = NOMINAL
+                    ) -> tuple[dict[str, Any], Any, np.ndarray]:
+    """One closed-loop run: (metrics dict, trajectory, δs); ``member`` perturbs it (round-off)."""
     from tcsc_sim.simulator import make_simulator, run_closed_loop
 
     bus, cycles = CONTINGENCIES[key]
-    sim = make_simulator(CASE, Scenario(events=(Fault.cycles(bus, cycles),), duration_s=duration_s))
+    scenario = member.scenario(Scenario(events=(Fault.cycles(bus, cycles),), duration_s=duration_s))
+    sim = member.apply(make_simulator(CASE, scenario))
     ctrl = _controller(controller, sim, params or {})
     traj = run_closed_loop(sim, ctrl, duration_s)
     delta_s = traj.rel_angles_rad[0]          # pre-fault = post-fault equilibrium (no switching)
