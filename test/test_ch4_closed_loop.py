@@ -9,117 +9,125 @@ import pytest
 
 from tcsc_control.study import chapter4
 from tcsc_control.study.cli import build_parser, main
+from tcsc_sim import ensemble
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope='module')
 def results():
-    out = {}
-    for key in chapter4.CONTINGENCIES:
-        out[key] = {name: chapter4.run_contingency(key, name)[0] for name in chapter4.CONTROLLERS}
-    return out
+    """{contingency: {controller: {metric: [value per round-off member]}}} (tcsc_sim.ensemble)."""
+    return {key: {name: chapter4.contingency_ensemble(key, name) for name in chapter4.CONTROLLERS}
+            for key in chapter4.CONTINGENCIES}
 
 
-#: differences below this fraction in ∫|ωi - ω1| are not significant (round-off in the
-#: iteration-capped solves moves them by up to ~30 %, docs/issue6.md)
-NOISE = 0.30
-CONVERGED = {'max_iter': 50, 'tol': 1e-8}
+def stable(cell) -> bool | str:
+    return ensemble.verdict(cell['stable'])
 
 
+def better(lower, upper, machine: int) -> bool | str:
+    """``lower`` damps ``machine`` better than ``upper`` across the whole ensemble, with a margin."""
+    return chapter4.damping_ordering(lower, upper, machine)
+
+
+@pytest.mark.claims
 def test_gen2_20_cycles(results):
     r = results['gen2_20c']
-    assert r['none']['stable']                       # stable but poorly damped without control
-    assert r['nmpc']['stable'] and r['coordinated']['stable']
-    n, c = r['nmpc']['speed_dev_integral'], r['coordinated']['speed_dev_integral']
-    # With the text's 10-iteration cap: coordinated damps gens 2 and 4 better than NMPC by more
-    # than the noise; gen 3 (1.84 vs 2.00 e-3) is inside it — not asserted as an ordering.
-    assert c[0] < (1 - NOISE) * n[0] and c[2] < (1 - NOISE) * n[2]
-    assert abs(c[1] / n[1] - 1) < NOISE
-    # both controllers damp gens 2 and 4 far better than no control; gen 3 ordering only
+    assert stable(r['none']) is True                 # stable but poorly damped without control
+    assert stable(r['nmpc']) is True and stable(r['coordinated']) is True
+    # With the text's 10-iteration cap the coordinated law damps gens 2 and 4 better than NMPC in
+    # every member; gen 3 (spreads 1.74-1.85 against 1.92-2.14 e-3) is fragile: not asserted.
+    assert better(r['coordinated'], r['nmpc'], 2) is True
+    assert better(r['coordinated'], r['nmpc'], 4) is True
+    # both controllers damp every generator better than no control
     for name in ('nmpc', 'coordinated'):
-        m, none = r[name]['speed_dev_integral'], r['none']['speed_dev_integral']
-        assert m[0] < (1 - NOISE) * none[0] and m[2] < (1 - NOISE) * none[2]
-        assert m[1] < none[1]
+        for machine in (2, 3, 4):
+            assert better(r[name], r['none'], machine) is True, (name, machine)
     # not reproduced: LQR alone (not reported in the text) loses synchronism here
-    assert not r['lqr']['stable']
+    assert stable(r['lqr']) is False
 
 
+@pytest.mark.claims
 def test_gen2_20_cycles_converged_solves():
     """With converged per-sample solves (≤ 50 iterations, tol 1e-8) the picture changes: the
-    coordinated law now damps gen 3 better than NMPC by more than the noise, and its gen-4
-    advantage of the capped runs is gone (0.84 vs 0.79 e-3: the ordering flips)."""
-    n = chapter4.run_contingency('gen2_20c', 'nmpc', params=CONVERGED)[0]
-    c = chapter4.run_contingency('gen2_20c', 'coordinated', params=CONVERGED)[0]
-    assert n['stable'] and c['stable']
-    n, c = n['speed_dev_integral'], c['speed_dev_integral']
-    assert c[1] < (1 - NOISE) * n[1]
-    assert c[2] > 0.9 * n[2]
+    coordinated law now damps gen 3 better than NMPC across the ensemble, and its gen-4 advantage of
+    the capped runs is gone (no separated ordering any more)."""
+    n = chapter4.contingency_ensemble('gen2_20c', 'nmpc', params=chapter4.CONVERGED)
+    c = chapter4.contingency_ensemble('gen2_20c', 'coordinated', params=chapter4.CONVERGED)
+    assert stable(n) is True and stable(c) is True
+    assert better(c, n, 3) is True
+    assert better(c, n, 4) is not True
 
 
+@pytest.mark.claims
 def test_gen3_3_cycles(results):
     r = results['gen3_3c']
-    assert not r['none']['stable']
-    assert not r['lqr']['stable']                    # LQR alone fails (Q, R of the text)
-    assert r['nmpc']['stable']
-    assert r['coordinated']['stable']
+    assert stable(r['none']) is False
+    assert stable(r['lqr']) is False                 # LQR alone fails (Q, R of the text)
+    assert stable(r['nmpc']) is True
+    assert stable(r['coordinated']) is True
     # NOT reproduced: "coordinated damps better near the equilibrium than NMPC alone". With the
     # design model that keeps G, NMPC alone already damps the local modes; the coordinated law's
-    # ∫|ωi - ω1| over 2-10 s is larger, for every generator.
-    assert all(c > n for c, n in zip(r['coordinated']['speed_dev_integral'],
-                                     r['nmpc']['speed_dev_integral']))
+    # ∫|ωi - ω1| over 2-10 s is larger, for every generator, in every member.
+    for machine in (2, 3, 4):
+        assert better(r['nmpc'], r['coordinated'], machine) is True, machine
 
 
+@pytest.mark.claims
 def test_gen4_10_cycles(results):
     r = results['gen4_10c']
-    assert not r['none']['stable']
-    assert r['nmpc']['stable'] and r['coordinated']['stable']
-    assert not r['lqr']['stable']
+    assert stable(r['none']) is False
+    assert stable(r['nmpc']) is True and stable(r['coordinated']) is True
+    assert stable(r['lqr']) is False
 
 
+@pytest.mark.claims
 def test_constrained_mode_stabilizes_all_three():
     """mode='constrained' (active-set bounds, the predicted total command saturated): NMPC and
-    the coordinated law keep synchronism in all three contingencies (4 s runs: the losses of
-    synchronism this guards against came at 2.6-3.4 s)."""
+    the coordinated law keep synchronism in all three contingencies, in every member (4 s runs:
+    the losses of synchronism this guards against came at 2.6-3.4 s)."""
     for key in chapter4.CONTINGENCIES:
         for name in ('nmpc', 'coordinated'):
-            m = chapter4.run_contingency(key, name, duration_s=4.0,
-                                         params={'mode': 'constrained'})[0]
-            assert m['stable'], (key, name)
-            assert m['fallbacks'] == 0
+            m = chapter4.contingency_ensemble(key, name, duration_s=4.0,
+                                              params={'mode': 'constrained'})
+            assert stable(m) is True, (key, name)
+            assert m['fallbacks'] == [0] * len(ensemble.ROUND_OFF)
 
 
-def test_metrics_schema(results):
-    m = results['gen3_3c']['coordinated']
+def test_metrics_schema():
+    m = chapter4.run_contingency('gen3_3c', 'coordinated')[0]
     for key in ('stable', 'peak_deg', 'settling_s', 'speed_dev_integral', 'control_energy',
                 'time_at_limit_s', 'step_time_ms', 'iterations_mean'):
         assert key in m
     assert set(m['step_time_ms']) == {'median', 'p99'} and len(m['peak_deg']) == 3
     assert 0 < m['iterations_mean'] <= 10 and m['fallbacks'] == 0
     # an unstable run reports no swing metrics (they would measure the pole slip)
-    u = results['gen3_3c']['none']
+    u = chapter4.run_contingency('gen3_3c', 'none')[0]
     assert u['stable'] is False and u['peak_deg'] is None and u['speed_dev_integral'] is None
     assert u['lost_synchronism_at_s'] is not None
 
 
+@pytest.mark.claims
 def test_g0_design_model_destabilizes():
-    """The text's G = 0 design model: every predictive controller loses synchronism even for the
+    """The text's G = 0 design model: NMPC loses synchronism, in every member, even for the
     contingency that is stable without control (wrong sign of the TCSC effect, see test_ch4_design)."""
-    m = chapter4.run_contingency('gen2_20c', 'nmpc', params={'transconductances': False})[0]
-    assert not m['stable']
+    m = chapter4.contingency_ensemble('gen2_20c', 'nmpc', params={'transconductances': False})
+    assert stable(m) is False
 
 
+@pytest.mark.claims
 def test_cct_enlarged_by_coordinated_all_terminals():
     """CCT with the coordinated law larger than with no control and than with the LQR alone, at
-    every generator terminal (coarse 1-cycle bisection here; the docs table uses 1 ms)."""
+    every generator terminal, in every member of the angle ensemble: the smallest coordinated CCT
+    exceeds the largest of the others by more than the bisection tolerance (coarse 1-cycle
+    bisection here; the docs table uses 1 ms)."""
     tol = 1 / 60
-    table = chapter4.cct_table(controllers=('none', 'lqr', 'coordinated'), buses=(2, 3, 4),
-                               tolerance_s=tol)
+    table = chapter4.cct_ensemble(tolerance_s=tol)
     for bus in ('gen2', 'gen3', 'gen4'):
         row = table[bus]
-        assert row['coordinated']['bracket_hit'] != 'upper', bus
-        assert row['coordinated']['cct_s'] > row['none']['cct_s'] + tol, bus
-        assert row['coordinated']['cct_s'] > row['lqr']['cct_s'] + tol, bus
+        assert 'upper' not in row['coordinated']['bracket_hit'], bus
+        for other in ('none', 'lqr'):
+            assert min(row['coordinated']['cct_s']) > max(row[other]['cct_s']) + tol, (bus, other)
 
 
 def test_cli_json(capsys, monkeypatch):

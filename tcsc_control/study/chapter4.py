@@ -28,7 +28,8 @@ from typing import Any
 import numpy as np
 
 from tcsc_sim import metrics
-from tcsc_sim.ensemble import NOMINAL, Member
+from tcsc_sim import ensemble
+from tcsc_sim.ensemble import NOMINAL, ROUND_OFF, Member
 from tcsc_sim.events import Fault, Scenario
 
 CASE = 'four_machine'
@@ -89,8 +90,12 @@ def trajectory_metrics(traj, delta_s: np.ndarray, sim) -> dict[str, Any]:
 
 
 def cct_table(controllers=CCT_CONTROLLERS, buses=(2, 3, 4), tolerance_s: float = 1e-3,
-              params: dict | None = None) -> dict[str, dict[str, Any]]:
-    """CCT of a fault at each generator terminal with each controller (5 s runs)."""
+              params: dict | None = None, member: Member = NOMINAL) -> dict[str, dict[str, Any]]:
+    """CCT of a fault at each generator terminal with each controller (5 s runs).
+
+    ``member`` perturbs the initial angles (its fault-duration offset has no meaning here: the
+    bisection sets the duration).
+    """
     from tcsc_control.registry import make_controller
     from tcsc_sim.analysis import critical_clearing_time
     from tcsc_sim.case import load_case
@@ -103,11 +108,173 @@ def cct_table(controllers=CCT_CONTROLLERS, buses=(2, 3, 4), tolerance_s: float =
             factory = None if name == 'none' else (
                 lambda sim, _n=name: make_controller(_n, sim, **(params or {})))
             res = critical_clearing_time(case, bus, controller_factory=factory, t_max_s=1.0,
-                                         tolerance_s=tolerance_s)
+                                         tolerance_s=tolerance_s, member=member)
             row[name] = {'cct_s': res.cct_s, 'cct_cycles': res.cct_cycles,
                          'bracket_hit': res.bracket_hit}
         out[f'gen{bus}'] = row
     return out
+
+
+# ---------------------------------------------------------------------- round-off ensemble
+#: solver settings of the "converged solves" variant (≤ 50 iterations, tolerance 1e-8)
+CONVERGED = {'max_iter': 50, 'tol': 1e-8}
+#: the members that perturb the initial angles only (the CCT bisection sets the fault duration)
+ANGLE_MEMBERS = tuple(m for m in ROUND_OFF if m.fault_offset_s == 0.0)
+#: relative gap two spreads must keep for an ordering to count (beside the spreads themselves)
+ORDERING_MARGIN = 0.10
+_ENSEMBLE_KEYS = ('stable', 'lost_synchronism_at_s', 'speed_dev_integral', 'peak_deg',
+                  'control_energy', 'fallbacks')
+
+
+def contingency_ensemble(key: str, controller: str, members=ROUND_OFF, *,
+                         duration_s: float = 10.0, params: dict | None = None) -> dict[str, list]:
+    """Metrics of one contingency and controller over ``members``: {metric: [value per member]}."""
+    runs = ensemble.run_ensemble(
+        lambda m: run_contingency(key, controller, duration_s=duration_s, params=params,
+                                  member=m)[0], members)
+    return {k: [r[k] for r in runs] for k in _ENSEMBLE_KEYS}
+
+
+def cct_ensemble(members=ANGLE_MEMBERS, controllers=CCT_CONTROLLERS, buses=(2, 3, 4),
+                 tolerance_s: float = 1e-3) -> dict[str, dict[str, dict[str, list]]]:
+    """{genB: {controller: {'cct_s': [...], 'bracket_hit': [...]}}} over ``members``."""
+    tables = ensemble.run_ensemble(lambda m: cct_table(controllers, buses, tolerance_s, member=m),
+                                   members)
+    return {f'gen{b}': {c: {k: [t[f'gen{b}'][c][k] for t in tables]
+                            for k in ('cct_s', 'bracket_hit')} for c in controllers}
+            for b in buses}
+
+
+def ensemble_runs(members=ROUND_OFF, *, controllers=CONTROLLERS, cct: bool = True,
+                  cct_tolerance_s: float = 1e-3, converged: bool = True) -> dict[str, Any]:
+    """The Chapter 4 claims' raw material over a round-off ensemble (JSON; leaves are lists).
+
+    ``runs['contingencies'][key][controller][metric]`` per member; ``runs['converged']`` the
+    gen2_20c NMPC / coordinated runs with converged solves; ``runs['cct']`` the CCT table over the
+    angle-only members (``cct_members``).
+    """
+    runs: dict[str, Any] = {'contingencies': {
+        key: {c: contingency_ensemble(key, c, members) for c in controllers}
+        for key in CONTINGENCIES}}
+    if converged:
+        runs['converged'] = {c: contingency_ensemble('gen2_20c', c, members, params=CONVERGED)
+                             for c in ('nmpc', 'coordinated')}
+    cct_members = [m for m in members if m.fault_offset_s == 0.0]
+    if cct:
+        runs['cct'] = cct_ensemble(cct_members, tolerance_s=cct_tolerance_s)
+    return {'study': 'chapter4', 'members': [m.name for m in members],
+            'cct_members': [m.name for m in cct_members], 'cct_tolerance_s': cct_tolerance_s,
+            'kernel_path': ensemble.kernel_path(), 'runs': runs}
+
+
+def _column(values: list, i: int) -> list:
+    return [None if v is None else v[i] for v in values]
+
+
+def _fmt_spread(values: list, scale: float = 1.0, nd: int = 3) -> str:
+    s = ensemble.spread(v * scale if v is not None else None for v in values)
+    if s['n'] == 0:
+        return '—'
+    if s['min'] == s['max']:
+        return f'{s["min"]:.{nd}g}'
+    return f'{s["min"]:.{nd}g} / {s["median"]:.{nd}g} / {s["max"]:.{nd}g}'
+
+
+def _fmt_verdict(v: bool | str, yes: str = 'yes', no: str = 'no') -> str:
+    return {True: yes, False: no}.get(v, '**fragile**') if not isinstance(v, str) else '**fragile**'
+
+
+def damping_ordering(lower: dict, upper: dict, machine: int) -> bool | str:
+    """``lower`` damps machine ``machine`` (2..4) better than ``upper``: ∫|ωi − ω1| spreads
+    separated by ORDERING_MARGIN (fragile when they overlap; False when the reverse holds)."""
+    a = _column(lower['speed_dev_integral'], machine - 2)
+    b = _column(upper['speed_dev_integral'], machine - 2)
+    if None in a or None in b:
+        return ensemble.FRAGILE
+    return ensemble.ordering(a, b, ORDERING_MARGIN)
+
+
+def ensemble_markdown(raw: dict[str, Any]) -> str:
+    """The Chapter 4 claims over the ensemble in ``raw`` (one or several kernel paths merged)."""
+    runs, con = raw['runs'], raw['runs']['contingencies']
+    lines = ['## Chapter 4: multimachine NMPC, LQR and the coordinated controller (Sec 4.9–4.10)', '',
+             f'Ensemble: {len(raw["members"])} runs per cell ({", ".join(raw["members"])}).', '',
+             '### Verdicts (stable in every member / loses synchronism in every member / fragile)', '',
+             '| contingency | ' + ' | '.join(con[next(iter(con))]) + ' |',
+             '|---|' + '---|' * len(con[next(iter(con))])]
+    for key, rows in con.items():
+        cells = [_fmt_verdict(ensemble.verdict(r['stable']), 'stable', 'loses sync')
+                 for r in rows.values()]
+        lines.append(f'| {key} | ' + ' | '.join(cells) + ' |')
+    lines += ['', '### ∫|ωi − ω1| dt over 2–10 s (×10⁻³ p.u.·s), min / median / max', '',
+              '| contingency | controller | gen 2 | gen 3 | gen 4 |', '|---|---|---|---|---|']
+    for key, rows in con.items():
+        for name, r in rows.items():
+            if ensemble.verdict(r['stable']) is True:
+                lines.append(f'| {key} | {name} | ' + ' | '.join(
+                    _fmt_spread(_column(r['speed_dev_integral'], i), 1e3) for i in range(3)) + ' |')
+    if 'converged' in runs:
+        for name, r in runs['converged'].items():
+            lines.append(f'| gen2_20c, converged solves | {name} | ' + ' | '.join(
+                _fmt_spread(_column(r['speed_dev_integral'], i), 1e3) for i in range(3)) + ' |')
+    lines += ['', f'### Claims (orderings need separated spreads with a {ORDERING_MARGIN:.0%} gap)', '',
+              '| claim (Sec 4.10) | text | here |', '|---|---|---|']
+
+    def stab(key, name):
+        return ensemble.verdict(con[key][name]['stable'])
+
+    def both(key):
+        a, b = stab(key, 'nmpc'), stab(key, 'coordinated')
+        return a if a == b else ensemble.FRAGILE
+
+    def orderings(block, key=None):
+        c = block['coordinated'] if key is None else con[key]['coordinated']
+        n = block['nmpc'] if key is None else con[key]['nmpc']
+        return ', '.join(f'gen {i}: {_fmt_verdict(damping_ordering(c, n, i), "yes", "reversed")}'
+                         for i in (2, 3, 4))
+
+    lines += [
+        f'| gen2 20 c: no control stable, poorly damped | stable | '
+        f'{_fmt_verdict(stab("gen2_20c", "none"), "stable", "loses sync")} |',
+        f'| gen2 20 c: NMPC and coordinated stabilize | stable | '
+        f'{_fmt_verdict(both("gen2_20c"), "yes", "no")} |',
+        f'| gen2 20 c: coordinated damps better than NMPC (Figs 4.7–4.8 vs 4.1–4.2) | gens 3, 4 '
+        f'"excellent" | {orderings(None, "gen2_20c")} |',
+    ]
+    if 'converged' in runs:
+        lines.append(f'| … with converged solves (≤ 50 it, tol 1e-8) | — | '
+                     f'{orderings(runs["converged"])} |')
+    lines += [
+        f'| gen3 3 c: no control loses synchronism | unstable | '
+        f'{_fmt_verdict(stab("gen3_3c", "none"), "stable", "loses sync")} |',
+        f'| gen3 3 c: LQR alone fails | fails | '
+        f'{_fmt_verdict(stab("gen3_3c", "lqr"), "stable", "fails")} |',
+        f'| gen3 3 c: NMPC and coordinated stabilize | stable | '
+        f'{_fmt_verdict(both("gen3_3c"), "yes", "no")} |',
+        f'| gen3 3 c: coordinated damps better near the equilibrium than NMPC | much better | '
+        f'{orderings(None, "gen3_3c")} |',
+        f'| gen4 10 c: no control loses synchronism | unstable | '
+        f'{_fmt_verdict(stab("gen4_10c", "none"), "stable", "loses sync")} |',
+        f'| gen4 10 c: NMPC and coordinated stabilize | stable | '
+        f'{_fmt_verdict(both("gen4_10c"), "yes", "no")} |',
+        f'| gen4 10 c: coordinated damps better than NMPC | better | {orderings(None, "gen4_10c")} |',
+    ]
+    if 'cct' in runs:
+        tol = raw.get('cct_tolerance_s', 1e-3)
+        lines += ['', f'### CCT (cycles; bisection to {tol * 1e3:g} ms; members: '
+                  f'{", ".join(raw.get("cct_members", []))})', '',
+                  '| fault at | ' + ' | '.join(next(iter(runs['cct'].values()))) +
+                  ' | coordinated > both by more than the tolerance |',
+                  '|---|' + '---|' * (len(next(iter(runs['cct'].values()))) + 1)]
+        for bus, row in runs['cct'].items():
+            cells = [_fmt_spread([None if v is None else 60.0 * v for v in r['cct_s']], nd=4)
+                     for r in row.values()]
+            coord = row.get('coordinated', {}).get('cct_s', [])
+            others = [v for name, r in row.items() if name != 'coordinated' for v in r['cct_s']]
+            ok = bool(coord) and None not in coord and None not in others and \
+                min(coord) > max(others) + tol
+            lines.append(f'| {bus} | ' + ' | '.join(cells) + f' | {"yes" if ok else "no"} |')
+    return '\n'.join(lines) + '\n'
 
 
 # ---------------------------------------------------------------------- figures (Figs 4.1-4.12)
@@ -249,6 +416,14 @@ def print_tables(res: dict[str, Any], file=sys.stdout) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    if args.ensemble:
+        raw = ensemble_runs(cct=not args.no_cct, cct_tolerance_s=args.cct_tolerance)
+        if args.json:
+            json.dump(raw, sys.stdout, default=float)
+            sys.stdout.write('\n')
+        else:
+            sys.stdout.write(ensemble_markdown(raw))
+        return 0
     controllers = list(CONTROLLERS) + (list(EXTRA_CONTROLLERS) if args.all_policies else [])
     params = {}
     if args.g0:
@@ -278,6 +453,8 @@ def register(subparsers) -> None:
                    help='CCT bisection tolerance in s (default 1e-3)')
     p.add_argument('--all-policies', action='store_true',
                    help='also run coordinated-switch, coordinated-lyapunov, coordinated-reference')
+    p.add_argument('--ensemble', action='store_true',
+                   help='the claims over the round-off ensemble (markdown; raw runs with --json)')
     p.add_argument('--g0', action='store_true',
                    help="use the text's G = 0 design model (transconductances neglected)")
     p.set_defaults(func=_main)
