@@ -8,24 +8,19 @@ PACKAGE = 'tcsc_wac'
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
-def read_requirements(path: str) -> tuple[list[str], dict[str, list[str]]]:
-    """Runtime requirements and extras from the one pinned list (requirements.txt)."""
-    runtime: list[str] = []
-    extras: dict[str, list[str]] = {}
-    current = runtime
-    with open(path, encoding='utf-8') as fh:
+def read_requirements(name: str) -> list[str]:
+    """The pinned requirement lines of a pip requirements file (options such as ``-r`` skipped)."""
+    reqs: list[str] = []
+    with open(os.path.join(HERE, name), encoding='utf-8') as fh:
         for raw in fh:
             line = raw.split('#', 1)[0].strip()
-            if not line:
-                continue
-            if line.startswith('[') and line.endswith(']'):
-                current = extras.setdefault(line[1:-1], [])
-                continue
-            current.append(line)
-    return runtime, extras
+            if line and not line.startswith('-'):
+                reqs.append(line)
+    return reqs
 
 
-RUNTIME, EXTRAS = read_requirements(os.path.join(HERE, 'requirements.txt'))
+RUNTIME = read_requirements('requirements.txt')
+EXTRAS = {'test': read_requirements('requirements-test.txt')}
 if os.environ.get('AMENT_PREFIX_PATH') and not os.environ.get('TCSC_WAC_PIP_DEPS'):
     # Inside a sourced ROS 2 installation rosdep provides rclpy & co (package.xml);
     # only the pip-only dependency is declared.
@@ -74,6 +69,5 @@ setup(
     maintainer_email='tcsc-wac@example.org',
     description='Wide-area stabilizing control of power grids with a TCSC over ROS 2',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={'console_scripts': CONSOLE_SCRIPTS},
 )
