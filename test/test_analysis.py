@@ -145,6 +145,9 @@ def test_equilibrium_solver(case):
     assert post.residual_pu < 1e-12 and post.omega_pu < 1.0   # losses change, no governors
     tr = run_closed_loop(make_simulator(case, Scenario((LineTrip(7, 8, 0.0),), 120.0)))
     rel = post.delta_abs[1:] - post.delta_abs[0]
+    # Independent check: the Newton equilibrium against a 120 s simulation of the same trip (two
+    # different computations). The 0.05° / 1e-5 bounds are a regression pin: value produced by
+    # this code at commit 2204c10 (the run is still settling at 120 s), not an independent result.
     assert np.degrees(np.max(np.abs(tr.rel_angles_rad[-1] - rel))) < 0.05
     assert np.max(np.abs(tr.speeds_pu[-1] - post.omega_pu)) < 1e-5   # still settling at 120 s
     # linearization at u0 != 0 uses the equilibrium at u0

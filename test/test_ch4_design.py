@@ -67,7 +67,6 @@ def test_phasors_satisfy_47_48(net):
 
 def test_simulator_network_gives_same_design_model(net):
     """helper-independent construction (test support) == tcsc_sim.network's PSP partition."""
-    pytest.importorskip('tcsc_sim.network')
     from tcsc_sim.case import load_case
     from tcsc_sim.network import build_psp_network
 
@@ -113,7 +112,6 @@ def test_gradient_matches_finite_differences(net, opts, with_lqr):
 
 def test_gradient_on_faulted_network():
     """Sensitivities on the fault-on network (generator-3 terminal grounded), vs differences."""
-    pytest.importorskip('tcsc_sim.network')
     from tcsc_sim.case import load_case
     from tcsc_sim.network import build_psp_network, initial_conditions
 
@@ -169,7 +167,14 @@ def test_g0_model_has_wrong_control_sign(net):
     assert B0[2, 0] * B1[2, 0] < 0          # generator 4: opposite sign
     assert abs(B0[0, 0]) < 0.1 * abs(B1[0, 0])   # generator 2: the G = 0 model barely moves it
     # the balanced mechanical powers of the G = 0 model are far from the plant's
+    # (the 0.5 threshold is a regression pin: value produced by this code at commit 2204c10, not
+    # an independent result; the 1e-3 side is checked against the printed generation below)
     assert abs(g0.Pm[1] - net[7][2]) > 0.5 and abs(full.Pm[1] - net[7][2]) < 1e-3
+    # Independent check: net[7] is the printed Appendix B generation (S_GEN), and with G the
+    # balanced Pm of all three controlled machines equal it to 1e-3 (printed load data).
+    from test_ch4_support import S_GEN
+    assert np.allclose(full.Pm, np.real(S_GEN)[1:], atol=1e-3)
+    assert np.allclose(net[7], np.real(S_GEN), atol=1e-12)
 
 
 def test_open_loop_step_plant_vs_design_model():
@@ -188,13 +193,16 @@ def test_open_loop_step_plant_vs_design_model():
     for _ in range(n):
         s = sim.step(np.array([0.1]))
     plant = np.degrees(np.array(s.rel_angles_rad) - d0)
+    # regression pin: value produced by this code at commit 2204c10, not an independent result
     assert np.allclose(plant, [4.98, -1.36, 2.82], atol=0.01)
     st = build_setup(sim)
     model = np.degrees(st.model.predict(st.delta_s, st.delta_s, np.full(n, 0.1)).delta[-1] - st.delta_s)
+    # regression pin: value produced by this code at commit 2204c10, not an independent result
     assert np.allclose(model, [4.78, -1.53, 2.64], atol=0.01)
     assert np.all(np.sign(model) == np.sign(plant)) and np.max(np.abs(model - plant)) < 0.25
     g0 = build_setup(sim, transconductances=False)
     m0 = np.degrees(g0.model.predict(g0.delta_s, g0.delta_s, np.full(n, 0.1)).delta[-1] - g0.delta_s)
+    # regression pin: value produced by this code at commit 2204c10, not an independent result
     assert np.allclose(m0, [-2.14, -4.51, -3.30], atol=0.01)
     assert np.sign(m0[0]) != np.sign(plant[0]) and np.sign(m0[2]) != np.sign(plant[2])
 

@@ -87,7 +87,10 @@ def _run(case, scenario, steps, **opts):
 @pytest.mark.slow
 def test_contingencies(case):
     # §5.9.4: 2-cycle terminal fault at gen 4 (captions: gen 2) -> unstable; 1 cycle -> stable.
-    for bus, lost_by in ((4, 3.5), (2, 2.0)):     # measured 3.40 s and 1.83 s
+    # The verdicts (2 cycles unstable, 1 cycle stable) are the published §5.9.4 result; the
+    # deadlines lost_by are a regression pin: value produced by this code at commit 2204c10
+    # (3.40 s and 1.83 s), not an independent result.
+    for bus, lost_by in ((4, 3.5), (2, 2.0)):
         sim = case.make_simulator(Scenario(events=(Fault.cycles(bus, 2),)))
         sim.reset()
         while sim.lost_at is None and sim.t_s < lost_by:

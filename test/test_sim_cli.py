@@ -103,7 +103,6 @@ def test_bad_input_exit_code_2(capsys, argv, fragment):
 
 def test_simulate_other_plants_through_the_same_command(capsys, tmp_path):
     """The CLI is plant-agnostic: an SMIB case (angles against the infinite bus) works too."""
-    pytest.importorskip('tcsc_sim.smib_classical')
     p = tmp_path / 's.csv'
     d = run_json(capsys, 'simulate', '--case', 'smib_classical', '--fault-bus', '1',
                  '--fault-cycles', '10', '--duration', '2', '--csv', str(p))

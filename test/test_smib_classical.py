@@ -169,7 +169,7 @@ def test_sample_conventions(case):
 
 
 def test_simulator_protocol():
-    simulator = pytest.importorskip('tcsc_sim.simulator')
+    from tcsc_sim import simulator
     sim = load_case('smib_classical').make_simulator(Scenario())
     assert isinstance(sim, simulator.Simulator)
 

@@ -41,6 +41,8 @@ from tcsc_control.smib.gpc import SmibGPC
 from tcsc_control.smib.lqr import SmibLQR
 from tcsc_control.smib.model import SmibDesignModel
 from tcsc_sim import metrics
+from tcsc_sim.ensemble import (FRAGILE, NOMINAL, ROUND_OFF, Member, kernel_path, ordering, spread,
+                               verdict)
 from tcsc_sim.events import (Fault, MechanicalPowerModulation, ParameterOverride, Scenario,
                              VoltageModulation)
 from tcsc_sim.smib_classical import SmibClassicalCase, load_chapter3_case
@@ -116,14 +118,21 @@ class Run:
 
 
 def simulate(case: SmibClassicalCase, study: Study, controller_name: str, integrator: str,
-             duration_s: float = DURATION_S, h_s: float = H_S, **gpc_options: Any) -> Run:
-    """Closed loop u_k = controller(sample_k); stops at loss of synchronism."""
+             duration_s: float = DURATION_S, h_s: float = H_S, *, member: Member = NOMINAL,
+             **gpc_options: Any) -> Run:
+    """Closed loop u_k = controller(sample_k); stops at loss of synchronism.
+
+    ``member`` perturbs the run (tcsc_sim.ensemble): the fault lasts ``member.fault_offset_s``
+    longer and the initial rotor angle is offset by ``member.angle_offset_rad``.
+    """
     scenario = Scenario(events=(Fault.cycles(bus=1, n_cycles=study.fault_cycles),)
                         + tuple(study.plant_events), duration_s=duration_s, name=study.key)
+    scenario = member.scenario(scenario)
     if integrator not in INTEGRATORS:
         raise ValueError(f'unknown plant integration {integrator!r}; allowed: {INTEGRATORS}')
     sim = case.make_simulator(scenario, h_s=h_s,
                               integrator='rk4' if integrator == 'accurate' else integrator)
+    member.apply(sim)
     model = SmibDesignModel.from_case(case, h_s=h_s, **study.model_overrides)
     ctl = make_controller(controller_name, model, **gpc_options)
     if ctl is not None:
@@ -213,7 +222,8 @@ def design_summary(case: SmibClassicalCase, h_s: float = H_S) -> dict[str, Any]:
 
 def run_all(case: SmibClassicalCase | None = None, duration_s: float = DURATION_S,
             keys: list[str] | None = None, integrators=INTEGRATORS,
-            out_dir: str | None = None, gpc_variants: bool = True) -> tuple[dict[str, Any], dict]:
+            out_dir: str | None = None, gpc_variants: bool = True, *,
+            member: Member = NOMINAL) -> tuple[dict[str, Any], dict]:
     """All studies: (JSON-ready result, {(study, integrator, controller): Run})."""
     case = case or load_chapter3_case()
     all_studies = studies(case)
@@ -234,7 +244,7 @@ def run_all(case: SmibClassicalCase | None = None, duration_s: float = DURATION_
         for integ in integrators:
             table = {}
             for name in CONTROLLER_NAMES:
-                run = simulate(case, st, name, integ, duration_s)
+                run = simulate(case, st, name, integ, duration_s, member=member)
                 runs[(key, integ, name)] = run
                 table[name] = run_metrics(run, case)
             result['studies'][key][integ] = table
@@ -248,13 +258,315 @@ def run_all(case: SmibClassicalCase | None = None, duration_s: float = DURATION_
         st = all_studies[key]
         result['gpc_variants'][key] = {}
         for label, opts in GPC_VARIANTS.items():
-            run = simulate(case, st, 'gpc', 'accurate', duration_s, **opts)
+            run = simulate(case, st, 'gpc', 'accurate', duration_s, member=member, **opts)
             row = run_metrics(run, case)
             row['median_solve_ms'] = float(np.median(run.solve_ms)) if run.solve_ms else None
             result['gpc_variants'][key][label] = row
     if out_dir is not None:
         result['figures'] = figures
+    if member != NOMINAL:
+        result['member'] = member.name
     return result, runs
+
+
+# ---------------------------------------------------------------------------- round-off ensembles
+MARGIN = 0.02       # relative gap an ordering needs over the whole ensemble to be asserted
+
+
+def wrong_be_fixed_points(case: SmibClassicalCase | None = None) -> dict[str, dict[str, float]]:
+    """3.7.2, independent of the closed-loop runs: the rest points (δ∞ in deg, u∞) of the DFL and
+    the N = 2 GPC that use Be' = 0.8 Be, where each controller's steady command equals what the
+    plant needs to be at rest there, u = Tm/(E V sin(δe + δ)) - Be.
+
+    DFL (3.31) at ω = 0 with v = -k1 δ: -k1 δ = E V sin(δe + δ)(Be - Be').
+    GPC: at rest δk = δk-1 = δ, the command is the first move of its N = 2 solve from (δ, δ).
+    """
+    from scipy.optimize import brentq
+
+    case = case or load_chapter3_case()
+    E, V, Be, Tm, de = case.E, case.V, case.Be, case.Tm, case.delta_e_rad
+    model = SmibDesignModel.from_case(case, Be=0.8 * Be)
+    k1 = SmibDFL(model).K[0]
+
+    def needed(d: float) -> float:
+        return Tm / (E * V * math.sin(de + d)) - Be
+
+    d_dfl = brentq(lambda d: k1 * d + E * V * math.sin(de + d) * (Be - model.Be), -0.5, 0.5)
+    gpc = SmibGPC(model, horizon=2, max_iter=100, tol=1e-14)
+    d_gpc = brentq(lambda d: gpc.solve(d, d).u[0] - needed(d), -0.2, 0.1)
+    return {'dfl': {'delta_deg': math.degrees(d_dfl), 'u': needed(d_dfl)},
+            'gpc': {'delta_deg': math.degrees(d_gpc), 'u': needed(d_gpc)}}
+
+
+def _transpose(rows: list[Any]) -> Any:
+    """[nested dict per member] -> nested dict whose leaves are lists aligned with the members."""
+    if isinstance(rows[0], dict):
+        return {k: _transpose([r[k] for r in rows]) for k in rows[0]}
+    return list(rows)
+
+
+def ensemble_runs(members=ROUND_OFF, *, integrators=INTEGRATORS, keys: list[str] | None = None,
+                  duration_s: float = DURATION_S, case: SmibClassicalCase | None = None) -> dict:
+    """Every study × integration × controller for each member (tcsc_sim.ensemble).
+
+    Returns ``{'members': [names], 'kernel_path': kernel_path(), 'runs': {'studies': {study:
+    {integration: {controller: {metric: [one value per member]}}}}, 'fixed_points': {'dfl'|'gpc':
+    {'delta_deg', 'u': [...]}}}}`` (JSON-ready; ``settling_s`` stays nested by band). The GPC
+    variants are not run (they are beyond the text).
+    """
+    members = tuple(members)
+    case = case or load_chapter3_case()
+    all_studies = studies(case)
+    keys = list(keys or all_studies)
+    per_member = []
+    for m in members:
+        table: dict = {}
+        for key in keys:
+            table[key] = {}
+            for integ in integrators:
+                table[key][integ] = {
+                    name: run_metrics(simulate(case, all_studies[key], name, integ, duration_s,
+                                               member=m), case)
+                    for name in CONTROLLER_NAMES}
+        per_member.append(table)
+    fp = wrong_be_fixed_points(case)
+    return {'members': [m.name for m in members], 'kernel_path': kernel_path(),
+            'runs': {'studies': _transpose(per_member),
+                     'fixed_points': _transpose([fp] * len(members))}}
+
+
+def _pick(raw: dict, key: str, integ: str, ctl: str, *metric: str) -> list | None:
+    node = raw['runs']['studies'].get(key, {}).get(integ, {}).get(ctl)
+    if node is None:
+        return None
+    for m in metric:
+        node = node[m]
+    return node
+
+
+def _elementwise(fn, *lists):
+    return [None if any(v is None for v in vals) else fn(*vals) for vals in zip(*lists)]
+
+
+def _claims(raw: dict) -> list[dict[str, Any]]:
+    """One row per claim of the tests / docs: claim, the text's statement, verdict, spreads.
+
+    A verdict is True (the claim as the text states it holds in every member), False (in none,
+    for an ordering: the reverse ordering is separated) or 'fragile'. Orderings need the
+    relative gap MARGIN between the two spreads.
+    """
+    rows: list[dict[str, Any]] = []
+    ints = ('accurate', 'euler', 'euler_semi')
+
+    names = list(raw['members'])
+
+    def add(claim, text, v, *numbers, note='', holds=None):
+        """``holds``: per-member bools (for a fragile verdict: which members dissent)."""
+        if v == FRAGILE and holds is not None:
+            majority = sum(bool(h) for h in holds) * 2 >= len(holds)
+            odd = [nm for nm, h in zip(names, holds) if bool(h) != majority]
+            if odd or not any(holds):
+                note = (note + '; ' if note else '') + (
+                    f'holds in {sum(bool(h) for h in holds)}/{len(holds)}; '
+                    f'{"fails" if majority else "holds"} in: {", ".join(odd)}')
+            else:
+                note = (note + '; ' if note else '') + (
+                    f'the order holds member by member in all {len(holds)}, but the spreads are '
+                    f'not separated by {MARGIN:.0%}')
+        rows.append({'claim': claim, 'text': text, 'verdict': v, 'numbers': list(numbers),
+                     'note': note})
+
+    def order(claim, text, lower, upper, *numbers):
+        """The text's claim 'lower < upper' (both spreads), asserted with MARGIN."""
+        paired = [lo is not None and up is not None and lo < (1.0 - MARGIN) * up
+                  for lo, up in zip(lower, upper)]
+        if all(lo is None or up is None for lo, up in zip(lower, upper)):
+            # e.g. a controller that never settles (it lost synchronism): no ordering to assert
+            add(claim, text, False, *numbers, note='not settled on both sides in any member')
+            return
+        add(claim, text, ordering(lower, upper, MARGIN), *numbers, holds=paired)
+
+    def boolean(claim, text, holds, *numbers, note=''):
+        add(claim, text, verdict(holds), *numbers, note=note, holds=holds)
+
+    def have(key, integ):
+        return _pick(raw, key, integ, 'none', 'stable') is not None
+
+    def stable(key, integ, *ctls):
+        return [all(v) for v in zip(*(_pick(raw, key, integ, c, 'stable') for c in ctls))]
+
+    def ts(key, integ, c, band='1deg'):
+        return _pick(raw, key, integ, c, 'settling_s', band)
+
+    for integ in ints:
+        if not have('3.7.1', integ):
+            continue
+        tag = f' ({integ})'
+        slip = _pick(raw, '3.7.1', integ, 'none', 'lost_synchronism_at_s')
+        boolean('3.7.1: without control synchronism is lost' + tag, 'Sec 3.7.1: "Without control, the power system ... is unstable"',
+            [not s for s in _pick(raw, '3.7.1', integ, 'none', 'stable')],
+            ('slip s', slip))
+        boolean('3.7.1: GPC, DFL and LQR all stabilize' + tag, 'Sec 3.7.1, Fig 3.1: all three stabilize',
+            stable('3.7.1', integ, 'gpc', 'dfl', 'lqr'),
+            ('peak °', _pick(raw, '3.7.1', integ, 'gpc', 'peak_deg')))
+        for band, label in (('1deg', '±1°'), ('0.1deg', '±0.1°')):
+            other = _elementwise(min, ts('3.7.1', integ, 'dfl', band), ts('3.7.1', integ, 'lqr', band))
+            order(f'3.7.1: GPC damps fastest (into {label}){tag}',
+                'Sec 3.7.1, Fig 3.1: GPC "yields the best damping ... in the shortest possible time"',
+                ts('3.7.1', integ, 'gpc', band), other,
+                (f'GPC ts{label} s', ts('3.7.1', integ, 'gpc', band)),
+                (f'min(DFL, LQR) ts{label} s', other))
+        for metric, label in (('control_energy', 'Σu²h'), ('abs_control_integral', '∫|u|')):
+            g = _pick(raw, '3.7.1', integ, 'gpc', metric)
+            other = _elementwise(min, _pick(raw, '3.7.1', integ, 'dfl', metric),
+                                 _pick(raw, '3.7.1', integ, 'lqr', metric))
+            order(f'3.7.1: GPC uses the least control ({label}){tag}',
+                'Sec 3.7.1, Fig 3.1: GPC uses "the least amount of control energy"', g, other,
+                (f'GPC {label}', g), (f'min(DFL, LQR) {label}', other))
+        for metric, label in (('control_energy', 'Σu²h'), ('abs_control_integral', '∫|u|')):
+            order(f'3.7.1: DFL uses more control than LQR ({label}){tag}',
+                'Sec 3.7.1, Fig 3.1: "The DFL demands more control ... than the LQR"',
+                _pick(raw, '3.7.1', integ, 'lqr', metric), _pick(raw, '3.7.1', integ, 'dfl', metric),
+                (f'DFL {label}', _pick(raw, '3.7.1', integ, 'dfl', metric)),
+                (f'LQR {label}', _pick(raw, '3.7.1', integ, 'lqr', metric)))
+        peaks = {c: _pick(raw, '3.7.1', integ, c, 'positive_control_peaks') for c in ('gpc', 'dfl', 'lqr')}
+        boolean('3.7.1: DFL has 3 positive control peaks' + tag, 'Sec 3.7.1, Fig 3.1: DFL "needs three positive peaks of control"',
+            [p == 3 for p in peaks['dfl']], ('DFL peaks', peaks['dfl']))
+        boolean('3.7.1: LQR has 2 positive control peaks' + tag, 'Sec 3.7.1, Fig 3.1: LQR "needs two positive peaks of control"',
+            [p == 2 for p in peaks['lqr']], ('LQR peaks', peaks['lqr']))
+        boolean('3.7.1: GPC chatters, > 20 positive control peaks' + tag, '— (finding, not in the text)',
+            [p > 20 for p in peaks['gpc']], ('GPC peaks', peaks['gpc']))
+
+    fp = raw['runs'].get('fixed_points')
+    for integ in ints:
+        if not have('3.7.2', integ):
+            continue
+        tag = f' ({integ})'
+        boolean('3.7.2: all three stabilize' + tag, 'Sec 3.7.2, Fig 3.2: "all controllers stabilize the system"',
+            stable('3.7.2', integ, 'gpc', 'dfl', 'lqr'))
+        tol = 0.005 if integ != 'euler' else 0.03
+        for c in ('dfl', 'gpc'):
+            off = _pick(raw, '3.7.2', integ, c, 'final_offset_deg')
+            ok = [abs(o) > 0.5 for o in off]
+            note = ''
+            if fp is not None:
+                ok = [a and abs(o - f) <= tol for a, o, f in zip(ok, off, fp[c]['delta_deg'])]
+                note = f'fixed point {spread(fp[c]["delta_deg"])["median"]:.4f}° (tol {tol}°)'
+            boolean(f'3.7.2: {c.upper()} settles with an offset, at its wrong-model fixed point{tag}',
+                'Sec 3.7.2, Fig 3.2: DFL and GPC leave "the offset seen in the rotor angle and the control input"', ok,
+                (f'{c.upper()} δ∞ °', off), (f'{c.upper()} u∞', _pick(raw, '3.7.2', integ, c, 'final_offset_u')),
+                note=note)
+        off = _pick(raw, '3.7.2', integ, 'lqr', 'final_offset_deg')
+        boolean('3.7.2: LQR returns to the origin (|δ∞| < 0.01°)' + tag,
+            'Sec 3.7.2, Fig 3.2: LQR reaches "the proper (only) post-fault equilibrium at the origin"', [abs(o) < 0.01 for o in off],
+            ('LQR δ∞ °', off))
+        order('3.7.2: LQR damps worse than GPC (later into ±1°)' + tag,
+            'Sec 3.7.2, Fig 3.2: "the LQR exhibits poor damping compared with the nonlinear GPC"',
+            ts('3.7.2', integ, 'gpc'), ts('3.7.2', integ, 'lqr'),
+            ('GPC ts±1° s', ts('3.7.2', integ, 'gpc')), ('LQR ts±1° s', ts('3.7.2', integ, 'lqr')))
+
+    for integ in ints:
+        if not have('3.7.3', integ):
+            continue
+        tag = f' ({integ})'
+        boolean('3.7.3: GPC and LQR stabilize, LQR to the origin' + tag,
+            'Sec 3.7.3, Fig 3.3: LQR stabilizes "to the correct equilibrium"',
+            [s and abs(o) < 0.01 for s, o in zip(
+                stable('3.7.3', integ, 'gpc', 'lqr'), _pick(raw, '3.7.3', integ, 'lqr', 'final_offset_deg'))],
+            ('LQR δ∞ °', _pick(raw, '3.7.3', integ, 'lqr', 'final_offset_deg')))
+        order('3.7.3: GPC damps faster than LQR (into ±1°)' + tag, 'Sec 3.7.3, Fig 3.3: GPC "performs best, and rapidly damps the rotor oscillations"',
+            ts('3.7.3', integ, 'gpc'), ts('3.7.3', integ, 'lqr'),
+            ('GPC ts±1° s', ts('3.7.3', integ, 'gpc')), ('LQR ts±1° s', ts('3.7.3', integ, 'lqr')))
+        g = _pick(raw, '3.7.3', integ, 'gpc', 'abs_control_integral')
+        lq = _pick(raw, '3.7.3', integ, 'lqr', 'abs_control_integral')
+        ratio = _elementwise(lambda a, b: a / b, lq, g)
+        boolean('3.7.3: LQR uses about twice the GPC\'s control (1.4 < ∫|u| ratio < 2.2)' + tag,
+            'Sec 3.7.3, Fig 3.3: LQR "using twice the control demanded by the nonlinear GPC"',
+            [r is not None and 1.4 < r < 2.2 for r in ratio], ('LQR/GPC ∫|u|', ratio))
+        slip = _pick(raw, '3.7.3', integ, 'dfl', 'lost_synchronism_at_s')
+        boolean('3.7.3: DFL fails (loses synchronism)' + tag, 'Sec 3.7.3, Fig 3.3: "The feedback linearizing controller fails in stabilizing the system"',
+            [not s for s in _pick(raw, '3.7.3', integ, 'dfl', 'stable')], ('DFL slip s', slip))
+        order('3.7.3: DFL inferior to LQR (later into ±1°)' + tag,
+            'Sec 3.7.3: DFL "may stabilize the system, but is inferior" (said for D > -1.91 or shorter faults)',
+            ts('3.7.3', integ, 'lqr'), ts('3.7.3', integ, 'dfl'),
+            ('LQR ts±1° s', ts('3.7.3', integ, 'lqr')), ('DFL ts±1° s', ts('3.7.3', integ, 'dfl')))
+
+    for integ in ints:
+        if not have('3.7.4', integ):
+            continue
+        tag = f' ({integ})'
+        boolean('3.7.4: GPC and LQR stabilize' + tag, 'Sec 3.7.4, Fig 3.4: "the LQR stabilizes the system"; GPC "performs best"',
+            stable('3.7.4', integ, 'gpc', 'lqr'))
+        g = _pick(raw, '3.7.4', integ, 'gpc', 'residual_pp_deg')
+        other = _elementwise(lambda a, b: 0.35 * min(a, b), _pick(raw, '3.7.4', integ, 'dfl', 'residual_pp_deg'),
+                             _pick(raw, '3.7.4', integ, 'lqr', 'residual_pp_deg'))
+        order('3.7.4: GPC nearly rejects the disturbance (residual < 0.35 × DFL, LQR)' + tag,
+            'Sec 3.7.4, Fig 3.4: GPC "nearly rejects the effect of the persistent disturbance"', g, other,
+            ('GPC residual p-p °', g), ('0.35·min(DFL, LQR) residual °', other))
+        boolean('3.7.4: DFL fails (loses synchronism)' + tag, 'Sec 3.7.4, Fig 3.4: "the feedback linearizer can be observed to fail in stabilizing the system"',
+            [not s for s in _pick(raw, '3.7.4', integ, 'dfl', 'stable')],
+            ('DFL residual p-p °', _pick(raw, '3.7.4', integ, 'dfl', 'residual_pp_deg')))
+
+    for integ in ints:
+        if not have('prime_mover', integ):
+            continue
+        tag = f' ({integ})'
+        boolean('prime mover: GPC keeps synchronism' + tag, 'end of Sec 3.7.4 (no figure): "Similar observations" (GPC best)',
+            _pick(raw, 'prime_mover', integ, 'gpc', 'stable'),
+            ('GPC residual p-p °', _pick(raw, 'prime_mover', integ, 'gpc', 'residual_pp_deg')))
+        boolean('prime mover: DFL loses synchronism' + tag, 'end of Sec 3.7.4 (no figure): "Similar observations" (DFL fails)',
+            [not s for s in _pick(raw, 'prime_mover', integ, 'dfl', 'stable')],
+            ('DFL slip s', _pick(raw, 'prime_mover', integ, 'dfl', 'lost_synchronism_at_s')))
+        boolean('prime mover: LQR stabilizes' + tag, 'end of Sec 3.7.4 (no figure): "Similar observations" (LQR stabilizes)',
+            _pick(raw, 'prime_mover', integ, 'lqr', 'stable'),
+            ('LQR slip s', _pick(raw, 'prime_mover', integ, 'lqr', 'lost_synchronism_at_s')))
+    return rows
+
+
+VERDICT_LABEL = {True: 'reproduced', False: 'not reproduced', FRAGILE: '**fragile**'}
+
+
+def _fmt_spread(values: list) -> str:
+    s = spread(values)
+    if s['n'] == 0:
+        return 'n/a' if all(v is None for v in values) else '–'
+    f = lambda v: f'{v:.4g}'
+    missing = sum(v is None for v in values)
+    out = f'{f(s["min"])} / {f(s["median"])} / {f(s["max"])}'
+    return out + (f' ({missing} n/a)' if missing else '')
+
+
+def ensemble_markdown(raw: dict) -> str:
+    """Markdown: the Chapter 3 claims with their ensemble verdicts and spreads, from ``raw`` only
+    (the output of ``ensemble_runs``, or several of them merged by tcsc_sim.ensemble.merge_runs).
+    """
+    paths = raw.get('kernel_paths') or [raw.get('kernel_path')]
+    path_txt = '; '.join(f"{p.get('level', '?')} (numpy {p.get('numpy', '?')}"
+                         + (f", disabled: {p['disabled']}" if p.get('disabled') else '') + ')'
+                         for p in paths if p)
+    n = len(raw['members'])
+    lines = [f'## Chapter 3 claims over a round-off ensemble ({n} members)', '',
+             f'Kernel paths: {path_txt}. Members: {", ".join(raw["members"])}.', '',
+             'Verdict: *reproduced* when the claim, as the text states it, holds in every member '
+             f'(orderings: the two spreads are separated by a relative gap of {MARGIN:.0%}), *not '
+             'reproduced* when it holds in none (orderings: the reverse ordering is separated), '
+             '*fragile* otherwise. Spreads are min / median / max over the members.', '',
+             '| claim | the text says | verdict | number it rests on (min / median / max) |',
+             '|---|---|---|---|']
+    for row in _claims(raw):
+        nums = '; '.join(f'{label}: {_fmt_spread(vals)}' for label, vals in row['numbers'])
+        if row['note']:
+            nums = f'{nums}; {row["note"]}' if nums else row['note']
+        cells = (row['claim'], row['text'], VERDICT_LABEL[row['verdict']], nums or '–')
+        lines.append('| ' + ' | '.join(c.replace('|', '\\|') for c in cells) + ' |')
+    fragile = [r['claim'] for r in _claims(raw) if r['verdict'] == FRAGILE]
+    lines += ['', 'Fragile: ' + ('; '.join(fragile) if fragile else 'none') + '.', '',
+              'Note on the sampled plants (euler, euler_semi): their fault status is taken at t_k, '
+              'so a fault of duration T covers ceil(T/h) samples. The 9-cycle faults of 3.7.3, '
+              '3.7.4 and prime_mover last 0.15 s, exactly 15 samples: the member "fault+0.1ms" '
+              'faults a 16th sample (10 ms more fault, not a round-off perturbation), '
+              '"fault-0.1ms" changes nothing. The 10-cycle faults (0.1667 s) are off the grid.']
+    return '\n'.join(lines)
 
 
 def plot_study(case: SmibClassicalCase, study: Study, integrator: str, runs: dict[str, Run],
@@ -337,6 +649,28 @@ def _main(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     t0 = time.perf_counter()
+    if args.merge:
+        from tcsc_sim.ensemble import merge_runs
+        parts = []
+        for path in args.merge:
+            try:
+                with open(path) as fh:
+                    parts.append(json.load(fh))
+            except (OSError, ValueError) as exc:
+                print(f'tcsc_study chapter3: cannot read {path}: {exc}', file=sys.stderr)
+                return 2
+        try:
+            raw = merge_runs(parts)
+        except (ValueError, KeyError) as exc:
+            print(f'tcsc_study chapter3: cannot merge: {exc}', file=sys.stderr)
+            return 2
+        print(json.dumps(raw, allow_nan=False) if args.json else ensemble_markdown(raw))
+        return 0
+    if args.ensemble:
+        raw = ensemble_runs(duration_s=args.duration, keys=args.study or None)
+        raw['wall_time_s'] = time.perf_counter() - t0
+        print(json.dumps(raw, allow_nan=False) if args.json else ensemble_markdown(raw))
+        return 0
     out = None if args.no_figures else args.out
     result, _ = run_all(duration_s=args.duration, keys=args.study or None, out_dir=out)
     result['wall_time_s'] = time.perf_counter() - t0
@@ -360,4 +694,10 @@ def register(subparsers) -> None:
     p.add_argument('--study', action='append', choices=['3.7.1', '3.7.2', '3.7.3', '3.7.4',
                                                         'prime_mover'],
                    help='run only this study (repeatable)')
+    p.add_argument('--ensemble', action='store_true',
+                   help='run the round-off ensemble (tcsc_sim.ensemble.ROUND_OFF) and print the '
+                        'claims table (markdown); with --json the raw ensemble results')
+    p.add_argument('--merge', nargs='+', metavar='JSON',
+                   help='merge raw ensemble results (from --ensemble --json, e.g. one per numpy '
+                        'kernel path) and print the claims table (with --json the merged raw)')
     p.set_defaults(func=_main)
