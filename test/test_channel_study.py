@@ -185,3 +185,54 @@ def test_delay_study_cli_json(capsys):
     obj = json.loads(capsys.readouterr().out)
     assert obj['results']['none']['gen3_3cyc']['max_stable_measurement_delay_samples'] is None  # unstable without control
     assert main(['delay', '--contingencies', 'gen9', '--quiet']) == 2
+
+
+# ---------------------------------------------------------------------- claims over the ensemble
+@pytest.mark.slow
+@pytest.mark.claims
+@pytest.mark.parametrize('controller,contingency,stabilized,fails', [
+    # (stabilized at every delay listed, in every member; fails at every delay listed, in every member)
+    ('nmpc', 'gen2_20cyc', [6], [7]),
+    ('nmpc', 'gen3_3cyc', [8], [9]),
+    ('nmpc', 'gen4_10cyc', [6], [8]),          # 7: fragile (stabilized in 2 of 5 members)
+    ('coordinated', 'gen2_20cyc', [7], [8]),
+    ('coordinated', 'gen3_3cyc', [6], []),     # 7 and 8: fragile
+    ('coordinated', 'gen4_10cyc', [5], []),    # 6: fragile
+    ('stc', 'smib_7cyc', [5], [6]),
+])
+def test_delay_margins_across_the_ensemble(controller, contingency, stabilized, fails):
+    """The README's delay margins where every round-off member agrees; where the members disagree
+    only the robust bound is asserted (the docs list the fragile cells with their spread)."""
+    from tcsc_control.study import delay as study
+
+    res = study.margin_ensemble(controller, contingency, stabilized + fails)
+    for d in stabilized:
+        assert all(res[str(d)]), (d, res[str(d)])
+    for d in fails:
+        assert not any(res[str(d)]), (d, res[str(d)])
+
+
+@pytest.mark.slow
+@pytest.mark.claims
+def test_stc_loses_synchronism_for_one_seed_at_10_percent_loss():
+    """STC at 10 % frame loss: seeds 0 and 1 stabilized, seed 2 loses synchronism (frames lost in
+    the first swing), in every member."""
+    from tcsc_control.study import delay as study
+    from tcsc_sim.ensemble import ROUND_OFF
+
+    for seed, expected in ((0, True), (1, True), (2, False)):
+        spec = study.RunSpec('stc', 'smib_7cyc', loss=0.1, seed=seed)
+        got = [study.run_one(spec, 20.0, member=m)['stabilized'] for m in ROUND_OFF]
+        assert got == [expected] * len(ROUND_OFF), (seed, got)
+
+
+def test_ensemble_markdown_from_raw():
+    from tcsc_control.study import delay as study
+
+    raw = {'members': ['a', 'b'], 'runs': {
+        'margins': {'nmpc': {'gen2_20cyc': {'0': [True, True], '1': [True, False], '2': [False, True]}}},
+        'stc_loss_10pct': {'0': [True, False]}}}
+    assert study.member_margins(raw['runs']['margins']['nmpc']['gen2_20cyc']) == [1, 0]
+    text = study.ensemble_markdown(raw)
+    assert '| nmpc | gen2_20cyc | 0 / 0.5 / 1 | **fragile** |' in text
+    assert '| seed 0 | 50% of 2 (fragile) |' in text

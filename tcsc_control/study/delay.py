@@ -37,6 +37,9 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from tcsc_sim import ensemble
+from tcsc_sim.ensemble import NOMINAL, ROUND_OFF, Member
+
 CONTINGENCIES: dict[str, tuple[int, float]] = {
     'gen2_20cyc': (2, 20.0),
     'gen3_3cyc': (3, 3.0),
@@ -147,14 +150,16 @@ def min_damping_ratio(t_s: np.ndarray, angles: np.ndarray, t_from_s: float = 1.0
     return float(min(zetas)) if zetas else None
 
 
-def run_one(spec: RunSpec, duration_s: float, gap_policy: str = 'fill') -> dict[str, Any]:
+def run_one(spec: RunSpec, duration_s: float, gap_policy: str = 'fill',
+            member: Member = NOMINAL) -> dict[str, Any]:
+    """One impaired closed-loop run; ``member`` perturbs the plant's start and fault (round-off)."""
     from tcsc_control.channel import ImpairmentConfig
     from tcsc_control.channel.loop import MeasurementNoise, run_impaired_loop
     from tcsc_control.channel.policies import GapPolicy
     from tcsc_sim.simulator import make_simulator
 
     scen = _scenario(spec.contingency, duration_s)
-    sim = make_simulator(_case(spec.contingency), scen, h_s=1 / 60)
+    sim = member.apply(make_simulator(_case(spec.contingency), member.scenario(scen), h_s=1 / 60))
     ctrl = None
     if spec.controller != 'none':
         ctrl = GapPolicy(_make_controller(spec.controller, spec.contingency, scen), gap_policy)
@@ -177,6 +182,87 @@ def run_one(spec: RunSpec, duration_s: float, gap_policy: str = 'fill') -> dict[
         'held_samples': run.held, 'missing_frames': int(diag.get('missing_frames', 0)),
         'wall_time_s': run.wall_time_s,
     }
+
+
+def margin_ensemble(controller: str, contingency: str, delays: Iterable[int],
+                    members=ROUND_OFF, *, kind: str = 'measurement', loss: float = 0.0,
+                    seed: int = 0, duration_s: float = 20.0) -> dict[str, list]:
+    """Stabilized or not at each delay (``kind`` 'measurement' or 'computation'), per member:
+    ``{str(d): [bool per member]}``."""
+    if kind not in ('measurement', 'computation'):
+        raise DelayStudyError(f"kind must be 'measurement' or 'computation', got {kind!r}")
+    out: dict[str, list] = {}
+    for d in delays:
+        kw = {'measurement_delay' if kind == 'measurement' else 'computation_delay': int(d)}
+        spec = RunSpec(controller, contingency, loss=loss, seed=seed, **kw)
+        out[str(d)] = ensemble.run_ensemble(
+            lambda m: run_one(spec, duration_s, member=m)['stabilized'], members)
+    return out
+
+
+#: the margins (samples of measurement delay) an earlier sweep found at the nominal run, per
+#: (controller, contingency); the ensemble sweeps up to two samples beyond them
+NOMINAL_MARGINS: dict[tuple[str, str], int] = {
+    ('nmpc', 'gen2_20cyc'): 6, ('nmpc', 'gen3_3cyc'): 8, ('nmpc', 'gen4_10cyc'): 7,
+    ('coordinated', 'gen2_20cyc'): 7, ('coordinated', 'gen3_3cyc'): 7,
+    ('coordinated', 'gen4_10cyc'): 5, ('stc', 'smib_7cyc'): 5}
+
+
+def ensemble_runs(members=ROUND_OFF, *, duration_s: float = 20.0, loss_seeds: int = 3
+                  ) -> dict[str, Any]:
+    """Delay margins and the STC's 10 %-loss outcome over a round-off ensemble (JSON; list leaves).
+
+    ``runs['margins'][controller][contingency][str(d)]``: stabilized per member for every
+    measurement delay d from 0 to the nominal margin + 2; ``runs['stc_loss_10pct'][str(seed)]``.
+    """
+    margins: dict[str, dict[str, Any]] = {}
+    for (ctrl, cont), m in NOMINAL_MARGINS.items():
+        margins.setdefault(ctrl, {})[cont] = margin_ensemble(ctrl, cont, range(m + 3), members,
+                                                             duration_s=duration_s)
+    loss = {str(seed): ensemble.run_ensemble(
+        lambda mb, _s=seed: run_one(RunSpec('stc', 'smib_7cyc', loss=0.1, seed=_s), duration_s,
+                                    member=mb)['stabilized'], members) for seed in range(loss_seeds)}
+    return {'study': 'delay', 'members': [m.name for m in members],
+            'kernel_path': ensemble.kernel_path(), 'duration_s': duration_s,
+            'runs': {'margins': margins, 'stc_loss_10pct': loss}}
+
+
+def member_margins(by_delay: dict[str, list]) -> list[int | None]:
+    """Per member, the largest d such that every d' <= d is stabilized (None if d = 0 fails)."""
+    delays = sorted(int(d) for d in by_delay)
+    n = len(next(iter(by_delay.values())))
+    return [_max_contiguous(delays, {d: by_delay[str(d)][i] for d in delays}) for i in range(n)]
+
+
+def ensemble_markdown(raw: dict[str, Any]) -> str:
+    """Delay-margin claims over the ensemble in ``raw`` (one or several kernel paths merged)."""
+    runs = raw['runs']
+    lines = ['## Delay and loss (offline impaired loop, 20-s runs)', '',
+             f'Ensemble: {len(raw["members"])} runs per cell ({", ".join(raw["members"])}).', '',
+             '| controller | contingency | max stabilized measurement delay (samples), '
+             'min / median / max | same in every member? |', '|---|---|---|---|']
+    for ctrl, per in runs['margins'].items():
+        for cont, by_d in per.items():
+            mm = member_margins(by_d)
+            s = ensemble.spread(mm)
+            top = max(int(d) for d in by_d)
+            hit_top = any(v == top for v in mm)
+            cell = '—' if s['n'] == 0 else (f'{s["min"]:g}' if s['min'] == s['max'] else
+                                            f'{s["min"]:g} / {s["median"]:g} / {s["max"]:g}')
+            same = len(set(mm)) == 1
+            lines.append(f'| {ctrl} | {cont} | {cell}{" (sweep end reached)" if hit_top else ""} | '
+                         f'{"yes" if same else "**fragile**"} |')
+    loss = runs['stc_loss_10pct']
+    lines += ['', '| STC (SMIB), 10 % frame loss | stabilized share per seed |', '|---|---|']
+    for seed, oks in loss.items():
+        lines.append(f'| seed {seed} | {ensemble.share(oks):.0%} of {len(oks)} '
+                     f'({_verdict_word(ensemble.verdict(oks))}) |')
+    return '\n'.join(lines) + '\n'
+
+
+def _verdict_word(v: bool | str) -> str:
+    return {True: 'stabilized in every member', False: 'fails in every member'}.get(v, 'fragile') \
+        if not isinstance(v, str) else 'fragile'
 
 
 def _max_contiguous(values: Iterable[float], ok: dict[float, bool]) -> float | None:
@@ -508,6 +594,10 @@ def _main(args: argparse.Namespace) -> int:
     from tcsc_control.interface import ControllerConfigError
 
     progress = None if args.json or args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
+    if args.ensemble:
+        raw = ensemble_runs(duration_s=args.duration)
+        print(json.dumps(raw) if args.json else ensemble_markdown(raw), end='' if not args.json else '\n')
+        return 0
     if args.from_json:
         with open(args.from_json) as fh:
             study = json.load(fh)
@@ -553,6 +643,8 @@ def register(subparsers) -> None:
                     help='comma-separated registry names (stc: the §5.9.3 SMIB STC)')
     ap.add_argument('--contingencies', default=','.join(tuple(CONTINGENCIES) + tuple(SMIB_CONTINGENCIES)),
                     help=f'of {", ".join(tuple(CONTINGENCIES) + tuple(SMIB_CONTINGENCIES))}')
+    ap.add_argument('--ensemble', action='store_true',
+                    help='delay margins over the round-off ensemble (markdown; raw runs with --json)')
     ap.add_argument('--delays', default='0,1,2,3,4,5', help='measurement delays (samples)')
     ap.add_argument('--computation-delays', default='0,1,2', help='computation delays (samples)')
     ap.add_argument('--losses', default='0,0.1,0.2,0.3', help='frame loss fractions')
