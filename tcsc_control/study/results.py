@@ -90,8 +90,12 @@ def machine_header(paths: Sequence[str], levels: Sequence[str]) -> str:
 
 
 def regenerate(studies: Sequence[str] = STUDIES, paths: Sequence[str] | None = None,
-               progress=None) -> str:
-    """The whole results document (markdown)."""
+               progress=None, raw_dir: str | None = None, reuse: bool = False) -> str:
+    """The whole results document (markdown).
+
+    ``raw_dir``: each study's raw ensemble per kernel level is saved there as
+    ``<study>.<level>.json``; with ``reuse`` an existing file is read instead of re-running.
+    """
     from tcsc_sim.ensemble import merge_runs
 
     paths = distinct_paths() if paths is None else list(paths)
@@ -100,9 +104,18 @@ def regenerate(studies: Sequence[str] = STUDIES, paths: Sequence[str] | None = N
     for study in studies:
         parts = []
         for p, lvl in zip(paths, levels):
+            cache = os.path.join(raw_dir, f'{study}.{lvl}.json') if raw_dir else None
+            if cache and reuse and os.path.exists(cache):
+                with open(cache, encoding='utf-8') as fh:
+                    parts.append(json.load(fh))
+                continue
             if progress:
                 progress(f'[results] {study} on {lvl}')
             parts.append(run_study(study, p))
+            if cache:
+                os.makedirs(raw_dir, exist_ok=True)
+                with open(cache, 'w', encoding='utf-8') as fh:
+                    json.dump(parts[-1], fh)
         module = importlib.import_module(f'tcsc_control.study.{study}')
         sections.append(module.ensemble_markdown(merge_runs(parts)))
     return machine_header(paths, levels) + '\n'.join(sections)
@@ -116,7 +129,8 @@ def _main(args: argparse.Namespace) -> int:
               f'allowed: {list(STUDIES)}', file=sys.stderr)
         return 2
     try:
-        text = regenerate(studies, progress=lambda s: print(s, file=sys.stderr, flush=True))
+        text = regenerate(studies, progress=lambda s: print(s, file=sys.stderr, flush=True),
+                          raw_dir=args.raw_dir, reuse=args.reuse)
     except ResultsError as exc:
         print(f'tcsc_study results: {exc}', file=sys.stderr)
         return 1
@@ -134,4 +148,8 @@ def register(subparsers) -> None:
                    help='markdown file to write (default docs/results.md)')
     p.add_argument('--studies', default='', metavar='LIST',
                    help=f'comma-separated subset of {",".join(STUDIES)} (default: all)')
+    p.add_argument('--raw-dir', default=None, metavar='DIR',
+                   help='save each raw ensemble as DIR/<study>.<kernel level>.json')
+    p.add_argument('--reuse', action='store_true',
+                   help='with --raw-dir: read saved raw ensembles instead of re-running them')
     p.set_defaults(func=_main)
