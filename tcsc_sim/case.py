@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from tcsc_sim import tcsc_rating
+
 
 class CaseError(ValueError):
     """A case file is malformed or physically inconsistent (the message names the field)."""
@@ -150,6 +152,59 @@ def _list(source: str, where: str, value: Any, *, allow_empty: bool = False) -> 
     return value
 
 
+def _parse_tcsc(source: str, where: str, t: Any, lines: list) -> 'Tcsc':
+    """One ``tcscs`` entry: the line, and the rating either as ``u_min``/``u_max`` or as
+    ``compensation: {capacitive_max, inductive_max}`` of the line's reactance (tcsc_sim.tcsc_rating)."""
+    _keys(source, where, t, {'line'}, {'u_min', 'u_max', 'compensation', 'nominal_compensation_pu',
+                                       'allow_overcompensation', 'overcompensation_reason'})
+    line = t['line']
+    if isinstance(line, str):
+        line = line.replace('–', '-').split('-')
+    if not isinstance(line, (list, tuple)) or len(line) != 2:
+        raise CaseError(f'{source}: {where}.line must be [from, to], got {t["line"]!r}')
+    a, b = _int(source, f'{where}.line[0]', line[0]), _int(source, f'{where}.line[1]', line[1])
+    xc0 = _num(source, f'{where}.nominal_compensation_pu', t.get('nominal_compensation_pu', 0.0),
+               nonneg=True)
+    allow = t.get('allow_overcompensation', False)
+    if not isinstance(allow, bool):
+        raise CaseError(f'{source}: {where}.allow_overcompensation must be true or false, got {allow!r}')
+    reason = t.get('overcompensation_reason', '')
+    if allow and not (isinstance(reason, str) and reason.strip()):
+        raise CaseError(f'{source}: {where}: allow_overcompensation: true needs '
+                        'overcompensation_reason: <why these bounds are wanted>')
+    if 'overcompensation_reason' in t and not allow:
+        raise CaseError(f'{source}: {where}: overcompensation_reason given without '
+                        'allow_overcompensation: true')
+    has_u = {'u_min', 'u_max'} & set(t)
+    if 'compensation' in t:
+        if has_u:
+            raise CaseError(f'{source}: {where}: give either compensation or u_min/u_max, not both')
+        comp = _keys(source, f'{where}.compensation', t['compensation'], {'capacitive_max'},
+                     {'inductive_max'})
+        k_cap = _num(source, f'{where}.compensation.capacitive_max', comp['capacitive_max'], nonneg=True)
+        k_ind = _num(source, f'{where}.compensation.inductive_max', comp.get('inductive_max', 0.0),
+                     nonneg=True)
+        key = (min(a, b), max(a, b))
+        ln = next((ln for ln in lines if ln.key == key), None)
+        if ln is None:
+            raise CaseError(f'{source}: {where}.line: no line {a}-{b} in the case')
+        if not xc0 < ln.x_pu:
+            raise CaseError(f'{source}: {where}.nominal_compensation_pu ({xc0}) must be < the line '
+                            f'reactance {ln.x_pu}')
+        try:
+            u_min, u_max = tcsc_rating.from_compensation(ln.r_pu, ln.x_pu - xc0, k_cap, k_ind,
+                                                         where=f'{source}: {where}')
+        except tcsc_rating.RatingError as exc:
+            raise CaseError(str(exc)) from None
+        return Tcsc((a, b), u_min, u_max, xc0, (k_cap, k_ind), reason.strip() if allow else '')
+    if has_u != {'u_min', 'u_max'}:
+        raise CaseError(f'{source}: {where}: a rating is needed: compensation: {{capacitive_max, '
+                        'inductive_max}} (fractions of the line reactance) or both u_min and u_max')
+    return Tcsc((a, b), _num(source, f'{where}.u_min', t['u_min']),
+                _num(source, f'{where}.u_max', t['u_max']), xc0, None,
+                reason.strip() if allow else '')
+
+
 # --------------------------------------------------------------------------------------------
 # The classical multimachine case
 
@@ -196,6 +251,10 @@ class Tcsc:
     u_max: float
     nominal_compensation_pu: float = 0.0   # series capacitive reactance of the TCSC at u = 0; it is
                                            # subtracted from the line's x_pu (x_pu = uncompensated line)
+    #: (capacitive_max, inductive_max) of X0 when rated by compensation (None: by u_min / u_max)
+    compensation: tuple[float, float] | None = None
+    #: non-empty: the case's reason for bounds that over-compensate the line (tcsc_sim.tcsc_rating)
+    allow_overcompensation: str = ''
 
 
 @dataclass(frozen=True)
@@ -318,21 +377,8 @@ class MultimachineCase:
                                   None if g.get('p_pu') is None else _num(source, f'{w}.p_pu', g['p_pu']),
                                   _num(source, f'{w}.v_pu', g.get('v_pu', 1.0), positive=True)))
 
-        tcscs = []
-        for i, t in enumerate(_list(source, 'tcscs', data.get('tcscs'), allow_empty=True)):
-            w = f'tcscs[{i}]'
-            _keys(source, w, t, {'line', 'u_min', 'u_max'}, {'nominal_compensation_pu'})
-            line = t['line']
-            if isinstance(line, str):
-                parts = line.replace('–', '-').split('-')
-                line = parts
-            if not isinstance(line, (list, tuple)) or len(line) != 2:
-                raise CaseError(f'{source}: {w}.line must be [from, to], got {t["line"]!r}')
-            tcscs.append(Tcsc((_int(source, f'{w}.line[0]', line[0]), _int(source, f'{w}.line[1]', line[1])),
-                              _num(source, f'{w}.u_min', t['u_min']),
-                              _num(source, f'{w}.u_max', t['u_max']),
-                              _num(source, f'{w}.nominal_compensation_pu',
-                                   t.get('nominal_compensation_pu', 0.0), nonneg=True)))
+        tcscs = [_parse_tcsc(source, f'tcscs[{i}]', t, lines) for i, t in
+                 enumerate(_list(source, 'tcscs', data.get('tcscs'), allow_empty=True))]
 
         ref_machine = _int(source, 'reference_machine', data.get('reference_machine', 1))
         if not 1 <= ref_machine <= len(gens):
@@ -427,6 +473,11 @@ class MultimachineCase:
             if t.nominal_compensation_pu >= ln.x_pu:
                 raise CaseError(f'{s}: tcscs[{i}].nominal_compensation_pu ({t.nominal_compensation_pu}) '
                                 f'must be < the line reactance {ln.x_pu}')
+            try:
+                tcsc_rating.check(self.tcsc_rating(i), where=f'{s}: tcscs[{i}] (line '
+                                  f'{t.line[0]}-{t.line[1]})')
+            except tcsc_rating.RatingError as exc:
+                raise CaseError(str(exc)) from None
         if self.powerflow is not None:
             for bus in self.powerflow:
                 if bus not in idx:
@@ -471,6 +522,14 @@ class MultimachineCase:
             if (min(t.line), max(t.line)) == ln.key:
                 xc = t.nominal_compensation_pu
         return complex(ln.r_pu, ln.x_pu - xc)
+
+    def tcsc_rating(self, i: int) -> 'tcsc_rating.Rating':
+        """TCSC ``i``'s bounds with the line they act on (tcsc_sim.tcsc_rating)."""
+        t = self.tcscs[i]
+        ln = self.line(*t.line)
+        return tcsc_rating.Rating(t.u_min, t.u_max, ln.r_pu, ln.x_pu - t.nominal_compensation_pu,
+                                  'compensation' if t.compensation else 'susceptance',
+                                  t.allow_overcompensation)
 
     @property
     def u_min(self) -> np.ndarray:

@@ -151,3 +151,31 @@ def matrix_pencil_modes(t_s: np.ndarray, y: np.ndarray, order: int | None = None
         modes.append(Mode(float(lj.imag / (2 * math.pi)), zeta, float(np.max(np.abs(amps[j])))))
     modes.sort(key=lambda md: md.damping_ratio)
     return ModeFit(modes, residual)
+
+
+#: TCSC-bus voltage band after clearing (p.u.); a run outside it is flagged
+VOLTAGE_BAND_PU: tuple[float, float] = (0.8, 1.2)
+
+
+def tcsc_bus_voltages(t_s: np.ndarray, tcsc_phasors: np.ndarray, t_clear_s: float,
+                      band_pu: tuple[float, float] = VOLTAGE_BAND_PU) -> dict:
+    """Largest and smallest TCSC-bus voltage magnitude, over the run and after clearing.
+
+    ``tcsc_phasors``: (samples, m, 4) or (samples, 4 m) rows [V_from, θ_from, V_to, θ_to] per TCSC.
+    ``outside_band``: some TCSC bus leaves ``band_pu`` at or after ``t_clear_s`` (during the fault
+    low voltages are expected). Empty dict for a case without TCSC phasors.
+    """
+    t = np.asarray(t_s, dtype=float)
+    ph = np.asarray(tcsc_phasors, dtype=float)
+    if ph.size == 0:
+        return {}
+    ph = ph.reshape(ph.shape[0], -1, 4)
+    if ph.shape[0] != t.size:
+        raise MetricsError(f'time has {t.size} samples but the phasors have {ph.shape[0]}')
+    v = ph[:, :, (0, 2)].reshape(t.size, -1)
+    after = t >= t_clear_s - 1e-9
+    va = v[after] if after.any() else v[-1:]
+    lo, hi = float(va.min()), float(va.max())
+    return {'min_pu': float(v.min()), 'max_pu': float(v.max()),
+            'min_after_clearing_pu': lo, 'max_after_clearing_pu': hi,
+            'band_pu': list(band_pu), 'outside_band': bool(lo < band_pu[0] or hi > band_pu[1])}

@@ -11,6 +11,10 @@ from tcsc_sim.events import Fault, Scenario
 from tcsc_sim.network import build_psp_network, initial_conditions
 from tcsc_sim.simulator import make_simulator, run_closed_loop
 
+#: the ±0.5 p.u. (and wider) ranges of the first package version over-compensate most lines; the
+#: network-algebra and location tests below keep them on purpose (tcsc_sim.tcsc_rating)
+LEGACY = 'legacy ±0.5 p.u. range, network algebra / location test'
+
 
 @pytest.fixture(scope='module')
 def case():
@@ -104,7 +108,7 @@ def test_cct_with_a_controller_factory(case):
 
 
 def _stabilized(case, line, bus, cycles, gain):
-    cc = case.with_tcscs([Tcsc(line, -0.5, 0.5)])
+    cc = case.with_tcscs([Tcsc(line, -0.5, 0.5, allow_overcompensation=LEGACY)])
     sim = make_simulator(cc, Scenario((Fault.cycles(bus, cycles),), 10.0))
     return run_closed_loop(sim, LyapunovDamping(sim, gain=gain), stop_on_loss=True).stable
 
@@ -129,7 +133,7 @@ def test_tcsc_sensitivity_by_location(case):
     u, 7-8 mostly gen 3 only, 4-8 almost nothing (x = 0.1 line: u = 0.5 is 5 % of its b)."""
     norms = {}
     for line in ((6, 7), (6, 8), (7, 8), (4, 8)):
-        cc = case.with_tcscs([Tcsc(line, -0.5, 0.5)])
+        cc = case.with_tcscs([Tcsc(line, -0.5, 0.5, allow_overcompensation=LEGACY)])
         _, dP_du = power_jacobians(build_psp_network(cc), initial_conditions(cc)[1], [0.0])
         norms[line] = float(np.linalg.norm(dP_du))
     assert norms[(6, 7)] > 0.09 and norms[(6, 8)] > 0.09

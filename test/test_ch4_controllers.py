@@ -15,6 +15,10 @@ from tcsc_sim.events import Fault, Scenario
 from tcsc_sim.sample import Sample
 from tcsc_sim.simulator import make_simulator
 
+#: the ±0.5 p.u. (and wider) ranges of the first package version over-compensate most lines; the
+#: network-algebra and location tests below keep them on purpose (tcsc_sim.tcsc_rating)
+LEGACY = 'legacy ±0.5 p.u. range, network algebra / location test'
+
 NAMES = ['lqr', 'nmpc', 'coordinated', 'coordinated-switch', 'coordinated-lyapunov',
          'coordinated-reference']
 
@@ -257,7 +261,8 @@ def test_two_tcscs_numpy_path():
     from tcsc_sim.case import Tcsc, load_case
 
     case = load_case('four_machine')
-    case2 = case.with_tcscs([case.tcscs[0], Tcsc(line=(4, 8), u_min=-0.5, u_max=0.5)])
+    case2 = case.with_tcscs([case.tcscs[0], Tcsc(line=(4, 8), u_min=-0.5, u_max=0.5,
+                                                 allow_overcompensation=LEGACY)])
     sim2 = make_simulator(case2, Scenario(events=(Fault.cycles(3, 3),), duration_s=1.0))
     st = build_setup(sim2)
     assert st.model.m == 2 and st.lqr.F.shape == (2, 6)

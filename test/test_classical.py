@@ -11,6 +11,10 @@ from tcsc_sim.metrics import matrix_pencil_modes
 from tcsc_sim.network import build_psp_network
 from tcsc_sim.simulator import make_simulator, run_closed_loop
 
+#: the ±0.5 p.u. (and wider) ranges of the first package version over-compensate most lines; the
+#: network-algebra and location tests below keep them on purpose (tcsc_sim.tcsc_rating)
+LEGACY = 'legacy ±0.5 p.u. range, network algebra / location test'
+
 
 @pytest.fixture(scope='module')
 def case():
@@ -145,8 +149,9 @@ def test_low_rank_u_update_is_exact(case, faulted):
     """The per-command Woodbury update of Yred(u) and W(u) equals the direct PSP solve."""
     from tcsc_sim.case import Tcsc
     from tcsc_sim.classical import ClassicalMultimachineSimulator
-    for c in (case, case.with_tcscs([Tcsc((6, 7), -.5, .5), Tcsc((6, 8), -.5, .5),
-                                     Tcsc((4, 8), -1, 1)])):
+    for c in (case, case.with_tcscs([Tcsc((6, 7), -.5, .5, allow_overcompensation=LEGACY),
+                                     Tcsc((6, 8), -.5, .5, allow_overcompensation=LEGACY),
+                                     Tcsc((4, 8), -1, 1, allow_overcompensation=LEGACY)])):
         sim = ClassicalMultimachineSimulator(c, Scenario())
         topo = (faulted, ())
         net = sim.network(topo)

@@ -58,3 +58,23 @@ def test_matrix_pencil_with_offset_and_automatic_order():
     assert osc[0].freq_hz == pytest.approx(1.0, rel=1e-3)
     assert osc[0].damping_ratio == pytest.approx(0.2 / math.hypot(0.2, 2 * math.pi), rel=1e-2)
     assert fit.residual < 1e-6
+
+
+def test_tcsc_bus_voltages_band_after_clearing():
+    from tcsc_sim.metrics import tcsc_bus_voltages
+
+    t = np.arange(6) * 0.1
+    ph = np.zeros((6, 2, 4))
+    ph[:, :, 0] = ph[:, :, 2] = 1.0
+    ph[1, 0, 0] = 0.3                      # during the fault: not flagged
+    r = tcsc_bus_voltages(t, ph, t_clear_s=0.2)
+    assert r['min_pu'] == 0.3 and r['min_after_clearing_pu'] == 1.0 and not r['outside_band']
+    ph[4, 1, 2] = 1.25                     # "to" bus of TCSC 2 after clearing
+    r = tcsc_bus_voltages(t, ph.reshape(6, 8), t_clear_s=0.2)
+    assert r['max_after_clearing_pu'] == 1.25 and r['outside_band']
+    ph[4, 1, 2] = 1.0
+    ph[5, 0, 2] = 0.79
+    assert tcsc_bus_voltages(t, ph, t_clear_s=0.2)['outside_band']
+    assert tcsc_bus_voltages(t, np.zeros((6, 0)), 0.2) == {}
+    with pytest.raises(Exception, match='samples'):
+        tcsc_bus_voltages(t[:5], ph, 0.2)

@@ -9,6 +9,10 @@ from tcsc_sim.network import (augmented_admittance, build_psp_network, full_bus_
                               initial_conditions, operating_conditions)
 from tcsc_sim.synthetic import ring_case
 
+#: the ±0.5 p.u. (and wider) ranges of the first package version over-compensate most lines; the
+#: network-algebra and location tests below keep them on purpose (tcsc_sim.tcsc_rating)
+LEGACY = 'legacy ±0.5 p.u. range, network algebra / location test'
+
 
 @pytest.fixture(scope='module')
 def case():
@@ -92,7 +96,9 @@ def test_faulted_tcsc_bus_has_zero_phasor(case):
 
 
 def test_several_tcscs_sharing_a_bus(case):
-    c2 = case.with_tcscs([Tcsc((6, 7), -0.5, 0.5), Tcsc((6, 8), -0.3, 0.3), Tcsc((4, 8), -1, 1)])
+    c2 = case.with_tcscs([Tcsc((6, 7), -0.5, 0.5, allow_overcompensation=LEGACY),
+                          Tcsc((6, 8), -0.3, 0.3, allow_overcompensation=LEGACY),
+                          Tcsc((4, 8), -1, 1, allow_overcompensation=LEGACY)])
     net = build_psp_network(c2)
     assert net.bus_order == [6, 7, 8, 4] and net.F.shape == (3, 4, 4)
     assert list(net.phasor_index) == [0, 1, 0, 2, 3, 2]
@@ -128,7 +134,7 @@ def test_yr1_coupling_four_machine_with_tcsc_on_6_7(case):
 @pytest.mark.parametrize('line', [(7, 8), (4, 8)])
 def test_full_yr1_coupling_matters_elsewhere(case, line):
     """TCSC elsewhere: Yr1 is not diagonal and the diagonal-only (2.63) is not the exact Pe."""
-    c2 = case.with_tcscs([Tcsc(line, -0.5, 0.5)])
+    c2 = case.with_tcscs([Tcsc(line, -0.5, 0.5, allow_overcompensation=LEGACY)])
     net = build_psp_network(c2)
     d = initial_conditions(c2)[1]
     assert np.max(np.abs(net.Yr1 - np.diag(np.diag(net.Yr1)))) > 1e-3

@@ -22,6 +22,9 @@ the formulas):
   diagnostics keys ``u_min_pu``/``u_max_pu``; None when unknown.
 - ``step_time_ms``: ``{median, p99, max, last}`` from the last controller diagnostics carrying
   ``step_median_ms`` & co (msg_defs.runtime's step timer); empty when none was recorded.
+- ``tcsc_bus_voltage``: largest / smallest TCSC-bus voltage magnitude over the run and from
+  ``t_clear_s`` on, and ``outside_band`` when it leaves [0.8, 1.2] p.u. after clearing
+  (tcsc_sim.metrics.tcsc_bus_voltages).
 - ``rejected`` / ``missed``: sum over diagnostic statuses of the last value of keys containing
   ``rejected`` / ``missed``, plus malformed arrays skipped by the reader; ``dropped``: the
   recorder's dropped + lost counters; ``missing_samples``: gaps in the sample index per topic.
@@ -178,4 +181,9 @@ def compute_metrics(run: RunData, *, settle_band_deg: float = 1.0, mode_window_s
     out['events'] = [{'t_s': e.t_s, 'event': e.name, 'bus_from': e.bus_from, 'bus_to': e.bus_to}
                      for e in run.events]
     out['sim_time_s'] = float(t[-1] - t[0])
+    ph = run.series.get('grid/tcsc_phasors')
+    out['tcsc_bus_voltage'] = {}
+    if ph is not None and ph.values.size:
+        po = np.argsort(ph.t_s, kind='stable')
+        out['tcsc_bus_voltage'] = M.tcsc_bus_voltages(ph.t_s[po], ph.values[po], t_clear)
     return out

@@ -49,14 +49,15 @@ def _controller(name: str, sim, params: dict):
 
 
 def run_contingency(key: str, controller: str, *, duration_s: float = 10.0,
-                    params: dict | None = None, member: Member = NOMINAL
+                    params: dict | None = None, member: Member = NOMINAL, case: Any = None
                     ) -> tuple[dict[str, Any], Any, np.ndarray]:
-    """One closed-loop run: (metrics dict, trajectory, δs); ``member`` perturbs it (round-off)."""
+    """One closed-loop run: (metrics dict, trajectory, δs); ``member`` perturbs it (round-off);
+    ``case``: a case name, path or object (default the four-machine case)."""
     from tcsc_sim.simulator import make_simulator, run_closed_loop
 
     bus, cycles = CONTINGENCIES[key]
     scenario = member.scenario(Scenario(events=(Fault.cycles(bus, cycles),), duration_s=duration_s))
-    sim = member.apply(make_simulator(CASE, scenario))
+    sim = member.apply(make_simulator(CASE if case is None else case, scenario))
     ctrl = _controller(controller, sim, params or {})
     traj = run_closed_loop(sim, ctrl, duration_s)
     delta_s = traj.rel_angles_rad[0]          # pre-fault = post-fault equilibrium (no switching)
@@ -86,11 +87,18 @@ def trajectory_metrics(traj, delta_s: np.ndarray, sim) -> dict[str, Any]:
                          'p99': float(np.percentile(times, 99)) if times.size else 0.0},
         'iterations_mean': float(iters.mean()) if iters.size else 0.0,
         'fallbacks': int(sum(bool(d.get('fallback', False)) for d in diags)),
+        'tcsc_bus_voltage': metrics.tcsc_bus_voltages(t, traj.tcsc_phasors, _clearing_s(sim)),
     }
 
 
+def _clearing_s(sim) -> float:
+    """The last fault clearing time of the run's scenario (0 without a fault)."""
+    return max((f.clear_s for f in sim.scenario.of_type(Fault)), default=0.0)
+
+
 def cct_table(controllers=CCT_CONTROLLERS, buses=(2, 3, 4), tolerance_s: float = 1e-3,
-              params: dict | None = None, member: Member = NOMINAL) -> dict[str, dict[str, Any]]:
+              params: dict | None = None, member: Member = NOMINAL, case: Any = None
+              ) -> dict[str, dict[str, Any]]:
     """CCT of a fault at each generator terminal with each controller (5 s runs).
 
     ``member`` perturbs the initial angles (its fault-duration offset has no meaning here: the
@@ -100,7 +108,7 @@ def cct_table(controllers=CCT_CONTROLLERS, buses=(2, 3, 4), tolerance_s: float =
     from tcsc_sim.analysis import critical_clearing_time
     from tcsc_sim.case import load_case
 
-    case = load_case(CASE)
+    case = load_case(CASE) if case is None else (load_case(case) if isinstance(case, str) else case)
     out: dict[str, dict[str, Any]] = {}
     for bus in buses:
         row: dict[str, Any] = {}
@@ -127,19 +135,21 @@ _ENSEMBLE_KEYS = ('stable', 'lost_synchronism_at_s', 'speed_dev_integral', 'peak
 
 
 def contingency_ensemble(key: str, controller: str, members=ROUND_OFF, *,
-                         duration_s: float = 10.0, params: dict | None = None) -> dict[str, list]:
+                         duration_s: float = 10.0, params: dict | None = None,
+                         case: Any = None) -> dict[str, list]:
     """Metrics of one contingency and controller over ``members``: {metric: [value per member]}."""
     runs = ensemble.run_ensemble(
         lambda m: run_contingency(key, controller, duration_s=duration_s, params=params,
-                                  member=m)[0], members)
+                                  member=m, case=case)[0], members)
     return {k: [r[k] for r in runs] for k in _ENSEMBLE_KEYS}
 
 
 def cct_ensemble(members=ANGLE_MEMBERS, controllers=CCT_CONTROLLERS, buses=(2, 3, 4),
-                 tolerance_s: float = 1e-3) -> dict[str, dict[str, dict[str, list]]]:
+                 tolerance_s: float = 1e-3, case: Any = None
+                 ) -> dict[str, dict[str, dict[str, list]]]:
     """{genB: {controller: {'cct_s': [...], 'bracket_hit': [...]}}} over ``members``."""
-    tables = ensemble.run_ensemble(lambda m: cct_table(controllers, buses, tolerance_s, member=m),
-                                   members)
+    tables = ensemble.run_ensemble(
+        lambda m: cct_table(controllers, buses, tolerance_s, member=m, case=case), members)
     return {f'gen{b}': {c: {k: [t[f'gen{b}'][c][k] for t in tables]
                             for k in ('cct_s', 'bracket_hit')} for c in controllers}
             for b in buses}

@@ -301,6 +301,30 @@ def cmd_cct(args) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------- tcsc-ratings
+@_guard
+def cmd_tcsc_ratings(args) -> int:
+    case = _load(args.case)
+    net = getattr(case, 'network', case)          # a detailed case rates the TCSCs of its network
+    net = _need_multimachine(net, 'tcsc-ratings')
+    rows = []
+    for i, t in enumerate(net.tcscs):
+        rows.append({'tcsc': i + 1, 'line': [t.line[0], t.line[1]], **net.tcsc_rating(i).summary()})
+    payload = {'case': case.name, 'u_convention': 'y_line + j u ((2.62)); u < 0 capacitive',
+               'tcscs': rows}
+    text = [f'{case.name}: TCSC ratings (u added to the line admittance as j u; u < 0 = capacitive)',
+            f'{"tcsc":>4s} {"line":>6s} {"r":>7s} {"x":>7s} {"u_min":>9s} {"u_max":>9s} '
+            f'{"X_net(u_min)":>12s} {"X_net(u_max)":>12s} {"compensation":>16s} note']
+    for r in rows:
+        note = ('OVER-COMPENSATES: ' + r['allow_overcompensation']) if r['overcompensating'] else ''
+        text.append(f'{r["tcsc"]:>4d} {r["line"][0]:>3d}-{r["line"][1]:<2d} {r["r_pu"]:>7.4g} '
+                    f'{r["x_pu"]:>7.4g} {r["u_min"]:>9.4g} {r["u_max"]:>9.4g} '
+                    f'{r["x_net_at_u_min_pu"]:>12.4g} {r["x_net_at_u_max_pu"]:>12.4g} '
+                    f'{r["compensation_at_u_max"]:>+7.1%} … {r["compensation_at_u_min"]:>+6.1%} {note}')
+    _emit(args, payload, text)
+    return 0
+
+
 # ------------------------------------------------------------------------------- parsers
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument('--case', default=DEFAULT_CASE,
@@ -318,6 +342,10 @@ def _controller_args(p: argparse.ArgumentParser) -> None:
 
 
 def register(subparsers) -> None:
+    p = subparsers.add_parser('tcsc-ratings', help="each TCSC's bounds as compensation of its line")
+    _common(p)
+    p.set_defaults(func=cmd_tcsc_ratings)
+
     p = subparsers.add_parser('powerflow', help='AC power flow of a case (printed or solved)')
     _common(p)
     p.add_argument('--solve', action='store_true',

@@ -52,7 +52,14 @@ generators:
   - {bus: 4, M: 3.95, D: 1.0, xd_prime: 0.346, p_pu: 0.1319998, v_pu: 1.0}
 reference_machine: 1
 tcscs:
-  - {line: [6, 7], u_min: -0.5, u_max: 0.5, nominal_compensation_pu: 0.0}
+  - line: [6, 7]
+    u_min: -0.5
+    u_max: 0.5
+    nominal_compensation_pu: 0.0
+    allow_overcompensation: true
+    overcompensation_reason: >-
+      the placement and range of the first package version (chosen by control authority): kept
+      until the placement study picks a physically rated default
 initialization: given
 powerflow:                                      # Appendix B printed solution
   - {bus: 1, v_pu: 1.0, angle_deg: 0.0}
