@@ -14,7 +14,7 @@ a small ensemble of perturbations that should not matter physically, and reporte
 ``verdict`` says whether a boolean claim holds in every member (True), in none (False) or only in
 some (``'fragile'``); ``spread`` gives min / median / max of a number; ``separated`` tells whether
 one spread lies entirely below another with a relative margin — the only form in which an ordering
-is asserted.
+is asserted true; ``ordering`` is the three-way verdict of such a claim.
 """
 from __future__ import annotations
 
@@ -46,7 +46,8 @@ class Member:
         return dataclasses.replace(scenario, events=events)
 
     def offsets(self, n_machines: int) -> np.ndarray:
-        """Per-machine initial-angle offsets: +a, -a, +a, ... (rad)."""
+        """Per-machine initial-angle offsets: +a, -a, +a, ... (rad). Relative to machine 1, the
+        even-numbered machines move by 2a and the odd-numbered ones not at all."""
         signs = np.where(np.arange(n_machines) % 2 == 0, 1.0, -1.0)
         return self.angle_offset_rad * signs
 
@@ -122,11 +123,18 @@ def separated(lower: Iterable[float], upper: Iterable[float], margin: float = 0.
 
 
 def ordering(lower: Iterable[float], upper: Iterable[float], margin: float = 0.0) -> bool | str:
-    """``separated`` as a verdict: True, False (the reverse ordering is separated) or fragile."""
+    """Is ``lower`` below ``upper`` by ``margin``, over members aligned pairwise?
+
+    True: the spreads are separated (``separated``); False: in no member is ``lower`` below
+    ``(1 - margin)`` times ``upper``; ``'fragile'`` otherwise (the members disagree, or they all
+    agree but the spreads overlap).
+    """
     lo, up = list(lower), list(upper)
+    if len(lo) != len(up) or not lo or any(v is None for v in lo + up):
+        raise ValueError('ordering needs two aligned lists of numbers (one value per member)')
     if separated(lo, up, margin):
         return True
-    if separated(up, lo, margin):
+    if not any(a < (1.0 - margin) * b for a, b in zip(lo, up)):
         return False
     return FRAGILE
 

@@ -158,12 +158,15 @@ VOLTAGE_BAND_PU: tuple[float, float] = (0.8, 1.2)
 
 
 def tcsc_bus_voltages(t_s: np.ndarray, tcsc_phasors: np.ndarray, t_clear_s: float,
-                      band_pu: tuple[float, float] = VOLTAGE_BAND_PU) -> dict:
+                      band_pu: tuple[float, float] = VOLTAGE_BAND_PU,
+                      t_end_s: float | None = None) -> dict:
     """Largest and smallest TCSC-bus voltage magnitude, over the run and after clearing.
 
     ``tcsc_phasors``: (samples, m, 4) or (samples, 4 m) rows [V_from, θ_from, V_to, θ_to] per TCSC.
     ``outside_band``: some TCSC bus leaves ``band_pu`` at or after ``t_clear_s`` (during the fault
-    low voltages are expected). Empty dict for a case without TCSC phasors.
+    low voltages are expected). ``t_end_s``: ignore samples after it (the loss of synchronism:
+    a pole slip collapses the voltages, which says nothing about the TCSC). Empty dict for a case
+    without TCSC phasors.
     """
     t = np.asarray(t_s, dtype=float)
     ph = np.asarray(tcsc_phasors, dtype=float)
@@ -173,6 +176,9 @@ def tcsc_bus_voltages(t_s: np.ndarray, tcsc_phasors: np.ndarray, t_clear_s: floa
     if ph.shape[0] != t.size:
         raise MetricsError(f'time has {t.size} samples but the phasors have {ph.shape[0]}')
     v = ph[:, :, (0, 2)].reshape(t.size, -1)
+    if t_end_s is not None:
+        keep = t <= t_end_s + 1e-9
+        t, v = t[keep], v[keep]
     after = t >= t_clear_s - 1e-9
     va = v[after] if after.any() else v[-1:]
     lo, hi = float(va.min()), float(va.max())

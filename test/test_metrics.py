@@ -78,3 +78,13 @@ def test_tcsc_bus_voltages_band_after_clearing():
     assert tcsc_bus_voltages(t, np.zeros((6, 0)), 0.2) == {}
     with pytest.raises(Exception, match='samples'):
         tcsc_bus_voltages(t[:5], ph, 0.2)
+
+
+def test_tcsc_bus_voltages_stop_at_the_loss_of_synchronism():
+    from tcsc_sim.metrics import tcsc_bus_voltages
+
+    t = np.arange(6) * 0.1
+    ph = np.ones((6, 1, 4))
+    ph[5, 0, 0] = 0.0                      # the pole slip
+    assert tcsc_bus_voltages(t, ph, 0.2)['outside_band']
+    assert not tcsc_bus_voltages(t, ph, 0.2, t_end_s=0.4)['outside_band']

@@ -185,5 +185,7 @@ def compute_metrics(run: RunData, *, settle_band_deg: float = 1.0, mode_window_s
     out['tcsc_bus_voltage'] = {}
     if ph is not None and ph.values.size:
         po = np.argsort(ph.t_s, kind='stable')
-        out['tcsc_bus_voltage'] = M.tcsc_bus_voltages(ph.t_s[po], ph.values[po], t_clear)
+        out['tcsc_bus_voltage'] = M.tcsc_bus_voltages(
+            ph.t_s[po], ph.values[po], t_clear,
+            t_end_s=_first_event_time(run, 'lost_synchronism'))
     return out

@@ -23,7 +23,7 @@ import json
 import os
 import sys
 import time
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -37,6 +37,8 @@ CONTINGENCIES = {'gen2_20c': (2, 20), 'gen3_3c': (3, 3), 'gen4_10c': (4, 10)}
 CONTROLLERS = ('none', 'lqr', 'nmpc', 'coordinated')
 EXTRA_CONTROLLERS = ('coordinated-switch', 'coordinated-lyapunov', 'coordinated-reference')
 CCT_CONTROLLERS = ('none', 'lqr', 'coordinated')
+#: the package's Lyapunov damping law: the simple peer every predictive controller must beat
+LYAPUNOV = 'lyapunov_damping'
 SETTLING_BAND_DEG = 1.0
 
 
@@ -87,7 +89,8 @@ def trajectory_metrics(traj, delta_s: np.ndarray, sim) -> dict[str, Any]:
                          'p99': float(np.percentile(times, 99)) if times.size else 0.0},
         'iterations_mean': float(iters.mean()) if iters.size else 0.0,
         'fallbacks': int(sum(bool(d.get('fallback', False)) for d in diags)),
-        'tcsc_bus_voltage': metrics.tcsc_bus_voltages(t, traj.tcsc_phasors, _clearing_s(sim)),
+        'tcsc_bus_voltage': metrics.tcsc_bus_voltages(t, traj.tcsc_phasors, _clearing_s(sim),
+                                                      t_end_s=traj.lost_synchronism_at_s),
     }
 
 
@@ -141,7 +144,10 @@ def contingency_ensemble(key: str, controller: str, members=ROUND_OFF, *,
     runs = ensemble.run_ensemble(
         lambda m: run_contingency(key, controller, duration_s=duration_s, params=params,
                                   member=m, case=case)[0], members)
-    return {k: [r[k] for r in runs] for k in _ENSEMBLE_KEYS}
+    out = {k: [r[k] for r in runs] for k in _ENSEMBLE_KEYS}
+    for k in ('min_after_clearing_pu', 'max_after_clearing_pu'):
+        out[f'tcsc_voltage_{k}'] = [r['tcsc_bus_voltage'].get(k) for r in runs]
+    return out
 
 
 def cct_ensemble(members=ANGLE_MEMBERS, controllers=CCT_CONTROLLERS, buses=(2, 3, 4),
@@ -156,7 +162,8 @@ def cct_ensemble(members=ANGLE_MEMBERS, controllers=CCT_CONTROLLERS, buses=(2, 3
 
 
 def ensemble_runs(members=ROUND_OFF, *, controllers=CONTROLLERS, cct: bool = True,
-                  cct_tolerance_s: float = 1e-3, converged: bool = True) -> dict[str, Any]:
+                  cct_tolerance_s: float = 1e-3, converged: bool = True, case: Any = None,
+                  cct_controllers=CCT_CONTROLLERS) -> dict[str, Any]:
     """The Chapter 4 claims' raw material over a round-off ensemble (JSON; leaves are lists).
 
     ``runs['contingencies'][key][controller][metric]`` per member; ``runs['converged']`` the
@@ -164,14 +171,16 @@ def ensemble_runs(members=ROUND_OFF, *, controllers=CONTROLLERS, cct: bool = Tru
     angle-only members (``cct_members``).
     """
     runs: dict[str, Any] = {'contingencies': {
-        key: {c: contingency_ensemble(key, c, members) for c in controllers}
+        key: {c: contingency_ensemble(key, c, members, case=case) for c in controllers}
         for key in CONTINGENCIES}}
     if converged:
-        runs['converged'] = {c: contingency_ensemble('gen2_20c', c, members, params=CONVERGED)
+        runs['converged'] = {c: contingency_ensemble('gen2_20c', c, members, params=CONVERGED,
+                                                     case=case)
                              for c in ('nmpc', 'coordinated')}
     cct_members = [m for m in members if m.fault_offset_s == 0.0]
     if cct:
-        runs['cct'] = cct_ensemble(cct_members, tolerance_s=cct_tolerance_s)
+        runs['cct'] = cct_ensemble(cct_members, cct_controllers, tolerance_s=cct_tolerance_s,
+                                   case=case)
     return {'study': 'chapter4', 'members': [m.name for m in members],
             'cct_members': [m.name for m in cct_members], 'cct_tolerance_s': cct_tolerance_s,
             'kernel_path': ensemble.kernel_path(), 'runs': runs}
@@ -190,18 +199,97 @@ def _fmt_spread(values: list, scale: float = 1.0, nd: int = 3) -> str:
     return f'{s["min"]:.{nd}g} / {s["median"]:.{nd}g} / {s["max"]:.{nd}g}'
 
 
-def _fmt_verdict(v: bool | str, yes: str = 'yes', no: str = 'no') -> str:
+def _fmt_verdict(v: bool | str | None, yes: str = 'yes', no: str = 'no') -> str:
+    if v is None:
+        return '—'
     return {True: yes, False: no}.get(v, '**fragile**') if not isinstance(v, str) else '**fragile**'
 
 
 def damping_ordering(lower: dict, upper: dict, machine: int) -> bool | str:
     """``lower`` damps machine ``machine`` (2..4) better than ``upper``: ∫|ωi − ω1| spreads
-    separated by ORDERING_MARGIN (fragile when they overlap; False when the reverse holds)."""
+    separated by ORDERING_MARGIN (tcsc_sim.ensemble.ordering); None when one of the two is unstable
+    in every member (nothing to compare)."""
     a = _column(lower['speed_dev_integral'], machine - 2)
     b = _column(upper['speed_dev_integral'], machine - 2)
-    if None in a or None in b:
-        return ensemble.FRAGILE
+    if None in a or None in b:       # an unstable member has no integral to compare
+        return None if all(v is None for v in a) or all(v is None for v in b) else ensemble.FRAGILE
     return ensemble.ordering(a, b, ORDERING_MARGIN)
+
+
+def claim_rows(raw: dict[str, Any]) -> list[tuple[str, str, str]]:
+    """(claim, what the text says, what the ensemble in ``raw`` says) for the Sec 4.10 claims."""
+    runs, con = raw['runs'], raw['runs']['contingencies']
+
+    def stab(key, name):
+        return ensemble.verdict(con[key][name]['stable'])
+
+    def both(key):
+        a, b = stab(key, 'nmpc'), stab(key, 'coordinated')
+        if a == b:
+            return _fmt_verdict(a, 'yes', 'no')
+        return f'NMPC {_fmt_verdict(a)}, coordinated {_fmt_verdict(b)}'
+
+    def orderings(block, key=None, lower='coordinated', upper='nmpc'):
+        blk = con[key] if key is not None else block
+        if lower not in blk or upper not in blk:
+            return '—'
+        return ', '.join(f'gen {i}: {_fmt_verdict(damping_ordering(blk[lower], blk[upper], i))}'
+                         for i in (2, 3, 4))
+
+    rows = [
+        ('gen2 20 c: no control stable, poorly damped', 'stable',
+         _fmt_verdict(stab('gen2_20c', 'none'), 'stable', 'loses sync')),
+        ('gen2 20 c: NMPC and coordinated stabilize', 'stable',
+         both('gen2_20c')),
+        ('gen2 20 c: coordinated damps better than NMPC (Figs 4.7–4.8 vs 4.1–4.2)',
+         'gens 3, 4 "excellent"', orderings(None, 'gen2_20c')),
+    ]
+    if 'converged' in runs:
+        rows.append(('… with converged solves (≤ 50 it, tol 1e-8)', '—', orderings(runs['converged'])))
+    rows += [
+        ('gen3 3 c: no control loses synchronism', 'unstable',
+         _fmt_verdict(stab('gen3_3c', 'none'), 'stable', 'loses sync')),
+        ('gen3 3 c: LQR alone fails', 'fails', _fmt_verdict(stab('gen3_3c', 'lqr'), 'stable', 'fails')),
+        ('gen3 3 c: NMPC and coordinated stabilize', 'stable', both('gen3_3c')),
+        ('gen3 3 c: coordinated damps better near the equilibrium than NMPC', 'much better',
+         orderings(None, 'gen3_3c')),
+        ('gen4 10 c: no control loses synchronism', 'unstable',
+         _fmt_verdict(stab('gen4_10c', 'none'), 'stable', 'loses sync')),
+        ('gen4 10 c: NMPC and coordinated stabilize', 'stable', both('gen4_10c')),
+        ('gen4 10 c: coordinated damps better than NMPC', 'better', orderings(None, 'gen4_10c')),
+    ]
+    if LYAPUNOV in con['gen2_20c']:
+        for key in CONTINGENCIES:
+            for name in ('nmpc', 'coordinated'):
+                v = stab(key, name), stab(key, LYAPUNOV)
+                rows.append((f'{key}: {name} damps better than the Lyapunov law (peer, not in the text)',
+                             '—', f'stable: {_fmt_verdict(v[0], "yes", "no")} / '
+                                  f'{_fmt_verdict(v[1], "yes", "no")}; '
+                                  + orderings(None, key, name, LYAPUNOV)))
+    if 'cct' in runs:
+        tol = raw.get('cct_tolerance_s', 1e-3)
+        for bus, row in runs['cct'].items():
+            rows.append((f'CCT at {bus}: coordinated > no control and > LQR alone', 'enlarged',
+                         _fmt_verdict(cct_larger(row, 'coordinated', ('none', 'lqr'), tol), 'yes', 'no')))
+            if LYAPUNOV in row:
+                rows.append((f'CCT at {bus}: coordinated > Lyapunov law (peer)', '—',
+                             _fmt_verdict(cct_larger(row, 'coordinated', (LYAPUNOV,), tol))))
+    return rows
+
+
+def cct_larger(row: dict, name: str, others: Sequence[str], tol: float) -> bool | str:
+    """``name``'s CCT exceeds every other's by more than ``tol``: True when the spreads are so
+    separated, False when it does so in no member, fragile otherwise. A CCT of None (unstable even
+    at the shortest fault) counts as 0."""
+    def val(v):
+        return 0.0 if v is None else v
+    mine = [val(v) for v in row[name]['cct_s']]
+    theirs = [[val(v) for v in row[o]['cct_s']] for o in others]
+    if min(mine) > max(v for t in theirs for v in t) + tol:
+        return True
+    if not any(m > max(t[i] for t in theirs) + tol for i, m in enumerate(mine)):
+        return False
+    return ensemble.FRAGILE
 
 
 def ensemble_markdown(raw: dict[str, Any]) -> str:
@@ -229,61 +317,19 @@ def ensemble_markdown(raw: dict[str, Any]) -> str:
                 _fmt_spread(_column(r['speed_dev_integral'], i), 1e3) for i in range(3)) + ' |')
     lines += ['', f'### Claims (orderings need separated spreads with a {ORDERING_MARGIN:.0%} gap)', '',
               '| claim (Sec 4.10) | text | here |', '|---|---|---|']
-
-    def stab(key, name):
-        return ensemble.verdict(con[key][name]['stable'])
-
-    def both(key):
-        a, b = stab(key, 'nmpc'), stab(key, 'coordinated')
-        return a if a == b else ensemble.FRAGILE
-
-    def orderings(block, key=None):
-        c = block['coordinated'] if key is None else con[key]['coordinated']
-        n = block['nmpc'] if key is None else con[key]['nmpc']
-        return ', '.join(f'gen {i}: {_fmt_verdict(damping_ordering(c, n, i), "yes", "reversed")}'
-                         for i in (2, 3, 4))
-
-    lines += [
-        f'| gen2 20 c: no control stable, poorly damped | stable | '
-        f'{_fmt_verdict(stab("gen2_20c", "none"), "stable", "loses sync")} |',
-        f'| gen2 20 c: NMPC and coordinated stabilize | stable | '
-        f'{_fmt_verdict(both("gen2_20c"), "yes", "no")} |',
-        f'| gen2 20 c: coordinated damps better than NMPC (Figs 4.7–4.8 vs 4.1–4.2) | gens 3, 4 '
-        f'"excellent" | {orderings(None, "gen2_20c")} |',
-    ]
-    if 'converged' in runs:
-        lines.append(f'| … with converged solves (≤ 50 it, tol 1e-8) | — | '
-                     f'{orderings(runs["converged"])} |')
-    lines += [
-        f'| gen3 3 c: no control loses synchronism | unstable | '
-        f'{_fmt_verdict(stab("gen3_3c", "none"), "stable", "loses sync")} |',
-        f'| gen3 3 c: LQR alone fails | fails | '
-        f'{_fmt_verdict(stab("gen3_3c", "lqr"), "stable", "fails")} |',
-        f'| gen3 3 c: NMPC and coordinated stabilize | stable | '
-        f'{_fmt_verdict(both("gen3_3c"), "yes", "no")} |',
-        f'| gen3 3 c: coordinated damps better near the equilibrium than NMPC | much better | '
-        f'{orderings(None, "gen3_3c")} |',
-        f'| gen4 10 c: no control loses synchronism | unstable | '
-        f'{_fmt_verdict(stab("gen4_10c", "none"), "stable", "loses sync")} |',
-        f'| gen4 10 c: NMPC and coordinated stabilize | stable | '
-        f'{_fmt_verdict(both("gen4_10c"), "yes", "no")} |',
-        f'| gen4 10 c: coordinated damps better than NMPC | better | {orderings(None, "gen4_10c")} |',
-    ]
+    lines += [f'| {c} | {text} | {here} |' for c, text, here in claim_rows(raw)]
     if 'cct' in runs:
         tol = raw.get('cct_tolerance_s', 1e-3)
         lines += ['', f'### CCT (cycles; bisection to {tol * 1e3:g} ms; members: '
                   f'{", ".join(raw.get("cct_members", []))})', '',
                   '| fault at | ' + ' | '.join(next(iter(runs['cct'].values()))) +
-                  ' | coordinated > both by more than the tolerance |',
+                  ' | coordinated > none and LQR by more than the tolerance |',
                   '|---|' + '---|' * (len(next(iter(runs['cct'].values()))) + 1)]
         for bus, row in runs['cct'].items():
             cells = [_fmt_spread([None if v is None else 60.0 * v for v in r['cct_s']], nd=4)
                      for r in row.values()]
-            coord = row.get('coordinated', {}).get('cct_s', [])
-            others = [v for name, r in row.items() if name != 'coordinated' for v in r['cct_s']]
-            ok = bool(coord) and None not in coord and None not in others and \
-                min(coord) > max(others) + tol
-            lines.append(f'| {bus} | ' + ' | '.join(cells) + f' | {"yes" if ok else "no"} |')
+            ok = cct_larger(row, 'coordinated', ('none', 'lqr'), tol)
+            lines.append(f'| {bus} | ' + ' | '.join(cells) + f' | {_fmt_verdict(ok)} |')
     return '\n'.join(lines) + '\n'
 
 
