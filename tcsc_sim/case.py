@@ -44,7 +44,7 @@ def builtin_cases() -> list[str]:
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith('.yaml'))
 
 
-def _read_yaml(name_or_path: str) -> tuple[dict, str]:
+def _read_yaml(name_or_path: str, _depth: int = 0) -> tuple[dict, str]:
     import yaml
 
     text: str | None = None
@@ -66,7 +66,25 @@ def _read_yaml(name_or_path: str) -> tuple[dict, str]:
         raise CaseError(f'{source}: not valid YAML: {exc}') from None
     if not isinstance(data, dict):
         raise CaseError(f'{source}: the top level must be a mapping with a "model" key')
+    if 'base_case' in data:
+        data = _overlay(data, source, os.path.dirname(name_or_path) if source == name_or_path else '',
+                        _depth)
     return data, source
+
+
+def _overlay(data: dict, source: str, here: str, depth: int = 0) -> dict:
+    """``base_case: NAME_OR_PATH``: the base case's mapping with this file's top-level keys replacing
+    the base's (a path is relative to this file). Used for placement and rating variants."""
+    base = data['base_case']
+    if not isinstance(base, str) or not base:
+        raise CaseError(f'{source}: base_case must be a built-in case name or a YAML path, got {base!r}')
+    if depth > 4:
+        raise CaseError(f'{source}: base_case: more than 4 levels of base cases (a cycle?)')
+    path = base if os.path.isabs(base) or not here or not base.endswith('.yaml') else os.path.join(here, base)
+    base_data, _ = _read_yaml(path, depth + 1)
+    merged = {k: v for k, v in base_data.items() if k != 'base_case'}
+    merged.update({k: v for k, v in data.items() if k != 'base_case'})
+    return merged
 
 
 def case_class(model: str, source: str = '<dict>') -> type:

@@ -135,3 +135,24 @@ def test_tcsc_ratings_cli_json(capsys, tmp_path, four_dict):
     assert row['compensation_at_u_min'] == pytest.approx(0.2)
     assert row['compensation_at_u_max'] == pytest.approx(-1 / 3)
     assert main(['tcsc-ratings', '--case', 'smib_classical']) == 2
+
+
+def test_base_case_overlay_and_the_legacy_variant(tmp_path):
+    legacy = load_case('four_machine_tcsc67')
+    base = load_case('four_machine')
+    assert legacy.tcscs[0].line == (6, 7) and legacy.tcsc_rating(0).overcompensating
+    assert legacy.lines == base.lines and legacy.generators == base.generators
+    p = tmp_path / 'mine.yaml'
+    p.write_text(yaml.safe_dump({'base_case': 'four_machine', 'name': 'mine',
+                                 'tcscs': [{'line': [3, 7], 'compensation': {'capacitive_max': 0.2,
+                                                                             'inductive_max': 0.2}}]}))
+    mine = load_case(str(p))
+    assert mine.name == 'mine' and mine.tcscs[0].u_min == pytest.approx(-0.5)
+    q = tmp_path / 'loop.yaml'
+    q.write_text(yaml.safe_dump({'base_case': str(q)}))
+    with pytest.raises(CaseError, match='levels of base cases'):
+        load_case(str(q))
+    r = tmp_path / 'nobase.yaml'
+    r.write_text(yaml.safe_dump({'base_case': 7}))
+    with pytest.raises(CaseError, match='base_case must be'):
+        load_case(str(r))
