@@ -120,14 +120,29 @@ def test_two_step_newton_equals_brute_force_where_hessian_pd():
         x, f = brute_force_two_step(E, rk, rk1, rho)
         gl = ts.solve_global(E, rk, rk1, rho)
         assert gl.cost == pytest.approx(f, abs=1e-9)                  # Remark 5.2 = global minimum
-        if abs(nw.cost - f) < 1e-9 or np.allclose([nw.u1, nw.u2], x, atol=1e-5):
+
+        def J(a, b):    # independent oracle: (5.54) through the horizon predictions (5.58)
+            Y, _ = bm.predict_horizon(m.theta, 2, m.y_past, m.u_past, [a, b], False)
+            return 0.5 * ((Y[0] - rk) ** 2 + (Y[1] - rk1) ** 2 + rho * (a * a + b * b))
+
+        j0 = J(nw.u1, nw.u2)
+        assert nw.cost == pytest.approx(j0, rel=1e-12, abs=1e-14)
+        # Newton's point is a stationary point (central differences of the oracle) and a strict
+        # local minimum (the oracle is larger all around it), whichever minimum it found
+        h = 1e-6
+        g = ((J(nw.u1 + h, nw.u2) - J(nw.u1 - h, nw.u2)) / (2 * h),
+             (J(nw.u1, nw.u2 + h) - J(nw.u1, nw.u2 - h)) / (2 * h))
+        assert max(abs(v) for v in g) < 1e-6
+        ring = [J(nw.u1 + 1e-3 * math.cos(a), nw.u2 + 1e-3 * math.sin(a))
+                for a in np.linspace(0, 2 * math.pi, 16, endpoint=False)]
+        assert min(ring) > j0
+        if j0 <= f + 1e-9:
+            # the global minimum: at the brute-force minimizer
             np.testing.assert_allclose([nw.u1, nw.u2], x, atol=1e-5)
             compared += 1
         else:
-            # a different PD stationary point: a genuine local minimum with a larger cost
-            assert nw.cost > f
-            r, s = ts.rs_coefficients(E, rk, rk1, rho)
-            assert max(abs(v) for v in ts.stationarity(r, s, nw.u1, nw.u2)) < 1e-9
+            # a costlier local minimum: necessarily another point than the global minimizer
+            assert math.hypot(nw.u1 - x[0], nw.u2 - x[1]) > 1e-3
     assert compared >= 30
 
 

@@ -73,8 +73,17 @@ def test_deadzone_stops_updates_when_error_small():
     np.testing.assert_array_equal(ident2.Q, Q_before)
     # and it switches on when the error is large: wrong initial estimate
     ident3 = RLSIdentifier(IdentifierConfig(theta0=[0.0] * 6, t0=1.0, deadzone_eps=1e-4))
-    info = ident3.update(*next(pairs(u2, y2)))
-    assert abs(info.error) * (1.0 + 1e-12) > 0 and not info.deadzone_active
+    phi, yk = next(pairs(u2, y2))
+    info = ident3.update(phi, yk)
+    # oracle: theta0 = 0 -> e = y; Q0 = I -> E = beta = 1 + phi^T phi; |e| E is far above eps
+    phi = np.asarray(phi)
+    beta = 1.0 + float(phi @ phi)
+    assert info.error == pytest.approx(yk, rel=1e-15)
+    assert abs(yk) * beta > 100 * 1e-4
+    assert not info.deadzone_active
+    assert ident3.updates == 1 and ident3.deadzone_hits == 0
+    # and the step taken is the plain RLS step (5.29) from Q0 = I: theta = phi e / beta
+    np.testing.assert_allclose(ident3.theta, phi * yk / beta, rtol=1e-12, atol=1e-15)
 
 
 def test_deadzone_measure_is_error_times_beta():

@@ -138,17 +138,27 @@ def test_identifier_never_sees_nan():
     assert calls and all(all(math.isfinite(v) for v in phi) and math.isfinite(y) for phi, y in calls)
 
 
-def test_compensation_scales_command_and_range():
-    plant = BilinearPlant()
-    c1 = SelfTuningController(base_cfg(adapt=False, theta0=TRUE), -0.5, 0.5)
-    c2 = SelfTuningController(base_cfg(adapt=False, theta0=TRUE, compensation=0.5), -0.5, 0.5)
-    s = plant.reset()
-    c1.reset()
-    c2.reset()
-    u1 = c1.compute(s)[0]
-    u2 = c2.compute(s)[0]
-    assert u2 == pytest.approx(0.5 * c2.diagnostics()['u_computed'])
-    assert c2.diagnostics()['u_computed'] == pytest.approx(u1) or abs(u1) == 0.5
+def one_step_oracle(theta, y, yref, rho1, lo, hi):
+    """(5.46) by hand on the first sample (output history [y, y], command history 0): E = (a1 + a2) y,
+    b0 = b1 + c1 y, u = -(E - yref) b0 / (rho1 + b0^2), clipped to [lo, hi]."""
+    a1, a2, b1, _b2, c1, _c2 = theta
+    E, b0 = (a1 + a2) * y, b1 + c1 * y
+    return min(max(-(E - yref) * b0 / (rho1 + b0 * b0), lo), hi)
+
+
+@pytest.mark.parametrize('y0', [0.3, 0.4])      # unconstrained optimum -0.49 / -0.62
+@pytest.mark.parametrize('zeta', [1.0, 0.5, 2.0])
+def test_compensation_scales_command_and_range(y0, zeta):
+    """(5.36): the optimizer works on [u_min, u_max] / zeta and the command is zeta times its result."""
+    plant = BilinearPlant(y0=y0)
+    ctrl = SelfTuningController(base_cfg(adapt=False, theta0=TRUE, compensation=zeta), -0.5, 0.5)
+    ctrl.reset()
+    u = ctrl.compute(plant.reset())[0]
+    d = ctrl.diagnostics()
+    want = one_step_oracle(TRUE, y0, 0.0, 0.05, -0.5 / zeta, 0.5 / zeta)
+    assert d['u_computed'] == pytest.approx(want, rel=1e-12)
+    assert u == pytest.approx(zeta * want, rel=1e-12) and d['u_command'] == pytest.approx(u, rel=1e-15)
+    assert -0.5 <= u <= 0.5
 
 
 def test_delays_shift_measurement_and_command():

@@ -12,6 +12,11 @@
 Every case reports ``stable``, ``settling_s`` (speed band), ``control_energy`` and more; the settings
 used are reported beside the dissertation's. Figures (plant response; parameter estimates and trace
 of Q against time) in the style of Figs 5.2-5.11 go to ``--out``.
+
+Round-off: every study takes ``member`` (``tcsc_sim.ensemble.Member``: fault-duration and initial-angle
+perturbations). ``ensemble_runs`` reruns the studies over an ensemble (leaves: lists aligned with the
+members), ``ensemble_claims`` / ``ensemble_markdown`` judge each claim of the text over it
+(reproduced / not reproduced / fragile, with the spread); ``--ensemble`` on the command line.
 """
 from __future__ import annotations
 
@@ -28,6 +33,8 @@ import numpy as np
 from tcsc_control.stc import bilinear_model as bm
 from tcsc_control.stc.self_tuning import make_stc
 from tcsc_sim import metrics
+from tcsc_sim.ensemble import (FRAGILE, NOMINAL, ROUND_OFF, Member, kernel_path, ordering, spread,
+                               verdict)
 from tcsc_sim.events import Fault, LineTrip, Scenario
 from tcsc_sim.simulator import make_simulator
 
@@ -72,10 +79,14 @@ class Run:
 
 def simulate(case: str, events: Sequence, duration_s: float,
              controller: Any | None = None, u_fun: Callable[[int, Any], float] | None = None,
-             extra_keys: Sequence[str] = ()) -> Run:
-    """Closed loop: controller.compute(sample) (or u_fun(k, sample), or 0) -> sim.step(u)."""
+             extra_keys: Sequence[str] = (), member: Member = NOMINAL) -> Run:
+    """Closed loop: controller.compute(sample) (or u_fun(k, sample), or 0) -> sim.step(u).
+
+    ``member`` (a round-off ensemble member, ``tcsc_sim.ensemble``) lengthens every fault of
+    ``events`` by its fault offset and adds its initial-angle offsets to the plant's initial state."""
     t0 = time.perf_counter()
-    sim = make_simulator(case, Scenario(events=tuple(events), duration_s=duration_s), h_s=H_S)
+    scenario = member.scenario(Scenario(events=tuple(events), duration_s=duration_s))
+    sim = member.apply(make_simulator(case, scenario, h_s=H_S))
     s = sim.reset()
     if controller is not None:
         controller.reset()
@@ -118,10 +129,10 @@ def smib_fault(n_cycles: float) -> tuple:
     return (Fault.cycles(1, n_cycles, trip_line=TRIP),)
 
 
-def smib_post_fault_reference(duration_s: float = 40.0) -> dict[str, float]:
+def smib_post_fault_reference(duration_s: float = 40.0, member: Member = NOMINAL) -> dict[str, float]:
     """Post-fault equilibrium (one line, u = 0): the SMIB after a plain trip of line 1-2, settled."""
     r = simulate(SMIB, (LineTrip(*TRIP, 0.0),), duration_s,
-                 extra_keys=('delta_rad', 'omega_pu', 'It_pu', 'Vt_pu'))
+                 extra_keys=('delta_rad', 'omega_pu', 'It_pu', 'Vt_pu'), member=member)
     last = slice(-60, None)
     ref = {k: float(np.mean(v[last])) for k, v in r.extra.items()}
     ref['residual_speed_pu'] = float(np.max(np.abs(r.extra['omega_pu'][last] - 1.0)))
@@ -193,7 +204,8 @@ IDENT_EXPERIMENTS = ((4, (-0.05, 0.05), 1), (5, (-0.1, 0.1), 2), (0, (-0.1, 0.1)
                      (3, (-0.2, 0.2), 4), (0, (-0.2, 0.2), 5))
 
 
-def identification_experiment(delta_ref: float, duration_s: float = 15.0) -> list[tuple[np.ndarray, np.ndarray]]:
+def identification_experiment(delta_ref: float, duration_s: float = 15.0,
+                              member: Member = NOMINAL) -> list[tuple[np.ndarray, np.ndarray]]:
     """Open-loop runs on the detailed SMIB with random-switching TCSC excitation (started 0.2 s
     after the event); returns (y = delta - delta_ref, u) pairs of the runs that stayed in step."""
     data = []
@@ -202,7 +214,7 @@ def identification_experiment(delta_ref: float, duration_s: float = 15.0) -> lis
         seq = _excitation(levels, seed, n)
         events = smib_fault(n_cyc) if n_cyc else (LineTrip(*TRIP, 0.0),)
         r = simulate(SMIB, events, duration_s, u_fun=lambda k, s, seq=seq: seq[k] if s.t_s > 0.2 else 0.0,
-                     extra_keys=('delta_rad',))
+                     extra_keys=('delta_rad',), member=member)
         if not r.lost_synchronism:
             data.append((r.extra['delta_rad'] - delta_ref, r.u))
     return data
@@ -262,9 +274,14 @@ SCAN_RHO = (1e-4, 1e-3, 3e-3, 1e-2)
 SCAN_CYCLES = (7, 8, 10, 12, 15)
 
 
-def study_591(duration_s: float = 6.0, scan: bool = True, keep: dict | None = None) -> dict[str, Any]:
-    ref = smib_post_fault_reference()
-    data = identification_experiment(ref['delta_rad'])
+def study_591(duration_s: float = 6.0, scan: bool = True, keep: dict | None = None,
+              member: Member = NOMINAL, ref: dict | None = None,
+              scan_rho: Sequence[float] = SCAN_RHO,
+              scan_cycles: Sequence[int] = SCAN_CYCLES) -> dict[str, Any]:
+    """5.9.1 under ``member``: the post-fault reference (unless given), the identification runs and
+    every closed-loop run see the member's perturbation."""
+    ref = ref or smib_post_fault_reference(member=member)
+    data = identification_experiment(ref['delta_rad'], member=member)
     lin, rms_lin = fit_arx(data, bilinear=False)
     bil, rms_bil = fit_arx(data, bilinear=True)
     lim = _Limits(SMIB)
@@ -275,7 +292,8 @@ def study_591(duration_s: float = 6.0, scan: bool = True, keep: dict | None = No
     for n_cyc in (7, 8):
         for name, theta in (('none', None), ('linear', lin), ('bilinear', bil)):
             ctrl = _fixed_model_controller(lim, theta, rho1, ref['delta_rad']) if theta else None
-            r = simulate(SMIB, smib_fault(n_cyc), duration_s, controller=ctrl, extra_keys=keys)
+            r = simulate(SMIB, smib_fault(n_cyc), duration_s, controller=ctrl, extra_keys=keys,
+                         member=member)
             key = f'{name}_{n_cyc}c'
             cases[key] = smib_metrics(r, ref, n_cyc / 60.0)
             runs[key] = r
@@ -301,17 +319,18 @@ def study_591(duration_s: float = 6.0, scan: bool = True, keep: dict | None = No
     out['bilinear_c2_only_cases'] = {}
     for n_cyc in (7, 8):
         r = simulate(SMIB, smib_fault(n_cyc), duration_s,
-                     controller=_fixed_model_controller(lim, c2only, rho1, ref['delta_rad']), extra_keys=keys)
+                     controller=_fixed_model_controller(lim, c2only, rho1, ref['delta_rad']), extra_keys=keys,
+                     member=member)
         out['bilinear_c2_only_cases'][f'{n_cyc}c'] = smib_metrics(r, ref, n_cyc / 60.0)
     if scan:
         table = {}
-        for rho in SCAN_RHO:
+        for rho in scan_rho:
             for name, theta in (('linear', lin), ('bilinear', bil)):
                 row = {}
-                for n_cyc in SCAN_CYCLES:
+                for n_cyc in scan_cycles:
                     r = simulate(SMIB, smib_fault(n_cyc), duration_s,
                                  controller=_fixed_model_controller(lim, theta, rho, ref['delta_rad']),
-                                 extra_keys=keys)
+                                 extra_keys=keys, member=member)
                     m = smib_metrics(r, ref, n_cyc / 60.0)
                     row[str(n_cyc)] = ('lost' if m['lost_synchronism'] else
                                        ('stable' if m['stable'] else 'oscillating'))
@@ -342,18 +361,20 @@ STC_593 = dict(signals=['speed:0'], order=2, theta0=[0, 0, 1, 0, -1.5, 0], q0=10
 
 
 def _stc_study(settings: dict, yref: float, duration_s: float, n_cyc: int, variants: dict,
-               published: dict, keep_key: str, keep: dict | None, ref: dict) -> dict[str, Any]:
+               published: dict, keep_key: str, keep: dict | None, ref: dict,
+               member: Member = NOMINAL) -> dict[str, Any]:
     lim = _Limits(SMIB)
     keys = ('delta_rad', 'omega_pu', 'It_pu', 'Vt_pu')
     cases: dict[str, Any] = {}
     runs = {}
-    r = simulate(SMIB, smib_fault(n_cyc), duration_s, extra_keys=keys)
+    r = simulate(SMIB, smib_fault(n_cyc), duration_s, extra_keys=keys, member=member)
     cases['none'] = smib_metrics(r, ref, n_cyc / 60.0)
     runs['none'] = r
     for name, extra in variants.items():
         params = {**settings, **extra, 'yref': [yref]}
         ctrl = make_stc(lim, **params)
-        r = simulate(SMIB, smib_fault(n_cyc), duration_s, controller=ctrl, extra_keys=keys)
+        r = simulate(SMIB, smib_fault(n_cyc), duration_s, controller=ctrl, extra_keys=keys,
+                     member=member)
         m = smib_metrics(r, ref, n_cyc / 60.0)
         if r.diagnostics:
             d = r.diagnostics
@@ -378,20 +399,21 @@ def _stc_study(settings: dict, yref: float, duration_s: float, n_cyc: int, varia
 
 
 def study_592(duration_s: float = 10.0, keep: dict | None = None, settings: dict | None = None,
-              ref: dict | None = None) -> dict[str, Any]:
-    ref = ref or smib_post_fault_reference()
+              ref: dict | None = None, member: Member = NOMINAL) -> dict[str, Any]:
+    ref = ref or smib_post_fault_reference(member=member)
     return _stc_study(settings or STC_592, ref['It_pu'], duration_s, 7,
-                      {'stc': RETUNE_592, 'stc_published': {}}, PUBLISHED['5.9.2'], '5.9.2', keep, ref)
+                      {'stc': RETUNE_592, 'stc_published': {}}, PUBLISHED['5.9.2'], '5.9.2', keep, ref,
+                      member=member)
 
 
 def study_593(duration_s: float = 10.0, keep: dict | None = None, settings: dict | None = None,
-              ref: dict | None = None) -> dict[str, Any]:
-    ref = ref or smib_post_fault_reference()
+              ref: dict | None = None, member: Member = NOMINAL) -> dict[str, Any]:
+    ref = ref or smib_post_fault_reference(member=member)
     return _stc_study(settings or STC_593, 1.0, duration_s, 7,
                       {'stc': {}, 'stc_delayed': {'measurement_delay': 1, 'computation_delay': 1},
                        'stc_ngpc': {'controller': 'ngpc', 'ngpc_max_iter': 20},
                        'stc_newton': {'controller': 'two_step_newton'}},
-                      PUBLISHED['5.9.3'], '5.9.3', keep, ref)
+                      PUBLISHED['5.9.3'], '5.9.3', keep, ref, member=member)
 
 
 # ---------------------------------------------------------------------------------- 5.9.4
@@ -442,7 +464,8 @@ def mm_metrics(run: Run, clear_s: float) -> dict[str, Any]:
 
 
 def study_594(duration_s: float = 15.0, keep: dict | None = None, settings: dict | None = None,
-              buses: Sequence[int] = (4, 2), lower_orders: Sequence[int] = (2,)) -> dict[str, Any]:
+              buses: Sequence[int] = (4, 2), lower_orders: Sequence[int] = (2,),
+              member: Member = NOMINAL) -> dict[str, Any]:
     settings = settings or STC_594
     lim = _Limits(FOUR)
     pre = make_simulator(FOUR, Scenario(duration_s=0.0), h_s=H_S).reset()
@@ -452,23 +475,410 @@ def study_594(duration_s: float = 15.0, keep: dict | None = None, settings: dict
     for bus in buses:
         ev = (Fault.cycles(bus, 2),)
         sfx = '' if bus == buses[0] else f'_gen{bus}'
-        r = simulate(FOUR, ev, duration_s)
+        r = simulate(FOUR, ev, duration_s, member=member)
         cases['none' + sfx] = mm_metrics(r, 2 / 60)
         runs['none' + sfx] = r
         ctrl = make_stc(lim, **{**settings, 'yref': yref})
-        r = simulate(FOUR, ev, duration_s, controller=ctrl)
+        r = simulate(FOUR, ev, duration_s, controller=ctrl, member=member)
         cases['stc' + sfx] = mm_metrics(r, 2 / 60)
         runs['stc' + sfx] = r
         if bus == buses[0]:
             for order in lower_orders:      # the text: orders 2 and 3 stabilize but damp poorly
                 low = {**settings, 'order': order, 'theta0': _theta0_594(order), 'yref': yref}
-                r = simulate(FOUR, ev, duration_s, controller=make_stc(lim, **low))
+                r = simulate(FOUR, ev, duration_s, controller=make_stc(lim, **low), member=member)
                 cases[f'stc_order{order}'] = mm_metrics(r, 2 / 60)
     if keep is not None:
         keep['5.9.4'] = runs
     used = {k: (list(v) if isinstance(v, tuple) else v) for k, v in settings.items()}
     return {'cases': cases, 'settings': {'used': used | {'yref': yref, 'fault_buses': list(buses)},
                                          'published': PUBLISHED['5.9.4']}}
+
+
+# ---------------------------------------------------------------------------------- ensemble
+# The round-off ensemble (tcsc_sim.ensemble): every study is rerun under each member and each claim
+# of the text is judged in every member. ROUND_OFF_3 (nominal, angles +1e-9, fault +0.1 ms) is the
+# documented subset the test suite uses for the two expensive studies (5.9.1 and 5.9.4).
+ROUND_OFF_3: tuple[Member, ...] = tuple(m for m in ROUND_OFF
+                                        if m.name in ('nominal', 'angles+1e-9', 'fault+0.1ms'))
+ABOUT = 0.25            # "about X s" is read as X within +-25 %
+MARGIN = 0.02           # a value must clear a threshold by 2 % (relative) for a verdict
+SCAN_POINT = (1e-2, 15)  # the rho scan point where the text's "bilinear holds, linear fails" shows
+
+SMIB_FIELDS = ('stable', 'lost_synchronism', 'duration_s', 'settling_s', 'settling_angle_s',
+               'settling_current_s', 'voltage_recovery_s', 'control_energy', 'time_at_limit_s',
+               'peak_angle_deg', 'ceiling_exit_s', 'final_u', 'final_speed_offset_pu',
+               'trace_q_initial', 'trace_q_final', 'b1_c1_in_bounds', 'rejected_inputs')
+MM_FIELDS = ('stable', 'lost_synchronism', 'duration_s', 'settling_s', 'control_energy',
+             'time_at_limit_s', 'final_speed_dev_max_pu')
+
+
+def _scalar(v: Any) -> Any:
+    if v is None or isinstance(v, (bool, np.bool_)):
+        return None if v is None else bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _pick(m: dict, fields: Sequence[str]) -> dict[str, Any]:
+    return {f: _scalar(m.get(f)) for f in fields}
+
+
+def _mm_record(m: dict) -> dict[str, Any]:
+    out = _pick(m, MM_FIELDS)
+    per = m.get('settling_per_machine_s') or [None, None, None]
+    for i, v in enumerate(per):
+        out[f'settling_gen{i + 2}_s'] = _scalar(v)
+    out['peak_rel_angle_max_deg'] = _scalar(max(m['peak_rel_angle_deg']))
+    return out
+
+
+def member_record(member: Member, studies: Sequence[str] = STUDIES, light: bool = False,
+                  ref: dict | None = None) -> dict:
+    """One member's scalars for the claims table: ``{study: {case: {field: value}}}``.
+
+    ``light`` (the test suite): 5.9.1 without the rho-scan point, 5.9.4 with the generator-4 fault
+    and the 4th-order models only. ``ref``: the SMIB post-fault reference to use (None: computed
+    under ``member``)."""
+    rec: dict[str, Any] = {}
+    if ref is None and any(k in studies for k in ('5.9.1', '5.9.2', '5.9.3')):
+        ref = smib_post_fault_reference(member=member)
+    if '5.9.1' in studies:
+        res = study_591(member=member, ref=ref, scan=not light, scan_rho=(SCAN_POINT[0],),
+                        scan_cycles=(SCAN_POINT[1],))
+        r = {k: _pick(v, SMIB_FIELDS) for k, v in res['cases'].items()}
+        for k, v in res['bilinear_c2_only_cases'].items():
+            r[f'c2only_{k}'] = _pick(v, SMIB_FIELDS)
+        mod = res['models']
+        r['models'] = {'linear_pole_abs_max': max(abs(complex(*p)) for p in mod['linear']['poles']),
+                       'linear_b1': mod['linear']['theta'][2],
+                       'linear_rms_rad': mod['linear']['rms_rad'],
+                       'bilinear_rms_rad': mod['bilinear']['rms_rad'],
+                       'identification_runs': mod['identification_runs']}
+        if not light:
+            rho, cyc = SCAN_POINT
+            for name in ('linear', 'bilinear'):
+                state = res['rho_scan'][f'{name}@{rho:g}'][str(cyc)]
+                r[f'scan_{name}'] = {'lost': state == 'lost', 'stable': state == 'stable'}
+        rec['5.9.1'] = r
+    for key, fn in (('5.9.2', study_592), ('5.9.3', study_593)):
+        if key in studies:
+            res = fn(ref=ref, member=member)
+            rec[key] = {k: _pick(v, SMIB_FIELDS) for k, v in res['cases'].items()}
+    if '5.9.4' in studies:
+        res = study_594(member=member, **({'buses': (4,), 'lower_orders': ()} if light else {}))
+        rec['5.9.4'] = {k: _mm_record(v) for k, v in res['cases'].items()}
+    return rec
+
+
+def _transpose(records: Sequence[Any]) -> Any:
+    """[{a: {b: v0}}, {a: {b: v1}}] -> {a: {b: [v0, v1]}} (leaves aligned with the members)."""
+    if isinstance(records[0], dict):
+        return {k: _transpose([r[k] for r in records]) for k in records[0]}
+    return list(records)
+
+
+def ensemble_runs(members: Sequence[Member] = ROUND_OFF, studies: Sequence[str] = STUDIES,
+                  light: bool = False) -> dict:
+    """Every study under every member: ``{'members', 'kernel_path', 'runs'}``, JSON-able, with the
+    leaves of ``runs`` lists aligned with ``members`` (``tcsc_sim.ensemble.merge_runs`` joins the
+    results of processes on different numpy kernel paths).
+
+    ``light`` (the test suite; see ``member_record``) also computes the SMIB post-fault reference
+    (a 40 s plain line trip, no fault: the fault members leave it unchanged, the angle members move
+    it by ~1e-10) once, under the nominal member, instead of once per member."""
+    studies = [k for k in STUDIES if k in studies]
+    ref = (smib_post_fault_reference() if light and any(k in studies for k in ('5.9.1', '5.9.2', '5.9.3'))
+           else None)
+    records = [member_record(m, studies, light, ref=ref) for m in members]
+    return {'members': [m.name for m in members], 'kernel_path': kernel_path(),
+            'runs': _transpose(records)}
+
+
+# ----- claims
+def _leaf(runs: dict, path: str) -> list | None:
+    node: Any = runs
+    for p in path.split('/'):
+        if not isinstance(node, dict) or p not in node:
+            return None
+        node = node[p]
+    return node
+
+
+def _bound_state(v: float | None, lo: float | None, hi: float | None,
+                 abs_margin: float | None = None) -> str:
+    """'in' (clearly inside [lo, hi]), 'out' (clearly outside, or None: never settled) or '?'.
+    The margin is ``abs_margin`` if given, else MARGIN times the bound."""
+    if v is None:
+        return 'out'
+    m_lo = (abs_margin if abs_margin is not None else MARGIN * abs(lo)) if lo is not None else 0.0
+    m_hi = (abs_margin if abs_margin is not None else MARGIN * abs(hi)) if hi is not None else 0.0
+    if (lo is None or v >= lo + m_lo) and (hi is None or v <= hi - m_hi):
+        return 'in'
+    if (lo is not None and v < lo - m_lo) or (hi is not None and v > hi + m_hi):
+        return 'out'
+    return '?'
+
+
+def within(values: Sequence[float | None], lo: float | None = None, hi: float | None = None,
+           abs_margin: float | None = None) -> bool | str:
+    """Verdict of "lo <= value <= hi" over an ensemble, with a margin (MARGIN relative to the
+    bound, or ``abs_margin`` where a bound is 0 or a relative margin means nothing): True if every
+    member is clearly inside, False if every member is clearly outside (None = not settled counts
+    as outside), else 'fragile'."""
+    return _combine([_bound_state(v, lo, hi, abs_margin) for v in values])
+
+
+def _combine(states: Sequence[str]) -> bool | str:
+    if states and all(s == 'in' for s in states):
+        return True
+    if states and all(s == 'out' for s in states):
+        return False
+    return FRAGILE
+
+
+def _order(lower: Sequence[float | None], upper: Sequence[float | None], margin: float) -> bool | str:
+    """``tcsc_sim.ensemble.ordering`` with None (never settled / never happened) read as +inf."""
+    inf = lambda vs: [math.inf if v is None else v for v in vs]
+    lo, up = inf(lower), inf(upper)
+    if all(math.isinf(v) for v in lo + up):
+        return FRAGILE
+    return ordering(lo, up, margin)
+
+
+def _all_of(*verdicts: bool | str) -> bool | str:
+    """Conjunction of sub-claim verdicts: True if all True, False if any False, else fragile."""
+    if any(v is False for v in verdicts):
+        return False
+    return True if all(v is True for v in verdicts) else FRAGILE
+
+
+def _fmt_spread(values: Sequence | None, fmt: str = '.3g', unit: str = '') -> str:
+    if values is None:
+        return '–'
+    if all(isinstance(v, bool) for v in values if v is not None) and values:
+        return f'{sum(bool(v) for v in values)}/{len(values)} true'
+    s = spread(values)
+    miss = len(values) - s['n']
+    tail = f' ({miss} of {len(values)} none)' if miss else ''
+    if s['n'] == 0:
+        return f'none{tail}'
+    u = f' {unit}' if unit else ''
+    if s['min'] == s['max']:
+        return f'{s["min"]:{fmt}}{u} (all {s["n"]}){tail}'
+    return f'{s["min"]:{fmt}} / {s["median"]:{fmt}} / {s["max"]:{fmt}}{u}{tail}'
+
+
+def _abs(values: Sequence) -> list:
+    return [None if v is None else abs(v) for v in values]
+
+
+def _rel_diff(a: Sequence, b: Sequence) -> list[float | None]:
+    return [None if x is None or y is None else abs(x - y) / max(abs(y), 1e-300) for x, y in zip(a, b)]
+
+
+def ensemble_claims(raw: dict) -> list[dict[str, Any]]:
+    """One row per claim of the text (and per reading the tests make): ``id``, ``section``, ``claim``
+    (what the text says), ``reading`` (how it is judged here), ``verdict`` (True / False /
+    'fragile'), ``spread`` (of the number it rests on). Claims whose data are not in ``raw`` are
+    left out (a partial ensemble, e.g. the test suite's)."""
+    R = raw['runs']
+    rows: list[dict[str, Any]] = []
+
+    def add(cid, section, claim, reading, need, judge, number):
+        if any(_leaf(R, p) is None for p in need):
+            return
+        L = {p: _leaf(R, p) for p in need}
+        rows.append({'id': cid, 'section': section, 'claim': claim, 'reading': reading,
+                     'verdict': judge(L), 'spread': number(L)})
+
+    V = verdict
+    about = lambda x: (x * (1 - ABOUT), x * (1 + ABOUT))
+    # 5.9.1 --------------------------------------------------------------------------------------
+    s1 = '5.9.1 (5.75)–(5.76), (5.37)'
+    add('591.none', f'{s1}, Figs 5.2/5.4', 'no control, 7- and 8-cycle fault + line removal: unstable',
+        'loses synchronism at 7 and 8 cycles', ['5.9.1/none_7c/lost_synchronism', '5.9.1/none_8c/lost_synchronism',
+                                                '5.9.1/none_8c/duration_s'],
+        lambda L: V(a and b for a, b in zip(L['5.9.1/none_7c/lost_synchronism'],
+                                            L['5.9.1/none_8c/lost_synchronism'])),
+        lambda L: 'loss at t = ' + _fmt_spread(L['5.9.1/none_8c/duration_s'], unit='s') + ' (8 c)')
+    for cyc, model, fig, text in ((7, 'linear', '5.2', 'linear model, 7 cycles: good'),
+                                  (7, 'bilinear', '5.3', 'bilinear model, 7 cycles: good'),
+                                  (8, 'bilinear', '5.5', 'bilinear model, 8 cycles: damps excellently')):
+        k = f'5.9.1/{model}_{cyc}c'
+        add(f'591.{model}{cyc}', f'{s1}, Fig {fig}', text, 'stable (settled in the 6 s run)',
+            [f'{k}/stable', f'{k}/settling_s'], lambda L, k=k: V(L[f'{k}/stable']),
+            lambda L, k=k: 'settling ' + _fmt_spread(L[f'{k}/settling_s'], unit='s'))
+    add('591.linear8', f'{s1}, Fig 5.4', 'linear model, 8 cycles: fails',
+        'not stable', ['5.9.1/linear_8c/stable', '5.9.1/linear_8c/settling_s'],
+        lambda L: V(not v for v in L['5.9.1/linear_8c/stable']),
+        lambda L: 'settling ' + _fmt_spread(L['5.9.1/linear_8c/settling_s'], unit='s'))
+    add('591.ceiling', f'{s1}, Fig 5.4', 'linear model takes the capacitor off its ceiling too early',
+        'at 8 cycles the linear model leaves u_max earlier than the bilinear one (10 % margin)',
+        ['5.9.1/linear_8c/ceiling_exit_s', '5.9.1/bilinear_8c/ceiling_exit_s'],
+        lambda L: _order(L['5.9.1/linear_8c/ceiling_exit_s'], L['5.9.1/bilinear_8c/ceiling_exit_s'], 0.10),
+        lambda L: ('linear ' + _fmt_spread(L['5.9.1/linear_8c/ceiling_exit_s'], unit='s') + '; bilinear '
+                   + _fmt_spread(L['5.9.1/bilinear_8c/ceiling_exit_s'], unit='s')))
+    for cyc in (7, 8):
+        lp, bp = f'5.9.1/linear_{cyc}c/peak_angle_deg', f'5.9.1/bilinear_{cyc}c/peak_angle_deg'
+        add(f'591.peak{cyc}', f'{s1}, Figs 5.2–5.5', f'bilinear better than linear ({cyc} cycles)',
+            'test reading: bilinear first-swing peak δ lower than linear (0.5 % margin)', [lp, bp],
+            lambda L, lp=lp, bp=bp: _order(L[bp], L[lp], 0.005),
+            lambda L, lp=lp, bp=bp: ('bilinear ' + _fmt_spread(L[bp], '.4g', '°') + '; linear '
+                                     + _fmt_spread(L[lp], '.4g', '°')))
+    add('591.scan', f'{s1}, Fig 5.4 (docs: ρ1 scan)', 'bilinear holds where linear fails',
+        f'ρ1 = {SCAN_POINT[0]:g}, {SCAN_POINT[1]}-cycle fault: linear loses synchronism, bilinear does not',
+        ['5.9.1/scan_linear/lost', '5.9.1/scan_bilinear/lost', '5.9.1/scan_bilinear/stable'],
+        lambda L: V(a and not b for a, b in zip(L['5.9.1/scan_linear/lost'], L['5.9.1/scan_bilinear/lost'])),
+        lambda L: 'bilinear settled: ' + _fmt_spread(L['5.9.1/scan_bilinear/stable']))
+    add('591.ident_stable', '5.9.1, (5.8) batch LS', 'an identified model (printed (5.75) is unusable)',
+        'identified linear model stable: max |pole| < 1', ['5.9.1/models/linear_pole_abs_max'],
+        lambda L: within(L['5.9.1/models/linear_pole_abs_max'], hi=1.0, abs_margin=1e-3),
+        lambda L: 'max |pole| ' + _fmt_spread(L['5.9.1/models/linear_pole_abs_max'], '.5f'))
+    add('591.ident_sign', '5.9.1, (5.8)', 'more compensation, smaller angle',
+        'identified b1 < 0', ['5.9.1/models/linear_b1'],
+        lambda L: within(L['5.9.1/models/linear_b1'], hi=0.0, abs_margin=1e-4),
+        lambda L: 'b1 ' + _fmt_spread(L['5.9.1/models/linear_b1'], '.5g'))
+    add('591.ident_fit', '5.9.1, (5.2)', 'bilinear terms model the plant better',
+        'bilinear fit rms below linear (2 % margin)',
+        ['5.9.1/models/bilinear_rms_rad', '5.9.1/models/linear_rms_rad'],
+        lambda L: _order(L['5.9.1/models/bilinear_rms_rad'], L['5.9.1/models/linear_rms_rad'], 0.02),
+        lambda L: ('bilinear ' + _fmt_spread(L['5.9.1/models/bilinear_rms_rad'], '.4g', 'rad') + '; linear '
+                   + _fmt_spread(L['5.9.1/models/linear_rms_rad'], '.4g', 'rad')))
+    # 5.9.2 --------------------------------------------------------------------------------------
+    s2 = '5.9.2, N = 2 GPC (5.57), lead-lag (5.77)'
+    add('592.none', s2, 'no control, 7-cycle fault: unstable', 'loses synchronism',
+        ['5.9.2/none/lost_synchronism', '5.9.2/none/duration_s'], lambda L: V(L['5.9.2/none/lost_synchronism']),
+        lambda L: 'loss at t = ' + _fmt_spread(L['5.9.2/none/duration_s'], unit='s'))
+    add('592.published', f'{s2}, Figs 5.6–5.7', 'published settings: stable',
+        'stc_published stable', ['5.9.2/stc_published/stable', '5.9.2/stc_published/duration_s'],
+        lambda L: V(L['5.9.2/stc_published/stable']),
+        lambda L: 'run ends (loss) at ' + _fmt_spread(L['5.9.2/stc_published/duration_s'], unit='s'))
+    add('592.retuned', s2, 'stable (retuned bounds b1 ≤ 0.5, c1 ≤ −1, ζ = 2)', 'stc stable',
+        ['5.9.2/stc/stable', '5.9.2/stc/settling_s'], lambda L: V(L['5.9.2/stc/stable']),
+        lambda L: 'speed settling ' + _fmt_spread(L['5.9.2/stc/settling_s'], unit='s'))
+    lo, hi = about(2.0)
+    add('592.current2s', s2, 'current damped within about 2 s',
+        f'current inside ±2 % of post-fault by {hi:g} s (about = +25 %)', ['5.9.2/stc/settling_current_s'],
+        lambda L: within(L['5.9.2/stc/settling_current_s'], hi=hi),
+        lambda L: 'current settling ' + _fmt_spread(L['5.9.2/stc/settling_current_s'], unit='s'))
+    add('592.offset', s2, 'small TCSC offset (biased model)', '1e-3 < |final u| < 0.1 p.u. (TCSC range 2.33)',
+        ['5.9.2/stc/final_u'], lambda L: within(_abs(L['5.9.2/stc/final_u']), lo=1e-3, hi=0.1),
+        lambda L: 'final u ' + _fmt_spread(L['5.9.2/stc/final_u'], '.3g'))
+    add('592.traceq', s2, 'trace Q falls from 12 to below 4', 'trace Q = 12 at start and < 4 at 10 s',
+        ['5.9.2/stc/trace_q_initial', '5.9.2/stc/trace_q_final'],
+        lambda L: _all_of(within(L['5.9.2/stc/trace_q_initial'], lo=12.0 - 1e-9, hi=12.0 + 1e-9, abs_margin=0.0),
+                          within(L['5.9.2/stc/trace_q_final'], hi=4.0)),
+        lambda L: 'final trace ' + _fmt_spread(L['5.9.2/stc/trace_q_final']))
+    add('592.bounds', s2, 'b1 and c1 stay in their bounds',
+        'b1, c1 inside [0.1, 2] × [−3, −0.1] at every step',
+        ['5.9.2/stc/b1_c1_in_bounds'], lambda L: V(L['5.9.2/stc/b1_c1_in_bounds']),
+        lambda L: _fmt_spread(L['5.9.2/stc/b1_c1_in_bounds']))
+    # 5.9.3 --------------------------------------------------------------------------------------
+    s3 = '5.9.3, N = 2 GPC (5.57)'
+    add('593.none', s3, 'no control, 7-cycle fault: unstable', 'loses synchronism',
+        ['5.9.3/none/lost_synchronism', '5.9.3/none/duration_s'], lambda L: V(L['5.9.3/none/lost_synchronism']),
+        lambda L: 'loss at t = ' + _fmt_spread(L['5.9.3/none/duration_s'], unit='s'))
+    add('593.stable', f'{s3}, Figs 5.8–5.9', 'published settings: stable', 'stc stable',
+        ['5.9.3/stc/stable', '5.9.3/stc/settling_s'], lambda L: V(L['5.9.3/stc/stable']),
+        lambda L: 'settling ' + _fmt_spread(L['5.9.3/stc/settling_s'], unit='s'))
+    add('593.speed2s', s3, 'speed damped within about 2 s', f'speed inside ±1e-3 p.u. by {hi:g} s (+25 %)',
+        ['5.9.3/stc/settling_s'], lambda L: within(L['5.9.3/stc/settling_s'], hi=hi),
+        lambda L: 'settling ' + _fmt_spread(L['5.9.3/stc/settling_s'], unit='s'))
+    add('593.below', s3, 'speed settles slightly below synchronous',
+        'mean speed offset of the last second < 0 (margin 1e-6 p.u.)', ['5.9.3/stc/final_speed_offset_pu'],
+        lambda L: within(L['5.9.3/stc/final_speed_offset_pu'], hi=0.0, abs_margin=1e-6),
+        lambda L: 'offset ' + _fmt_spread(L['5.9.3/stc/final_speed_offset_pu'], '.2g', 'p.u.'))
+    add('593.near_sync', s3, 'speed settles slightly below synchronous ("slightly")',
+        'test reading: |mean speed offset of the last second| < 1e-4 p.u.', ['5.9.3/stc/final_speed_offset_pu'],
+        lambda L: within(_abs(L['5.9.3/stc/final_speed_offset_pu']), hi=1e-4),
+        lambda L: '|offset| ' + _fmt_spread(_abs(L['5.9.3/stc/final_speed_offset_pu']), '.2g', 'p.u.'))
+    add('593.delayed', s3, 'still stable with 1-sample measurement + 1-sample computation delay',
+        'stc_delayed stable', ['5.9.3/stc_delayed/stable', '5.9.3/stc_delayed/settling_s'],
+        lambda L: V(L['5.9.3/stc_delayed/stable']),
+        lambda L: 'settling ' + _fmt_spread(L['5.9.3/stc_delayed/settling_s'], unit='s'))
+    add('593.delayed_worse', s3, 'with the delays: slightly worse',
+        'settling with delays longer than without (5 % margin)',
+        ['5.9.3/stc/settling_s', '5.9.3/stc_delayed/settling_s'],
+        lambda L: _order(L['5.9.3/stc/settling_s'], L['5.9.3/stc_delayed/settling_s'], 0.05),
+        lambda L: ('delayed ' + _fmt_spread(L['5.9.3/stc_delayed/settling_s'], unit='s') + '; undelayed '
+                   + _fmt_spread(L['5.9.3/stc/settling_s'], unit='s')))
+    add('593.solvers', f'{s3}; Remark 5.2, Alg 5.2, App E', 'the N = 2 solvers reach the same optimum',
+        'Algorithm 5.2 (CDFP) and Appendix E Newton: control energy equal to the global solve to 1e-4 '
+        '(each member)',
+        ['5.9.3/stc/control_energy', '5.9.3/stc_ngpc/control_energy', '5.9.3/stc_newton/control_energy'],
+        lambda L: V(max(a or 0, b or 0) < 1e-4 and None not in (a, b) for a, b in
+                    zip(_rel_diff(L['5.9.3/stc_ngpc/control_energy'], L['5.9.3/stc/control_energy']),
+                        _rel_diff(L['5.9.3/stc_newton/control_energy'], L['5.9.3/stc/control_energy']))),
+        lambda L: 'max rel. energy difference ' + _fmt_spread(
+            [max(a, b) for a, b in
+             zip(_rel_diff(L['5.9.3/stc_ngpc/control_energy'], L['5.9.3/stc/control_energy']),
+                 _rel_diff(L['5.9.3/stc_newton/control_energy'], L['5.9.3/stc/control_energy']))],
+            '.2g'))
+    # 5.9.4 --------------------------------------------------------------------------------------
+    s4 = '5.9.4, one-step (5.37), 4th-order models'
+    add('594.none', f'{s4}, Figs 5.10–5.11', 'no control, 2-cycle fault at gen 4: unstable in all machines',
+        'loses synchronism', ['5.9.4/none/lost_synchronism', '5.9.4/none/duration_s'],
+        lambda L: V(L['5.9.4/none/lost_synchronism']),
+        lambda L: 'loss at t = ' + _fmt_spread(L['5.9.4/none/duration_s'], unit='s'))
+    add('594.stable', f'{s4}, Figs 5.10–5.11', 'stable', 'stc stable (decaying, in synchronism)',
+        ['5.9.4/stc/stable', '5.9.4/stc/settling_s'], lambda L: V(L['5.9.4/stc/stable']),
+        lambda L: 'settling (all machines) ' + _fmt_spread(L['5.9.4/stc/settling_s'], unit='s'))
+    lo, hi = about(10.0)
+    add('594.gen2', s4, 'gen 2 settles in about 10 s', f'gen 2 speed deviation settles within [{lo:g}, {hi:g}] s',
+        ['5.9.4/stc/settling_gen2_s'], lambda L: within(L['5.9.4/stc/settling_gen2_s'], lo=lo, hi=hi),
+        lambda L: 'gen 2 ' + _fmt_spread(L['5.9.4/stc/settling_gen2_s'], unit='s'))
+    add('594.gen34', s4, 'gens 3 and 4 settle in about 10 s', f'gens 3 and 4 settle within [{lo:g}, {hi:g}] s',
+        ['5.9.4/stc/settling_gen3_s', '5.9.4/stc/settling_gen4_s'],
+        lambda L: _combine(['in' if a == b == 'in' else ('out' if 'out' in (a, b) else '?')
+                            for a, b in zip(*[[_bound_state(v, lo, hi) for v in L[f'5.9.4/stc/settling_gen{g}_s']]
+                                              for g in (3, 4)])]),
+        lambda L: ('gen 3 ' + _fmt_spread(L['5.9.4/stc/settling_gen3_s'], unit='s') + '; gen 4 '
+                   + _fmt_spread(L['5.9.4/stc/settling_gen4_s'], unit='s')))
+    add('594.order2', s4, 'orders 2 and 3 stabilize', '2nd-order models: stable (order 3 not run)',
+        ['5.9.4/stc_order2/stable', '5.9.4/stc_order2/settling_s'], lambda L: V(L['5.9.4/stc_order2/stable']),
+        lambda L: 'settling ' + _fmt_spread(L['5.9.4/stc_order2/settling_s'], unit='s'))
+    add('594.order2_poor', s4, '… but damp poorly',
+        '2nd-order settling (all machines) longer than 4th-order (5 % margin)',
+        ['5.9.4/stc/settling_s', '5.9.4/stc_order2/settling_s'],
+        lambda L: _order(L['5.9.4/stc/settling_s'], L['5.9.4/stc_order2/settling_s'], 0.05),
+        lambda L: ('order 2 ' + _fmt_spread(L['5.9.4/stc_order2/settling_s'], unit='s') + '; order 4 '
+                   + _fmt_spread(L['5.9.4/stc/settling_s'], unit='s')))
+    add('594.gen2fault', f'{s4}, captions of Figs 5.10–5.11', 'fault at gen 2: stable (uncontrolled unstable)',
+        'none_gen2 loses synchronism, stc_gen2 stable',
+        ['5.9.4/none_gen2/lost_synchronism', '5.9.4/stc_gen2/stable', '5.9.4/stc_gen2/settling_s'],
+        lambda L: V(a and b for a, b in zip(L['5.9.4/none_gen2/lost_synchronism'], L['5.9.4/stc_gen2/stable'])),
+        lambda L: 'settling ' + _fmt_spread(L['5.9.4/stc_gen2/settling_s'], unit='s'))
+    return rows
+
+
+VERDICT_WORDS = {True: 'reproduced', False: 'not reproduced', FRAGILE: 'fragile'}
+
+
+def ensemble_markdown(raw: dict) -> str:
+    """The claims table of the round-off ensemble ``raw`` (``ensemble_runs`` or ``merge_runs`` of
+    several), one row per claim, as a markdown section."""
+    members = raw['members']
+    paths = raw.get('kernel_paths') or [raw.get('kernel_path')]
+    desc = '; '.join(f"numpy {p.get('numpy')} level {p.get('level')}"
+                     + (f" (NPY_DISABLE_CPU_FEATURES={p['disabled']})" if p.get('disabled') else '')
+                     for p in paths if p)
+    rows = ensemble_claims(raw)
+    lines = [f'## Chapter 5 round-off ensemble: {len(members)} members', '',
+             f'Members: {", ".join(members)}. Kernel paths: {desc or "?"}.', '',
+             f'A verdict holds only if every member agrees, with a margin ({MARGIN:.0%} of a threshold '
+             f'unless stated); "about X s" is read as X ± {ABOUT:.0%}. Spreads are min / median / max.', '',
+             '| claim (dissertation) | the text says | read here as | verdict | spread |',
+             '|---|---|---|---|---|']
+    cell = lambda x: str(x).replace('|', '\\|')
+    for r in rows:
+        lines.append(f"| {cell(r['section'])} | {cell(r['claim'])} | {cell(r['reading'])} "
+                     f"| {VERDICT_WORDS[r['verdict']]} | {cell(r['spread'])} |")
+    fragile = [r for r in rows if r['verdict'] == FRAGILE]
+    listed = '; '.join(f"{r['id']} ({r['spread']})" for r in fragile) if fragile else 'none'
+    lines += ['', f'Fragile: {listed}.']
+    return '\n'.join(lines)
 
 
 # ---------------------------------------------------------------------------------- figures
@@ -583,22 +993,23 @@ def write_figures(keep: dict, out_dir: str) -> list[str]:
 
 # ---------------------------------------------------------------------------------- CLI
 def run_all(keys: Sequence[str] | None = None, out_dir: str | None = None,
-            scan: bool = True) -> dict[str, Any]:
+            scan: bool = True, member: Member = NOMINAL) -> dict[str, Any]:
     keys = list(keys or STUDIES)
     keep: dict = {}
     studies: dict[str, Any] = {}
     details: dict[str, Any] = {}
-    ref = smib_post_fault_reference() if any(k in keys for k in ('5.9.2', '5.9.3')) else None
+    ref = (smib_post_fault_reference(member=member) if any(k in keys for k in ('5.9.2', '5.9.3'))
+           else None)
     for k in keys:
         t0 = time.perf_counter()
         if k == '5.9.1':
-            res = study_591(scan=scan, keep=keep)
+            res = study_591(scan=scan, keep=keep, member=member)
         elif k == '5.9.2':
-            res = study_592(keep=keep, ref=ref)
+            res = study_592(keep=keep, ref=ref, member=member)
         elif k == '5.9.3':
-            res = study_593(keep=keep, ref=ref)
+            res = study_593(keep=keep, ref=ref, member=member)
         else:
-            res = study_594(keep=keep)
+            res = study_594(keep=keep, member=member)
         studies[k] = res.pop('cases')
         res['wall_s'] = time.perf_counter() - t0
         details[k] = res
@@ -634,6 +1045,13 @@ def format_table(result: dict) -> str:
 
 def _main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
+    if args.ensemble:
+        raw = ensemble_runs(studies=args.study or STUDIES)
+        if args.json:
+            print(json.dumps(raw, allow_nan=False, default=float))
+        else:
+            print(ensemble_markdown(raw))
+        return 0
     out = None if args.no_figures else args.out
     result = run_all(keys=args.study or None, out_dir=out, scan=not args.no_scan)
     result['wall_time_s'] = time.perf_counter() - t0
@@ -655,4 +1073,7 @@ def register(subparsers) -> None:
     p.add_argument('--no-figures', action='store_true', help='do not write figures')
     p.add_argument('--no-scan', action='store_true', help='skip the 5.9.1 rho1 scan')
     p.add_argument('--study', action='append', choices=list(STUDIES), help='run only this study (repeatable)')
+    p.add_argument('--ensemble', action='store_true',
+                   help='run the studies over the round-off ensemble (tcsc_sim.ensemble.ROUND_OFF) and print '
+                        'the claims table (markdown), or with --json the raw per-member results')
     p.set_defaults(func=_main)
