@@ -127,14 +127,14 @@ def ordering(lower: Iterable[float], upper: Iterable[float], margin: float = 0.0
 
     True: the spreads are separated (``separated``); False: in no member is ``lower`` below
     ``(1 - margin)`` times ``upper``; ``'fragile'`` otherwise (the members disagree, or they all
-    agree but the spreads overlap).
+    agree but the spreads overlap). A member with a None on either side does not satisfy it.
     """
     lo, up = list(lower), list(upper)
-    if len(lo) != len(up) or not lo or any(v is None for v in lo + up):
-        raise ValueError('ordering needs two aligned lists of numbers (one value per member)')
+    if len(lo) != len(up) or not lo:
+        raise ValueError('ordering needs two aligned lists (one value per member)')
     if separated(lo, up, margin):
         return True
-    if not any(a < (1.0 - margin) * b for a, b in zip(lo, up)):
+    if not any(a is not None and b is not None and a < (1.0 - margin) * b for a, b in zip(lo, up)):
         return False
     return FRAGILE
 
