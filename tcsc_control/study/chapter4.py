@@ -387,18 +387,22 @@ def plot_contingency(key: str, runs: dict[str, tuple[dict, Any, np.ndarray]], ou
 # ---------------------------------------------------------------------- CLI
 def run_study(controllers=CONTROLLERS, duration_s: float = 10.0, cct: bool = True,
               cct_tolerance_s: float = 1e-3, out_dir: str | None = None,
-              params: dict | None = None) -> dict[str, Any]:
+              params: dict | None = None, case: Any = None) -> dict[str, Any]:
     from tcsc_control.multimachine.coordinated import build_setup
+    from tcsc_sim.case import load_case
     from tcsc_sim.simulator import make_simulator
 
     t0 = time.perf_counter()
-    result: dict[str, Any] = {'case': CASE, 'settings': {
-        'u_range_pu': [-0.5, 0.5], 'h_s': 1 / 60, 'v': [1, 1, 10], 'w': [100, 100, 100],
-        'rho': 0.025, 'horizon': 4, 'max_iter': 10, 'mode': 'clip', 'tcsc_line': [6, 7],
+    case = load_case(CASE if case is None else case)
+    tcsc = case.tcscs[0]
+    result: dict[str, Any] = {'case': case.name, 'settings': {
+        'u_range_pu': [tcsc.u_min, tcsc.u_max], 'h_s': 1 / 60, 'v': [1, 1, 10],
+        'w': [100, 100, 100], 'rho': 0.025, 'horizon': 4, 'max_iter': 10, 'mode': 'clip',
+        'tcsc_line': list(tcsc.line),
         'design_model': dict(params or {}) or {'transconductances': True, 'yr1_coupling': True,
                                                'pm': 'balanced'},
         'settling_band_deg': SETTLING_BAND_DEG, 'duration_s': duration_s}}
-    setup = build_setup(make_simulator(CASE, Scenario()), **(params or {}))
+    setup = build_setup(make_simulator(case, Scenario()), **(params or {}))
     result['lqr'] = {'F': setup.lqr.F.tolist(),
                      'closed_loop_eigenvalues_abs': sorted(float(abs(z)) for z in
                                                            setup.lqr.closed_loop_eigenvalues)}
@@ -415,13 +419,14 @@ def run_study(controllers=CONTROLLERS, duration_s: float = 10.0, cct: bool = Tru
     for key in CONTINGENCIES:
         runs = {}
         for name in controllers:
-            runs[name] = run_contingency(key, name, duration_s=duration_s, params=params)
+            runs[name] = run_contingency(key, name, duration_s=duration_s, params=params,
+                                         case=case)
         result['contingencies'][key] = {name: r[0] for name, r in runs.items()}
         if out_dir:
             figures += plot_contingency(key, {n: r for n, r in runs.items() if n in
                                               ('none', 'lqr', 'nmpc', 'coordinated')}, out_dir)
     if cct:
-        result['cct'] = cct_table(tolerance_s=cct_tolerance_s, params=params)
+        result['cct'] = cct_table(tolerance_s=cct_tolerance_s, params=params, case=case)
         result['cct_tolerance_s'] = cct_tolerance_s
     result['figures'] = figures
     result['wall_time_s'] = time.perf_counter() - t0
@@ -473,7 +478,8 @@ def print_tables(res: dict[str, Any], file=sys.stdout) -> None:
 
 def _main(args: argparse.Namespace) -> int:
     if args.ensemble:
-        raw = ensemble_runs(cct=not args.no_cct, cct_tolerance_s=args.cct_tolerance)
+        raw = ensemble_runs(cct=not args.no_cct, cct_tolerance_s=args.cct_tolerance,
+                            case=args.case)
         if args.json:
             json.dump(raw, sys.stdout, default=float)
             sys.stdout.write('\n')
@@ -486,7 +492,8 @@ def _main(args: argparse.Namespace) -> int:
         params['transconductances'] = False
     res = run_study(controllers, duration_s=10.0, cct=not args.no_cct,
                     cct_tolerance_s=args.cct_tolerance,
-                    out_dir=None if args.no_figures else args.out, params=params or None)
+                    out_dir=None if args.no_figures else args.out, params=params or None,
+                    case=args.case)
     if args.json:
         json.dump(res, sys.stdout, default=float)
         sys.stdout.write('\n')
@@ -501,6 +508,9 @@ def register(subparsers) -> None:
     p = subparsers.add_parser('chapter4', help='Chapter 4: multimachine NMPC / LQR / coordinated',
                               description=__doc__.splitlines()[0])
     p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.add_argument('--case', default=CASE,
+                   help=f'four-machine case name or YAML path (default {CASE}; the first '
+                        "version's placement: four_machine_tcsc67)")
     p.add_argument('--out', default='chapter4_figures', metavar='DIR',
                    help='directory for the PNG figures (default: ./chapter4_figures)')
     p.add_argument('--no-figures', action='store_true', help='do not write figures')
