@@ -157,8 +157,9 @@ def merge_runs(parts: Sequence[dict]) -> dict:
     """Concatenate ensemble results of several processes (one per numpy kernel path).
 
     Each part is ``{'members': [names], 'kernel_path': {...}, 'runs': nested dicts whose leaves are
-    lists aligned with 'members'}``; the result has the member names prefixed by their kernel level
-    and every leaf list concatenated in the same order.
+    lists aligned with 'members'}``; the result has the member names (and any other ``*_members``
+    list) prefixed by their kernel level, every leaf list concatenated in the same order, and the
+    other top-level keys of the first part.
     """
     if not parts:
         raise ValueError('nothing to merge')
@@ -172,6 +173,13 @@ def merge_runs(parts: Sequence[dict]) -> dict:
             return {k: cat([n[k] for n in nodes]) for k in keys}
         return [v for n in nodes for v in n]
 
-    members = [f"{p.get('kernel_path', {}).get('level', '?')}:{m}" for p in parts for m in p['members']]
-    return {'members': members, 'kernel_paths': [p.get('kernel_path') for p in parts],
-            'runs': cat([p['runs'] for p in parts])}
+    def prefixed(key: str) -> list[str]:
+        return [f"{p.get('kernel_path', {}).get('level', '?')}:{m}" for p in parts for m in p[key]]
+
+    out = {k: v for k, v in parts[0].items() if k not in ('runs', 'kernel_path')}
+    for key in parts[0]:
+        if key == 'members' or key.endswith('_members'):
+            out[key] = prefixed(key)
+    out['kernel_paths'] = [p.get('kernel_path') for p in parts]
+    out['runs'] = cat([p['runs'] for p in parts])
+    return out

@@ -51,10 +51,14 @@ def test_ordering_is_true_only_for_separated_spreads():
 
 
 def test_merge_runs_concatenates_aligned_leaves():
-    a = {'members': ['n', 'p'], 'kernel_path': {'level': 'X86_V3'}, 'runs': {'x': {'y': [1, 2]}}}
-    b = {'members': ['n', 'p'], 'kernel_path': {'level': 'X86_V2'}, 'runs': {'x': {'y': [3, 4]}}}
+    a = {'members': ['n', 'p'], 'cct_members': ['n'], 'study': 's',
+         'kernel_path': {'level': 'X86_V3'}, 'runs': {'x': {'y': [1, 2]}}}
+    b = {'members': ['n', 'p'], 'cct_members': ['n'], 'study': 's',
+         'kernel_path': {'level': 'X86_V2'}, 'runs': {'x': {'y': [3, 4]}}}
     m = E.merge_runs([a, b])
     assert m['members'] == ['X86_V3:n', 'X86_V3:p', 'X86_V2:n', 'X86_V2:p']
+    assert m['kernel_paths'] == [{'level': 'X86_V3'}, {'level': 'X86_V2'}]
     assert m['runs'] == {'x': {'y': [1, 2, 3, 4]}}
+    assert m['cct_members'] == ['X86_V3:n', 'X86_V2:n'] and m['study'] == 's'
     with pytest.raises(ValueError, match='differ'):
         E.merge_runs([a, {**b, 'runs': {'z': [1]}}])

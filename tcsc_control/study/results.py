@@ -1,6 +1,6 @@
 """``tcsc_study results``: regenerate the claims tables of the README and docs from the current code.
 
-Every study that makes claims (chapter3, chapter4, chapter5, delay) runs its round-off ensemble
+Every study that makes claims (chapter3, chapter4, chapter5, delay, placement) runs its round-off ensemble
 (tcsc_sim.ensemble.ROUND_OFF) once per numpy kernel path — this machine's default, the AVX2 path
 and the baseline path, each in its own process because numpy fixes its kernels at import — and the
 members of all paths are merged before the verdicts and spreads are computed. The output is one
@@ -20,7 +20,7 @@ import sys
 from typing import Sequence
 
 #: study module -> its CLI subcommand (each has --ensemble --json and ensemble_markdown(raw))
-STUDIES = ('chapter3', 'chapter4', 'chapter5', 'delay')
+STUDIES = ('chapter3', 'chapter4', 'chapter5', 'delay', 'placement')
 #: NPY_DISABLE_CPU_FEATURES settings beside the default ('' = this machine's default path)
 KERNEL_PATHS = ('', 'X86_V4 AVX512_ICL AVX512_SPR', 'X86_V3 X86_V4 AVX512_ICL AVX512_SPR')
 
