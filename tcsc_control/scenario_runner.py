@@ -326,6 +326,11 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.insert(-1, '  from the bag: stable ' + str(bag['runs'][0].get('stable')) + '; post-fault modes '
                      + (', '.join(f"{m['freq_hz']:.2f} Hz ζ={m['damping_ratio']:.3f}" for m in modes[:3]) or 'none')
                      + (f" (fit residual {modes[0]['residual']:.3f})" if modes else ''))
+        v = bag['runs'][0].get('tcsc_bus_voltage') or {}
+        if v:
+            lines.insert(-1, f"  TCSC-bus voltages after clearing: {v['min_after_clearing_pu']:.3f} … "
+                         f"{v['max_after_clearing_pu']:.3f} p.u."
+                         + ('  OUTSIDE [0.8, 1.2]' if v['outside_band'] else ' (within [0.8, 1.2])'))
     elif bag:
         lines.insert(-1, f'  bag analysis: {bag}')
     return '\n'.join(lines)

@@ -100,6 +100,13 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def _voltage(v: dict[str, Any]) -> str:
+    if not v:
+        return '—'
+    flag = '  OUTSIDE [0.8, 1.2]' if v['outside_band'] else ''
+    return f'{v["min_after_clearing_pu"]:.3f} … {v["max_after_clearing_pu"]:.3f}{flag}'
+
+
 def _rows(m: dict[str, Any]) -> list[tuple[str, str]]:
     machines = ' '.join(str(i) for i in m['machines'])
     modes = '; '.join(f'{x["freq_hz"]:.3f} Hz ζ={x["damping_ratio"]:.3f}' for x in m['modes'])
@@ -115,6 +122,7 @@ def _rows(m: dict[str, Any]) -> list[tuple[str, str]]:
         ('∫|ωi − ω1| dt 2–10 s (p.u.·s)', _fmt(m['speed_dev_integral'])),
         ('control energy Σu²h', _fmt(m['control_energy'])),
         ('time at TCSC limit (s)', _fmt(m['time_at_limit_s'])),
+        ('TCSC-bus |V| after clearing (p.u.)', _voltage(m.get('tcsc_bus_voltage') or {})),
         ('controller step time (ms)', _fmt(m['step_time_ms'])),
         ('rejected / missed messages', f'{m["rejected"]} / {m["missed"]}'),
         ('recorder dropped / missing samples', f'{m["dropped"]} / {_fmt(m["missing_samples"])}'),
