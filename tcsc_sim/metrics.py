@@ -163,7 +163,7 @@ def tcsc_bus_voltages(t_s: np.ndarray, tcsc_phasors: np.ndarray, t_clear_s: floa
     """Largest and smallest TCSC-bus voltage magnitude, over the run and after clearing.
 
     ``tcsc_phasors``: (samples, m, 4) or (samples, 4 m) rows [V_from, θ_from, V_to, θ_to] per TCSC.
-    ``outside_band``: some TCSC bus leaves ``band_pu`` at or after ``t_clear_s`` (during the fault
+    ``outside_band``: some TCSC bus leaves ``band_pu`` after ``t_clear_s`` (during the fault
     low voltages are expected). ``t_end_s``: ignore samples after it (the loss of synchronism:
     a pole slip collapses the voltages, which says nothing about the TCSC). Empty dict for a case
     without TCSC phasors.
@@ -179,7 +179,7 @@ def tcsc_bus_voltages(t_s: np.ndarray, tcsc_phasors: np.ndarray, t_clear_s: floa
     if t_end_s is not None:
         keep = t <= t_end_s + 1e-9
         t, v = t[keep], v[keep]
-    after = t >= t_clear_s - 1e-9
+    after = t > t_clear_s + 1e-9     # the sample at the clearing instant still shows the fault
     va = v[after] if after.any() else v[-1:]
     lo, hi = float(va.min()), float(va.max())
     return {'min_pu': float(v.min()), 'max_pu': float(v.max()),

@@ -1,5 +1,7 @@
-"""Chapter 4 acceptance on the four-machine plant (transconductances in the plant; the controllers'
-design model keeps them too by default — see docs/issue6.md). Slow: closed-loop 10 s runs."""
+"""Chapter 4 acceptance on the four-machine plant with the bundled TCSC: line 3-7, rated 20 %
+capacitive / 20 % inductive (u in [-0.5, +1/3] p.u.; docs/tcsc-placement.md). Transconductances in
+the plant; the controllers' design model keeps them too by default (docs/issue6.md). Every verdict
+and ordering is asserted over the round-off ensemble (tcsc_sim.ensemble). Slow: 10 s closed loops."""
 from __future__ import annotations
 
 import json
@@ -34,29 +36,23 @@ def better(lower, upper, machine: int) -> bool | str:
 def test_gen2_20_cycles(results):
     r = results['gen2_20c']
     assert stable(r['none']) is True                 # stable but poorly damped without control
-    assert stable(r['nmpc']) is True and stable(r['coordinated']) is True
-    # With the text's 10-iteration cap the coordinated law damps gens 2 and 4 better than NMPC in
-    # every member; gen 3 (spreads 1.74-1.85 against 1.92-2.14 e-3) is fragile: not asserted.
-    assert better(r['coordinated'], r['nmpc'], 2) is True
-    assert better(r['coordinated'], r['nmpc'], 4) is True
-    # both controllers damp every generator better than no control
-    for name in ('nmpc', 'coordinated'):
-        for machine in (2, 3, 4):
-            assert better(r[name], r['none'], machine) is True, (name, machine)
-    # not reproduced: LQR alone (not reported in the text) loses synchronism here
+    assert stable(r['coordinated']) is True
+    # NOT reproduced on this placement: NMPC alone (text settings) loses synchronism after a fault
+    # that is stable without control; the LQR alone (not reported in the text) too
+    assert stable(r['nmpc']) is False
     assert stable(r['lqr']) is False
+    # the coordinated law damps every generator far better than no control
+    for machine in (2, 3, 4):
+        assert better(r['coordinated'], r['none'], machine) is True, machine
 
 
 @pytest.mark.claims
 def test_gen2_20_cycles_converged_solves():
-    """With converged per-sample solves (≤ 50 iterations, tol 1e-8) the picture changes: the
-    coordinated law now damps gen 3 better than NMPC across the ensemble, and its gen-4 advantage of
-    the capped runs is gone (no separated ordering any more)."""
+    """Converged per-sample solves (≤ 50 iterations, tol 1e-8) do not rescue NMPC here: its loss of
+    synchronism is not an artefact of the 10-iteration cap."""
     n = chapter4.contingency_ensemble('gen2_20c', 'nmpc', params=chapter4.CONVERGED)
     c = chapter4.contingency_ensemble('gen2_20c', 'coordinated', params=chapter4.CONVERGED)
-    assert stable(n) is True and stable(c) is True
-    assert better(c, n, 3) is True
-    assert better(c, n, 4) is not True
+    assert stable(n) is False and stable(c) is True
 
 
 @pytest.mark.claims
@@ -64,13 +60,9 @@ def test_gen3_3_cycles(results):
     r = results['gen3_3c']
     assert stable(r['none']) is False
     assert stable(r['lqr']) is False                 # LQR alone fails (Q, R of the text)
-    assert stable(r['nmpc']) is True
     assert stable(r['coordinated']) is True
-    # NOT reproduced: "coordinated damps better near the equilibrium than NMPC alone". With the
-    # design model that keeps G, NMPC alone already damps the local modes; the coordinated law's
-    # ∫|ωi - ω1| over 2-10 s is larger, for every generator, in every member.
-    for machine in (2, 3, 4):
-        assert better(r['nmpc'], r['coordinated'], machine) is True, machine
+    # NOT reproduced: "NMPC alone stabilizes" — it loses synchronism on this placement
+    assert stable(r['nmpc']) is False
 
 
 @pytest.mark.claims
@@ -78,20 +70,36 @@ def test_gen4_10_cycles(results):
     r = results['gen4_10c']
     assert stable(r['none']) is False
     assert stable(r['nmpc']) is True and stable(r['coordinated']) is True
-    assert stable(r['lqr']) is False
+    assert stable(r['lqr']) is True                  # not reported in the text
+    # "better local damping than NMPC alone": gens 2 and 4 yes, gen 3 not (in every member)
+    assert better(r['coordinated'], r['nmpc'], 2) is True
+    assert better(r['coordinated'], r['nmpc'], 4) is True
+    assert better(r['coordinated'], r['nmpc'], 3) is False
 
 
 @pytest.mark.claims
-def test_constrained_mode_stabilizes_all_three():
-    """mode='constrained' (active-set bounds, the predicted total command saturated): NMPC and
-    the coordinated law keep synchronism in all three contingencies, in every member (4 s runs:
-    the losses of synchronism this guards against came at 2.6-3.4 s)."""
+def test_constrained_mode_keeps_the_verdicts():
+    """mode='constrained' (active-set bounds, the predicted total command saturated) changes no
+    verdict here: the coordinated law keeps synchronism in all three contingencies, NMPC loses it
+    after the gen-2 and gen-3 faults (at 2.8 s and 3.4 s: 4 s runs suffice) and keeps it after the
+    gen-4 fault, in every member; no fallback."""
+    expected = {'gen2_20c': False, 'gen3_3c': False, 'gen4_10c': True}
     for key in chapter4.CONTINGENCIES:
         for name in ('nmpc', 'coordinated'):
             m = chapter4.contingency_ensemble(key, name, duration_s=4.0,
                                               params={'mode': 'constrained'})
-            assert stable(m) is True, (key, name)
+            assert stable(m) is (True if name == 'coordinated' else expected[key]), (key, name)
             assert m['fallbacks'] == [0] * len(ensemble.ROUND_OFF)
+
+
+@pytest.mark.claims
+def test_text_weighting_rule_applied_to_this_placement_rescues_nmpc():
+    """The text weights the generator the TCSC affects most (v4 = 10 with its TCSC near gen 4).
+    The TCSC on 3-7 affects gen 3 most; v = (1, 10, 1) makes NMPC alone keep synchronism in the
+    two contingencies it loses with the printed v = (1, 1, 10)."""
+    for key in ('gen2_20c', 'gen3_3c'):
+        m = chapter4.contingency_ensemble(key, 'nmpc', params={'v': [1.0, 10.0, 1.0]})
+        assert stable(m) is True, key
 
 
 def test_metrics_schema():
@@ -108,26 +116,27 @@ def test_metrics_schema():
 
 
 @pytest.mark.claims
-def test_g0_design_model_destabilizes():
-    """The text's G = 0 design model: NMPC loses synchronism, in every member, even for the
-    contingency that is stable without control (wrong sign of the TCSC effect, see test_ch4_design)."""
-    m = chapter4.contingency_ensemble('gen2_20c', 'nmpc', params={'transconductances': False})
+def test_g0_design_model_destabilizes_on_the_first_placement():
+    """The text's G = 0 design model with the first version's TCSC on 6-7: NMPC loses synchronism,
+    in every member, even for the contingency that is stable without control (wrong sign of the
+    TCSC effect, see test_ch4_design)."""
+    m = chapter4.contingency_ensemble('gen2_20c', 'nmpc', params={'transconductances': False},
+                                      case='four_machine_tcsc67')
     assert stable(m) is False
 
 
 @pytest.mark.claims
-def test_cct_enlarged_by_coordinated_all_terminals():
-    """CCT with the coordinated law larger than with no control and than with the LQR alone, at
-    every generator terminal, in every member of the angle ensemble: the smallest coordinated CCT
-    exceeds the largest of the others by more than the bisection tolerance (coarse 1-cycle
-    bisection here; the docs table uses 1 ms)."""
-    tol = 1 / 60
+def test_cct_enlarged_by_coordinated_at_gen3_only():
+    """CCT over the angle ensemble (2 ms bisection here; the docs table uses 1 ms): the
+    coordinated law enlarges the CCT beyond no control and the LQR alone at the gen-3 terminal, in
+    every member, by more than the tolerance. At gen 2 and gen 4 it does not in any member (gen 2:
+    below no control; gen 4: equal to the LQR alone)."""
+    tol = 2e-3
     table = chapter4.cct_ensemble(tolerance_s=tol)
-    for bus in ('gen2', 'gen3', 'gen4'):
+    for bus, expected in (('gen2', False), ('gen3', True), ('gen4', False)):
         row = table[bus]
         assert 'upper' not in row['coordinated']['bracket_hit'], bus
-        for other in ('none', 'lqr'):
-            assert min(row['coordinated']['cct_s']) > max(row[other]['cct_s']) + tol, (bus, other)
+        assert chapter4.cct_larger(row, 'coordinated', ('none', 'lqr'), tol) is expected, bus
 
 
 def test_cli_json(capsys, monkeypatch):
@@ -152,4 +161,5 @@ def test_figures_written(tmp_path, monkeypatch):
     names = sorted(p.split('/')[-1] for p in res['figures'])
     assert names == ['gen4_10c_angles.png', 'gen4_10c_control.png', 'gen4_10c_speeds.png']
     assert all((tmp_path / n).stat().st_size > 10_000 for n in names)
-    assert [r['stable'] for r in res['lqr_delay']][:4] == [True] * 4
+    # the LQR loop (4.45)-(4.49) on this placement tolerates 2 samples of delay, not 3
+    assert [r['stable'] for r in res['lqr_delay']][:4] == [True, True, True, False]

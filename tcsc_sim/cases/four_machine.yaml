@@ -14,11 +14,15 @@
 #                PV buses), v_pu (scheduled terminal voltage)}.
 #   reference_machine: 1-based; the reference of the relative angles (and the power-flow slack bus
 #                unless slack_bus is given).
-#   tcscs:       {line: [from, to], u_min, u_max, nominal_compensation_pu}. u is the incremental series
+#   tcscs:       {line: [from, to], rating, nominal_compensation_pu}. u is the incremental series
 #                susceptance of (2.62): Yr4(u) = Yr4(0) + j u Fr4, i.e. the branch admittance of the line
-#                becomes y_line + j u (u > 0 reduces the inductive susceptance magnitude = *less* net
-#                series reactance compensation in the literal reading; SPEC §1(d) [A]).
-#                "from"/"to" fix the order of the TCSC bus phasors.
+#                becomes y_line + j u (u < 0 = capacitive compensation, u > 0 inductive; at u = -B_line
+#                the net series reactance would reach zero). The rating is either
+#                compensation: {capacitive_max, inductive_max} (fractions of the line reactance,
+#                converted to u bounds) or u_min, u_max; bounds that over-compensate the line are
+#                refused unless allow_overcompensation: true with an overcompensation_reason
+#                (tcsc_sim/tcsc_rating.py, docs/tcsc-placement.md). "from"/"to" fix the order of
+#                the TCSC bus phasors.
 #   powerflow:   optional solution {bus, v_pu, angle_deg}; with initialization: given (the default when
 #                present) E and Pm are computed from it (E = V + j x'd conj(S/V), Pm = Re S).
 #   initialization: given | solved (Newton-Raphson power flow of the schedule).
@@ -27,7 +31,7 @@
 #   omega_b (rad/s), f_hz.
 model: multimachine_classical
 name: four_machine
-description: Appendix B four-machine eight-bus system; TCSC in series with the weak tie 6-7.
+description: Appendix B four-machine eight-bus system; TCSC in line 3-7 (gen 3's link), rated 20 % capacitive / 20 % inductive.
 omega_b: 377.0
 f_hz: 60.0
 buses: [1, 2, 3, 4, 5, 6, 7, 8]
@@ -51,15 +55,10 @@ generators:
   - {bus: 3, M: 5.0, D: 2.0, xd_prime: 0.3236, p_pu: 0.698, v_pu: 1.0}
   - {bus: 4, M: 3.95, D: 1.0, xd_prime: 0.346, p_pu: 0.1319998, v_pu: 1.0}
 reference_machine: 1
-tcscs:
-  - line: [6, 7]
-    u_min: -0.5
-    u_max: 0.5
+tcscs:                                          # the TCSC on line 3-7 (docs/tcsc-placement.md)
+  - line: [3, 7]
+    compensation: {capacitive_max: 0.2, inductive_max: 0.2}   # u in [-0.5, +0.3333] p.u.
     nominal_compensation_pu: 0.0
-    allow_overcompensation: true
-    overcompensation_reason: >-
-      the placement and range of the first package version (chosen by control authority): kept
-      until the placement study picks a physically rated default
 initialization: given
 powerflow:                                      # Appendix B printed solution
   - {bus: 1, v_pu: 1.0, angle_deg: 0.0}

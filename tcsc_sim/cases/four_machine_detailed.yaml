@@ -3,7 +3,7 @@
 #
 # Fields (all optional except model):
 #   network_case: the classical case that supplies the network, loads, power flow, M, D, x'd and the
-#             TCSC (line, u range, sign of u): default four_machine (TCSC in line 6-7, u in [-0.5, 0.5],
+#             TCSC (line, u range, sign of u): default four_machine (TCSC in line 3-7, u in [-0.5, 0.3333],
 #             u added to the line's series admittance as j*u, (2.62)). Bus numbers are Appendix B's.
 #   machine / avr: overrides of the Appendix A machine / AVR data (before scaling).
 #   scale_to_xd_prime: true = multiply every Appendix A reactance and resistance of machine i by
