@@ -21,6 +21,13 @@ def case():
     return load_case('four_machine')
 
 
+@pytest.fixture(scope='module')
+def case67():
+    """The first version's placement (TCSC on 6-7): the tests whose pinned values depend on which
+    buses the reduction keeps (the TCSC buses) use it."""
+    return load_case('four_machine_tcsc67')
+
+
 def _fh(ms):
     return [round(m.freq_hz, 2) for m in sorted(ms, key=lambda m: -m.freq_hz)]
 
@@ -37,9 +44,12 @@ def test_modes_with_transconductances(case):
     assert all(m.damping_ratio > 0 for m in rel)
 
 
-def test_modes_without_transconductances(case):
-    psp = modes(linearize(case, transconductances=False))
-    kron = modes(linearize(case, transconductances=False, g_zero_stage='kron'))
+def test_modes_without_transconductances(case67):
+    """Pinned for the TCSC on 6-7: zeroing G in Yr1..Yr4 depends on the partition of the buses
+    (the TCSC buses 6, 7 kept), so the 'psp' frequencies are those of that placement (zeroing G
+    in the reduced Yint, 'kron', does not depend on it)."""
+    psp = modes(linearize(case67, transconductances=False))
+    kron = modes(linearize(case67, transconductances=False, g_zero_stage='kron'))
     assert _fh(psp) == [1.04, 0.72, 0.21]            # G zeroed in Yr1..Yr4 (design model)
     assert _fh(kron) == [0.97, 0.65, 0.18]           # G zeroed in the reduced Yint
     assert all(m.damping_ratio > 0 for m in psp + kron)

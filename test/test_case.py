@@ -24,8 +24,27 @@ def test_builtin_four_machine_loads():
     assert case.model == 'multimachine_classical' and case.name == 'four_machine'
     assert case.n_gen == 4 and len(case.buses) == 8 and len(case.lines) == 8
     assert case.reference == 0 and case.machine_ids == (1, 2, 3, 4)
+    # the default TCSC: line 3-7 (lossless, x = 0.5, B0 = -2), rated 20 % capacitive / 20 %
+    # inductive: X in [0.4, 0.6] -> u = -1/X - B0 in [-2.5 + 2, -1/0.6 + 2] = [-0.5, +1/3]
+    assert [tuple(t.line) for t in case.tcscs] == [(3, 7)]
+    assert case.tcscs[0].u_min == pytest.approx(-0.5, abs=1e-12)
+    assert case.tcscs[0].u_max == pytest.approx(1.0 / 3.0, abs=1e-12)
+    assert case.tcscs[0].compensation == (0.2, 0.2)
+    assert case.tcscs[0].allow_overcompensation == ''
+    assert case.stability_region.rel_angle_deg == (-150.0, 50.0)
+    assert [g.M for g in case.generators] == [290.0, 2.95, 5.0, 3.95]
+
+
+def test_builtin_four_machine_tcsc67_loads():
+    """The first version's placement (line 6-7, u in [-0.5, 0.5]), kept as its own case."""
+    assert 'four_machine_tcsc67' in builtin_cases()
+    case = load_case('four_machine_tcsc67')
+    assert case.model == 'multimachine_classical' and case.name == 'four_machine_tcsc67'
+    assert case.n_gen == 4 and len(case.buses) == 8 and len(case.lines) == 8
+    assert case.reference == 0 and case.machine_ids == (1, 2, 3, 4)
     assert [tuple(t.line) for t in case.tcscs] == [(6, 7)]
     assert case.tcscs[0].u_min == -0.5 and case.tcscs[0].u_max == 0.5
+    assert case.tcscs[0].compensation is None and case.tcscs[0].allow_overcompensation
     assert case.stability_region.rel_angle_deg == (-150.0, 50.0)
     assert [g.M for g in case.generators] == [290.0, 2.95, 5.0, 3.95]
 
@@ -50,7 +69,8 @@ def write(tmp_path, d) -> str:
     (lambda d: d['lines'].append({'from': 5, 'to': 1, 'x_pu': 0.3}), 'duplicate line 5-1'),
     (lambda d: d['tcscs'].__setitem__(0, {'line': [2, 3], 'u_min': -0.5, 'u_max': 0.5}),
      'tcscs[0].line: no line 2-3'),
-    (lambda d: d['tcscs'][0].__setitem__('u_min', 0.9), 'u_min (0.9) must be <= u_max'),
+    (lambda d: d['tcscs'].__setitem__(0, {'line': d['tcscs'][0]['line'], 'u_min': 0.9, 'u_max': 0.3}),
+     'u_min (0.9) must be <= u_max'),
     (lambda d: d['generators'][1].__setitem__('bus', 42), 'generators[1].bus: unknown bus 42'),
     (lambda d: d['generators'][1].__setitem__('M', 0), 'generators[1].M must be > 0'),
     (lambda d: d['loads'][0].__setitem__('bus', 77), 'loads[0].bus: unknown bus 77'),

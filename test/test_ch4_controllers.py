@@ -29,6 +29,12 @@ def sim():
 
 
 @pytest.fixture(scope='module')
+def sim67():
+    """The first version's TCSC (line 6-7, u in [-0.5, 0.5]): for the tests pinned to its range."""
+    return make_simulator('four_machine_tcsc67', Scenario(events=(Fault.cycles(3, 3),), duration_s=2.0))
+
+
+@pytest.fixture(scope='module')
 def setup(sim):
     return build_setup(sim)
 
@@ -205,15 +211,23 @@ def test_constrained_controller_respects_shifted_bounds(sim, setup):
     assert pred.u[0, 0] == pytest.approx(u[0], abs=1e-12)
 
 
-def test_constrained_coordinated_first_step_bounds(sim, setup):
-    """Bounds on uN: first step u_min - uL_k .. u_max - uL_k, later steps ±(u_max - u_min)."""
-    ctrl = make_controller('coordinated', sim, mode='constrained')
+def test_constrained_coordinated_first_step_bounds(sim, sim67):
+    """Bounds on uN: first step u_min - uL_k .. u_max - uL_k, later steps ±(u_max - u_min).
+    The pinned numbers are for the u in [-0.5, 0.5] of the TCSC on 6-7 (four_machine_tcsc67); the
+    default's asymmetric [-0.5, 1/3] separates u_max - u_min from 2 u_max."""
+    ctrl = make_controller('coordinated', sim67, mode='constrained')
     uL = np.array([0.3])
     lo, hi = ctrl._bounds(uL, 4)
     assert np.allclose(lo, [-0.8, -1.0, -1.0, -1.0]) and np.allclose(hi, [0.2, 1.0, 1.0, 1.0])
-    plain = make_controller('nmpc', sim, mode='constrained')
+    plain = make_controller('nmpc', sim67, mode='constrained')
     lo, hi = plain._bounds(np.zeros(1), 4)
     assert np.allclose(lo, -0.5) and np.allclose(hi, 0.5)
+    # the default (line 3-7, u in [-0.5, 1/3]): span 5/6
+    lo, hi = make_controller('coordinated', sim, mode='constrained')._bounds(uL, 4)
+    assert np.allclose(lo, [-0.8, -5 / 6, -5 / 6, -5 / 6])
+    assert np.allclose(hi, [1 / 3 - 0.3, 5 / 6, 5 / 6, 5 / 6])
+    lo, hi = make_controller('nmpc', sim, mode='constrained')._bounds(np.zeros(1), 4)
+    assert np.allclose(lo, -0.5) and np.allclose(hi, 1 / 3)
 
 
 def test_warm_start_and_shrinking_horizon(sim, setup):
@@ -256,7 +270,8 @@ def test_switching_policies(sim, setup):
 
 
 def test_two_tcscs_numpy_path():
-    """m = 2 (TCSCs in lines 6-7 and 4-8): exact gradient and a controller step, numpy path."""
+    """m = 2 (the default TCSC in line 3-7 and one in 4-8): exact gradient and a controller step,
+    numpy path."""
     from tcsc_control.multimachine.criterion import Criterion
     from tcsc_sim.case import Tcsc, load_case
 

@@ -66,11 +66,12 @@ def test_phasors_satisfy_47_48(net):
 
 
 def test_simulator_network_gives_same_design_model(net):
-    """helper-independent construction (test support) == tcsc_sim.network's PSP partition."""
+    """helper-independent construction (test support, TCSC in line 6-7) == tcsc_sim.network's PSP
+    partition of the same placement (four_machine_tcsc67)."""
     from tcsc_sim.case import load_case
     from tcsc_sim.network import build_psp_network
 
-    n2 = build_psp_network(load_case('four_machine'))
+    n2 = build_psp_network(load_case('four_machine_tcsc67'))
     for a, b in zip(net[:4], (n2.Yr1, n2.Yr2, n2.Yr3, n2.Yr4_0)):
         assert np.allclose(a, b, atol=2e-4)   # load admittances: printed vs re-solved bus voltages
     # Yr1 is diagonal for the TCSC in line 6-7: the text's diagonal-only (2.63) is exact here
@@ -111,11 +112,14 @@ def test_gradient_matches_finite_differences(net, opts, with_lqr):
 
 
 def test_gradient_on_faulted_network():
-    """Sensitivities on the fault-on network (generator-3 terminal grounded), vs differences."""
+    """Sensitivities on the fault-on network (generator-3 terminal grounded), vs differences.
+    TCSC in line 6-7 (four_machine_tcsc67): with the default's TCSC in line 3-7 this fault grounds
+    a TCSC bus, which drops out of the kept buses, and the design model (2m TCSC phasors) does not
+    represent that network."""
     from tcsc_sim.case import load_case
     from tcsc_sim.network import build_psp_network, initial_conditions
 
-    case = load_case('four_machine')
+    case = load_case('four_machine_tcsc67')
     E, dabs, Pm = initial_conditions(case)
     nf = build_psp_network(case, faulted_bus=3)
     ds = (dabs - dabs[0])[1:]
@@ -179,7 +183,8 @@ def test_g0_model_has_wrong_control_sign(net):
 
 def test_open_loop_step_plant_vs_design_model():
     """The one direct check that u has the same meaning (sign, size) in the plant and in the
-    controllers' prediction model: +0.1 p.u. held for 1 s from the equilibrium. Plant (with its
+    controllers' prediction model: +0.1 p.u. held for 1 s from the equilibrium, TCSC in line 6-7
+    (four_machine_tcsc67, the placement the pins were produced for). Plant (with its
     own integration): δ2, δ3, δ4 move +4.98°, -1.36°, +2.82°; the default design model (with G)
     +4.78°, -1.53°, +2.64° (within 0.25°); the text's G = 0 model -2.14°, -4.51°, -3.30°: the
     signs of δ2 and δ4 wrong."""
@@ -187,7 +192,7 @@ def test_open_loop_step_plant_vs_design_model():
     from tcsc_sim.events import Scenario
     from tcsc_sim.simulator import make_simulator
 
-    sim = make_simulator('four_machine', Scenario(duration_s=1.0))
+    sim = make_simulator('four_machine_tcsc67', Scenario(duration_s=1.0))
     d0 = np.array(sim.reset().rel_angles_rad)
     n = int(round(1.0 / sim.h_s))
     for _ in range(n):

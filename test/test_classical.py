@@ -107,12 +107,16 @@ def test_line_trip_without_fault_moves_to_a_new_equilibrium(case):
 
 
 def test_fault_at_a_load_bus_and_at_the_tcsc_bus(case):
-    for bus in (5, 6):
+    """The default TCSC sits in line 3-7: a fault at bus 3 grounds its "from" phasor, one at bus 7
+    its "to" phasor (rows [V_from, θ_from, V_to, θ_to])."""
+    for bus in (5, 3, 7):
         tr = run(case, [Fault.cycles(bus, 3)], duration=2.0)
         assert np.all(np.isfinite(tr.rel_angles_rad))
         during = tr.tcsc_phasors[1:3]          # samples inside the fault
-        if bus == 6:
+        if bus == 3:
             assert np.all(during[:, 0, 0] == 0.0)
+        if bus == 7:
+            assert np.all(during[:, 0, 2] == 0.0)
 
 
 def test_parameter_overrides_and_modulation(case):
@@ -132,8 +136,8 @@ def test_parameter_overrides_and_modulation(case):
         make_simulator(case, Scenario((Fault.cycles(9, 3),)))
     with pytest.raises(ScenarioError, match='no such line'):
         make_simulator(case, Scenario((LineTrip(1, 2),)))
-    with pytest.raises(ScenarioError, match='carries a TCSC'):
-        make_simulator(case, Scenario((Fault.cycles(6, 3, trip_line=(6, 7)),)))
+    with pytest.raises(ScenarioError, match='line 3-7 carries a TCSC'):   # the default TCSC
+        make_simulator(case, Scenario((Fault.cycles(3, 3, trip_line=(3, 7)),)))
 
 
 def test_transconductance_free_plant_option(case):

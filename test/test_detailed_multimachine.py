@@ -60,11 +60,12 @@ def test_network_reduction_closes(case):
     eq = case.equilibrium()
     # V_G = Z I_G reproduces the power-flow terminal voltages, and Pe the network injections.
     np.testing.assert_allclose(out['v_net'], eq.vt, atol=1e-12)
-    # TCSC bus voltages (buses 6, 7) equal the power-flow solution (printed to 1e-7).
+    # TCSC bus voltages (the default TCSC in line 3-7: buses 3, 7) equal the power-flow solution
+    # (printed to 1e-7).
     from tcsc_sim.network import operating_conditions
     v = operating_conditions(case.network).V
     idx = case.network.bus_index
-    np.testing.assert_allclose(out['v_tcsc'], [v[idx[6]], v[idx[7]]], atol=1e-10)
+    np.testing.assert_allclose(out['v_tcsc'], [v[idx[3]], v[idx[7]]], atol=1e-10)
 
 
 def test_no_fault_run_stays(case):
@@ -129,8 +130,8 @@ def test_sample_and_tcsc(case):
 def test_bad_input(case):
     with pytest.raises(ScenarioError, match='unknown bus'):
         case.make_simulator(Scenario(events=(Fault(9, 0.0, 0.1),)))
-    with pytest.raises(ScenarioError, match='carries a TCSC'):
-        case.make_simulator(Scenario(events=(LineTrip(6, 7, 0.0),)))
+    with pytest.raises(ScenarioError, match='line 3-7 carries a TCSC'):   # the default TCSC
+        case.make_simulator(Scenario(events=(LineTrip(3, 7, 0.0),)))
     with pytest.raises(ScenarioError, match='no line'):
         case.make_simulator(Scenario(events=(LineTrip(1, 2, 0.0),)))
     with pytest.raises(ValueError, match='finite'):

@@ -19,6 +19,12 @@ def case():
     return load_case('four_machine')
 
 
+@pytest.fixture(scope='module')
+def case67():
+    """The first version's placement (TCSC on line 6-7): for the tests of that network's algebra."""
+    return load_case('four_machine_tcsc67')
+
+
 def test_internal_emfs_and_pm(case):
     """E = V + j x'd conj(S/V) from the printed voltages (SPEC §6 derived values, 1e-4 tol)."""
     E, d0, Pm = initial_conditions(case)
@@ -89,9 +95,13 @@ def test_psp_real_constraint_equations_2_65_2_66(case):
 
 
 def test_faulted_tcsc_bus_has_zero_phasor(case):
+    """The default TCSC sits in line 3-7: grounding bus 3 zeros its first phasor, bus 7 its second."""
     d = initial_conditions(case)[1]
-    bal, dv, di, net, e, vt = _current_balance(case, d, np.array([0.4]), faulted=6)
+    bal, dv, di, net, e, vt = _current_balance(case, d, np.array([0.4]), faulted=3)
     assert vt[0] == 0 and abs(vt[1]) > 0.1
+    assert bal < 1e-12 and dv < 1e-12 and di < 1e-12
+    bal, dv, di, net, e, vt = _current_balance(case, d, np.array([0.4]), faulted=7)
+    assert vt[1] == 0 and abs(vt[0]) > 0.1
     assert bal < 1e-12 and dv < 1e-12 and di < 1e-12
 
 
@@ -122,11 +132,12 @@ def _pe_diagonal_only(net, d):
     return (e * np.conj(np.diag(net.Yr1) * e + net.Yr2 @ vt)).real
 
 
-def test_yr1_coupling_four_machine_with_tcsc_on_6_7(case):
-    """With the TCSC on 6-7 every path between internal nodes passes through bus 6 or 7, so Yr1
-    is diagonal and the printed (2.63) happens to be exact for the Chapter 4 case."""
-    net = build_psp_network(case)
-    d = initial_conditions(case)[1]
+def test_yr1_coupling_four_machine_with_tcsc_on_6_7(case67):
+    """With the TCSC on 6-7 (four_machine_tcsc67, the first version's placement) every path
+    between internal nodes passes through bus 6 or 7, so Yr1 is diagonal and the printed (2.63)
+    happens to be exact for that placement."""
+    net = build_psp_network(case67)
+    d = initial_conditions(case67)[1]
     assert np.max(np.abs(net.Yr1 - np.diag(np.diag(net.Yr1)))) < 1e-14
     assert np.max(np.abs(_pe_diagonal_only(net, d) - net.electrical_power(d, [0.0]))) < 1e-12
 

@@ -39,7 +39,9 @@ def test_modes_json(capsys):
     assert zetas == sorted(zetas) and len(zetas) == 3
     assert {'freq_hz', 'damping_ratio'} <= set(d['modes'][0])
     assert d['modes'][0]['freq_hz'] == pytest.approx(1.023, abs=1e-3)
-    g0 = run_json(capsys, 'modes', '--no-transconductances')
+    # G zeroed in the PSP matrices depends on which buses the reduction keeps (the TCSC buses):
+    # these frequencies are pinned for the TCSC on 6-7 (four_machine_tcsc67)
+    g0 = run_json(capsys, 'modes', '--case', 'four_machine_tcsc67', '--no-transconductances')
     assert g0['transconductances'] is False
     assert sorted(round(m['freq_hz'], 2) for m in g0['modes']) == [0.21, 0.72, 1.04]
 
@@ -94,7 +96,7 @@ def test_cct_json(capsys):
     (['simulate', '--fault-bus', '42'], 'fault bus 42'),
     (['simulate', '--trip-line', '7-8'], 'needs --fault-bus'),
     (['powerflow', '--case', 'no_such_case'], 'neither a built-in case'),
-    (['cct', '--fault-bus', '4', '--trip-line', '6-7'], 'carries a TCSC'),
+    (['cct', '--fault-bus', '4', '--trip-line', '3-7'], 'line 3-7 carries a TCSC'),   # the default TCSC
 ])
 def test_bad_input_exit_code_2(capsys, argv, fragment):
     assert main(argv) == 2

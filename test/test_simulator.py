@@ -26,13 +26,24 @@ def test_protocol_and_sample_zero(sim):
     assert s0.tcsc_phasors.shape == (1, 4) and s0.u_pu.shape == (1,)
     assert s0.electrical_power_pu.shape == (4,)
     assert np.degrees(s0.rel_angles_rad) == pytest.approx([-69.794, -56.202, -86.723], abs=1e-3)
-    # TCSC phasors: printed V6, V7 with angles relative to machine 1 (at +17.629 deg)
-    v6, th6, v7, th7 = s0.tcsc_phasors[0]
+    # TCSC phasors (the default TCSC in line 3-7): printed V3, V7 with angles relative to machine 1
+    # (at +17.629 deg)
+    v3, th3, v7, th7 = s0.tcsc_phasors[0]
+    assert v3 == pytest.approx(1.0, abs=1e-9) and v7 == pytest.approx(0.9334257, abs=1e-9)
+    assert np.degrees(th3) == pytest.approx(-50.3162 - 17.62864, abs=1e-4)
+    assert np.degrees(th7) == pytest.approx(-72.2792 - 17.62864, abs=1e-4)
+    # 3-7 flow from the printed V3, V7 (lossless line, x = 0.5): gen 3's whole output (0.698)
+    p37 = 1.0 * 0.9334257 * np.sin(np.radians(-50.3162 + 72.2792)) / 0.5
+    assert p37 == pytest.approx(0.698, abs=1e-3)
+    assert s0.extra['tcsc1_p_pu'] == pytest.approx(p37, abs=1e-5)
+    assert not s0.fault_on and not s0.lost_synchronism
+    # the first version's TCSC in line 6-7 (four_machine_tcsc67): printed V6, V7 and 6-7 flow
+    s67 = make_simulator('four_machine_tcsc67', Scenario((Fault.cycles(2, 20),), 2.0)).reset()
+    v6, th6, v7, th7 = s67.tcsc_phasors[0]
     assert v6 == pytest.approx(0.9772128, abs=1e-9) and v7 == pytest.approx(0.9334257, abs=1e-9)
     assert np.degrees(th6) == pytest.approx(-59.1333 - 17.62864, abs=1e-4)
     assert np.degrees(th7) == pytest.approx(-72.2792 - 17.62864, abs=1e-4)
-    assert s0.extra['tcsc1_p_pu'] == pytest.approx(0.010620, abs=1e-5)   # printed 6-7 flow
-    assert not s0.fault_on and not s0.lost_synchronism
+    assert s67.extra['tcsc1_p_pu'] == pytest.approx(0.010620, abs=1e-5)   # printed 6-7 flow
 
 
 def test_events_at_t0_take_effect_after_sample_0(sim):
@@ -48,8 +59,9 @@ def test_events_at_t0_take_effect_after_sample_0(sim):
 
 def test_clamping_is_counted_and_applied(sim):
     sim.reset()
-    s = sim.step([2.0])
-    assert sim.clamped_commands == 1 and s.u_pu[0] == 0.5
+    s = sim.step([2.0])                    # the default TCSC's u_max: 20 % inductive of x = 0.5
+    assert sim.clamped_commands == 1 and s.u_pu[0] == sim.u_max[0]
+    assert s.u_pu[0] == pytest.approx(1 / 3, abs=1e-12)
     s = sim.step([-0.2])
     assert sim.clamped_commands == 1 and s.u_pu[0] == -0.2
     sim.step([-9.0])

@@ -134,11 +134,16 @@ def test_plant_matches_independent_oracle_with_tcsc_command(oracle, label):
 
 
 def test_open_loop_step_pin_is_independent(oracle):
-    """The +0.1 p.u. / 1 s response pinned in test_ch4_design, from the oracle (both case names)."""
+    """The +0.1 p.u. / 1 s response pinned in test_ch4_design (TCSC in line 6-7,
+    four_machine_tcsc67), from the oracle; and the default case (TCSC in line 3-7) against an
+    oracle built from its own data."""
     d = np.degrees(oracle.run(UCASES['+0.1']))
     assert np.allclose(d[-1] - d[0], [4.98, -1.36, 2.82], atol=0.01)
-    assert np.max(np.abs(package(UCASES['+0.1'], Scenario(duration_s=1.0), 'four_machine')
+    assert np.max(np.abs(package(UCASES['+0.1'], Scenario(duration_s=1.0), 'four_machine_tcsc67')
                          - np.radians(d))) < 1e-8
+    ref = Oracle('four_machine').run(UCASES['+0.1'])
+    assert np.max(np.abs(package(UCASES['+0.1'], Scenario(duration_s=1.0), 'four_machine')
+                         - ref)) < 1e-8
 
 
 def test_plant_matches_oracle_through_a_fault(oracle):
