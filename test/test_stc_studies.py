@@ -43,8 +43,14 @@ def smib5():
 
 @pytest.fixture(scope='module')
 def dear3():
-    """5.9.1 and 5.9.4 (light) over ROUND_OFF_3."""
+    """5.9.1 and 5.9.4 (light, on the bundled TCSC placement) over ROUND_OFF_3."""
     return c5.ensemble_runs(c5.ROUND_OFF_3, studies=('5.9.1', '5.9.4'), light=True)
+
+
+@pytest.fixture(scope='module')
+def first3():
+    """5.9.4 (light) on the first version's network (TCSC on 6-7, ±0.5 p.u.) over ROUND_OFF_3."""
+    return c5.ensemble_runs(c5.ROUND_OFF_3, studies=('5.9.4',), light=True, four_case=c5.FOUR_FIRST)
 
 
 def every(values):
@@ -127,8 +133,17 @@ def test_593_rotor_speed_stc_with_and_without_delays(smib5):
 
 
 @pytest.mark.claims
-def test_594_four_machine_stc(dear3):
+def test_594_four_machine_stc_on_the_bundled_placement(dear3):
+    """NOT reproduced on the physically rated TCSC (line 3-7, u in [-0.5, 1/3]): the published
+    one-step 4th-order STC loses synchronism after the 2-cycle fault at gen 4, in every member."""
     r = dear3['runs']['5.9.4']
+    assert every(r['none']['lost_synchronism'])
+    assert not any(r['stc']['stable'])
+
+
+@pytest.mark.claims
+def test_594_four_machine_stc_on_the_first_placement(first3):
+    r = first3['runs']['5.9.4']
     assert every(r['none']['lost_synchronism'])                        # unstable in all machines
     stc = r['stc']
     assert every(stc['stable'])
@@ -149,15 +164,20 @@ EXPECTED = {
     '592.offset': True, '592.traceq': True, '592.bounds': True,
     '593.none': True, '593.stable': True, '593.speed2s': False, '593.below': False, '593.near_sync': True,
     '593.delayed': True, '593.delayed_worse': True, '593.solvers': True,
-    '594.none': True, '594.stable': True, '594.gen2': True, '594.gen34': False,
+    '594.none': True, '594.stable': False, '594.gen2': False, '594.gen34': False,
 }
+#: 5.9.4 on the first version's network (four_machine_detailed_tcsc67)
+EXPECTED_FIRST = {'594.none': True, '594.stable': True, '594.gen2': True, '594.gen34': False}
 
 
 @pytest.mark.claims
-def test_claims_table_reports_the_asserted_verdicts(smib5, dear3):
+def test_claims_table_reports_the_asserted_verdicts(smib5, dear3, first3):
     rows = {r['id']: r for raw in (smib5, dear3) for r in c5.ensemble_claims(raw)}
     for cid, want in EXPECTED.items():
         assert rows[cid]['verdict'] is want, (cid, rows[cid])
+    first = {r['id']: r for r in c5.ensemble_claims(first3)}
+    for cid, want in EXPECTED_FIRST.items():
+        assert first[cid]['verdict'] is want, (cid, first[cid])
     assert set(rows) == set(EXPECTED)        # the light ensembles: no rho-scan, order-2 or gen-2 rows
     md = c5.ensemble_markdown(smib5)
     assert md.startswith('## Chapter 5')
@@ -188,8 +208,8 @@ def test_ensemble_raw_is_json_and_merges(smib5):
 def test_cli_ensemble_flag(smib5, capsys, monkeypatch):
     calls = []
 
-    def fake(members=ROUND_OFF, studies=c5.STUDIES, light=False):
-        calls.append(tuple(studies))
+    def fake(members=ROUND_OFF, studies=c5.STUDIES, light=False, four_case=c5.FOUR):
+        calls.append((tuple(studies), four_case))
         return smib5
 
     monkeypatch.setattr(c5, 'ensemble_runs', fake)
@@ -197,7 +217,9 @@ def test_cli_ensemble_flag(smib5, capsys, monkeypatch):
     assert capsys.readouterr().out.strip() == c5.ensemble_markdown(smib5).strip()
     assert cli_main(['chapter5', '--ensemble', '--json']) == 0
     assert json.loads(capsys.readouterr().out) == smib5
-    assert calls == [('5.9.2', '5.9.3'), c5.STUDIES]
+    assert cli_main(['chapter5', '--ensemble', '--study', '5.9.4', '--four-case', c5.FOUR_FIRST]) == 0
+    capsys.readouterr()
+    assert calls == [(('5.9.2', '5.9.3'), c5.FOUR), (c5.STUDIES, c5.FOUR), (('5.9.4',), c5.FOUR_FIRST)]
 
 
 def test_cli_json_and_figures(tmp_path, capsys):

@@ -40,6 +40,8 @@ from tcsc_sim.simulator import make_simulator
 
 SMIB = 'smib_detailed'
 FOUR = 'four_machine_detailed'
+#: the same plant on the first version's network (TCSC on 6-7, ±0.5 p.u., over-compensating)
+FOUR_FIRST = 'four_machine_detailed_tcsc67'
 H_S = 1.0 / 60.0
 TRIP = (1, 2)                   # the plain parallel line of the detailed SMIB
 SPEED_BAND_PU = 1e-3            # settling band on the speed deviation (0.06 Hz)
@@ -465,8 +467,11 @@ def mm_metrics(run: Run, clear_s: float) -> dict[str, Any]:
 
 def study_594(duration_s: float = 15.0, keep: dict | None = None, settings: dict | None = None,
               buses: Sequence[int] = (4, 2), lower_orders: Sequence[int] = (2,),
-              member: Member = NOMINAL) -> dict[str, Any]:
+              member: Member = NOMINAL, case: str = FOUR) -> dict[str, Any]:
+    """§5.9.4 on the detailed four-machine plant ``case`` (the bundled TCSC placement by default;
+    ``FOUR_FIRST`` for the first version's)."""
     settings = settings or STC_594
+    FOUR = case  # noqa: N806 - the plant of this run
     lim = _Limits(FOUR)
     pre = make_simulator(FOUR, Scenario(duration_s=0.0), h_s=H_S).reset()
     yref = [float(v) for v in pre.rel_angles_rad]   # no line switching: post-fault = pre-fault point
@@ -535,7 +540,7 @@ def _mm_record(m: dict) -> dict[str, Any]:
 
 
 def member_record(member: Member, studies: Sequence[str] = STUDIES, light: bool = False,
-                  ref: dict | None = None) -> dict:
+                  ref: dict | None = None, four_case: str = FOUR) -> dict:
     """One member's scalars for the claims table: ``{study: {case: {field: value}}}``.
 
     ``light`` (the test suite): 5.9.1 without the rho-scan point, 5.9.4 with the generator-4 fault
@@ -567,7 +572,8 @@ def member_record(member: Member, studies: Sequence[str] = STUDIES, light: bool 
             res = fn(ref=ref, member=member)
             rec[key] = {k: _pick(v, SMIB_FIELDS) for k, v in res['cases'].items()}
     if '5.9.4' in studies:
-        res = study_594(member=member, **({'buses': (4,), 'lower_orders': ()} if light else {}))
+        res = study_594(member=member, case=four_case,
+                        **({'buses': (4,), 'lower_orders': ()} if light else {}))
         rec['5.9.4'] = {k: _mm_record(v) for k, v in res['cases'].items()}
     return rec
 
@@ -580,7 +586,7 @@ def _transpose(records: Sequence[Any]) -> Any:
 
 
 def ensemble_runs(members: Sequence[Member] = ROUND_OFF, studies: Sequence[str] = STUDIES,
-                  light: bool = False) -> dict:
+                  light: bool = False, four_case: str = FOUR) -> dict:
     """Every study under every member: ``{'members', 'kernel_path', 'runs'}``, JSON-able, with the
     leaves of ``runs`` lists aligned with ``members`` (``tcsc_sim.ensemble.merge_runs`` joins the
     results of processes on different numpy kernel paths).
@@ -591,9 +597,9 @@ def ensemble_runs(members: Sequence[Member] = ROUND_OFF, studies: Sequence[str] 
     studies = [k for k in STUDIES if k in studies]
     ref = (smib_post_fault_reference() if light and any(k in studies for k in ('5.9.1', '5.9.2', '5.9.3'))
            else None)
-    records = [member_record(m, studies, light, ref=ref) for m in members]
+    records = [member_record(m, studies, light, ref=ref, four_case=four_case) for m in members]
     return {'members': [m.name for m in members], 'kernel_path': kernel_path(),
-            'runs': _transpose(records)}
+            'four_machine_case': four_case, 'runs': _transpose(records)}
 
 
 # ----- claims
@@ -866,7 +872,8 @@ def ensemble_markdown(raw: dict) -> str:
                      for p in paths if p)
     rows = ensemble_claims(raw)
     lines = [f'## Chapter 5 round-off ensemble: {len(members)} members', '',
-             f'Members: {", ".join(members)}. Kernel paths: {desc or "?"}.', '',
+             f'Members: {", ".join(members)}. Kernel paths: {desc or "?"}. '
+             f'Four-machine plant (5.9.4): {raw.get("four_machine_case", FOUR)}.', '',
              f'A verdict holds only if every member agrees, with a margin ({MARGIN:.0%} of a threshold '
              f'unless stated); "about X s" is read as X ± {ABOUT:.0%}. Spreads are min / median / max.', '',
              '| claim (dissertation) | the text says | read here as | verdict | spread |',
@@ -1046,7 +1053,7 @@ def format_table(result: dict) -> str:
 def _main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     if args.ensemble:
-        raw = ensemble_runs(studies=args.study or STUDIES)
+        raw = ensemble_runs(studies=args.study or STUDIES, four_case=args.four_case)
         if args.json:
             print(json.dumps(raw, allow_nan=False, default=float))
         else:
@@ -1073,6 +1080,9 @@ def register(subparsers) -> None:
     p.add_argument('--no-figures', action='store_true', help='do not write figures')
     p.add_argument('--no-scan', action='store_true', help='skip the 5.9.1 rho1 scan')
     p.add_argument('--study', action='append', choices=list(STUDIES), help='run only this study (repeatable)')
+    p.add_argument('--four-case', default=FOUR, metavar='CASE',
+                   help=f'detailed four-machine plant of 5.9.4 (default {FOUR}; the first '
+                        f"version's TCSC placement: {FOUR_FIRST})")
     p.add_argument('--ensemble', action='store_true',
                    help='run the studies over the round-off ensemble (tcsc_sim.ensemble.ROUND_OFF) and print '
                         'the claims table (markdown), or with --json the raw per-member results')
