@@ -166,9 +166,10 @@ def test_delay_study_json_schema_and_linear_prediction():
     r = out['results']['none']['gen2_20cyc']
     assert set(r) >= {'max_stable_measurement_delay_samples', 'max_stable_loss_fraction',
                       'stabilized_seed_fraction_by_loss'}
-    assert out['linear_prediction']['gen2_20cyc']['max_stable_measurement_delay_samples'] == 3
+    # the LQR of the bundled TCSC (line 3-7): the linear loop (4.45)-(4.49) tolerates 2 samples
+    assert out['linear_prediction']['gen2_20cyc']['max_stable_measurement_delay_samples'] == 2
     rho = out['linear_prediction']['gen2_20cyc']['spectral_radius_by_total_delay']
-    assert rho['3'] < 1.0 < rho['4']
+    assert rho['2'] < 1.0 < rho['3']
     assert 'gen2_20cyc' in out['linear_vs_observed_lqr']
     json.dumps(out)  # serializable
     table = study.format_table(out)
@@ -191,13 +192,14 @@ def test_delay_study_cli_json(capsys):
 @pytest.mark.slow
 @pytest.mark.claims
 @pytest.mark.parametrize('controller,contingency,stabilized,fails', [
-    # (stabilized at every delay listed, in every member; fails at every delay listed, in every member)
-    ('nmpc', 'gen2_20cyc', [6], [7]),
-    ('nmpc', 'gen3_3cyc', [8], [9]),
-    ('nmpc', 'gen4_10cyc', [6], [8]),          # 7: fragile (stabilized in 2 of 5 members)
-    ('coordinated', 'gen2_20cyc', [7], [8]),
-    ('coordinated', 'gen3_3cyc', [6], []),     # 7 and 8: fragile
-    ('coordinated', 'gen4_10cyc', [5], []),    # 6: fragile
+    # (stabilized at every delay listed, in every member; fails at every delay listed, in every
+    # member); the bundled TCSC on line 3-7
+    ('coordinated', 'gen2_20cyc', [8], [9]),
+    ('coordinated', 'gen3_3cyc', [5], [6]),
+    ('coordinated', 'gen4_10cyc', [6], [7]),
+    ('nmpc', 'gen4_10cyc', [9], [10]),
+    ('nmpc', 'gen3_3cyc', [], [0]),            # NMPC alone does not stabilize it (printed weights)
+    ('lqr', 'gen4_10cyc', [1], [2]),
     ('stc', 'smib_7cyc', [5], [6]),
 ])
 def test_delay_margins_across_the_ensemble(controller, contingency, stabilized, fails):

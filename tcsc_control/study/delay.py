@@ -200,12 +200,13 @@ def margin_ensemble(controller: str, contingency: str, delays: Iterable[int],
     return out
 
 
-#: the margins (samples of measurement delay) an earlier sweep found at the nominal run, per
-#: (controller, contingency); the ensemble sweeps up to two samples beyond them
-NOMINAL_MARGINS: dict[tuple[str, str], int] = {
-    ('nmpc', 'gen2_20cyc'): 6, ('nmpc', 'gen3_3cyc'): 8, ('nmpc', 'gen4_10cyc'): 7,
-    ('coordinated', 'gen2_20cyc'): 7, ('coordinated', 'gen3_3cyc'): 7,
-    ('coordinated', 'gen4_10cyc'): 5, ('stc', 'smib_7cyc'): 5}
+#: the margins (samples of measurement delay) a sweep over the round-off ensemble found on the
+#: bundled four-machine TCSC (line 3-7) and the SMIB, per (controller, contingency); None: not
+#: stabilized even without delay. The ensemble sweeps up to two samples beyond them.
+NOMINAL_MARGINS: dict[tuple[str, str], int | None] = {
+    ('nmpc', 'gen2_20cyc'): None, ('nmpc', 'gen3_3cyc'): None, ('nmpc', 'gen4_10cyc'): 9,
+    ('coordinated', 'gen2_20cyc'): 8, ('coordinated', 'gen3_3cyc'): 5,
+    ('coordinated', 'gen4_10cyc'): 6, ('lqr', 'gen4_10cyc'): 1, ('stc', 'smib_7cyc'): 5}
 
 
 def ensemble_runs(members=ROUND_OFF, *, duration_s: float = 20.0, loss_seeds: int = 3
@@ -217,8 +218,8 @@ def ensemble_runs(members=ROUND_OFF, *, duration_s: float = 20.0, loss_seeds: in
     """
     margins: dict[str, dict[str, Any]] = {}
     for (ctrl, cont), m in NOMINAL_MARGINS.items():
-        margins.setdefault(ctrl, {})[cont] = margin_ensemble(ctrl, cont, range(m + 3), members,
-                                                             duration_s=duration_s)
+        margins.setdefault(ctrl, {})[cont] = margin_ensemble(ctrl, cont, range((m or 0) + 3),
+                                                             members, duration_s=duration_s)
     loss = {str(seed): ensemble.run_ensemble(
         lambda mb, _s=seed: run_one(RunSpec('stc', 'smib_7cyc', loss=0.1, seed=_s), duration_s,
                                     member=mb)['stabilized'], members) for seed in range(loss_seeds)}
