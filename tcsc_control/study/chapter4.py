@@ -3,7 +3,8 @@
 Contingencies (SPEC §4.10): bolted faults at generator terminals, cleared with no line switching:
 ``gen2_20c`` (20 cycles at bus 2), ``gen3_3c`` (3 cycles at bus 3), ``gen4_10c`` (10 cycles at
 bus 4), each applied at t = 0 from the Appendix B equilibrium; 10 s runs, 1-cycle sampling, the
-TCSC in line 6-7 with u ∈ [-0.5, 0.5] p.u. Settings of the text: v = (1, 1, 10), w = (100, 100, 100),
+case's TCSC (bundled: line 3-7, u ∈ [-0.5, 1/3] p.u.; ``--case four_machine_tcsc67`` the first
+version's 6-7 with ±0.5). Settings of the text: v = (1, 1, 10), w = (100, 100, 100),
 ρ = 0.025, horizon 4, ≤ 10 CDFP iterations, control clipped; LQR with Q (4.31), R = ρ.
 Controllers act during the fault too (they see only the measurements).
 

@@ -1,5 +1,5 @@
 # Chapter 4 contingency gen3_3c (3-cycle fault at generator 3 terminals, no line switching),
-# controller policy 'nmpc'; the dissertation's settings (TCSC in line 6-7, u in [-0.5, 0.5], h = 1 cycle).
+# controller policy 'nmpc'; the dissertation's controller settings on the bundled TCSC (line 3-7, u in [-0.5, 1/3], h = 1 cycle).
 # ros2 run tcsc_wac tcsc_simulator --ros-args --params-file <this file>   (and the controller, recorder)
 tcsc_simulator:
   ros__parameters:
