@@ -21,6 +21,11 @@ from typing import Sequence
 
 #: study module -> its CLI subcommand (each has --ensemble --json and ensemble_markdown(raw))
 STUDIES = ('chapter3', 'chapter4', 'chapter5', 'delay', 'placement')
+#: variants run besides: (label, study module, extra CLI arguments) — the first version's placement
+VARIANTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+    ('chapter4-tcsc67', 'chapter4', ('--case', 'four_machine_tcsc67')),
+    ('chapter5-tcsc67', 'chapter5', ('--study', '5.9.4', '--four-case', 'four_machine_detailed_tcsc67')),
+)
 #: NPY_DISABLE_CPU_FEATURES settings beside the default ('' = this machine's default path)
 KERNEL_PATHS = ('', 'X86_V4 AVX512_ICL AVX512_SPR', 'X86_V3 X86_V4 AVX512_ICL AVX512_SPR')
 
@@ -52,15 +57,33 @@ def distinct_paths(paths: Sequence[str] = KERNEL_PATHS) -> list[str]:
     return list(seen.values())
 
 
-def run_study(study: str, disabled: str, extra_args: Sequence[str] = ()) -> dict:
-    """One study's raw ensemble under one kernel path (a separate process)."""
+def _start(study: str, disabled: str, extra_args: Sequence[str] = ()) -> subprocess.Popen:
     cmd = [sys.executable, '-m', 'tcsc_control.study.cli', study, '--ensemble', '--json',
            *extra_args]
-    run = subprocess.run(cmd, capture_output=True, text=True, env=_env(disabled))
-    if run.returncode != 0:
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=_env(disabled))
+
+
+def _finish(proc: subprocess.Popen, study: str, disabled: str) -> dict:
+    out, err = proc.communicate()
+    if proc.returncode != 0:
         raise ResultsError(f'{study} under NPY_DISABLE_CPU_FEATURES={disabled!r} failed '
-                           f'(exit {run.returncode}): {run.stderr[-2000:]}')
-    return json.loads(run.stdout)
+                           f'(exit {proc.returncode}): {err[-2000:]}')
+    return json.loads(out)
+
+
+def run_study(study: str, disabled: str, extra_args: Sequence[str] = ()) -> dict:
+    """One study's raw ensemble under one kernel path (a separate process)."""
+    return _finish(_start(study, disabled, extra_args), study, disabled)
+
+
+def run_paths(study: str, paths: Sequence[str], extra_args: Sequence[str] = ()) -> list[dict]:
+    """The study under every kernel path, the processes side by side (one core each)."""
+    procs = [_start(study, p, extra_args) for p in paths]
+    return [_finish(proc, study, p) for proc, p in zip(procs, paths)]
+
+
+_RUN_STUDY = run_study
 
 
 def machine_header(paths: Sequence[str], levels: Sequence[str]) -> str:
@@ -100,24 +123,30 @@ def regenerate(studies: Sequence[str] = STUDIES, paths: Sequence[str] | None = N
 
     paths = distinct_paths() if paths is None else list(paths)
     levels = [kernel_level(p) for p in paths]
+    jobs = [(name, name, ()) for name in studies] + [v for v in VARIANTS if v[1] in studies]
     sections = []
-    for study in studies:
-        parts = []
-        for p, lvl in zip(paths, levels):
-            cache = os.path.join(raw_dir, f'{study}.{lvl}.json') if raw_dir else None
-            if cache and reuse and os.path.exists(cache):
-                with open(cache, encoding='utf-8') as fh:
+    for label, study, extra in jobs:
+        caches = [os.path.join(raw_dir, f'{label}.{lvl}.json') if raw_dir else None for lvl in levels]
+        if reuse and all(c and os.path.exists(c) for c in caches):
+            parts = []
+            for c in caches:
+                with open(c, encoding='utf-8') as fh:
                     parts.append(json.load(fh))
-                continue
+        else:
             if progress:
-                progress(f'[results] {study} on {lvl}')
-            parts.append(run_study(study, p))
-            if cache:
-                os.makedirs(raw_dir, exist_ok=True)
-                with open(cache, 'w', encoding='utf-8') as fh:
-                    json.dump(parts[-1], fh)
+                progress(f'[results] {label} on {", ".join(levels)}')
+            if run_study is _RUN_STUDY:
+                parts = run_paths(study, paths, extra)
+            else:                   # a replaced run_study (tests): one call per path
+                parts = [run_study(study, p, extra) for p in paths]
+            for c, part in zip(caches, parts):
+                if c:
+                    os.makedirs(raw_dir, exist_ok=True)
+                    with open(c, 'w', encoding='utf-8') as fh:
+                        json.dump(part, fh)
         module = importlib.import_module(f'tcsc_control.study.{study}')
-        sections.append(module.ensemble_markdown(merge_runs(parts)))
+        title = '' if not extra else f'\n*Variant `{label}`: `tcsc_study {study} {" ".join(extra)}`.*\n\n'
+        sections.append(title + module.ensemble_markdown(merge_runs(parts)))
     return machine_header(paths, levels) + '\n'.join(sections)
 
 
