@@ -6,7 +6,7 @@ import copy
 import pytest
 import yaml
 
-from tcsc_sim.case import CaseError, MODEL_TYPES, MultimachineCase, builtin_cases, load_case
+from tcsc_sim.case import CaseError, MODEL_TYPES, builtin_cases, load_case
 from tcsc_sim.events import (Fault, LineTrip, MechanicalPowerModulation, ParameterOverride,
                              Scenario, ScenarioError, VoltageModulation)
 

@@ -26,7 +26,7 @@ import pytest
 
 from tcsc_control.study import chapter5 as c5
 from tcsc_control.study.cli import main as cli_main
-from tcsc_sim.ensemble import FRAGILE, ROUND_OFF, merge_runs, separated
+from tcsc_sim.ensemble import ROUND_OFF, merge_runs, separated
 
 pytestmark = pytest.mark.slow
 
