@@ -351,8 +351,8 @@ def _elementwise(fn, *lists):
 def _claims(raw: dict) -> list[dict[str, Any]]:
     """One row per claim of the tests / docs: claim, the text's statement, verdict, spreads.
 
-    A verdict is True (the claim as the text states it holds in every member), False (in none,
-    for an ordering: the reverse ordering is separated) or 'fragile'. Orderings need the
+    A verdict is True (the claim as the text states it holds in every member; an ordering: the
+    two spreads are separated), False (it holds in no member) or 'fragile'. Orderings need the
     relative gap MARGIN between the two spreads.
     """
     rows: list[dict[str, Any]] = []
@@ -549,7 +549,7 @@ def ensemble_markdown(raw: dict) -> str:
              f'Kernel paths: {path_txt}. Members: {", ".join(raw["members"])}.', '',
              'Verdict: *reproduced* when the claim, as the text states it, holds in every member '
              f'(orderings: the two spreads are separated by a relative gap of {MARGIN:.0%}), *not '
-             'reproduced* when it holds in none (orderings: the reverse ordering is separated), '
+             'reproduced* when it holds in no member (orderings: in no member by that gap), '
              '*fragile* otherwise. Spreads are min / median / max over the members.', '',
              '| claim | the text says | verdict | number it rests on (min / median / max) |',
              '|---|---|---|---|']

@@ -644,11 +644,12 @@ def _combine(states: Sequence[str]) -> bool | str:
 
 
 def _order(lower: Sequence[float | None], upper: Sequence[float | None], margin: float) -> bool | str:
-    """``tcsc_sim.ensemble.ordering`` with None (never settled / never happened) read as +inf."""
+    """``tcsc_sim.ensemble.ordering`` with None (never settled / never happened) read as +inf;
+    when neither side ever settles the ordering holds in no member (False)."""
     inf = lambda vs: [math.inf if v is None else v for v in vs]
     lo, up = inf(lower), inf(upper)
     if all(math.isinf(v) for v in lo + up):
-        return FRAGILE
+        return False
     return ordering(lo, up, margin)
 
 
