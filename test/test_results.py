@@ -20,7 +20,8 @@ def test_regenerate_merges_the_paths_before_judging(monkeypatch):
                 'runs': {'margins': {'nmpc': {'gen2_20cyc': {'0': [True], '1': [ok]}}},
                          'stc_loss_10pct': {'0': [True]}}}
 
-    monkeypatch.setattr(results, 'run_study', fake)
+    monkeypatch.setattr(results, 'run_paths',
+                        lambda study, paths, extra=(): [fake(study, p, extra) for p in paths])
     monkeypatch.setattr(results, 'kernel_level', lambda p: 'X86_V3' if p == '' else 'X86_V2')
     text = results.regenerate(['delay'], paths=['', results.KERNEL_PATHS[-1]])
     assert text.startswith('# Results over round-off ensembles (generated)')
@@ -31,3 +32,15 @@ def test_regenerate_merges_the_paths_before_judging(monkeypatch):
 def test_unknown_study_is_refused(capsys):
     assert main(['results', '--studies', 'chapter9']) == 2
     assert "unknown study ['chapter9']" in capsys.readouterr().err
+
+
+def test_print_ensemble_writes_finite_json_or_markdown():
+    import io
+    import json
+
+    buf = io.StringIO()
+    results.print_ensemble({'runs': {'x': [1.0, float('nan'), float('inf')]}}, str, True, file=buf)
+    assert json.loads(buf.getvalue()) == {'runs': {'x': [1.0, None, None]}}
+    buf = io.StringIO()
+    results.print_ensemble({'a': 1}, lambda raw: '## table', False, file=buf)
+    assert buf.getvalue() == '## table\n'

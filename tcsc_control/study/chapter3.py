@@ -667,9 +667,11 @@ def _main(args: argparse.Namespace) -> int:
         print(json.dumps(raw, allow_nan=False) if args.json else ensemble_markdown(raw))
         return 0
     if args.ensemble:
+        from tcsc_control.study.results import print_ensemble
+
         raw = ensemble_runs(duration_s=args.duration, keys=args.study or None)
         raw['wall_time_s'] = time.perf_counter() - t0
-        print(json.dumps(raw, allow_nan=False) if args.json else ensemble_markdown(raw))
+        print_ensemble(raw, ensemble_markdown, args.json)
         return 0
     out = None if args.no_figures else args.out
     result, _ = run_all(duration_s=args.duration, keys=args.study or None, out_dir=out)

@@ -112,7 +112,7 @@ def cct_table(controllers=CCT_CONTROLLERS, buses=(2, 3, 4), tolerance_s: float =
     from tcsc_sim.analysis import critical_clearing_time
     from tcsc_sim.case import load_case
 
-    case = load_case(CASE) if case is None else (load_case(case) if isinstance(case, str) else case)
+    case = load_case(CASE if case is None else case)
     out: dict[str, dict[str, Any]] = {}
     for bus in buses:
         row: dict[str, Any] = {}
@@ -479,13 +479,10 @@ def print_tables(res: dict[str, Any], file=sys.stdout) -> None:
 
 def _main(args: argparse.Namespace) -> int:
     if args.ensemble:
-        raw = ensemble_runs(cct=not args.no_cct, cct_tolerance_s=args.cct_tolerance,
-                            case=args.case)
-        if args.json:
-            json.dump(raw, sys.stdout, default=float)
-            sys.stdout.write('\n')
-        else:
-            sys.stdout.write(ensemble_markdown(raw))
+        from tcsc_control.study.results import print_ensemble
+
+        print_ensemble(ensemble_runs(cct=not args.no_cct, cct_tolerance_s=args.cct_tolerance,
+                                     case=args.case), ensemble_markdown, args.json)
         return 0
     controllers = list(CONTROLLERS) + (list(EXTRA_CONTROLLERS) if args.all_policies else [])
     params = {}

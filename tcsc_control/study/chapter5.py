@@ -470,26 +470,25 @@ def study_594(duration_s: float = 15.0, keep: dict | None = None, settings: dict
     """§5.9.4 on the detailed four-machine plant ``case`` (the bundled TCSC placement by default;
     ``FOUR_FIRST`` for the first version's)."""
     settings = settings or STC_594
-    FOUR = case  # noqa: N806 - the plant of this run
-    lim = _Limits(FOUR)
-    pre = make_simulator(FOUR, Scenario(duration_s=0.0), h_s=H_S).reset()
+    lim = _Limits(case)
+    pre = make_simulator(case, Scenario(duration_s=0.0), h_s=H_S).reset()
     yref = [float(v) for v in pre.rel_angles_rad]   # no line switching: post-fault = pre-fault point
     cases: dict[str, Any] = {}
     runs = {}
     for bus in buses:
         ev = (Fault.cycles(bus, 2),)
         sfx = '' if bus == buses[0] else f'_gen{bus}'
-        r = simulate(FOUR, ev, duration_s, member=member)
+        r = simulate(case, ev, duration_s, member=member)
         cases['none' + sfx] = mm_metrics(r, 2 / 60)
         runs['none' + sfx] = r
         ctrl = make_stc(lim, **{**settings, 'yref': yref})
-        r = simulate(FOUR, ev, duration_s, controller=ctrl, member=member)
+        r = simulate(case, ev, duration_s, controller=ctrl, member=member)
         cases['stc' + sfx] = mm_metrics(r, 2 / 60)
         runs['stc' + sfx] = r
         if bus == buses[0]:
             for order in lower_orders:      # the text: orders 2 and 3 stabilize but damp poorly
                 low = {**settings, 'order': order, 'theta0': _theta0_594(order), 'yref': yref}
-                r = simulate(FOUR, ev, duration_s, controller=make_stc(lim, **low), member=member)
+                r = simulate(case, ev, duration_s, controller=make_stc(lim, **low), member=member)
                 cases[f'stc_order{order}'] = mm_metrics(r, 2 / 60)
     if keep is not None:
         keep['5.9.4'] = runs
@@ -1053,11 +1052,10 @@ def format_table(result: dict) -> str:
 def _main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     if args.ensemble:
-        raw = ensemble_runs(studies=args.study or STUDIES, four_case=args.four_case)
-        if args.json:
-            print(json.dumps(raw, allow_nan=False, default=float))
-        else:
-            print(ensemble_markdown(raw))
+        from tcsc_control.study.results import print_ensemble
+
+        print_ensemble(ensemble_runs(studies=args.study or STUDIES, four_case=args.four_case),
+                       ensemble_markdown, args.json)
         return 0
     out = None if args.no_figures else args.out
     result = run_all(keys=args.study or None, out_dir=out, scan=not args.no_scan)

@@ -596,8 +596,9 @@ def _main(args: argparse.Namespace) -> int:
 
     progress = None if args.json or args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     if args.ensemble:
-        raw = ensemble_runs(duration_s=args.duration)
-        print(json.dumps(raw) if args.json else ensemble_markdown(raw), end='' if not args.json else '\n')
+        from tcsc_control.study.results import print_ensemble
+
+        print_ensemble(ensemble_runs(duration_s=args.duration), ensemble_markdown, args.json)
         return 0
     if args.from_json:
         with open(args.from_json) as fh:

@@ -12,11 +12,11 @@ range after clearing (tcsc_sim.metrics.tcsc_bus_voltages).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from typing import Any, Sequence
 
 from tcsc_control.study import chapter4
+from tcsc_control.study.results import print_ensemble
 from tcsc_sim import ensemble, tcsc_rating
 from tcsc_sim.case import CaseError, MultimachineCase, Tcsc, load_case
 from tcsc_sim.ensemble import ROUND_OFF
@@ -140,11 +140,7 @@ def _main(args: argparse.Namespace) -> int:
     except (CaseError, ValueError) as exc:
         print(f'tcsc_study placement: error: {exc}', file=sys.stderr)
         return 2
-    if args.json:
-        json.dump(raw, sys.stdout, default=float)
-        sys.stdout.write('\n')
-    else:
-        sys.stdout.write(ensemble_markdown(raw))
+    print_ensemble(raw, ensemble_markdown, args.json)
     return 0
 
 

@@ -13,6 +13,7 @@ import argparse
 import datetime
 import importlib
 import json
+import math
 import os
 import platform
 import subprocess
@@ -28,6 +29,29 @@ VARIANTS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
 )
 #: NPY_DISABLE_CPU_FEATURES settings beside the default ('' = this machine's default path)
 KERNEL_PATHS = ('', 'X86_V4 AVX512_ICL AVX512_SPR', 'X86_V3 X86_V4 AVX512_ICL AVX512_SPR')
+
+
+def finite_json(obj):
+    """``obj`` with every non-finite float replaced by None (JSON has no NaN or inf)."""
+    if isinstance(obj, dict):
+        return {k: finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_json(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def print_ensemble(raw: dict, markdown, as_json: bool, file=None) -> None:
+    """What every study's ``--ensemble`` prints: the raw runs as one JSON object (``--json``), or
+    ``markdown(raw)``."""
+    file = sys.stdout if file is None else file
+    if as_json:
+        json.dump(finite_json(raw), file, allow_nan=False, default=float)
+        file.write('\n')
+    else:
+        text = markdown(raw)
+        file.write(text if text.endswith('\n') else text + '\n')
 
 
 class ResultsError(RuntimeError):
@@ -83,9 +107,6 @@ def run_paths(study: str, paths: Sequence[str], extra_args: Sequence[str] = ()) 
     return [_finish(proc, study, p) for proc, p in zip(procs, paths)]
 
 
-_RUN_STUDY = run_study
-
-
 def machine_header(paths: Sequence[str], levels: Sequence[str]) -> str:
     import numpy as np
 
@@ -135,10 +156,7 @@ def regenerate(studies: Sequence[str] = STUDIES, paths: Sequence[str] | None = N
         else:
             if progress:
                 progress(f'[results] {label} on {", ".join(levels)}')
-            if run_study is _RUN_STUDY:
-                parts = run_paths(study, paths, extra)
-            else:                   # a replaced run_study (tests): one call per path
-                parts = [run_study(study, p, extra) for p in paths]
+            parts = run_paths(study, paths, extra)
             for c, part in zip(caches, parts):
                 if c:
                     os.makedirs(raw_dir, exist_ok=True)
