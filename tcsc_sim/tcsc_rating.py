@@ -101,6 +101,11 @@ def from_compensation(r_pu: float, x0_pu: float, capacitive_max: float, inductiv
     if ks[0] < k_peak < ks[1]:
         ks.append(k_peak)
     us = [susceptance_of_compensation(r_pu, x0_pu, k) for k in ks]
+    resonance = -line_admittance(r_pu, x0_pu).imag
+    if not max(us) < resonance:     # an inductive range so wide that u rounds onto resonance
+        raise RatingError(f'{where}.compensation.inductive_max = {inductive_max!r} makes the '
+                          f'line reactance {1 + inductive_max:g} times its own: u reaches the '
+                          f'resonance value {resonance:.6g}; give a finite, physical inductive range')
     return min(us), max(us)
 
 

@@ -156,3 +156,60 @@ def test_base_case_overlay_and_the_legacy_variant(tmp_path):
     r.write_text(yaml.safe_dump({'base_case': 7}))
     with pytest.raises(CaseError, match='base_case must be'):
         load_case(str(r))
+
+
+# ---------------------------------------------------------------------- fuzzing the new inputs
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_ANY = st.one_of(st.none(), st.booleans(), st.integers(-3, 10), st.text(max_size=6),
+                 st.floats(allow_nan=True, allow_infinity=True), st.lists(st.integers(1, 9), max_size=3))
+_ENTRY = st.dictionaries(
+    st.sampled_from(['line', 'u_min', 'u_max', 'compensation', 'nominal_compensation_pu',
+                     'allow_overcompensation', 'overcompensation_reason', 'extra']),
+    st.one_of(_ANY, st.fixed_dictionaries({}, optional={'capacitive_max': _ANY,
+                                                       'inductive_max': _ANY, 'x': _ANY})),
+    max_size=6)
+
+
+@settings(max_examples=300, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(entry=_ENTRY)
+def test_fuzz_tcsc_entries_give_a_case_or_a_case_error(four_dict, entry):
+    """Any ``tcscs`` entry: a loaded case whose TCSC does not over-compensate its line (unless a
+    reason is given), or a CaseError — nothing else."""
+    from tcsc_sim.case import case_from_dict
+
+    try:
+        case = case_from_dict(_with_tcsc(four_dict, entry), '<fuzz>')
+    except CaseError:
+        return
+    rating = case.tcsc_rating(0)
+    assert math.isfinite(rating.u_min) and math.isfinite(rating.u_max)
+    assert rating.u_min <= rating.u_max
+    assert not rating.overcompensating or rating.allow_overcompensation
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(r=st.floats(0, 10), x0=st.floats(1e-3, 50), cap=st.floats(allow_nan=True, allow_infinity=True),
+       ind=st.floats(allow_nan=True, allow_infinity=True))
+def test_fuzz_compensation_conversion(r, x0, cap, ind):
+    """A compensation rating converts to finite bounds below resonance, or is refused."""
+    try:
+        lo, hi = tr.from_compensation(r, x0, cap, ind)
+    except tr.RatingError:
+        return
+    assert math.isfinite(lo) and math.isfinite(hi) and lo <= hi
+    assert hi < tr.Rating(lo, hi, r, x0, 'compensation').resonance_u
+
+
+@settings(max_examples=100, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(base=_ANY)
+def test_fuzz_base_case_values(tmp_path, base):
+    p = tmp_path / 'b.yaml'
+    p.write_text(yaml.safe_dump({'base_case': base, 'name': 'x'}))
+    try:
+        load_case(str(p))
+    except CaseError:
+        pass
