@@ -14,7 +14,7 @@ def test_distinct_paths_keep_one_setting_per_kernel_level():
 
 def test_regenerate_merges_the_paths_before_judging(monkeypatch):
     """Two kernel paths that disagree make a delay margin fragile in the merged document."""
-    def fake(study, disabled, extra_args=()):
+    def fake(study, disabled, extra_args):
         ok = disabled == ''
         return {'members': ['nominal'], 'kernel_path': {'level': 'X86_V3' if ok else 'X86_V2'},
                 'runs': {'margins': {'nmpc': {'gen2_20cyc': {'0': [True], '1': [ok]}}},
@@ -44,3 +44,12 @@ def test_print_ensemble_writes_finite_json_or_markdown():
     buf = io.StringIO()
     results.print_ensemble({'a': 1}, lambda raw: '## table', False, file=buf)
     assert buf.getvalue() == '## table\n'
+
+
+def test_a_corrupt_saved_ensemble_is_a_clear_error(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(results, 'distinct_paths', lambda paths=results.KERNEL_PATHS: [''])
+    monkeypatch.setattr(results, 'kernel_level', lambda p: 'X86_V3')
+    (tmp_path / 'delay.X86_V3.json').write_text('{not json')
+    rc = main(['results', '--studies', 'delay', '--raw-dir', str(tmp_path), '--reuse',
+               '--out', str(tmp_path / 'r.md')])
+    assert rc == 1 and 'cannot reuse' in capsys.readouterr().err

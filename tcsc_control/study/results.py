@@ -96,11 +96,6 @@ def _finish(proc: subprocess.Popen, study: str, disabled: str) -> dict:
     return json.loads(out)
 
 
-def run_study(study: str, disabled: str, extra_args: Sequence[str] = ()) -> dict:
-    """One study's raw ensemble under one kernel path (a separate process)."""
-    return _finish(_start(study, disabled, extra_args), study, disabled)
-
-
 def run_paths(study: str, paths: Sequence[str], extra_args: Sequence[str] = ()) -> list[dict]:
     """The study under every kernel path, the processes side by side (one core each)."""
     procs = [_start(study, p, extra_args) for p in paths]
@@ -151,8 +146,12 @@ def regenerate(studies: Sequence[str] = STUDIES, paths: Sequence[str] | None = N
         if reuse and all(c and os.path.exists(c) for c in caches):
             parts = []
             for c in caches:
-                with open(c, encoding='utf-8') as fh:
-                    parts.append(json.load(fh))
+                try:
+                    with open(c, encoding='utf-8') as fh:
+                        parts.append(json.load(fh))
+                except (OSError, ValueError) as exc:
+                    raise ResultsError(f'cannot reuse {c}: {exc}; delete it or run without '
+                                       '--reuse') from None
         else:
             if progress:
                 progress(f'[results] {label} on {", ".join(levels)}')
