@@ -2,9 +2,7 @@
 from msg_defs.contract import (ARMATURE_CURRENTS, CLOCK_TOPIC, DIAGNOSTICS_TOPIC, EVENT_CODES, EVENT_NAMES, GRID_EVENTS,
                                ROTOR_ANGLES, ROTOR_SPEEDS, SUSCEPTANCE_CMD, TCSC_PHASORS, TOPICS,
                                LabelledArray, MalformedMessage, TopicSpec, decode, decode_any, encode)
-from msg_defs.ros_env import apply_network_defaults
 
 __all__ = ['ARMATURE_CURRENTS', 'CLOCK_TOPIC', 'DIAGNOSTICS_TOPIC', 'EVENT_CODES', 'EVENT_NAMES', 'GRID_EVENTS',
            'ROTOR_ANGLES', 'ROTOR_SPEEDS', 'SUSCEPTANCE_CMD', 'TCSC_PHASORS', 'TOPICS',
-           'LabelledArray', 'MalformedMessage', 'TopicSpec', 'decode', 'decode_any', 'encode',
-           'apply_network_defaults']
+           'LabelledArray', 'MalformedMessage', 'TopicSpec', 'decode', 'decode_any', 'encode']

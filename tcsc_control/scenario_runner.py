@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from msg_defs.ros_env import apply_network_defaults
+from tcsc_ros.env import apply_network_defaults
 from tcsc_sim import metrics
 
 SETTLING_BAND_RAD = np.deg2rad(1.0)

@@ -10,6 +10,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 import msg_defs
 from msg_defs import MalformedMessage, decode, encode
 from msg_defs.qos import COMMAND_QOS, EVENT_QOS, MEASUREMENT_QOS
+from tcsc_ros.env import apply_network_defaults
 
 CASES = [
     (msg_defs.ROTOR_ANGLES, np.array([-1.218, -0.981, -1.513]), (2, 3, 4)),
@@ -139,9 +140,9 @@ def test_every_layout_roundtrips_over_rclpy(ros_context, executor, spin):
 
 def test_network_defaults_respect_user_settings():
     env = {'ROS_DOMAIN_ID': '5'}
-    msg_defs.apply_network_defaults(env=env)
+    apply_network_defaults(env=env)
     assert env['ROS_DOMAIN_ID'] == '5' and env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
     env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
-    msg_defs.apply_network_defaults(domain_id=9, env=env)
+    apply_network_defaults(domain_id=9, env=env)
     assert env == {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'ROS_DOMAIN_ID': '9',
                    'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}

@@ -2,7 +2,7 @@
 
 A raw AF_PACKET sniffer (needs root; skipped otherwise, with the reason) listens on every
 non-loopback interface while a child process runs a publisher/subscription pair with the defaults
-of msg_defs.apply_network_defaults. RTPS uses UDP ports 7400 + 250·domain + offsets; any UDP packet
+of tcsc_ros.env.apply_network_defaults. RTPS uses UDP ports 7400 + 250·domain + offsets; any UDP packet
 to a port in the RTPS range, or to the RTPS multicast group 239.255.0.1, fails the test.
 """
 from __future__ import annotations
@@ -21,8 +21,10 @@ RTPS_MULTICAST = '239.255.0.1'
 ETH_P_ALL = 0x0003
 
 CHILD = r'''
-import msg_defs, time
-msg_defs.apply_network_defaults()
+import time
+import msg_defs
+from tcsc_ros.env import apply_network_defaults
+apply_network_defaults()
 import rclpy
 from std_msgs.msg import Float64MultiArray
 rclpy.init()

@@ -15,7 +15,7 @@ from std_msgs.msg import Float64MultiArray
 
 import msg_defs
 from msg_defs.qos import COMMAND_QOS, MEASUREMENT_QOS
-from msg_defs.runtime import NodeConfigError
+from tcsc_ros.runtime import NodeConfigError
 
 pytestmark = pytest.mark.ros
 

@@ -34,7 +34,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 
-from msg_defs import apply_network_defaults
+from tcsc_ros.env import apply_network_defaults
 from msg_defs.contract import CLOCK_TOPIC, DIAGNOSTICS_TOPIC, TOPICS
 from msg_defs.qos import DIAGNOSTICS_QOS, RECORDER_QOS
 from tcsc_control.bag.errors import BagError

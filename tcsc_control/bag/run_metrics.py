@@ -21,7 +21,7 @@ the formulas):
 - ``time_at_limit_s``: time any applied TCSC command sits at a limit; limits from the CLI or from
   diagnostics keys ``u_min_pu``/``u_max_pu``; None when unknown.
 - ``step_time_ms``: ``{median, p99, max, last}`` from the last controller diagnostics carrying
-  ``step_median_ms`` & co (msg_defs.runtime's step timer); empty when none was recorded.
+  ``step_median_ms`` & co (tcsc_ros.runtime's step timer); empty when none was recorded.
 - ``tcsc_bus_voltage``: largest / smallest TCSC-bus voltage magnitude over the run and from
   ``t_clear_s`` on, and ``outside_band`` when it leaves [0.8, 1.2] p.u. after clearing
   (tcsc_sim.metrics.tcsc_bus_voltages).

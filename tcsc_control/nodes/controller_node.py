@@ -38,7 +38,7 @@ from std_msgs.msg import Float64MultiArray
 import msg_defs
 from msg_defs import MalformedMessage, decode, encode
 from msg_defs.qos import COMMAND_PUB_QOS, DIAGNOSTICS_QOS, MEASUREMENT_QOS
-from msg_defs.runtime import NodeConfigError, StepTimer, Throttle, check_choice, diagnostic_array
+from tcsc_ros.runtime import NodeConfigError, StepTimer, Throttle, check_choice, diagnostic_array
 from tcsc_sim.sample import Sample
 from tcsc_sim.nodes.grid_params import declare_grid_parameters, float_param, simulator_from_parameters
 

@@ -11,7 +11,7 @@ from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
 
-from msg_defs.runtime import NodeConfigError, check_choice, run_node
+from tcsc_ros.runtime import NodeConfigError, check_choice, run_node
 from tcsc_control.nodes.controller_node import ControllerNode
 from tcsc_sim.nodes.grid_params import float_param, int_param
 

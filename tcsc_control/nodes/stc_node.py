@@ -18,7 +18,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.parameter import Parameter
 
-from msg_defs.runtime import NodeConfigError, run_node
+from tcsc_ros.runtime import NodeConfigError, run_node
 from tcsc_control.nodes.controller_node import ControllerNode
 from tcsc_sim.nodes.grid_params import float_param, int_param
 

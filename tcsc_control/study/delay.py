@@ -418,8 +418,8 @@ def ros_check(controllers: Iterable[str], contingencies: Iterable[str], delays: 
     offline reference is the ``naive`` gap policy (identical to ``fill`` when nothing is lost)."""
     import os
 
-    import msg_defs
-    msg_defs.apply_network_defaults()
+    from tcsc_ros.env import apply_network_defaults
+    apply_network_defaults()
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
-from msg_defs.runtime import NodeConfigError
+from tcsc_ros.runtime import NodeConfigError
 from tcsc_sim.scenario_options import scenario_from_options
 
 

@@ -33,7 +33,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 import msg_defs
 from msg_defs import MalformedMessage, decode, encode
 from msg_defs.qos import CLOCK_PUB_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENT_QOS, MEASUREMENT_PUB_QOS
-from msg_defs.runtime import StepTimer, Throttle, check_choice, diagnostic_array, run_node
+from tcsc_ros.runtime import StepTimer, Throttle, check_choice, diagnostic_array, run_node
 from tcsc_sim.sample import Sample
 from tcsc_sim.nodes.grid_params import declare_grid_parameters, float_param, int_param, simulator_from_parameters
 

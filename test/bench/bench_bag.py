@@ -30,11 +30,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from msg_defs import apply_network_defaults  # noqa: E402
+from tcsc_ros.env import apply_network_defaults  # noqa: E402
 
 PUBLISHER = r'''
 import sys, time
-from msg_defs import apply_network_defaults
+from tcsc_ros.env import apply_network_defaults
 apply_network_defaults()
 import rclpy
 from rclpy.node import Node

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-import msg_defs  # noqa: E402
+from tcsc_ros.env import apply_network_defaults  # noqa: E402
 
-msg_defs.apply_network_defaults(domain_id=90)
+apply_network_defaults(domain_id=90)
 
 
 def in_process(duration: float, executor_kind: str, policy: str) -> dict:

@@ -69,9 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--json', action='store_true')
     args = ap.parse_args(argv)
 
-    import msg_defs
+    from tcsc_ros.env import apply_network_defaults
     os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
-    msg_defs.apply_network_defaults()
+    apply_network_defaults()
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor

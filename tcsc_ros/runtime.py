@@ -6,7 +6,7 @@ import time
 from collections import deque
 from typing import Any, Callable, Iterable, Sequence
 
-from msg_defs.ros_env import apply_network_defaults
+from tcsc_ros.env import apply_network_defaults
 
 
 class NodeConfigError(ValueError):
