@@ -29,7 +29,7 @@ if os.environ.get('AMENT_PREFIX_PATH') and not os.environ.get('TCSC_WAC_PIP_DEPS
 # (package-relative source glob, install dir under share/tcsc_wac)
 DATA_DIRS = [
     ('tcsc_sim/cases/*.yaml', 'cases'),
-    ('tcsc_sim/params/*.yaml', 'params'),
+    ('tcsc_control/params/*.yaml', 'params'),
 ]
 
 data_files = [
@@ -57,7 +57,8 @@ setup(
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
     package_data={
-        'tcsc_sim': ['cases/*.yaml', 'params/*.yaml'],
+        'tcsc_sim': ['cases/*.yaml'],
+        'tcsc_control': ['params/*.yaml'],
         'msg_defs': ['README.md'],
     },
     data_files=data_files,

@@ -89,11 +89,11 @@ def resolve_params_file(name: str) -> str:
         return name
     from importlib.resources import files
 
-    shipped = files('tcsc_sim').joinpath('params', name if name.endswith('.yaml') else name + '.yaml')
+    shipped = files('tcsc_control').joinpath('params', name if name.endswith('.yaml') else name + '.yaml')
     if shipped.is_file():
         return str(shipped)
     raise ScenarioRunError(f'parameter file {name!r} is neither a file nor a shipped parameter set '
-                           f'(see tcsc_sim/params/)')
+                           f'(see tcsc_control/params/)')
 
 
 def private_domain_id(seed: int | None = None) -> int:

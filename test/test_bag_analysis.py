@@ -16,7 +16,7 @@ from msg_defs.contract import ROTOR_ANGLES, ROTOR_SPEEDS
 from tcsc_control.bag import BagContentError, BagExistsError, BagReadError
 from tcsc_control.bag.analyze import analyze_bags, main as analyze_main
 from tcsc_control.bag.reader import read_run
-from tcsc_control.bag.synthetic import SyntheticMode, array_cdr, write_synthetic_run
+from fixtures.synthetic_bag import SyntheticMode, array_cdr, write_synthetic_run
 from tcsc_control.bag.writer import BagWriter, make_qos
 
 MODES = (SyntheticMode(1.2, 0.08, 0.25), SyntheticMode(0.45, 0.04, 0.1))

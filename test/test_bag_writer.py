@@ -5,7 +5,7 @@ import yaml
 
 from msg_defs.contract import ROTOR_SPEEDS
 from tcsc_control.bag.reader import read_run
-from tcsc_control.bag.synthetic import array_cdr
+from fixtures.synthetic_bag import array_cdr
 from tcsc_control.bag.writer import BagWriter, ThreadedBagWriter
 
 ARRAY = 'std_msgs/msg/Float64MultiArray'

@@ -7,7 +7,7 @@ import pytest
 from tcsc_sim.case import Tcsc, load_case
 from tcsc_sim.network import (augmented_admittance, build_psp_network, full_bus_voltages,
                               initial_conditions, operating_conditions)
-from tcsc_sim.synthetic import ring_case
+from fixtures.ring_case import ring_case
 
 #: the ±0.5 p.u. (and wider) ranges of the first package version over-compensate most lines; the
 #: network-algebra and location tests below keep them on purpose (tcsc_sim.tcsc_rating)

@@ -7,7 +7,7 @@ import pytest
 import yaml
 from rclpy.parameter import Parameter
 
-PARAM_FILES = sorted(p.name for p in files('tcsc_sim').joinpath('params').iterdir() if p.name.endswith('.yaml'))
+PARAM_FILES = sorted(p.name for p in files('tcsc_control').joinpath('params').iterdir() if p.name.endswith('.yaml'))
 
 pytestmark = pytest.mark.ros
 
@@ -22,7 +22,7 @@ def test_param_file_configures_its_nodes(ros_context, name):
     from tcsc_control.nodes.stc_node import STCControllerNode
     from tcsc_sim.nodes.simulator_node import SimulatorNode
 
-    data = yaml.safe_load(files('tcsc_sim').joinpath('params', name).read_text())
+    data = yaml.safe_load(files('tcsc_control').joinpath('params', name).read_text())
     classes = {'tcsc_simulator': SimulatorNode, 'tcsc_coordinated_controller': CoordinatedControllerNode,
                'tcsc_stc_controller': STCControllerNode}
     assert 'tcsc_simulator' in data

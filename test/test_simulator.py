@@ -151,7 +151,7 @@ def test_registry():
 
 
 def test_cases_without_tcsc_and_rings():
-    from tcsc_sim.synthetic import ring_case
+    from fixtures.ring_case import ring_case
     sim = make_simulator(ring_case(3, 0), Scenario((Fault.cycles(2, 3),), 1.0))
     tr = run_closed_loop(sim)
     assert sim.n_tcsc == 0 and tr.tcsc_phasors.shape == (61, 0, 4) and tr.u_pu.shape == (61, 0)

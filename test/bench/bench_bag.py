@@ -29,6 +29,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / 'test'))  # the test fixtures
 
 from tcsc_ros.env import apply_network_defaults  # noqa: E402
 
@@ -146,7 +147,7 @@ def soak(duration_s: float, rate_hz: float, sample_s: float, workdir: Path) -> N
 
 def callback_cost(n: int, workdir: Path) -> None:
     from msg_defs.contract import ROTOR_SPEEDS
-    from tcsc_control.bag.synthetic import array_cdr
+    from fixtures.synthetic_bag import array_cdr
     from tcsc_control.bag.writer import BagWriter, ThreadedBagWriter
     data = array_cdr(ROTOR_SPEEDS, 0.0, 0, [1.0] * 10)
     topic = '/grid/rotor_speeds'
@@ -190,7 +191,7 @@ def callback_cost(n: int, workdir: Path) -> None:
 
 def analysis(hours: float, workdir: Path) -> None:
     from tcsc_control.bag.analyze import analyze_bags
-    from tcsc_control.bag.synthetic import write_synthetic_run
+    from fixtures.synthetic_bag import write_synthetic_run
     path = workdir / 'hour_bag'
     t = time.perf_counter()
     write_synthetic_run(path, duration_s=hours * 3600.0, rate_hz=60.0)

@@ -18,15 +18,19 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 os.environ.setdefault('OMP_NUM_THREADS', '1')
 
 import argparse  # noqa: E402
+import sys  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 from tcsc_sim.case import load_case  # noqa: E402
 from tcsc_sim.events import Fault, Scenario  # noqa: E402
 from tcsc_sim.simulator import make_simulator, run_closed_loop  # noqa: E402
-from tcsc_sim.synthetic import ring_case  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the test fixtures
+from fixtures.ring_case import ring_case  # noqa: E402
 
 
 class Dither:
