@@ -23,6 +23,7 @@ import yaml
 
 from tcsc_ros.env import apply_network_defaults
 from tcsc_sim import metrics
+from tcsc_sim.latency import latency_summary
 
 SETTLING_BAND_RAD = np.deg2rad(1.0)
 COORDINATED_POLICIES = ('coordinated', 'nmpc', 'lqr', 'coordinated-switch', 'none')
@@ -158,8 +159,8 @@ def summarize(trajectory: dict, controller_stats: dict | None, bag: str | None,
     settling = metrics.settling_time(t, ang, ang[-1], SETTLING_BAND_RAD) if stable else None
     step = {'median': None, 'p99': None}
     if controller_stats and controller_stats.get('step_times_ms'):
-        s = sorted(controller_stats['step_times_ms'])
-        step = {'median': s[len(s) // 2], 'p99': s[min(len(s) - 1, int(0.99 * len(s)))]}
+        st = latency_summary(controller_stats['step_times_ms'])
+        step = {'median': st['median'], 'p99': st['p99']}
     ctrl_counters = (controller_stats or {}).get('counters', {})
     return {
         'stable': stable,

@@ -7,6 +7,7 @@ from collections import deque
 from typing import Any, Callable, Iterable, Sequence
 
 from tcsc_ros.env import apply_network_defaults
+from tcsc_sim.latency import latency_summary
 
 
 class NodeConfigError(ValueError):
@@ -110,12 +111,10 @@ class StepTimer:
         return list(self._times)
 
     def stats(self) -> dict[str, float]:
-        if not self._times:
-            return {'last_ms': 0.0, 'median_ms': 0.0, 'p99_ms': 0.0, 'max_ms': 0.0, 'count': 0}
-        s = sorted(self._times)
-        return {'last_ms': self._times[-1], 'median_ms': s[len(s) // 2],
-                'p99_ms': s[min(len(s) - 1, int(0.99 * len(s)))], 'max_ms': s[-1],
-                'count': self.count}
+        """``{last_ms, median_ms, p99_ms, max_ms, count}`` (count: all steps, not just the kept ones)."""
+        st = latency_summary(self._times)
+        return {'last_ms': self._times[-1] if self._times else 0.0, 'median_ms': st['median'],
+                'p99_ms': st['p99'], 'max_ms': st['max'], 'count': self.count}
 
 
 class Throttle:

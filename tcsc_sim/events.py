@@ -237,6 +237,25 @@ class Scenario:
     def of_type(self, cls: type) -> tuple:
         return tuple(e for e in self.events if isinstance(e, cls))
 
+    def switching_events(self) -> list[tuple[float, str, int, int]]:
+        """(t_s, name, bus_from, bus_to) of every discrete event, in time order; names are those of
+        the ``grid/events`` contract: fault_applied, fault_cleared (bus_to 0), line_tripped."""
+        out: list[tuple[float, str, int, int]] = []
+        for ev in self.events:
+            if isinstance(ev, Fault):
+                out.append((ev.t_s, 'fault_applied', ev.bus, 0))
+                out.append((ev.clear_s, 'fault_cleared', ev.bus, 0))
+                if ev.trip_line is not None:
+                    out.append((ev.clear_s, 'line_tripped', ev.trip_line[0], ev.trip_line[1]))
+            elif isinstance(ev, LineTrip):
+                out.append((ev.t_s, 'line_tripped', ev.from_bus, ev.to_bus))
+        return sorted(out, key=lambda e: e[0])
+
+    def lines_out_at_end(self) -> tuple[tuple[int, int], ...]:
+        """Lines out of service once every event has happened (fault trip_line, LineTrip), as
+        (from, to) in event order: the post-fault topology a controller is designed for."""
+        return tuple((a, b) for _, name, a, b in self.switching_events() if name == 'line_tripped')
+
     def switching_times(self) -> list[float]:
         """Sorted times at which the network topology changes (fault on/off, line trips)."""
         times: set[float] = set()

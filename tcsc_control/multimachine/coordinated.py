@@ -42,18 +42,6 @@ class Chapter4Setup:
     h_s: float
 
 
-def post_fault_lines_out(scenario: Any) -> tuple[tuple[int, int], ...]:
-    """Lines out of service after every event of the scenario (fault trip_line, LineTrip)."""
-    out: list[tuple[int, int]] = []
-    for ev in getattr(scenario, 'events', ()) or ():
-        tl = getattr(ev, 'trip_line', None)
-        if tl is not None:
-            out.append(tuple(tl))
-        if type(ev).__name__ == 'LineTrip':
-            out.append((ev.from_bus, ev.to_bus))
-    return tuple(out)
-
-
 def build_setup(sim: Any, *, v=None, w=None, rho: float | None = None,
                 transconductances: bool = True, yr1_coupling: bool = True,
                 pm: str = 'balanced', out_of_service=None) -> Chapter4Setup:
@@ -73,7 +61,8 @@ def build_setup(sim: Any, *, v=None, w=None, rho: float | None = None,
         raise ControllerConfigError('the Chapter 4 controllers need a multimachine case '
                                     f'(got {type(case).__name__})')
     if out_of_service is None:
-        out_of_service = post_fault_lines_out(getattr(sim, 'scenario', None))
+        scenario = getattr(sim, 'scenario', None)
+        out_of_service = scenario.lines_out_at_end() if scenario is not None else ()
     n = case.n_gen - 1
     base = DISSERTATION_WEIGHTS
     if n != len(base.v) and (v is None or w is None):

@@ -29,6 +29,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from tcsc_sim import metrics
+from tcsc_sim.latency import latency_summary
 from tcsc_sim import ensemble
 from tcsc_sim.ensemble import NOMINAL, ROUND_OFF, Member
 from tcsc_sim.events import Fault, Scenario
@@ -86,8 +87,7 @@ def trajectory_metrics(traj, delta_s: np.ndarray, sim) -> dict[str, Any]:
         if stable and t[-1] >= 10.0 - 1e-9 else None,
         'control_energy': metrics.control_energy(traj.u_pu[:-1], h),
         'time_at_limit_s': metrics.time_at_limit(traj.u_pu[:-1], sim.u_min, sim.u_max, h),
-        'step_time_ms': {'median': float(np.median(times)) if times.size else 0.0,
-                         'p99': float(np.percentile(times, 99)) if times.size else 0.0},
+        'step_time_ms': {k: latency_summary(times)[k] for k in ('median', 'p99')},
         'iterations_mean': float(iters.mean()) if iters.size else 0.0,
         'fallbacks': int(sum(bool(d.get('fallback', False)) for d in diags)),
         'tcsc_bus_voltage': metrics.tcsc_bus_voltages(t, traj.tcsc_phasors, _clearing_s(sim),

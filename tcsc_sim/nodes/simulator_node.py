@@ -116,7 +116,7 @@ class SimulatorNode(Node):
         self._current_keys = self._armature_current_keys(self.sample)
         self.pub_currents = (self.create_publisher(Float64MultiArray, msg_defs.ARMATURE_CURRENTS.name,
                                                    MEASUREMENT_PUB_QOS) if self._current_keys else None)
-        self._pending_events = self._scenario_events(scenario)
+        self._pending_events = scenario.switching_events()
         self.start_retries = 0
         self._ready_since: float | None = None
         if self.mode == 'lockstep':
@@ -234,22 +234,6 @@ class SimulatorNode(Node):
             return ['It_pu']
         keys = [f'It_pu_{m}' for m in self.machine_ids]
         return keys if all(k in s.extra for k in keys) else []
-
-    @staticmethod
-    def _scenario_events(scenario) -> list[tuple[float, str, int, int]]:
-        """(time, event name, bus_from, bus_to) of the scenario's discrete events, in time order."""
-        from tcsc_sim.events import Fault, LineTrip
-
-        out: list[tuple[float, str, int, int]] = []
-        for ev in scenario.events:
-            if isinstance(ev, Fault):
-                out.append((ev.t_s, 'fault_applied', ev.bus, 0))
-                out.append((ev.clear_s, 'fault_cleared', ev.bus, 0))
-                if ev.trip_line is not None:
-                    out.append((ev.clear_s, 'line_tripped', ev.trip_line[0], ev.trip_line[1]))
-            elif isinstance(ev, LineTrip):
-                out.append((ev.t_s, 'line_tripped', ev.from_bus, ev.to_bus))
-        return sorted(out, key=lambda e: e[0])
 
     def _publish_scenario_events(self, t_from: float, t_to: float) -> None:
         """Events taking effect in [t_from, t_to) (the interval being simulated), stamped with
