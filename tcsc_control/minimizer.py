@@ -1,6 +1,6 @@
 """The shared minimizer: complementary DFP with an inexact line search and bound constraints.
 
-SPEC §4.8 (dissertation Sec 4.7), used by the Chapter 3, 4 and 5 predictive controllers.
+dissertation Sec. 4.7, used by the Chapter 3, 4 and 5 predictive controllers.
 
 * Search direction d = -H g, with H an approximation of the inverse Hessian, H = I at the start
   (or the caller's ``H0``, e.g. the previous sample's H for a warm start).
@@ -18,7 +18,7 @@ SPEC §4.8 (dissertation Sec 4.7), used by the Chapter 3, 4 and 5 predictive con
 * Restart with H = I whenever dᵀg ≥ 0 (not a descent direction), or when the line search fails
   with a non-identity H.
 * Bounds lower ≤ u ≤ upper by active-set projection (4.63)-(4.72): with C = [I, -I] and
-  b = [lower; -upper] (b is 2M×1, SPEC [A]), the projected matrix (4.67)-(4.68)
+  b = [lower; -upper] (b is 2M×1; the text is ambiguous on its size), the projected matrix (4.67)-(4.68)
   H_q = H - H C_q (C_qᵀ H C_q)⁻¹ C_qᵀ H has zero rows/columns on the active bounds; a new bound met
   by a step is added with (4.66); the multipliers are (4.69) L = (C_qᵀC_q)⁻¹C_qᵀ g (for bounds:
   L = g_i at a lower bound, -g_i at an upper bound; multipliers above -1e-12·max(1, |f|) count as

@@ -201,7 +201,6 @@ class FastObjective:
         if len(u_seq) != Mh:
             raise ValueError(f'control sequence has {len(u_seq)} entries, horizon is {Mh}')
         a1, a2, kap, cc = self.a1, self.a2, self.kap, self.cc
-        Y0, P, s = self.Y0, self.P, self.s
         v, w, rho = self.v, self.w, self.rho
         has_g = self.has_g
         lqr = self.Fa is not None

@@ -5,7 +5,7 @@ With the feedback split over delayed state blocks u_k = -F_1 ΔX_k - F_2 ΔX_{k-
 [ΔX_k; ΔX_{k-1}; …] (4.47) it is X^a_{k+1} = A^a X^a_k (4.48), A^a the block companion matrix
 (4.49). The loop is stable iff the spectral radius of A^a is < 1.
 
-Indexing choice: the text prints the last delay as "k-n-1" (SPEC §4.6 [A]); here gains[d] multiplies
+Indexing choice: the text prints the last delay as "k-n-1" (ambiguous in (4.45)-(4.49)); here gains[d] multiplies
 ΔX_{k-d}, d = 0..n-1, so n blocks cover delays 0..n-1.
 """
 from __future__ import annotations

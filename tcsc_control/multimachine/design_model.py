@@ -1,7 +1,7 @@
 """Discrete multimachine design model (4.5)-(4.8), predictions (4.20)-(4.22) and exact sensitivities.
 
 The controllers of Chapter 4 predict with the classical multimachine model on the partial
-structure-preserving (PSP) network of SPEC §1(d): machine 1 is the non-participating reference
+structure-preserving (PSP) network of Sec. 2.5: machine 1 is the non-participating reference
 (δ1 ≡ 0, ω1 ≡ 1), the controlled outputs are the relative rotor angles δ2..δnG and the TCSC bus
 phasors are solved directly at every predicted step (no iteration):
 
@@ -12,7 +12,7 @@ with a_ij = -a'_ij/a'_i0 (a'_i0 = 1/h² + D_i/(M_i h), a'_i1 = -2/h² - D_i/(M_i
 κ_i = ω_b/(M_i a'_i0) and c_i = ω_b Pm_i/(M_i a'_i0). With G = 0 and the diagonal of Yr1 only (the
 dissertation's model) -κ_i Pe_i = Σ_j b_ij V_j sin(δ_i - θ_j), b_ij = -ω_b E_i Br2_ij/(M_i a'_i0),
 which is (4.6) term by term. ``transconductances=True`` keeps G and ``yr1_coupling=True`` keeps the
-off-diagonal Yr1 terms Σ_j E_i E_j [G cos + B sin](δ_i - δ_j) that (2.63) drops (SPEC §1(d) [A]).
+off-diagonal Yr1 terms Σ_j E_i E_j [G cos + B sin](δ_i - δ_j) that (2.63) drops (the text is ambiguous on them).
 
 Sensitivities are computed in rectangular phasor form: dV̄ = -Yr4⁻¹ (Yr3 dĒ + j Σ du_l F_l V̄),
 dPe_i = Re(dĒ_i Ī_i* + Ē_i dĪ_i*). This is (4.23)-(4.26) with ξ obtained from the exact linear
@@ -59,7 +59,7 @@ class AbsorbedLQR:
 
     With ``u_min``/``u_max`` the LQR part is limited to the TCSC range, uL = sat(-Fa ΔY_t - Fb ΔY_{t-1}),
     as the applied LQR command is (clipping inside the predictions is not specified by the text,
-    SPEC §4.10 [NS]). Without it the predictions credit the LQR — whose gain saturates the TCSC for
+    the text does not say). Without it the predictions credit the LQR — whose gain saturates the TCSC for
     deviations of a fraction of a degree — with commands far outside the range. A saturated LQR
     element has zero sensitivity to the predicted angles.
 
@@ -266,7 +266,7 @@ class DesignModel:
                       lqr: AbsorbedLQR | None = None) -> tuple[Prediction, np.ndarray]:
         """(4.23)-(4.26): Λ[p, i, j, l] = ∂δ_{i,k+p}/∂u_{l,k+j} for p = 0..M (Λ[0] = 0; zero for
         p ≤ j by causality), vectorized over machines. With ``lqr`` the control dependence is
-        ∂u_t/∂uN_j = 1[t=j] - Fa Λ_t - Fb Λ_{t-1} (SPEC §4.7 [R]); each term is dropped where the
+        ∂u_t/∂uN_j = 1[t=j] - Fa Λ_t - Fb Λ_{t-1} (reconstructed from (4.50)-(4.57)); each term is dropped where the
         LQR part or the total command saturates (see ``AbsorbedLQR``)."""
         dk, dkm1, U = self._check(delta_k, delta_km1, u_seq)
         Mh, n, m = U.shape[0], self.n, self.m

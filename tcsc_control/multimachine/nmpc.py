@@ -20,7 +20,7 @@ with no positive-curvature update otherwise moves by only ‖g‖ ~ 1e-3 p.u. pe
 (moving horizon (4.16)-(4.17), (4.40): M, M-1, …, 1 samples after reset, then one-step-ahead).
 
 Tolerance: ``tol`` = 1e-5 p.u. on the CDFP step/direction (Algorithm 4.2 step 7; the text gives
-no value, SPEC §4.10 [NS]) — far below any TCSC's resolution; 1e-8 roughly doubles the iterations
+no value) — far below any TCSC's resolution; 1e-8 roughly doubles the iterations
 for no visible change in the closed loop.
 
 Fallback: if the minimizer raises or returns a non-finite control, the sample's command is the

@@ -1,8 +1,8 @@
-"""Direct feedback linearization of the SMIB (3.29)-(3.35) (SPEC §3.2).
+"""Direct feedback linearization of the SMIB (3.29)-(3.35).
 
 (3.29) M dω/dt = a(δ, ω) + b(δ) u, a = Tm - E V Be sin(δe+δ) - Dω, b = -E V sin(δe+δ).
 (3.30)-(3.31) u = (v - a)/b = [Tm - E V Be sin(δe+δ) - Dω - v] / (E V sin(δe+δ)), which turns the
-model into (3.32)-(3.33) dδ/dt = ωb ω, dω/dt = v/M (SPEC [R]: the OCR signs of (3.31) are
+model into (3.32)-(3.33) dδ/dt = ωb ω, dω/dt = v/M (reconstructed: the printed signs of (3.31) are
 inconsistent; this is the form that yields (3.32)-(3.33)).
 (3.34) v = -k1 δ - k2 ω from a continuous LQR on A = [[0, ωb], [0, 0]], b = [0, 1/M]ᵀ.
 (3.35) singularity: b(δ) = 0 at δ = ±nπ - δe. Guard: when |sin(δe+δ)| < ``singular_tol`` the law

@@ -1,6 +1,6 @@
-"""Nonlinear GPC / NMPC on the discrete SMIB model (3.23)-(3.28) (SPEC §3.1).
+"""Nonlinear GPC / NMPC on the discrete SMIB model (3.23)-(3.28).
 
-Criterion (3.24), SPEC reading (the weights follow from the gradient (3.26))::
+Criterion (3.24), as the gradient (3.26) fixes its weights::
 
     J(u) = Σ_{j=1..N} [ ½ δ²_{k+j} + (ρ1/2)(δ_{k+j} - δ_{k+j-1})² + (ρ2/2) u²_{k+j-1} ]
 
@@ -13,7 +13,7 @@ Settings of the text: N = 2, ρ1 = 100, ρ2 = 0, unconstrained minimization then
 [umin, umax] (``constrained=False``). ``constrained=True`` minimizes over the box with the active-set
 projection of the shared minimizer. Minimizer: complementary DFP with the (4.62) line search
 (μ = 1e-4, ω = 0.1), at most ``max_iter`` iterations per sample, warm-started from the previous
-sample's solution shifted by one step (the last move repeated) (SPEC §4.8 [NS] whether the warm
+sample's solution shifted by one step (the last move repeated) (the text does not say whether the warm
 start is shifted: it is, here). Initial inverse Hessian (``initial_hessian``): ``'gauss_newton'``
 (default; not in the text) H0 = G⁻¹ with G = ΛᵀΛ + ρ1(ΔΛ)ᵀ(ΔΛ) + ρ2 I built from the sensitivities
 (3.27) at the warm start, which makes the first DFP step nearly a Newton step — with ρ2 = 0 the

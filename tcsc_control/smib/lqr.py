@@ -1,9 +1,9 @@
-"""LQR on the linearized SMIB (3.36)-(3.37) (SPEC §3.3).
+"""LQR on the linearized SMIB (3.36)-(3.37).
 
 x = [δ, ω]ᵀ, A = [[0, ωb], [-E V Be cos δe/M, -D/M]], b = [0, -E V sin δe/M]ᵀ, u = -K x with
 K = R⁻¹ bᵀ P (continuous algebraic Riccati equation). Sign convention: with the physical b (u > 0
 adds compensation and decelerates the rotor) K comes out negative, K = [-0.758679, -48.8674] for
-the Chapter 3 data; the text prints the magnitudes (it takes b with the opposite sign, SPEC [A]).
+the Chapter 3 data; the text prints the magnitudes (it takes b with the opposite sign; the text is ambiguous here).
 The closed loop A - bK is the same either way. The command is clipped to [u_min, u_max].
 """
 from __future__ import annotations

@@ -86,7 +86,7 @@ class SmibDesignModel:
 
         a0' = 1/h² + D/(hM), a1' = -(2/h² + D/(hM)), a2' = 1/h², b1' = ωb V E Be/M,
         c1' = ωb V E/M, d' = -ωb Tm/M; a1 = -a1'/a0', a2 = -a2'/a0', b1 = -b1'/a0', c1 = -c1'/a0',
-        d = -d'/a0' (SPEC [R]: the OCR prints d = -d', which is off by the factor a0').
+        d = -d'/a0' (reconstructed: the printed d = -d' is off by the factor a0').
         """
         h, M = self.h_s, self.M
         a0 = self.a0_prime
