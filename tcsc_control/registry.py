@@ -18,7 +18,7 @@ CONTROLLERS = {
     'smib_gpc': 'tcsc_control.smib.factory:make_gpc',
     'smib_dfl': 'tcsc_control.smib.factory:make_dfl',
     'smib_lqr': 'tcsc_control.smib.factory:make_lqr',
-    'lyapunov_damping': 'tcsc_sim.analysis:LyapunovDamping',
+    'lyapunov_damping': 'tcsc_control.lyapunov:LyapunovDamping',
     'lqr': 'tcsc_control.multimachine.coordinated:make_lqr',
     'nmpc': 'tcsc_control.multimachine.coordinated:make_nmpc',
     'coordinated': 'tcsc_control.multimachine.coordinated:make_coordinated',

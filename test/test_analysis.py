@@ -1,11 +1,12 @@
-"""Linearization, modes, participation, CCT and the TCSC location claim (issue 3 item 7)."""
+"""Linearization, modes, participation, CCT and the TCSC location claim."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from tcsc_sim.analysis import (LyapunovDamping, critical_clearing_time, linearize,
-                               machine_participation, modes, power_jacobians)
+from tcsc_control.lyapunov import LyapunovDamping
+from tcsc_sim.analysis import (critical_clearing_time, linearize, machine_participation, modes,
+                               power_jacobians)
 from tcsc_sim.case import Tcsc, load_case
 from tcsc_sim.events import Fault, Scenario
 from tcsc_sim.network import build_psp_network, initial_conditions
