@@ -31,8 +31,8 @@ import math
 import numpy as np
 
 from tcsc_sim.case import MultimachineCase
-from tcsc_sim.events import (Fault, LineTrip, MechanicalPowerModulation, ParameterOverride,
-                             Scenario, ScenarioError, VoltageModulation)
+from tcsc_sim.events import (Fault, MechanicalPowerModulation, ParameterOverride, Scenario,
+                             ScenarioError, Topology, VoltageModulation, require_no_circuit)
 from tcsc_sim.integrators import (classical_advance, classical_advance_numpy, get_tableau,
                                   pack_classical_params)
 from tcsc_sim.network import (NetworkError, PSPNetwork, build_psp_network, line_admittance_of,
@@ -108,9 +108,10 @@ class ClassicalMultimachineSimulator:
         self.backend = backend
         if backend == 'python':
             self._advance = classical_advance(n, self.tableau.name)
-        self._switch = [t for t in self.scenario.switching_times()]
-        self._epochs = [self._topology_at(t + _TIME_TOL) for t in self._switch]
-        self._topo_initial = self._topology_at(-1.0)
+        timeline = self.scenario.topology_timeline()
+        self._switch = [t for t, _ in timeline[1:]]
+        self._epochs = [self._topo_key(topo) for _, topo in timeline[1:]]
+        self._topo_initial = self._topo_key(timeline[0][1])
         self._nets: dict[tuple, PSPNetwork] = {}
         self._yred: dict[tuple, object] = {}
         self._topo_models: dict[tuple, _TopologyModel] = {}
@@ -149,20 +150,19 @@ class ClassicalMultimachineSimulator:
                 if ev.bus not in buses:
                     raise ScenarioError(f'fault bus {ev.bus} is not a bus of {case.name}; buses: '
                                         f'{sorted(buses)}')
-            trip = ev.trip_line if isinstance(ev, Fault) else \
-                (ev.from_bus, ev.to_bus) if isinstance(ev, LineTrip) else None
-            if trip is not None:
-                key = (min(trip), max(trip))
-                if key not in lines:
-                    raise ScenarioError(f'trip of line {trip[0]}-{trip[1]}: no such line in '
-                                        f'{case.name}; lines: {sorted(lines)}')
-                if key in tlines:
-                    raise ScenarioError(f'line {trip[0]}-{trip[1]} carries a TCSC; tripping it is '
-                                        'not supported by the classical PSP plant')
             if isinstance(ev, MechanicalPowerModulation) and ev.machine is not None \
                     and not 1 <= ev.machine <= case.n_gen:
                 raise ScenarioError(f'mechanical_power_modulation machine {ev.machine} not in '
                                     f'1..{case.n_gen}')
+        for where, a, b, circuit in self.scenario.line_trips():
+            key = (min(a, b), max(a, b))
+            if key not in lines:
+                raise ScenarioError(f'trip of line {a}-{b}: no such line in {case.name}; lines: '
+                                    f'{sorted(lines)}')
+            if key in tlines:
+                raise ScenarioError(f'line {a}-{b} carries a TCSC; tripping it is not supported by '
+                                    'the classical PSP plant')
+            require_no_circuit(f'{where} {a}-{b}', circuit, case.name)
 
     # ------------------------------------------------------------------ topology
     def topology(self, t: float) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
@@ -170,18 +170,10 @@ class ClassicalMultimachineSimulator:
         i = bisect.bisect_right(self._switch, t) - 1
         return self._topo_initial if i < 0 else self._epochs[i]
 
-    def _topology_at(self, t: float) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
-        faulted: set[int] = set()
-        out: set[tuple[int, int]] = set()
-        for ev in self.scenario.events:
-            if isinstance(ev, Fault):
-                if ev.t_s <= t < ev.clear_s:
-                    faulted.add(ev.bus)
-                elif ev.trip_line is not None and t >= ev.clear_s:
-                    out.add((min(ev.trip_line), max(ev.trip_line)))
-            elif isinstance(ev, LineTrip) and t >= ev.t_s:
-                out.add((min(ev.from_bus, ev.to_bus), max(ev.from_bus, ev.to_bus)))
-        return tuple(sorted(faulted)), tuple(sorted(out))
+    @staticmethod
+    def _topo_key(topo: Topology) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
+        """(faulted buses, lines out of service) of a scenario topology, sorted (the cache key)."""
+        return tuple(sorted(topo.faulted)), tuple(sorted({key[:2] for key in topo.lines_out}))
 
     def network(self, topo) -> PSPNetwork:
         net = self._nets.get(topo)
