@@ -3,11 +3,10 @@ from __future__ import annotations
 
 import sys
 import time
-from collections import deque
 from typing import Any, Callable, Iterable, Sequence
 
 from tcsc_ros.env import apply_network_defaults
-from tcsc_sim.latency import latency_summary
+from tcsc_sim.step_timer import StepTimer  # noqa: F401  (re-exported for the nodes)
 
 
 class NodeConfigError(ValueError):
@@ -94,27 +93,6 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return code
-
-
-class StepTimer:
-    """Keeps the last N step times (ms) for median / p99 / max reporting."""
-
-    def __init__(self, keep: int = 10000) -> None:
-        self._times: deque[float] = deque(maxlen=keep)
-        self.count = 0
-
-    def add(self, ms: float) -> None:
-        self._times.append(ms)
-        self.count += 1
-
-    def values(self) -> list[float]:
-        return list(self._times)
-
-    def stats(self) -> dict[str, float]:
-        """``{last_ms, median_ms, p99_ms, max_ms, count}`` (count: all steps, not just the kept ones)."""
-        st = latency_summary(self._times)
-        return {'last_ms': self._times[-1] if self._times else 0.0, 'median_ms': st['median'],
-                'p99_ms': st['p99'], 'max_ms': st['max'], 'count': self.count}
 
 
 class Throttle:

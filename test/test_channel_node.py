@@ -65,7 +65,7 @@ def test_lockstep_relay_equals_offline_impaired_loop(ros_context, executor, spin
         for n in (sim, relay, ctrl):
             executor.remove_node(n)
     ref = _offline(policy)
-    hist = sim._history
+    hist = sim.session.history
     assert len(hist) == ref.samples
     ros_angles = np.array([h['rel_angles_rad'] for h in hist])
     ros_u = np.array([h['u_pu'] for h in hist])

@@ -65,7 +65,7 @@ def test_lockstep_over_ros_equals_in_process_loop(ros_context, executor, spin, p
         pytest.fail(f'controller {policy!r} is not registered')
     sim_node, ctrl_node = _lockstep_over_ros(ros_context, executor, spin, policy, str(tmp_path / 'traj.json'))
     ref = _in_process(policy, SCENARIO['duration_s'])
-    hist = sim_node._history
+    hist = sim_node.session.history
     assert len(hist) == ref.samples
     ros_angles = np.array([h['rel_angles_rad'] for h in hist])
     ros_u = np.array([h['u_pu'] for h in hist])
@@ -131,7 +131,7 @@ def test_stalled_controller_triggers_watchdog(ros_context, executor, spin, tmp_p
     assert spin(executor, lambda: sim.done, 30.0)
     assert sim.watchdog_trips == 1
     assert sim.missed >= 25
-    u = np.array([h['u_pu'][0] for h in sim._history])
+    u = np.array([h['u_pu'][0] for h in sim.session.history])
     assert np.all(u[-10:] == 0.0), 'nominal compensation after the watchdog'
     sim.destroy_node()
     stalled.destroy_node()
@@ -215,7 +215,7 @@ def test_stc_lockstep_over_ros_equals_in_process_loop(ros_context, executor, spi
     params = dict(STC_SPEED, param_bounds={'b1': (0.1, 2.0), 'c1': (-3.0, -0.1)})
     ref = run_closed_loop(make_simulator('smib_detailed', scen),
                           make_controller('stc', make_simulator('smib_detailed', scen), **params))
-    ros_angles = np.array([h['rel_angles_rad'] for h in sim_node._history])
+    ros_angles = np.array([h['rel_angles_rad'] for h in sim_node.session.history])
     assert ros_angles.shape == ref.rel_angles_rad.shape
     assert np.max(np.abs(ros_angles - ref.rel_angles_rad)) < 1e-9
     assert ctrl_node.fallbacks == 0 and sim_node.missed == 0
@@ -241,8 +241,8 @@ def test_simulator_rejects_future_and_foreign_commands(ros_context, executor, sp
     assert spin(executor, lambda: sim.rejected >= 2, 5.0)
     k = sim.sample.k
     pub.publish(msg_defs.encode(msg_defs.SUSCEPTANCE_CMD, k / 60, k, [0.1]))
-    assert spin(executor, lambda: sim._last_cmd_sample == k, 5.0)
-    assert float(sim._held_u[0]) == 0.1 and sim.rejected == 2
+    assert spin(executor, lambda: sim.session.last_command_sample == k, 5.0)
+    assert float(sim.session.held_u[0]) == 0.1 and sim.rejected == 2
     sim.destroy_node()
     tester.destroy_node()
 
