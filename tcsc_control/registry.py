@@ -1,7 +1,9 @@
 """Controller registry: one name -> factory(sim, **params) table used by studies and ROS nodes.
 
 Each entry is 'module:callable'; the callable is imported lazily and called as factory(sim, **params)
-(``sim`` is the Simulator it will drive: sizes, limits, case). Keep CONTROLLERS a flat dict literal,
+(``sim`` describes the plant it will drive: a Simulator, or a tcsc_sim.plant.PlantDescription when
+the plant runs elsewhere; factories read only ``case``, ``scenario``, ``h_s``, ``n_tcsc``,
+``u_min``, ``u_max`` and ``machine_ids``). Keep CONTROLLERS a flat dict literal,
 one entry per line.
 """
 from __future__ import annotations
@@ -64,5 +66,6 @@ def controller_factory(name: str):
 
 
 def make_controller(name: str, sim, **params: Any):
-    """Build controller ``name`` for simulator ``sim`` (ControllerConfigError if unknown)."""
+    """Build controller ``name`` for the plant ``sim`` (Simulator or PlantDescription;
+    ControllerConfigError if unknown)."""
     return controller_factory(name)(sim, **params)

@@ -3,14 +3,11 @@
 A :class:`PlantDescription` carries the attributes the controller factories of
 ``tcsc_control.registry`` read (``case``, ``scenario``, ``h_s``, ``n_tcsc``, ``u_min``,
 ``u_max``, ``machine_ids``), so a controller can be built for a plant that runs elsewhere (a ROS
-controller node) without simulating it. A simulator describes itself with
-:meth:`PlantDescription.from_simulator`; :meth:`PlantDescription.from_case` derives the same
-description from the case alone.
+controller node) without holding a simulator of it. A simulator describes itself with
+:meth:`PlantDescription.from_simulator`.
 """
 from __future__ import annotations
 
-import inspect
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -81,32 +78,6 @@ class PlantDescription:
                    np.asarray(sim.u_max, dtype=float).reshape(-1).copy(),
                    machine_ids, machine_ids[len(machine_ids) - n_angles:],
                    tuple(armature_current_keys(machine_ids, s.extra)))
-
-    @classmethod
-    def from_case(cls, case: Any, scenario: Scenario | None = None,
-                  h_s: float | None = None) -> 'PlantDescription':
-        """The description of the plant ``case.make_simulator(scenario, h_s=h_s)`` would build.
-
-        ``h_s`` None: the case's own control sample (the default of its ``make_simulator``).
-        Plants with an exciter model (``avr`` / ``avrs`` case data) also model the stator and
-        report armature currents (``It_pu``, or ``It_pu_<i>`` per machine).
-        """
-        if h_s is None:
-            h_s = inspect.signature(case.make_simulator).parameters['h_s'].default
-        h_s = float(h_s)
-        if not (math.isfinite(h_s) and h_s > 0):
-            raise ValueError(f'h_s must be a positive number of seconds, got {h_s!r}')
-        machine_ids = tuple(int(m) for m in getattr(case, 'machine_ids', (1,)))
-        n_angles = len(machine_ids) - 1 if len(machine_ids) > 1 else 1
-        currents: tuple[str, ...] = ()
-        if hasattr(case, 'avrs'):
-            currents = tuple(f'It_pu_{m}' for m in machine_ids)
-        elif hasattr(case, 'avr'):
-            currents = ('It_pu',)
-        return cls(case, scenario if scenario is not None else Scenario(), h_s,
-                   np.atleast_1d(np.asarray(case.u_min, dtype=float)).copy(),
-                   np.atleast_1d(np.asarray(case.u_max, dtype=float)).copy(),
-                   machine_ids, machine_ids[len(machine_ids) - n_angles:], currents)
 
     def probe_sample(self) -> Sample:
         """A finite sample of the plant's shape (zeros, unit speeds): which signals exist."""

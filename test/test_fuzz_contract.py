@@ -244,7 +244,7 @@ def test_controller_measurement_callback_fuzzed(ros_context, part, spec, ids):
                        lambda m: not _decodes(spec, m, expected_ids=ids),
                        st.one_of(near_valid(spec, ids=ids, p_clean=0.5), near_valid(spec, ids=ids, p_clean=0.8),
                                  near_valid(), random_msg()))
-        assert len(node._parts) <= 65  # bounded buffering of incomplete samples
+        assert node.assembler.buffered <= 65  # bounded buffering of incomplete samples
     finally:
         node.destroy_node()
 

@@ -1,25 +1,22 @@
 """Controller nodes: measurements in (msg_defs), one core Controller call per sample, command out.
 
-The node assembles sample k from the measurement topics its controller feeds back
-(``measurement_parts``; all carrying sample index k), calls ``controller.compute(sample)`` and
-publishes ``tcsc/susceptance_cmd`` tagged with the same t_s and k. The Chapter 4 controllers
-telemeter the relative rotor angles only (SPEC §4.10); the STC node what its ``signals`` name.
-Sample fields of topics not subscribed are NaN. Plants with stator models also publish
-``grid/armature_currents``, passed in ``Sample.extra`` as ``It_pu_<i>`` (and ``It_pu`` for a
-single machine), the plants' own keys.
+The node subscribes to the measurement topics its controller feeds back (``measurement_parts``),
+hands each decoded message to a :class:`tcsc_control.sample_assembly.SampleAssembler` (sample k
+from its parts; out-of-order, duplicate and new-run rules there), calls
+``controller.compute(sample)`` for every completed sample and publishes ``tcsc/susceptance_cmd``
+tagged with the same t_s and k. The Chapter 4 controllers telemeter the relative rotor angles only
+(Section 4.10); the STC node what its ``signals`` name.
 
 Bad input and faults (documented behaviour):
 * a malformed or non-finite message, or one naming other machines/TCSCs, is rejected by
   msg_defs.decode, counted and logged (throttled); no command is produced for it (the simulator
   holds the last command until its deadline, then its watchdog applies);
-* a sample older than the last one computed is ignored and counted (``out_of_order``), a repeated
-  one too (``duplicates``); sample 0 after a later sample is a new run: the controller is reset
-  (``restarts``);
+* a new run of the plant (sample 0 again) resets the controller (``restarts``);
 * an exception in the controller, a non-finite or wrongly sized command, or (when
   ``step_budget_ms`` > 0) a step slower than the budget publishes the fallback: nominal
   compensation u = 0, counted (``fallbacks``) and reported in diagnostics.
-The design data (case, post-fault topology) come from the same case/scenario parameters as the
-simulator's; the plant state only ever comes over the wire.
+The design data (case, post-fault topology, limits: a tcsc_sim.plant.PlantDescription) come from
+the same case/scenario parameters as the simulator's; the plant state only ever comes over the wire.
 """
 from __future__ import annotations
 
@@ -39,8 +36,9 @@ import msg_defs
 from msg_defs import MalformedMessage, decode, encode
 from msg_defs.qos import COMMAND_PUB_QOS, DIAGNOSTICS_QOS, MEASUREMENT_QOS
 from tcsc_ros.runtime import NodeConfigError, StepTimer, Throttle, check_choice, diagnostic_array
+from tcsc_control.sample_assembly import SampleAssembler
 from tcsc_sim.sample import Sample
-from tcsc_sim.nodes.grid_params import declare_grid_parameters, float_param, simulator_from_parameters
+from tcsc_sim.nodes.grid_params import declare_grid_parameters, float_param, plant_from_parameters
 
 _PART_SPECS = {'angles': msg_defs.ROTOR_ANGLES, 'speeds': msg_defs.ROTOR_SPEEDS,
                'phasors': msg_defs.TCSC_PHASORS, 'currents': msg_defs.ARMATURE_CURRENTS}
@@ -72,32 +70,19 @@ class ControllerNode(Node):
         self.policy = check_choice('policy', p('policy').value, self.policies)
         self.step_budget_ms = float(p('step_budget_ms').value)
         self.stats_out = p('stats_out').value
-        self.controller, self.design_sim = self._build_controller()
-        self.n_tcsc = int(self.design_sim.n_tcsc)
-        self.n_machines = len(self.design_sim.machine_ids)
-        self.u_min = np.asarray(self.design_sim.u_min, dtype=float)
-        self.u_max = np.asarray(self.design_sim.u_max, dtype=float)
+        self.plant = plant_from_parameters(self)
+        self.controller = self._build_controller()
+        self.n_tcsc = self.plant.n_tcsc
 
         self.pub_cmd = self.create_publisher(Float64MultiArray, msg_defs.SUSCEPTANCE_CMD.name, COMMAND_PUB_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, msg_defs.DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
-        n_angles = int(np.asarray(self.design_sim.reset().rel_angles_rad).size)
-        machine_ids = tuple(self.design_sim.machine_ids)
-        self._expected_ids = {'angles': machine_ids[len(machine_ids) - n_angles:], 'speeds': machine_ids,
-                              'phasors': tuple(range(1, self.n_tcsc + 1)), 'currents': machine_ids}
-        self._required = list(self.measurement_parts())
-        for part in self._required:
+        self.assembler = SampleAssembler(self.measurement_parts(), self.plant, on_restart=self._on_restart)
+        for part in self.assembler.parts:
             spec = _PART_SPECS[part]
             self.create_subscription(Float64MultiArray, spec.name,
                                      lambda m, part=part, spec=spec: self._on_part(part, spec, m),
                                      MEASUREMENT_QOS)
-        self._parts: dict[int, dict[str, msg_defs.LabelledArray]] = {}
-        self._last_k = -1
-        self._last_u = np.zeros(self.n_tcsc)
-        self.rejected = 0
-        self.out_of_order = 0
-        self.duplicates = 0
         self.fallbacks = 0
-        self.restarts = 0
         self.over_budget = 0
         self.last_fallback_reason = ''
         self.timer = StepTimer()
@@ -121,15 +106,15 @@ class ControllerNode(Node):
 
     # -- construction ------------------------------------------------------------------------
     def _build_controller(self):
+        """The registry's controller for ``self.plant`` (NodeConfigError on bad parameters)."""
         from tcsc_control.registry import make_controller
 
-        design_sim = simulator_from_parameters(self)
         try:
-            controller = make_controller(self.policy, design_sim, **self.controller_params())
+            controller = make_controller(self.policy, self.plant, **self.controller_params())
         except ValueError as exc:  # ControllerConfigError
             raise NodeConfigError(str(exc)) from exc
         controller.reset()
-        return controller, design_sim
+        return controller
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         if not hasattr(self, 'controller'):
@@ -146,62 +131,31 @@ class ControllerNode(Node):
         return SetParametersResult(successful=True)
 
     # -- measurement path --------------------------------------------------------------------
+    rejected = property(lambda self: self.assembler.rejected)
+    out_of_order = property(lambda self: self.assembler.out_of_order)
+    duplicates = property(lambda self: self.assembler.duplicates)
+    restarts = property(lambda self: self.assembler.restarts)
+
     def _on_part(self, part: str, spec: msg_defs.TopicSpec, msg: Float64MultiArray) -> None:
-        if part not in self._required:
+        if part not in self.assembler.parts:
             return  # not a topic this controller feeds back (the node does not subscribe to it)
         try:
-            arr = decode(spec, msg, expected_ids=self._expected_ids[part])
+            arr = decode(spec, msg, expected_ids=self.assembler.expected_ids[part])
         except MalformedMessage as exc:
-            self.rejected += 1
+            self.assembler.reject()
             if self._log_throttle():
                 self.get_logger().warning(f'rejected measurement ({self.rejected} so far): {exc}')
             return
-        k = arr.sample
-        if k == 0 and self._last_k > 0:
-            # A new simulator run (sample 0 again): start over instead of ignoring it.
-            self.restarts += 1
-            previous, self._last_k = self._last_k, -1
-            self._parts.clear()
-            self._last_u = np.zeros(self.n_tcsc)
-            self.controller.reset()
-            self.get_logger().info(f'sample 0 after sample {previous}: new run, controller reset')
-        if k <= self._last_k:
-            if k == self._last_k:
-                self.duplicates += 1
-            else:
-                self.out_of_order += 1
-            return
-        parts = self._parts.setdefault(k, {})
-        if part in parts:
-            self.duplicates += 1
-            return
-        parts[part] = arr
-        if len(parts) == len(self._required):
-            # Older incomplete samples can never complete in order any more.
-            for old in [s for s in self._parts if s <= k]:
-                if old != k:
-                    self.out_of_order += 1
-                del self._parts[old]
-            self._compute(k, parts)
-        elif len(self._parts) > 64:
-            del self._parts[min(self._parts)]
+        sample = self.assembler.add(part, arr)
+        if sample is not None:
+            self._compute(sample)
 
-    def _compute(self, k: int, parts: dict[str, msg_defs.LabelledArray]) -> None:
-        t_s = next(iter(parts.values())).t_s
-        nan = math.nan
-        sample = Sample(k=k, t_s=t_s,
-                        rel_angles_rad=(parts['angles'].flat.copy() if 'angles' in parts
-                                        else np.full(len(self._expected_ids['angles']), nan)),
-                        speeds_pu=(parts['speeds'].flat.copy() if 'speeds' in parts
-                                   else np.full(self.n_machines, nan)),
-                        tcsc_phasors=(parts['phasors'].values.copy() if 'phasors' in parts
-                                      else np.full((self.n_tcsc, 4), nan)),
-                        u_pu=self._last_u.copy())
-        if 'currents' in parts:
-            it = parts['currents'].flat
-            sample.extra.update({f'It_pu_{m}': float(v) for m, v in zip(parts['currents'].item_ids, it)})
-            if it.size == 1:
-                sample.extra['It_pu'] = float(it[0])
+    def _on_restart(self, previous: int) -> None:
+        self.controller.reset()
+        self.get_logger().info(f'sample 0 after sample {previous}: new run, controller reset')
+
+    def _compute(self, sample: Sample) -> None:
+        k, t_s = sample.k, sample.t_s
         t0 = time.perf_counter()
         reason = ''
         try:
@@ -221,9 +175,8 @@ class ControllerNode(Node):
             u = np.zeros(self.n_tcsc)
             if self._log_throttle():
                 self.get_logger().warning(f'sample {k}: {reason}; publishing nominal compensation')
-        u = np.clip(u, self.u_min, self.u_max)
-        self._last_u = u
-        self._last_k = k
+        u = np.clip(u, self.plant.u_min, self.plant.u_max)
+        self.assembler.last_u = u
         self.pub_cmd.publish(encode(msg_defs.SUSCEPTANCE_CMD, t_s, k, u))
         try:
             self._last_diag = dict(self.controller.diagnostics())
@@ -232,11 +185,11 @@ class ControllerNode(Node):
 
     # -- reporting ---------------------------------------------------------------------------
     def counters(self) -> dict[str, Any]:
-        out: dict[str, Any] = {'policy': self.policy, 'last_sample': self._last_k, 'rejected': self.rejected,
-                               'out_of_order': self.out_of_order, 'duplicates': self.duplicates,
+        a = self.assembler
+        out: dict[str, Any] = {'policy': self.policy, 'last_sample': a.last_k, 'rejected': a.rejected,
+                               'out_of_order': a.out_of_order, 'duplicates': a.duplicates,
                                'fallbacks': self.fallbacks, 'over_budget': self.over_budget,
-                               'restarts': self.restarts,
-                               'last_fallback_reason': self.last_fallback_reason}
+                               'restarts': a.restarts, 'last_fallback_reason': self.last_fallback_reason}
         out.update({f'step_{k}': v for k, v in self.timer.stats().items()})
         for key, value in self._last_diag.items():
             if isinstance(value, (int, float, str, bool)) and not (isinstance(value, float) and not math.isfinite(value)):

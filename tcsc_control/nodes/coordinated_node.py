@@ -35,7 +35,7 @@ class CoordinatedControllerNode(ControllerNode):
         super().__init__(node_name, **kwargs)
 
     def measurement_parts(self) -> tuple[str, ...]:
-        # Algorithm 4.3/4.4 and the LQR use the measured relative rotor angles only (SPEC §4.10:
+        # Algorithm 4.3/4.4 and the LQR use the measured relative rotor angles only (Section 4.10:
         # "measurements: δ2, δ3, δ4"); the TCSC bus phasors are predicted by the design model.
         return ('angles',)
 

@@ -53,20 +53,23 @@ class STCControllerNode(ControllerNode):
         self.declare_parameter('adapt', True, d(description='False: fixed model theta0'))
 
     def _build_controller(self):
-        controller, design_sim = super()._build_controller()
+        controller = super()._build_controller()
         # A signal that names a machine or key the plant does not have would be rejected at every
         # sample (u = 0 forever): refuse it at start-up instead.
         import math
 
         from tcsc_control.stc.self_tuning import read_signal
 
-        probe = design_sim.reset()
+        probe = self.plant.probe_sample()
         for spec in self.get_parameter('signals').value:
+            kind, _, arg = str(spec).partition(':')
+            if kind == 'extra' and not arg.startswith('It_pu'):
+                continue  # not measured over ROS: measurement_parts() says so
             if not math.isfinite(read_signal(probe, str(spec))):
                 raise NodeConfigError(f'signal {spec!r} does not exist in case '
                                       f'{self.get_parameter("case").value!r} (machines '
-                                      f'{list(design_sim.machine_ids)}; speed:i and rel_angle:j are 0-based)')
-        return controller, design_sim
+                                      f'{list(self.plant.machine_ids)}; speed:i and rel_angle:j are 0-based)')
+        return controller
 
     def measurement_parts(self) -> tuple[str, ...]:
         """The topics the configured output signals come from."""

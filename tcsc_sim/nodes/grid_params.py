@@ -48,3 +48,14 @@ def simulator_from_parameters(node):
         return make_simulator(p('case').value, scenario, **({'h_s': h} if h > 0 else {}))
     except (ValueError, OSError) as exc:  # CaseError, ScenarioError are ValueErrors
         raise NodeConfigError(str(exc)) from exc
+
+
+def plant_from_parameters(node):
+    """The tcsc_sim.plant.PlantDescription of the plant the node's grid parameters describe.
+
+    The plant is built once because its constructor is what checks the scenario against the case
+    (the same refusal as the simulator node's: NodeConfigError); only the description is kept.
+    """
+    from tcsc_sim.plant import PlantDescription
+
+    return PlantDescription.from_simulator(simulator_from_parameters(node))
