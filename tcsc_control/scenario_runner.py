@@ -26,8 +26,16 @@ from tcsc_sim import metrics
 from tcsc_sim.latency import latency_summary
 
 SETTLING_BAND_RAD = np.deg2rad(1.0)
-COORDINATED_POLICIES = ('coordinated', 'nmpc', 'lqr', 'coordinated-switch', 'none')
 STC_POLICIES = ('stc',)
+
+
+def coordinated_policies() -> tuple[str, ...]:
+    """The policies the coordinated controller node runs: every controller of
+    ``tcsc_control.registry`` except the SMIB designs (``smib_*``) and the STC (its own node)."""
+    from tcsc_control.registry import available_controllers
+
+    return tuple(n for n in available_controllers()
+                 if not n.startswith('smib_') and n not in STC_POLICIES)
 
 
 class ScenarioRunError(RuntimeError):
@@ -42,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--fault-at', type=float, default=0.0, help='fault time (s)')
     ap.add_argument('--trip-line', default='', help='line FROM-TO opened when the fault clears')
     ap.add_argument('--controller', default='coordinated',
-                    help=f'policy: {", ".join(COORDINATED_POLICIES + STC_POLICIES)}')
+                    help=f'policy: {", ".join(coordinated_policies() + STC_POLICIES)}')
     ap.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep')
     ap.add_argument('--duration', type=float, default=10.0, help='simulated time (s)')
     ap.add_argument('--h', type=float, default=0.0, help='control sample (s); 0 = case default')

@@ -1,10 +1,13 @@
-"""The Simulator step API shared by offline studies and the ROS simulator node (issue 3 item 4).
+"""The Simulator step API shared by offline studies and the ROS simulator node.
 
 Every plant (classical multimachine, classical SMIB, detailed models) implements ``Simulator``:
 ``reset()`` returns sample 0 at t = 0 (events at t = 0 take effect right after it), ``step(u)``
 clamps u to [u_min, u_max] (counting clamps), holds it over [t_k, t_k + h] (zero-order hold; events
 inside the interval handled exactly with sub-steps) and returns sample k+1.
 ``run_closed_loop`` is the one loop: u_k = controller.compute(sample_k), sample_{k+1} = sim.step(u_k).
+Every offline study runs it (Chapters 3-5, the scenario runner, the CLI ``simulate``); an open-loop
+command sequence goes through it as ``OpenLoop``. The impaired wide-area loop
+(``tcsc_control.channel.loop``) puts links between the two calls of the same loop.
 """
 from __future__ import annotations
 
@@ -53,7 +56,31 @@ def make_simulator(case: str | object, scenario: Scenario | None = None, h_s: fl
 
 @dataclass
 class Trajectory:
-    """Sampled closed-loop run: row k is sample k (t = k h)."""
+    """Sampled closed-loop run: row k is sample k (t = k h).
+
+    Attributes
+    ----------
+    t_s : ndarray, shape (K,)
+        Sample times.
+    rel_angles_rad, speeds_pu, tcsc_phasors, electrical_power_pu : ndarray
+        The Sample fields per row (``tcsc_phasors`` shape (K, n_tcsc, 4)).
+    u_pu : ndarray, shape (K, n_tcsc)
+        Row k: the (clamped) command held over [t_k, t_{k+1}]; the last row repeats the one before.
+    stable : bool
+        False once the plant reported loss of synchronism.
+    lost_synchronism_at_s : float or None
+        Time of the first sample that reported it.
+    extra : dict of str to ndarray
+        Every ``Sample.extra`` key, one value per row (NaN where a sample lacks it).
+    diagnostics : list of dict
+        ``controller.diagnostics()`` after each compute (empty without a controller or method).
+    wall_time_s : float
+        Wall time of the loop.
+    clamped_commands : int
+        Commands the simulator had to clamp.
+    u_min, u_max : ndarray or None
+        The command range of the run (the simulator's).
+    """
 
     t_s: np.ndarray
     rel_angles_rad: np.ndarray
@@ -67,6 +94,8 @@ class Trajectory:
     diagnostics: list[dict] = field(default_factory=list)
     wall_time_s: float = 0.0
     clamped_commands: int = 0
+    u_min: np.ndarray | None = None
+    u_max: np.ndarray | None = None
 
     @property
     def samples(self) -> int:
@@ -79,13 +108,53 @@ def _stack(rows: list, width_shape: tuple) -> np.ndarray:
     return np.asarray(rows, dtype=float).reshape((len(rows),) + width_shape)
 
 
+class OpenLoop:
+    """An open-loop command sequence as a controller: u_k = ``fn(k, sample_k)`` on every TCSC.
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(k, sample) -> float``, the command of sample k (k counts from 0 after ``reset``).
+    n_tcsc : int
+        Number of TCSCs of the plant (the command is repeated on each).
+    """
+
+    def __init__(self, fn, n_tcsc: int = 1) -> None:
+        self.fn = fn
+        self.n_tcsc = int(n_tcsc)
+        self.k = 0
+
+    def reset(self) -> None:
+        self.k = 0
+
+    def compute(self, sample: Sample) -> np.ndarray:
+        u = np.full(self.n_tcsc, float(self.fn(self.k, sample)))
+        self.k += 1
+        return u
+
+
 def run_closed_loop(sim: Simulator, controller=None, duration_s: float | None = None,
                     stop_on_loss: bool = False) -> Trajectory:
-    """Run the loop for ``duration_s`` (default: the scenario's) and return the trajectory.
+    """Run the loop for ``duration_s`` and return the trajectory.
 
-    u_k = controller.compute(sample_k) (zeros = nominal compensation when controller is None);
-    ``u_pu[k]`` of the trajectory is the command held over [t_k, t_{k+1}] (the last row repeats the
-    previous command). ``stable`` is False once the plant reports loss of synchronism.
+    Parameters
+    ----------
+    sim : Simulator
+        The plant; ``reset()`` is called first.
+    controller : object, optional
+        ``compute(sample) -> u`` (n_tcsc values); ``reset()`` and ``diagnostics()`` are called
+        when it has them. None: zeros (nominal compensation). An open-loop sequence: ``OpenLoop``.
+    duration_s : float, optional
+        Simulated time (default: the scenario's).
+    stop_on_loss : bool
+        Stop at the first sample that reports loss of synchronism (it is the last row).
+
+    Returns
+    -------
+    Trajectory
+        Row k is sample k; ``u_pu[k]`` is the command held over [t_k, t_{k+1}] (the last row
+        repeats the previous command); ``stable`` is False once the plant reports loss of
+        synchronism.
     """
     if duration_s is None:
         duration_s = sim.scenario.duration_s
@@ -128,4 +197,5 @@ def run_closed_loop(sim: Simulator, controller=None, duration_s: float | None = 
         electrical_power_pu=_stack([s.electrical_power_pu if s.electrical_power_pu is not None
                                     else np.full(n_gen, np.nan) for s in samples], (n_gen,)),
         stable=lost_at is None, lost_synchronism_at_s=lost_at, extra=extra, diagnostics=diags,
-        wall_time_s=wall, clamped_commands=sim.clamped_commands)
+        wall_time_s=wall, clamped_commands=sim.clamped_commands,
+        u_min=np.array(sim.u_min, dtype=float), u_max=np.array(sim.u_max, dtype=float))

@@ -97,8 +97,8 @@ def test_nominal_member_is_the_default_run():
     a = chapter3.simulate(case, st, 'lqr', 'accurate', 1.0)
     b = chapter3.simulate(case, st, 'lqr', 'accurate', 1.0, member=NOMINAL)
     c = chapter3.simulate(case, st, 'lqr', 'accurate', 1.0, member=Member('x', 1e-6))
-    assert (a.delta_rad == b.delta_rad).all()
-    assert c.delta_rad[0] == pytest.approx(1e-6, abs=1e-15)
+    assert (a.extra['delta_dev_rad'] == b.extra['delta_dev_rad']).all()
+    assert c.extra['delta_dev_rad'][0] == pytest.approx(1e-6, abs=1e-15)
 
 
 def test_cli_ensemble_json_and_markdown(tmp_path, capsys):
@@ -113,11 +113,12 @@ def test_cli_ensemble_json_and_markdown(tmp_path, capsys):
     for i in range(2):
         paths.append(tmp_path / f'part{i}.json')
         paths[-1].write_text(json.dumps(raw))
-    assert study_main(['chapter3', '--merge', *map(str, paths)]) == 0
+    assert study_main(['results', '--studies', 'chapter3', '--merge', *map(str, paths)]) == 0
     md = capsys.readouterr().out
     assert md.startswith('## Chapter 3') and f'({2 * len(ROUND_OFF)} members)' in md
     assert '3.7.1: GPC damps fastest (into ±1°) (euler_semi)' in md
-    assert study_main(['chapter3', '--merge', str(tmp_path / 'missing.json')]) == 2
+    assert study_main(['results', '--studies', 'chapter3', '--merge',
+                       str(tmp_path / 'missing.json')]) == 2
 
 
 @pytest.mark.slow

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from tcsc_control.study import chapter4
+from tcsc_control.study.contingencies import CONTINGENCIES
 from tcsc_control.study.cli import build_parser, main
 from tcsc_sim import ensemble
 
@@ -140,7 +141,7 @@ def test_cct_enlarged_by_coordinated_at_gen3_only():
 
 
 def test_cli_json(capsys, monkeypatch):
-    monkeypatch.setattr(chapter4, 'CONTINGENCIES', {'gen3_3c': (3, 3)})
+    monkeypatch.setattr(chapter4, 'CONTINGENCIES', {'gen3_3c': CONTINGENCIES['gen3_3c']})
     monkeypatch.setattr(chapter4, 'CONTROLLERS', ('none', 'coordinated'))
     assert main(['chapter4', '--json', '--no-cct', '--no-figures']) == 0
     out = json.loads(capsys.readouterr().out)
@@ -156,7 +157,7 @@ def test_cli_registered():
 
 
 def test_figures_written(tmp_path, monkeypatch):
-    monkeypatch.setattr(chapter4, 'CONTINGENCIES', {'gen4_10c': (4, 10)})
+    monkeypatch.setattr(chapter4, 'CONTINGENCIES', {'gen4_10c': CONTINGENCIES['gen4_10c']})
     res = chapter4.run_study(('none', 'nmpc'), duration_s=10.0, cct=False, out_dir=str(tmp_path))
     names = sorted(p.split('/')[-1] for p in res['figures'])
     assert names == ['gen4_10c_angles.png', 'gen4_10c_control.png', 'gen4_10c_speeds.png']

@@ -50,7 +50,7 @@ def dear3():
 @pytest.fixture(scope='module')
 def first3():
     """5.9.4 (light) on the first version's network (TCSC on 6-7, ±0.5 p.u.) over ROUND_OFF_3."""
-    return c5.ensemble_runs(c5.ROUND_OFF_3, studies=('5.9.4',), light=True, four_case=c5.FOUR_FIRST)
+    return c5.ensemble_runs(c5.ROUND_OFF_3, studies=('5.9.4',), light=True, four_case=c5.FOUR_MACHINE_DETAILED_TCSC67)
 
 
 def every(values):
@@ -208,7 +208,7 @@ def test_ensemble_raw_is_json_and_merges(smib5):
 def test_cli_ensemble_flag(smib5, capsys, monkeypatch):
     calls = []
 
-    def fake(members=ROUND_OFF, studies=c5.STUDIES, light=False, four_case=c5.FOUR):
+    def fake(members=ROUND_OFF, studies=c5.STUDIES, light=False, four_case=c5.FOUR_MACHINE_DETAILED):
         calls.append((tuple(studies), four_case))
         return smib5
 
@@ -217,9 +217,9 @@ def test_cli_ensemble_flag(smib5, capsys, monkeypatch):
     assert capsys.readouterr().out.strip() == c5.ensemble_markdown(smib5).strip()
     assert cli_main(['chapter5', '--ensemble', '--json']) == 0
     assert json.loads(capsys.readouterr().out) == smib5
-    assert cli_main(['chapter5', '--ensemble', '--study', '5.9.4', '--four-case', c5.FOUR_FIRST]) == 0
+    assert cli_main(['chapter5', '--ensemble', '--study', '5.9.4', '--four-case', c5.FOUR_MACHINE_DETAILED_TCSC67]) == 0
     capsys.readouterr()
-    assert calls == [(('5.9.2', '5.9.3'), c5.FOUR), (c5.STUDIES, c5.FOUR), (('5.9.4',), c5.FOUR_FIRST)]
+    assert calls == [(('5.9.2', '5.9.3'), c5.FOUR_MACHINE_DETAILED), (c5.STUDIES, c5.FOUR_MACHINE_DETAILED), (('5.9.4',), c5.FOUR_MACHINE_DETAILED_TCSC67)]
 
 
 def test_cli_json_and_figures(tmp_path, capsys):

@@ -1,6 +1,6 @@
 """``tcsc_study chapter3``: Chapter 3 studies — GPC vs DFL vs LQR on the classical SMIB (Sec 3.7).
 
-Studies (SPEC §3.5), each with no control, GPC (N = 2, ρ1 = 100, ρ2 = 0, unconstrained then
+Studies (Sec 3.7), each with no control, GPC (N = 2, ρ1 = 100, ρ2 = 0, unconstrained then
 clipped), DFL and LQR (Q = diag(1, 1), R = 1), and each with the plant integrated accurately
 (RK4, 1 ms sub-steps: the reference) and by forward Euler at the 0.01 s sample (the text does not
 say how its plant was integrated); as an extra, also by semi-implicit Euler at 0.01 s, the scheme
@@ -43,8 +43,10 @@ from tcsc_control.smib.model import SmibDesignModel
 from tcsc_sim import metrics
 from tcsc_sim.ensemble import (FRAGILE, NOMINAL, ROUND_OFF, Member, kernel_path, ordering, spread,
                                verdict)
-from tcsc_sim.events import (Fault, MechanicalPowerModulation, ParameterOverride, Scenario,
-                             VoltageModulation)
+from tcsc_control.study import contingencies
+from tcsc_control.study.cli import add_study
+from tcsc_sim.events import MechanicalPowerModulation, ParameterOverride, VoltageModulation
+from tcsc_sim.simulator import Trajectory, run_closed_loop
 from tcsc_sim.smib_classical import SmibClassicalCase, load_chapter3_case
 
 H_S = 0.01
@@ -73,7 +75,7 @@ class Study:
 
     key: str
     title: str
-    fault_cycles: float
+    contingency: str            # tcsc_control.study.contingencies name (the fault)
     plant_events: tuple = ()
     model_overrides: dict = field(default_factory=dict)
 
@@ -81,16 +83,19 @@ class Study:
 def studies(case: SmibClassicalCase) -> dict[str, Study]:
     d373 = -1.91
     return {
-        '3.7.1': Study('3.7.1', 'Bounded control, D = 0.5, 10-cycle fault', 10.0),
-        '3.7.2': Study('3.7.2', "Controllers' Be 20 % low (B' = 0.8 Be), 10-cycle fault", 10.0,
+        '3.7.1': Study('3.7.1', 'Bounded control, D = 0.5, 10-cycle fault', 'smib_classical_10c'),
+        '3.7.2': Study('3.7.2', "Controllers' Be 20 % low (B' = 0.8 Be), 10-cycle fault",
+                       'smib_classical_10c',
                        model_overrides={'Be': 0.8 * case.Be}),
-        '3.7.3': Study('3.7.3', 'Plant D = -1.91, controllers D\' = 1.1 D, 9-cycle fault', 9.0,
+        '3.7.3': Study('3.7.3', 'Plant D = -1.91, controllers D\' = 1.1 D, 9-cycle fault',
+                       'smib_classical_9c',
                        plant_events=(ParameterOverride('D', d373),),
                        model_overrides={'D': 1.1 * d373}),
-        '3.7.4': Study('3.7.4', 'V(t) = V0 + 0.125 cos(3.77 t), controllers V0, 9-cycle fault', 9.0,
+        '3.7.4': Study('3.7.4', 'V(t) = V0 + 0.125 cos(3.77 t), controllers V0, 9-cycle fault',
+                       'smib_classical_9c',
                        plant_events=(VoltageModulation(0.125, 3.77),)),
         'prime_mover': Study('prime_mover', 'Tm(t) = Tm0 + 0.05 cos(4.54 t), controllers Tm0, '
-                             '9-cycle fault', 9.0,
+                             '9-cycle fault', 'smib_classical_9c',
                              plant_events=(MechanicalPowerModulation(0.05, 4.54),)),
     }
 
@@ -107,27 +112,36 @@ def make_controller(name: str, model: SmibDesignModel, **gpc_options: Any):
     raise ValueError(f'unknown controller {name!r}; allowed: {CONTROLLER_NAMES}')
 
 
-@dataclass
-class Run:
-    t_s: np.ndarray
-    delta_rad: np.ndarray      # deviation from δe
-    omega_pu: np.ndarray       # speed deviation
-    u_pu: np.ndarray           # command held over [t_k, t_k+1] (last repeats)
-    lost_synchronism_at_s: float | None
-    solve_ms: list[float]
-
-
 def simulate(case: SmibClassicalCase, study: Study, controller_name: str, integrator: str,
              duration_s: float = DURATION_S, h_s: float = H_S, *, member: Member = NOMINAL,
-             **gpc_options: Any) -> Run:
-    """Closed loop u_k = controller(sample_k); stops at loss of synchronism.
+             **gpc_options: Any) -> Trajectory:
+    """One Sec 3.7 run: ``run_closed_loop`` (u_k = controller(sample_k)), stopped at loss of
+    synchronism.
 
-    ``member`` perturbs the run (tcsc_sim.ensemble): the fault lasts ``member.fault_offset_s``
-    longer and the initial rotor angle is offset by ``member.angle_offset_rad``.
+    Parameters
+    ----------
+    case : SmibClassicalCase
+        The classical SMIB (Sec 3.7, Appendix A data).
+    study : Study
+        The Sec 3.7 case: fault, plant events, the controllers' model overrides.
+    controller_name : str
+        One of ``CONTROLLER_NAMES``.
+    integrator : str
+        Plant integration, one of ``INTEGRATORS``.
+    member : Member
+        Perturbs the run (tcsc_sim.ensemble): the fault lasts ``member.fault_offset_s`` longer and
+        the initial rotor angle is offset by ``member.angle_offset_rad``.
+    **gpc_options
+        Overrides of the GPC settings (``horizon``, ``constrained`` ...).
+
+    Returns
+    -------
+    Trajectory
+        ``extra['delta_dev_rad']`` is δ − δe, ``extra['omega_dev_pu']`` the speed deviation,
+        ``u_pu[:, 0]`` the command; ``diagnostics`` carry the GPC's ``solve_ms``.
     """
-    scenario = Scenario(events=(Fault.cycles(bus=1, n_cycles=study.fault_cycles),)
-                        + tuple(study.plant_events), duration_s=duration_s, name=study.key)
-    scenario = member.scenario(scenario)
+    scenario = member.scenario(contingencies.get(study.contingency).scenario(
+        duration_s, *study.plant_events, name=study.key))
     if integrator not in INTEGRATORS:
         raise ValueError(f'unknown plant integration {integrator!r}; allowed: {INTEGRATORS}')
     sim = case.make_simulator(scenario, h_s=h_s,
@@ -135,34 +149,18 @@ def simulate(case: SmibClassicalCase, study: Study, controller_name: str, integr
     member.apply(sim)
     model = SmibDesignModel.from_case(case, h_s=h_s, **study.model_overrides)
     ctl = make_controller(controller_name, model, **gpc_options)
-    if ctl is not None:
-        ctl.reset()
-    sample = sim.reset()
-    n = int(round(duration_s / h_s))
-    t, dl, om, us, solve = [sample.t_s], [sample.extra['delta_dev_rad']], \
-        [sample.extra['omega_dev_pu']], [], []
-    for _ in range(n):
-        if ctl is None:
-            u = np.zeros(1)
-        else:
-            u = ctl.compute(sample)
-            if 'solve_ms' in ctl.diagnostics():
-                solve.append(ctl.diagnostics()['solve_ms'])
-        sample = sim.step(u)
-        us.append(float(sample.u_pu[0]))
-        t.append(sample.t_s)
-        dl.append(sample.extra['delta_dev_rad'])
-        om.append(sample.extra['omega_dev_pu'])
-        if sample.lost_synchronism:
-            break
-    us.append(us[-1] if us else 0.0)
-    return Run(np.array(t), np.array(dl), np.array(om), np.array(us), sim.lost_synchronism_at_s,
-               solve)
+    return run_closed_loop(sim, ctl, duration_s, stop_on_loss=True)
 
 
-def run_metrics(run: Run, case: SmibClassicalCase, h_s: float = H_S) -> dict[str, Any]:
+def solve_times_ms(traj: Trajectory) -> list[float]:
+    """The controller's per-sample solve times (ms) of a run (the GPC reports them)."""
+    return [d['solve_ms'] for d in traj.diagnostics if 'solve_ms' in d]
+
+
+def run_metrics(run: Trajectory, case: SmibClassicalCase, h_s: float = H_S) -> dict[str, Any]:
     """The metrics table row for one run (definitions in the module docstring)."""
-    deg = np.degrees(run.delta_rad)
+    deg = np.degrees(run.extra['delta_dev_rad'])
+    u_pu = run.u_pu[:, 0]
     t = run.t_s
     lost = run.lost_synchronism_at_s is not None
     stable = not lost
@@ -176,7 +174,7 @@ def run_metrics(run: Run, case: SmibClassicalCase, h_s: float = H_S) -> dict[str
     if stable:
         for key, band in (('1deg', 1.0), ('0.1deg', 0.1)):
             settling[key] = metrics.settling_time(t, deg, final_deg, band)
-    u_cmd = run.u_pu[:-1]
+    u_cmd = u_pu[:-1]
     return {
         'stable': stable,
         'lost_synchronism_at_s': run.lost_synchronism_at_s,
@@ -187,7 +185,7 @@ def run_metrics(run: Run, case: SmibClassicalCase, h_s: float = H_S) -> dict[str
         'time_at_limit_s': metrics.time_at_limit(u_cmd, case.u_min, case.u_max, h_s)
         if u_cmd.size else 0.0,
         'final_offset_deg': final_deg,
-        'final_offset_u': float(np.mean(run.u_pu[tail])),
+        'final_offset_u': float(np.mean(u_pu[tail])),
         'residual_pp_deg': float(np.ptp(deg[t > t[-1] - 2.0])) if not lost else None,
         'positive_control_peaks': positive_peaks(u_cmd),
         'duration_s': float(t[-1]),
@@ -224,7 +222,7 @@ def run_all(case: SmibClassicalCase | None = None, duration_s: float = DURATION_
             keys: list[str] | None = None, integrators=INTEGRATORS,
             out_dir: str | None = None, gpc_variants: bool = True, *,
             member: Member = NOMINAL) -> tuple[dict[str, Any], dict]:
-    """All studies: (JSON-ready result, {(study, integrator, controller): Run})."""
+    """All studies: (JSON-ready result, {(study, integrator, controller): Trajectory})."""
     case = case or load_chapter3_case()
     all_studies = studies(case)
     keys = keys or list(all_studies)
@@ -260,7 +258,8 @@ def run_all(case: SmibClassicalCase | None = None, duration_s: float = DURATION_
         for label, opts in GPC_VARIANTS.items():
             run = simulate(case, st, 'gpc', 'accurate', duration_s, member=member, **opts)
             row = run_metrics(run, case)
-            row['median_solve_ms'] = float(np.median(run.solve_ms)) if run.solve_ms else None
+            solve_ms = solve_times_ms(run)
+            row['median_solve_ms'] = float(np.median(solve_ms)) if solve_ms else None
             result['gpc_variants'][key][label] = row
     if out_dir is not None:
         result['figures'] = figures
@@ -569,7 +568,7 @@ def ensemble_markdown(raw: dict) -> str:
     return '\n'.join(lines)
 
 
-def plot_study(case: SmibClassicalCase, study: Study, integrator: str, runs: dict[str, Run],
+def plot_study(case: SmibClassicalCase, study: Study, integrator: str, runs: dict[str, Trajectory],
                out_dir: str) -> str:
     """Figs 3.1-3.4 style: rotor angle, speed and control against time, all controllers."""
     import matplotlib
@@ -586,9 +585,9 @@ def plot_study(case: SmibClassicalCase, study: Study, integrator: str, runs: dic
         label = name.upper() if name != 'none' else 'no control'
         if run.lost_synchronism_at_s is not None:
             label += f' (slips at {run.lost_synchronism_at_s:.2f} s)'
-        axes[0].plot(run.t_s, np.degrees(run.delta_rad), color=c, ls=ls, label=label)
-        axes[1].plot(run.t_s, run.omega_pu, color=c, ls=ls)
-        axes[2].step(run.t_s, run.u_pu, where='post', color=c, ls=ls)
+        axes[0].plot(run.t_s, np.degrees(run.extra['delta_dev_rad']), color=c, ls=ls, label=label)
+        axes[1].plot(run.t_s, run.extra['omega_dev_pu'], color=c, ls=ls)
+        axes[2].step(run.t_s, run.u_pu[:, 0], where='post', color=c, ls=ls)
     axes[0].set_ylim(-100, 140)
     axes[0].set_ylabel('rotor angle δ - δe (deg)')
     axes[1].set_ylabel('speed deviation ω (p.u.)')
@@ -643,36 +642,23 @@ def format_table(result: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
-def _main(args: argparse.Namespace) -> int:
+def _check_duration(args: argparse.Namespace) -> int | None:
     if args.duration <= 4.0 or not math.isfinite(args.duration):
         print('tcsc_study chapter3: --duration must be > 4 s (stability needs the last 4 s)',
               file=sys.stderr)
         return 2
-    t0 = time.perf_counter()
-    if args.merge:
-        from tcsc_sim.ensemble import merge_runs
-        parts = []
-        for path in args.merge:
-            try:
-                with open(path) as fh:
-                    parts.append(json.load(fh))
-            except (OSError, ValueError) as exc:
-                print(f'tcsc_study chapter3: cannot read {path}: {exc}', file=sys.stderr)
-                return 2
-        try:
-            raw = merge_runs(parts)
-        except (ValueError, KeyError) as exc:
-            print(f'tcsc_study chapter3: cannot merge: {exc}', file=sys.stderr)
-            return 2
-        print(json.dumps(raw, allow_nan=False) if args.json else ensemble_markdown(raw))
-        return 0
-    if args.ensemble:
-        from tcsc_control.study.results import print_ensemble
+    return None
 
-        raw = ensemble_runs(duration_s=args.duration, keys=args.study or None)
-        raw['wall_time_s'] = time.perf_counter() - t0
-        print_ensemble(raw, ensemble_markdown, args.json)
-        return 0
+
+def _ensemble(args: argparse.Namespace) -> dict:
+    t0 = time.perf_counter()
+    raw = ensemble_runs(duration_s=args.duration, keys=args.study or None)
+    raw['wall_time_s'] = time.perf_counter() - t0
+    return raw
+
+
+def _run(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
     out = None if args.no_figures else args.out
     result, _ = run_all(duration_s=args.duration, keys=args.study or None, out_dir=out)
     result['wall_time_s'] = time.perf_counter() - t0
@@ -686,9 +672,9 @@ def _main(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser('chapter3', help='Chapter 3: GPC vs DFL vs LQR on the classical SMIB',
-                              description=__doc__.splitlines()[0])
-    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p = add_study(subparsers, 'chapter3', help='Chapter 3: GPC vs DFL vs LQR on the classical SMIB',
+                  doc=__doc__, run=_run, ensemble=_ensemble, markdown=ensemble_markdown,
+                  check=_check_duration)
     p.add_argument('--out', default='chapter3_figures', metavar='DIR',
                    help='directory for the PNG figures (default: ./chapter3_figures)')
     p.add_argument('--no-figures', action='store_true', help='do not write figures')
@@ -696,10 +682,3 @@ def register(subparsers) -> None:
     p.add_argument('--study', action='append', choices=['3.7.1', '3.7.2', '3.7.3', '3.7.4',
                                                         'prime_mover'],
                    help='run only this study (repeatable)')
-    p.add_argument('--ensemble', action='store_true',
-                   help='run the round-off ensemble (tcsc_sim.ensemble.ROUND_OFF) and print the '
-                        'claims table (markdown); with --json the raw ensemble results')
-    p.add_argument('--merge', nargs='+', metavar='JSON',
-                   help='merge raw ensemble results (from --ensemble --json, e.g. one per numpy '
-                        'kernel path) and print the claims table (with --json the merged raw)')
-    p.set_defaults(func=_main)

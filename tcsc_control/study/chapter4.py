@@ -1,6 +1,6 @@
 """``tcsc_study chapter4``: Chapter 4 — multimachine NMPC, LQR and the coordinated controller (Sec 4.9).
 
-Contingencies (SPEC §4.10): bolted faults at generator terminals, cleared with no line switching:
+Contingencies (Sec 4.10; tcsc_control.study.contingencies): bolted faults at generator terminals, cleared with no line switching:
 ``gen2_20c`` (20 cycles at bus 2), ``gen3_3c`` (3 cycles at bus 3), ``gen4_10c`` (10 cycles at
 bus 4), each applied at t = 0 from the Appendix B equilibrium; 10 s runs, 1-cycle sampling, the
 case's TCSC (bundled: line 3-7, u ∈ [-0.5, 1/3] p.u.; ``--case four_machine_tcsc67`` the first
@@ -32,10 +32,14 @@ from tcsc_sim import metrics
 from tcsc_sim.latency import latency_summary
 from tcsc_sim import ensemble
 from tcsc_sim.ensemble import NOMINAL, ROUND_OFF, Member
+from tcsc_control.study import contingencies
+from tcsc_control.study.cli import add_study
+from tcsc_control.study.contingencies import Contingency
 from tcsc_sim.events import Fault, Scenario
 
 CASE = 'four_machine'
-CONTINGENCIES = {'gen2_20c': (2, 20), 'gen3_3c': (3, 3), 'gen4_10c': (4, 10)}
+#: the Sec 4.10 contingencies (tcsc_control.study.contingencies), in the text's order
+CONTINGENCIES: dict[str, Contingency] = {k: contingencies.CONTINGENCIES[k] for k in contingencies.CHAPTER4}
 CONTROLLERS = ('none', 'lqr', 'nmpc', 'coordinated')
 EXTRA_CONTROLLERS = ('coordinated-switch', 'coordinated-lyapunov', 'coordinated-reference')
 CCT_CONTROLLERS = ('none', 'lqr', 'coordinated')
@@ -59,8 +63,7 @@ def run_contingency(key: str, controller: str, *, duration_s: float = 10.0,
     ``case``: a case name, path or object (default the four-machine case)."""
     from tcsc_sim.simulator import make_simulator, run_closed_loop
 
-    bus, cycles = CONTINGENCIES[key]
-    scenario = member.scenario(Scenario(events=(Fault.cycles(bus, cycles),), duration_s=duration_s))
+    scenario = member.scenario(CONTINGENCIES[key].scenario(duration_s))
     sim = member.apply(make_simulator(CASE if case is None else case, scenario))
     ctrl = _controller(controller, sim, params or {})
     traj = run_closed_loop(sim, ctrl, duration_s)
@@ -344,7 +347,7 @@ def plot_contingency(key: str, runs: dict[str, tuple[dict, Any, np.ndarray]], ou
     files = []
     styles = {'none': ('k', ':'), 'lqr': ('tab:gray', '-.'), 'nmpc': ('tab:blue', '--'),
               'coordinated': ('tab:red', '-')}
-    bus, cyc = CONTINGENCIES[key]
+    cont = CONTINGENCIES[key]
     for kind in ('angles', 'speeds', 'control'):
         nrow = 1 if kind == 'control' else 3
         fig, axes = plt.subplots(nrow, 1, figsize=(7, 2.2 * nrow + 0.6), sharex=True, squeeze=False)
@@ -376,7 +379,7 @@ def plot_contingency(key: str, runs: dict[str, tuple[dict, Any, np.ndarray]], ou
             ax.grid(alpha=0.3)
         axes[0, 0].legend(fontsize=8, ncol=4, loc='best')
         axes[-1, 0].set_xlabel('time (s)')
-        fig.suptitle(f'{key}: fault at generator {bus} terminal, {cyc} cycles — {kind}')
+        fig.suptitle(f'{key}: fault at generator {cont.fault_bus} terminal, {cont.cycles:g} cycles — {kind}')
         fig.tight_layout()
         path = os.path.join(out_dir, f'{key}_{kind}.png')
         fig.savefig(path, dpi=110)
@@ -477,13 +480,11 @@ def print_tables(res: dict[str, Any], file=sys.stdout) -> None:
             print(f'{bus:6s} ' + ' '.join(cells), file=file)
 
 
-def _main(args: argparse.Namespace) -> int:
-    if args.ensemble:
-        from tcsc_control.study.results import print_ensemble
+def _ensemble(args: argparse.Namespace) -> dict[str, Any]:
+    return ensemble_runs(cct=not args.no_cct, cct_tolerance_s=args.cct_tolerance, case=args.case)
 
-        print_ensemble(ensemble_runs(cct=not args.no_cct, cct_tolerance_s=args.cct_tolerance,
-                                     case=args.case), ensemble_markdown, args.json)
-        return 0
+
+def _run(args: argparse.Namespace) -> int:
     controllers = list(CONTROLLERS) + (list(EXTRA_CONTROLLERS) if args.all_policies else [])
     params = {}
     if args.g0:
@@ -503,12 +504,11 @@ def _main(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser('chapter4', help='Chapter 4: multimachine NMPC / LQR / coordinated',
-                              description=__doc__.splitlines()[0])
-    p.add_argument('--json', action='store_true', help='print one JSON object')
-    p.add_argument('--case', default=CASE,
-                   help=f'four-machine case name or YAML path (default {CASE}; the first '
-                        "version's placement: four_machine_tcsc67)")
+    p = add_study(subparsers, 'chapter4', help='Chapter 4: multimachine NMPC / LQR / coordinated',
+                  doc=__doc__, run=_run, ensemble=_ensemble, markdown=ensemble_markdown,
+                  case=(CASE, f'four-machine case name or YAML path (default {CASE}; the first '
+                              "version's placement: four_machine_tcsc67)"),
+                  ensemble_help='the claims over the round-off ensemble (markdown; raw runs with --json)')
     p.add_argument('--out', default='chapter4_figures', metavar='DIR',
                    help='directory for the PNG figures (default: ./chapter4_figures)')
     p.add_argument('--no-figures', action='store_true', help='do not write figures')
@@ -517,8 +517,5 @@ def register(subparsers) -> None:
                    help='CCT bisection tolerance in s (default 1e-3)')
     p.add_argument('--all-policies', action='store_true',
                    help='also run coordinated-switch, coordinated-lyapunov, coordinated-reference')
-    p.add_argument('--ensemble', action='store_true',
-                   help='the claims over the round-off ensemble (markdown; raw runs with --json)')
     p.add_argument('--g0', action='store_true',
                    help="use the text's G = 0 design model (transconductances neglected)")
-    p.set_defaults(func=_main)

@@ -24,25 +24,29 @@ import argparse
 import json
 import math
 import time
-from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
 from tcsc_control.stc import bilinear_model as bm
 from tcsc_control.stc.self_tuning import make_stc
+from tcsc_control.study.cli import add_study
 from tcsc_sim import metrics
 from tcsc_sim.ensemble import (FRAGILE, NOMINAL, ROUND_OFF, Member, kernel_path, ordering, spread,
                                verdict)
 from tcsc_sim.events import Fault, LineTrip, Scenario
-from tcsc_sim.simulator import make_simulator
+from tcsc_sim.latency import latency_summary
+from tcsc_sim.simulator import OpenLoop, Trajectory, make_simulator, run_closed_loop
+from tcsc_control.study.contingencies import smib_terminal_fault
 
 SMIB = 'smib_detailed'
-FOUR = 'four_machine_detailed'
+FOUR_MACHINE_DETAILED = 'four_machine_detailed'
 #: the same plant on the first version's network (TCSC on 6-7, ±0.5 p.u., over-compensating)
-FOUR_FIRST = 'four_machine_detailed_tcsc67'
+FOUR_MACHINE_DETAILED_TCSC67 = 'four_machine_detailed_tcsc67'
 H_S = 1.0 / 60.0
 TRIP = (1, 2)                   # the plain parallel line of the detailed SMIB
+#: the detailed SMIB's extra signals the studies use (rotor angle, speed, armature current, terminal voltage)
+SMIB_SIGNALS = ('delta_rad', 'omega_pu', 'It_pu', 'Vt_pu')
 SPEED_BAND_PU = 1e-3            # settling band on the speed deviation (0.06 Hz)
 ANGLE_BAND_RAD = math.radians(1.0)
 STUDIES = ('5.9.1', '5.9.2', '5.9.3', '5.9.4')
@@ -62,110 +66,86 @@ PUBLISHED = {
 
 
 # ---------------------------------------------------------------------------------- runs
-@dataclass
-class Run:
-    """One closed-loop simulation, sampled at the control period (index 0 = t = 0)."""
+def simulate(case: str, events: Sequence, duration_s: float, controller: Any | None = None,
+             member: Member = NOMINAL) -> Trajectory:
+    """One run on ``case`` at the control period ``H_S``: ``run_closed_loop``, stopped at loss of
+    synchronism.
 
-    t_s: np.ndarray
-    u: np.ndarray                   # command applied over [t_k, t_k+1] (last entry repeated)
-    speeds: np.ndarray              # (K, nG)
-    rel_angles: np.ndarray          # (K, nG-1) (SMIB: [delta])
-    extra: dict[str, np.ndarray]
-    lost_synchronism: bool
-    u_min: float
-    u_max: float
-    diagnostics: list[dict[str, Any]] = field(default_factory=list)
-    wall_s: float = 0.0
+    Parameters
+    ----------
+    case : str
+        Built-in plant name (``SMIB`` or a detailed four-machine case).
+    events : sequence
+        Scenario events (``tcsc_control.study.contingencies``).
+    duration_s : float
+        Simulated time.
+    controller : object, optional
+        A controller (``compute``/``reset``/``diagnostics``), an ``OpenLoop`` command sequence, or
+        None (nominal compensation).
+    member : Member
+        Round-off ensemble member (``tcsc_sim.ensemble``): lengthens every fault of ``events`` by
+        its fault offset and adds its initial-angle offsets to the plant's initial state.
 
-
-def simulate(case: str, events: Sequence, duration_s: float,
-             controller: Any | None = None, u_fun: Callable[[int, Any], float] | None = None,
-             extra_keys: Sequence[str] = (), member: Member = NOMINAL) -> Run:
-    """Closed loop: controller.compute(sample) (or u_fun(k, sample), or 0) -> sim.step(u).
-
-    ``member`` (a round-off ensemble member, ``tcsc_sim.ensemble``) lengthens every fault of
-    ``events`` by its fault offset and adds its initial-angle offsets to the plant's initial state."""
-    t0 = time.perf_counter()
+    Returns
+    -------
+    Trajectory
+        ``u_pu[:, 0]`` the (first) TCSC command, ``extra`` the plant's extra signals
+        (``delta_rad``, ``omega_pu``, ``It_pu``, ``Vt_pu`` on the SMIB).
+    """
     scenario = member.scenario(Scenario(events=tuple(events), duration_s=duration_s))
     sim = member.apply(make_simulator(case, scenario, h_s=H_S))
-    s = sim.reset()
-    if controller is not None:
-        controller.reset()
-    n = int(round(duration_s / sim.h_s))
-    ts, us, ws, ras, diags = [], [], [], [], []
-    ex: dict[str, list[float]] = {k: [] for k in extra_keys}
-    lost = False
+    return run_closed_loop(sim, controller, duration_s, stop_on_loss=True)
 
-    def record(smp):
-        ts.append(smp.t_s)
-        ws.append(np.array(smp.speeds_pu, dtype=float))
-        ras.append(np.array(smp.rel_angles_rad, dtype=float))
-        for k in extra_keys:
-            ex[k].append(float(smp.extra.get(k, math.nan)))
 
-    record(s)
-    for k in range(n):
-        if controller is not None:
-            u = np.asarray(controller.compute(s), dtype=float).reshape(-1)
-            diags.append(controller.diagnostics())
-        elif u_fun is not None:
-            u = np.full(sim.n_tcsc, float(u_fun(k, s)))
-        else:
-            u = np.zeros(sim.n_tcsc)
-        u = np.clip(u, sim.u_min, sim.u_max)
-        us.append(float(u[0]))
-        s = sim.step(u)
-        record(s)
-        if s.lost_synchronism:
-            lost = True
-            break
-    us.append(us[-1] if us else 0.0)
-    return Run(t_s=np.array(ts), u=np.array(us), speeds=np.array(ws), rel_angles=np.array(ras),
-               extra={k: np.array(v) for k, v in ex.items()}, lost_synchronism=lost,
-               u_min=float(sim.u_min[0]), u_max=float(sim.u_max[0]), diagnostics=diags,
-               wall_s=time.perf_counter() - t0)
+def command(run: Trajectory) -> np.ndarray:
+    """The first TCSC's command per sample (the last entry repeats the one before)."""
+    return run.u_pu[:, 0]
 
 
 def smib_fault(n_cycles: float) -> tuple:
-    return (Fault.cycles(1, n_cycles, trip_line=TRIP),)
+    """A terminal fault of ``n_cycles`` on the detailed SMIB, cleared by opening line 1-2
+    (``tcsc_control.study.contingencies``: ``smib_7c``, ``smib_8c``)."""
+    return smib_terminal_fault(n_cycles, trip_line=TRIP)
 
 
 def smib_post_fault_reference(duration_s: float = 40.0, member: Member = NOMINAL) -> dict[str, float]:
     """Post-fault equilibrium (one line, u = 0): the SMIB after a plain trip of line 1-2, settled."""
-    r = simulate(SMIB, (LineTrip(*TRIP, 0.0),), duration_s,
-                 extra_keys=('delta_rad', 'omega_pu', 'It_pu', 'Vt_pu'), member=member)
+    r = simulate(SMIB, (LineTrip(*TRIP, 0.0),), duration_s, member=member)
     last = slice(-60, None)
-    ref = {k: float(np.mean(v[last])) for k, v in r.extra.items()}
+    ref = {k: float(np.mean(r.extra[k][last])) for k in SMIB_SIGNALS}
     ref['residual_speed_pu'] = float(np.max(np.abs(r.extra['omega_pu'][last] - 1.0)))
     return ref
 
 
-def smib_metrics(run: Run, ref: dict[str, float], clear_s: float) -> dict[str, Any]:
+def smib_metrics(run: Trajectory, ref: dict[str, float], clear_s: float) -> dict[str, Any]:
     """stable / settling / energy / limits for one SMIB run (angles deviation from the post-fault value)."""
     t = run.t_s
+    u = command(run)
+    u_min, u_max = float(run.u_min[0]), float(run.u_max[0])
+    lost = not run.stable
     w = run.extra['omega_pu']
     d = run.extra['delta_rad']
     last = t >= t[-1] - 1.0
-    stable = bool(not run.lost_synchronism and np.max(np.abs(w[last] - 1.0)) < SPEED_BAND_PU
+    stable = bool(not lost and np.max(np.abs(w[last] - 1.0)) < SPEED_BAND_PU
                   and np.ptp(d[last]) < math.radians(2.0))
     out: dict[str, Any] = {
         'stable': stable,
-        'lost_synchronism': bool(run.lost_synchronism),
+        'lost_synchronism': bool(lost),
         'settling_s': metrics.settling_time(t, w, 1.0, SPEED_BAND_PU) if stable else None,
         'settling_angle_s': (metrics.settling_time(t, d, float(np.mean(d[last])), ANGLE_BAND_RAD)
                              if stable else None),
-        'control_energy': metrics.control_energy(run.u, H_S),
-        'time_at_limit_s': metrics.time_at_limit(run.u, run.u_min, run.u_max, H_S),
+        'control_energy': metrics.control_energy(u, H_S),
+        'time_at_limit_s': metrics.time_at_limit(u, u_min, u_max, H_S),
         'peak_angle_deg': float(np.degrees(np.max(d))),
         'final_angle_offset_deg': float(np.degrees(np.mean(d[last]) - ref['delta_rad'])),
-        'final_u': float(np.mean(run.u[last])),
+        'final_u': float(np.mean(u[last])),
         'final_speed_offset_pu': float(np.mean(w[last]) - 1.0),
         'duration_s': float(t[-1]),
     }
-    after = (t > clear_s) & (run.u[:len(t)] >= run.u_max - 1e-9)
+    after = (t > clear_s) & (u[:len(t)] >= u_max - 1e-9)
     if after.any():   # first time the capacitor leaves its ceiling after having reached it
         k0 = int(np.flatnonzero(after)[0])
-        below = np.flatnonzero(run.u[k0:len(t)] < run.u_max - 1e-9)
+        below = np.flatnonzero(u[k0:len(t)] < u_max - 1e-9)
         out['ceiling_exit_s'] = float(t[k0 + below[0]]) if below.size else None
     else:
         out['ceiling_exit_s'] = None
@@ -178,9 +158,9 @@ def smib_metrics(run: Run, ref: dict[str, float], clear_s: float) -> dict[str, A
         vt = run.extra['Vt_pu']
         out['voltage_recovery_s'] = (metrics.settling_time(t, vt, ref['Vt_pu'], 0.02) if stable else None)
     if run.diagnostics:
-        ms = np.array([dd.get('solve_ms', math.nan) for dd in run.diagnostics])
-        out['stc_step_ms_median'] = float(np.nanmedian(ms))
-        out['stc_step_ms_p99'] = float(np.nanpercentile(ms, 99))
+        step_ms = latency_summary(dd.get('solve_ms', math.nan) for dd in run.diagnostics)
+        out['stc_step_ms_median'] = step_ms['median']
+        out['stc_step_ms_p99'] = step_ms['p99']
         dl = run.diagnostics[-1]
         out['rejected_inputs'] = int(dl.get('rejected_inputs', 0))
         out['regularization_resets'] = int(dl.get('regularization_resets', 0))
@@ -214,10 +194,10 @@ def identification_experiment(delta_ref: float, duration_s: float = 15.0,
     for n_cyc, levels, seed in IDENT_EXPERIMENTS:
         seq = _excitation(levels, seed, n)
         events = smib_fault(n_cyc) if n_cyc else (LineTrip(*TRIP, 0.0),)
-        r = simulate(SMIB, events, duration_s, u_fun=lambda k, s, seq=seq: seq[k] if s.t_s > 0.2 else 0.0,
-                     extra_keys=('delta_rad',), member=member)
-        if not r.lost_synchronism:
-            data.append((r.extra['delta_rad'] - delta_ref, r.u))
+        excitation = OpenLoop(lambda k, s, seq=seq: seq[k] if s.t_s > 0.2 else 0.0)
+        r = simulate(SMIB, events, duration_s, controller=excitation, member=member)
+        if r.stable:
+            data.append((r.extra['delta_rad'] - delta_ref, command(r)))
     return data
 
 
@@ -260,7 +240,7 @@ def _fixed_model_controller(sim_like, theta, rho1, delta_ref):
                     rho1=rho1, controller='one_step', y_offset=[delta_ref], yref=[0.0])
 
 
-class _Limits:
+class PlantLimits:
     """The few simulator attributes the STC factory reads (to build controllers before a run)."""
 
     def __init__(self, case: str) -> None:
@@ -269,13 +249,13 @@ class _Limits:
 
 
 # rho1 scaled so that rho1 / b1^2 equals the text's 0.1 / 0.43793^2 = 0.52 with this plant's identified
-# b1 (the text's u is a reactance in other units): rho1 = 0.52 * b1^2 (computed in study_591).
+# b1 (the text's u is a reactance in other units): rho1 = 0.52 * b1^2 (computed in reproduce_sec_5_9_1).
 RHO1_OVER_B1SQ = 0.1 / 0.43793 ** 2
 SCAN_RHO = (1e-4, 1e-3, 3e-3, 1e-2)
 SCAN_CYCLES = (7, 8, 10, 12, 15)
 
 
-def study_591(duration_s: float = 6.0, scan: bool = True, keep: dict | None = None,
+def reproduce_sec_5_9_1(duration_s: float = 6.0, scan: bool = True, keep: dict | None = None,
               member: Member = NOMINAL, ref: dict | None = None,
               scan_rho: Sequence[float] = SCAN_RHO,
               scan_cycles: Sequence[int] = SCAN_CYCLES) -> dict[str, Any]:
@@ -285,15 +265,14 @@ def study_591(duration_s: float = 6.0, scan: bool = True, keep: dict | None = No
     data = identification_experiment(ref['delta_rad'], member=member)
     lin, rms_lin = fit_arx(data, bilinear=False)
     bil, rms_bil = fit_arx(data, bilinear=True)
-    lim = _Limits(SMIB)
-    keys = ('delta_rad', 'omega_pu', 'It_pu', 'Vt_pu')
+    lim = PlantLimits(SMIB)
     cases: dict[str, Any] = {}
     runs = {}
     rho1 = RHO1_OVER_B1SQ * lin[2] ** 2
     for n_cyc in (7, 8):
         for name, theta in (('none', None), ('linear', lin), ('bilinear', bil)):
             ctrl = _fixed_model_controller(lim, theta, rho1, ref['delta_rad']) if theta else None
-            r = simulate(SMIB, smib_fault(n_cyc), duration_s, controller=ctrl, extra_keys=keys,
+            r = simulate(SMIB, smib_fault(n_cyc), duration_s, controller=ctrl,
                          member=member)
             key = f'{name}_{n_cyc}c'
             cases[key] = smib_metrics(r, ref, n_cyc / 60.0)
@@ -308,7 +287,7 @@ def study_591(duration_s: float = 6.0, scan: bool = True, keep: dict | None = No
                 'theta': [7.75895, -7.76355, 0.43793, 0.38096, 0.0, 2.2],
                 'poles': _poles([7.75895, -7.76355]),
                 'dc_gain': (0.43793 + 0.38096) / (1 - 7.75895 + 7.76355),
-                'note': 'SPEC 5.9.1 reading taken literally: unstable poles, not usable'},
+                'note': 'the printed (5.75) of Sec 5.9.1 taken literally: unstable poles, not usable'},
             'identification_runs': len(data),
             'output': 'delta - delta_post_fault (rad)', 'input': 'u (incremental series susceptance, p.u.)'},
         'settings': {'rho1': rho1, 'published': PUBLISHED['5.9.1'],
@@ -320,7 +299,7 @@ def study_591(duration_s: float = 6.0, scan: bool = True, keep: dict | None = No
     out['bilinear_c2_only_cases'] = {}
     for n_cyc in (7, 8):
         r = simulate(SMIB, smib_fault(n_cyc), duration_s,
-                     controller=_fixed_model_controller(lim, c2only, rho1, ref['delta_rad']), extra_keys=keys,
+                     controller=_fixed_model_controller(lim, c2only, rho1, ref['delta_rad']),
                      member=member)
         out['bilinear_c2_only_cases'][f'{n_cyc}c'] = smib_metrics(r, ref, n_cyc / 60.0)
     if scan:
@@ -331,7 +310,7 @@ def study_591(duration_s: float = 6.0, scan: bool = True, keep: dict | None = No
                 for n_cyc in scan_cycles:
                     r = simulate(SMIB, smib_fault(n_cyc), duration_s,
                                  controller=_fixed_model_controller(lim, theta, rho, ref['delta_rad']),
-                                 extra_keys=keys, member=member)
+                                 member=member)
                     m = smib_metrics(r, ref, n_cyc / 60.0)
                     row[str(n_cyc)] = ('lost' if m['lost_synchronism'] else
                                        ('stable' if m['stable'] else 'oscillating'))
@@ -348,15 +327,15 @@ def _poles(theta) -> list[list[float]]:
 
 
 # ---------------------------------------------------------------------------------- 5.9.2 / 5.9.3
-STC_592 = dict(signals=['extra:It_pu'], order=2, theta0=[0, 0, 1, 0, -1.5, 0], q0=2.0,
+STC_5_9_2_SETTINGS = dict(signals=['extra:It_pu'], order=2, theta0=[0, 0, 1, 0, -1.5, 0], q0=2.0,
                param_bounds={'b1': (0.1, 2.0), 'c1': (-3.0, -0.1)}, controller='two_step', horizon=2,
                rho1=6.0, compensation=0.5, deadzone_eps=1e-4, prefilter=(0.2, 0.05))
 # Retuned for this plant (the published bounds let RLS find the physically immediate dIt/du > 0,
 # b0 = b1 + c1 It > 0, and the two-step controller then lowers the compensation during the forward
 # swing to lower the current, which loses synchronism): bounds that keep b0 < 0 over the text's
 # signal range It > 0.5, and zeta = 2.
-RETUNE_592 = {'param_bounds': {'b1': (0.1, 0.5), 'c1': (-3.0, -1.0)}, 'compensation': 2.0}
-STC_593 = dict(signals=['speed:0'], order=2, theta0=[0, 0, 1, 0, -1.5, 0], q0=100.0,
+RETUNED_5_9_2_SETTINGS = {'param_bounds': {'b1': (0.1, 0.5), 'c1': (-3.0, -1.0)}, 'compensation': 2.0}
+STC_5_9_3_SETTINGS = dict(signals=['speed:0'], order=2, theta0=[0, 0, 1, 0, -1.5, 0], q0=100.0,
                param_bounds={'b1': (0.1, 2.0), 'c1': (-3.0, -0.1)}, controller='two_step', horizon=2,
                rho1=0.025, compensation=10.0, deadzone_eps=1e-4)
 
@@ -364,17 +343,16 @@ STC_593 = dict(signals=['speed:0'], order=2, theta0=[0, 0, 1, 0, -1.5, 0], q0=10
 def _stc_study(settings: dict, yref: float, duration_s: float, n_cyc: int, variants: dict,
                published: dict, keep_key: str, keep: dict | None, ref: dict,
                member: Member = NOMINAL) -> dict[str, Any]:
-    lim = _Limits(SMIB)
-    keys = ('delta_rad', 'omega_pu', 'It_pu', 'Vt_pu')
+    lim = PlantLimits(SMIB)
     cases: dict[str, Any] = {}
     runs = {}
-    r = simulate(SMIB, smib_fault(n_cyc), duration_s, extra_keys=keys, member=member)
+    r = simulate(SMIB, smib_fault(n_cyc), duration_s, member=member)
     cases['none'] = smib_metrics(r, ref, n_cyc / 60.0)
     runs['none'] = r
     for name, extra in variants.items():
         params = {**settings, **extra, 'yref': [yref]}
         ctrl = make_stc(lim, **params)
-        r = simulate(SMIB, smib_fault(n_cyc), duration_s, controller=ctrl, extra_keys=keys,
+        r = simulate(SMIB, smib_fault(n_cyc), duration_s, controller=ctrl,
                      member=member)
         m = smib_metrics(r, ref, n_cyc / 60.0)
         if r.diagnostics:
@@ -399,18 +377,18 @@ def _stc_study(settings: dict, yref: float, duration_s: float, n_cyc: int, varia
                                          'published': published, 'post_fault_reference': ref}}
 
 
-def study_592(duration_s: float = 10.0, keep: dict | None = None, settings: dict | None = None,
+def reproduce_sec_5_9_2(duration_s: float = 10.0, keep: dict | None = None, settings: dict | None = None,
               ref: dict | None = None, member: Member = NOMINAL) -> dict[str, Any]:
     ref = ref or smib_post_fault_reference(member=member)
-    return _stc_study(settings or STC_592, ref['It_pu'], duration_s, 7,
-                      {'stc': RETUNE_592, 'stc_published': {}}, PUBLISHED['5.9.2'], '5.9.2', keep, ref,
+    return _stc_study(settings or STC_5_9_2_SETTINGS, ref['It_pu'], duration_s, 7,
+                      {'stc': RETUNED_5_9_2_SETTINGS, 'stc_published': {}}, PUBLISHED['5.9.2'], '5.9.2', keep, ref,
                       member=member)
 
 
-def study_593(duration_s: float = 10.0, keep: dict | None = None, settings: dict | None = None,
+def reproduce_sec_5_9_3(duration_s: float = 10.0, keep: dict | None = None, settings: dict | None = None,
               ref: dict | None = None, member: Member = NOMINAL) -> dict[str, Any]:
     ref = ref or smib_post_fault_reference(member=member)
-    return _stc_study(settings or STC_593, 1.0, duration_s, 7,
+    return _stc_study(settings or STC_5_9_3_SETTINGS, 1.0, duration_s, 7,
                       {'stc': {}, 'stc_delayed': {'measurement_delay': 1, 'computation_delay': 1},
                        'stc_ngpc': {'controller': 'ngpc', 'ngpc_max_iter': 20},
                        'stc_newton': {'controller': 'two_step_newton'}},
@@ -424,32 +402,35 @@ def _theta0_594(order: int) -> list[float]:
     return th
 
 
-STC_594 = dict(signals=['rel_angle:0', 'rel_angle:1', 'rel_angle:2'], order=4, theta0=_theta0_594(4),
+STC_5_9_4_SETTINGS = dict(signals=['rel_angle:0', 'rel_angle:1', 'rel_angle:2'], order=4, theta0=_theta0_594(4),
                q0=10.0, controller='one_step', horizon=1, rho1=0.5, compensation=1.0,
                deadzone_eps=1e-4)
 
 
-def mm_metrics(run: Run, clear_s: float) -> dict[str, Any]:
+def mm_metrics(run: Trajectory, clear_s: float) -> dict[str, Any]:
     """Four-machine metrics on the speed deviations from machine 1. ``stable``: in synchronism, and
     the last second's speed deviations are inside 2x the settling band and at most 10 % of the
     first post-fault swing (a decaying oscillation; small angle ringing of machine 2 may remain)."""
     t = run.t_s
-    w = run.speeds
-    ra = run.rel_angles
+    w = run.speeds_pu
+    ra = run.rel_angles_rad
+    u = command(run)
+    u_min, u_max = float(run.u_min[0]), float(run.u_max[0])
+    lost = not run.stable
     last = t >= t[-1] - 1.0
     dev = w - w[:, [0]]
     first = (t > clear_s) & (t <= clear_s + 2.0)
     tail = float(np.max(np.abs(dev[last]))) if last.any() else math.inf
     head = float(np.max(np.abs(dev[first]))) if first.any() else math.inf
-    stable = bool(not run.lost_synchronism and tail < 2 * SPEED_BAND_PU and tail < 0.1 * head)
+    stable = bool(not lost and tail < 2 * SPEED_BAND_PU and tail < 0.1 * head)
     out: dict[str, Any] = {
         'stable': stable,
-        'lost_synchronism': bool(run.lost_synchronism),
+        'lost_synchronism': bool(lost),
         'settling_s': metrics.settling_time(t, dev[:, 1:], 0.0, SPEED_BAND_PU) if stable else None,
         'settling_per_machine_s': ([metrics.settling_time(t, dev[:, i], 0.0, SPEED_BAND_PU)
                                     for i in range(1, w.shape[1])] if stable else None),
-        'control_energy': metrics.control_energy(run.u, H_S),
-        'time_at_limit_s': metrics.time_at_limit(run.u, run.u_min, run.u_max, H_S),
+        'control_energy': metrics.control_energy(u, H_S),
+        'time_at_limit_s': metrics.time_at_limit(u, u_min, u_max, H_S),
         'peak_rel_angle_deg': [float(v) for v in np.degrees(np.max(np.abs(ra - ra[0]), axis=0))],
         'final_angle_ripple_deg': [float(v) for v in np.degrees(np.ptp(ra[last], axis=0))],
         'final_speed_dev_max_pu': tail,
@@ -457,20 +438,20 @@ def mm_metrics(run: Run, clear_s: float) -> dict[str, Any]:
         'duration_s': float(t[-1]),
     }
     if run.diagnostics:
-        ms = np.array([dd.get('solve_ms', math.nan) for dd in run.diagnostics])
-        out['stc_step_ms_median'] = float(np.nanmedian(ms))
-        out['stc_step_ms_p99'] = float(np.nanpercentile(ms, 99))
+        step_ms = latency_summary(dd.get('solve_ms', math.nan) for dd in run.diagnostics)
+        out['stc_step_ms_median'] = step_ms['median']
+        out['stc_step_ms_p99'] = step_ms['p99']
         out['regularization_resets'] = int(run.diagnostics[-1].get('regularization_resets', 0))
     return out
 
 
-def study_594(duration_s: float = 15.0, keep: dict | None = None, settings: dict | None = None,
+def reproduce_sec_5_9_4(duration_s: float = 15.0, keep: dict | None = None, settings: dict | None = None,
               buses: Sequence[int] = (4, 2), lower_orders: Sequence[int] = (2,),
-              member: Member = NOMINAL, case: str = FOUR) -> dict[str, Any]:
-    """§5.9.4 on the detailed four-machine plant ``case`` (the bundled TCSC placement by default;
-    ``FOUR_FIRST`` for the first version's)."""
-    settings = settings or STC_594
-    lim = _Limits(case)
+              member: Member = NOMINAL, case: str = FOUR_MACHINE_DETAILED) -> dict[str, Any]:
+    """Sec 5.9.4 on the detailed four-machine plant ``case`` (the bundled TCSC placement by default;
+    ``FOUR_MACHINE_DETAILED_TCSC67`` for the first version's)."""
+    settings = settings or STC_5_9_4_SETTINGS
+    lim = PlantLimits(case)
     pre = make_simulator(case, Scenario(duration_s=0.0), h_s=H_S).reset()
     yref = [float(v) for v in pre.rel_angles_rad]   # no line switching: post-fault = pre-fault point
     cases: dict[str, Any] = {}
@@ -538,7 +519,7 @@ def _mm_record(m: dict) -> dict[str, Any]:
 
 
 def member_record(member: Member, studies: Sequence[str] = STUDIES, light: bool = False,
-                  ref: dict | None = None, four_case: str = FOUR) -> dict:
+                  ref: dict | None = None, four_case: str = FOUR_MACHINE_DETAILED) -> dict:
     """One member's scalars for the claims table: ``{study: {case: {field: value}}}``.
 
     ``light`` (the test suite): 5.9.1 without the rho-scan point, 5.9.4 with the generator-4 fault
@@ -548,7 +529,7 @@ def member_record(member: Member, studies: Sequence[str] = STUDIES, light: bool 
     if ref is None and any(k in studies for k in ('5.9.1', '5.9.2', '5.9.3')):
         ref = smib_post_fault_reference(member=member)
     if '5.9.1' in studies:
-        res = study_591(member=member, ref=ref, scan=not light, scan_rho=(SCAN_POINT[0],),
+        res = reproduce_sec_5_9_1(member=member, ref=ref, scan=not light, scan_rho=(SCAN_POINT[0],),
                         scan_cycles=(SCAN_POINT[1],))
         r = {k: _pick(v, SMIB_FIELDS) for k, v in res['cases'].items()}
         for k, v in res['bilinear_c2_only_cases'].items():
@@ -565,12 +546,12 @@ def member_record(member: Member, studies: Sequence[str] = STUDIES, light: bool 
                 state = res['rho_scan'][f'{name}@{rho:g}'][str(cyc)]
                 r[f'scan_{name}'] = {'lost': state == 'lost', 'stable': state == 'stable'}
         rec['5.9.1'] = r
-    for key, fn in (('5.9.2', study_592), ('5.9.3', study_593)):
+    for key, fn in (('5.9.2', reproduce_sec_5_9_2), ('5.9.3', reproduce_sec_5_9_3)):
         if key in studies:
             res = fn(ref=ref, member=member)
             rec[key] = {k: _pick(v, SMIB_FIELDS) for k, v in res['cases'].items()}
     if '5.9.4' in studies:
-        res = study_594(member=member, case=four_case,
+        res = reproduce_sec_5_9_4(member=member, case=four_case,
                         **({'buses': (4,), 'lower_orders': ()} if light else {}))
         rec['5.9.4'] = {k: _mm_record(v) for k, v in res['cases'].items()}
     return rec
@@ -584,7 +565,7 @@ def _transpose(records: Sequence[Any]) -> Any:
 
 
 def ensemble_runs(members: Sequence[Member] = ROUND_OFF, studies: Sequence[str] = STUDIES,
-                  light: bool = False, four_case: str = FOUR) -> dict:
+                  light: bool = False, four_case: str = FOUR_MACHINE_DETAILED) -> dict:
     """Every study under every member: ``{'members', 'kernel_path', 'runs'}``, JSON-able, with the
     leaves of ``runs`` lists aligned with ``members`` (``tcsc_sim.ensemble.merge_runs`` joins the
     results of processes on different numpy kernel paths).
@@ -872,7 +853,7 @@ def ensemble_markdown(raw: dict) -> str:
     rows = ensemble_claims(raw)
     lines = [f'## Chapter 5 round-off ensemble: {len(members)} members', '',
              f'Members: {", ".join(members)}. Kernel paths: {desc or "?"}. '
-             f'Four-machine plant (5.9.4): {raw.get("four_machine_case", FOUR)}.', '',
+             f'Four-machine plant (5.9.4): {raw.get("four_machine_case", FOUR_MACHINE_DETAILED)}.', '',
              f'A verdict holds only if every member agrees, with a margin ({MARGIN:.0%} of a threshold '
              f'unless stated); "about X s" is read as X ± {ABOUT:.0%}. Spreads are min / median / max.', '',
              '| claim (dissertation) | the text says | read here as | verdict | spread |',
@@ -888,7 +869,7 @@ def ensemble_markdown(raw: dict) -> str:
 
 
 # ---------------------------------------------------------------------------------- figures
-def plot_smib(runs: dict[str, Run], title: str, path: str) -> None:
+def plot_smib(runs: dict[str, Trajectory], title: str, path: str) -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -898,7 +879,7 @@ def plot_smib(runs: dict[str, Run], title: str, path: str) -> None:
         ax[0, 0].plot(r.t_s, np.degrees(r.extra['delta_rad']), label=name)
         ax[0, 1].plot(r.t_s, r.extra['omega_pu'], label=name)
         ax[1, 0].plot(r.t_s, r.extra['It_pu'], label=name)
-        ax[1, 1].step(r.t_s, r.u[:len(r.t_s)], where='post', label=name)
+        ax[1, 1].step(r.t_s, command(r)[:len(r.t_s)], where='post', label=name)
     ax[0, 0].set_ylabel('rotor angle (deg)')
     ax[0, 1].set_ylabel('speed (p.u.)')
     ax[1, 0].set_ylabel('armature current (p.u.)')
@@ -914,7 +895,7 @@ def plot_smib(runs: dict[str, Run], title: str, path: str) -> None:
     plt.close(fig)
 
 
-def plot_parameters(run: Run, order: int, title: str, path: str, machine: int = 0) -> None:
+def plot_parameters(run: Trajectory, order: int, title: str, path: str, machine: int = 0) -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -937,17 +918,17 @@ def plot_parameters(run: Run, order: int, title: str, path: str, machine: int = 
     plt.close(fig)
 
 
-def plot_multimachine(runs: dict[str, Run], title: str, path: str) -> None:
+def plot_multimachine(runs: dict[str, Trajectory], title: str, path: str) -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
     for name, r in runs.items():
-        for i in range(r.rel_angles.shape[1]):
-            ax[0].plot(r.t_s, np.degrees(r.rel_angles[:, i]), label=f'{name} d{i + 2}1')
-            ax[1].plot(r.t_s, r.speeds[:, i + 1], label=f'{name} w{i + 2}')
-        ax[2].step(r.t_s, r.u[:len(r.t_s)], where='post', label=name)
+        for i in range(r.rel_angles_rad.shape[1]):
+            ax[0].plot(r.t_s, np.degrees(r.rel_angles_rad[:, i]), label=f'{name} d{i + 2}1')
+            ax[1].plot(r.t_s, r.speeds_pu[:, i + 1], label=f'{name} w{i + 2}')
+        ax[2].step(r.t_s, command(r)[:len(r.t_s)], where='post', label=name)
     ax[0].set_ylabel('relative angle (deg)')
     ax[1].set_ylabel('speed (p.u.)')
     ax[2].set_ylabel('TCSC u (p.u.)')
@@ -1009,18 +990,18 @@ def run_all(keys: Sequence[str] | None = None, out_dir: str | None = None,
     for k in keys:
         t0 = time.perf_counter()
         if k == '5.9.1':
-            res = study_591(scan=scan, keep=keep, member=member)
+            res = reproduce_sec_5_9_1(scan=scan, keep=keep, member=member)
         elif k == '5.9.2':
-            res = study_592(keep=keep, ref=ref, member=member)
+            res = reproduce_sec_5_9_2(keep=keep, ref=ref, member=member)
         elif k == '5.9.3':
-            res = study_593(keep=keep, ref=ref, member=member)
+            res = reproduce_sec_5_9_3(keep=keep, ref=ref, member=member)
         else:
-            res = study_594(keep=keep, member=member)
+            res = reproduce_sec_5_9_4(keep=keep, member=member)
         studies[k] = res.pop('cases')
         res['wall_s'] = time.perf_counter() - t0
         details[k] = res
     result = {'studies': studies, 'details': details,
-              'plants': {'5.9.1': SMIB, '5.9.2': SMIB, '5.9.3': SMIB, '5.9.4': FOUR}}
+              'plants': {'5.9.1': SMIB, '5.9.2': SMIB, '5.9.3': SMIB, '5.9.4': FOUR_MACHINE_DETAILED}}
     if out_dir:
         result['figures'] = write_figures(keep, out_dir)
     return result
@@ -1049,14 +1030,12 @@ def format_table(result: dict) -> str:
     return '\n'.join(lines)
 
 
-def _main(args: argparse.Namespace) -> int:
-    t0 = time.perf_counter()
-    if args.ensemble:
-        from tcsc_control.study.results import print_ensemble
+def _ensemble(args: argparse.Namespace) -> dict:
+    return ensemble_runs(studies=args.study or STUDIES, four_case=args.four_case)
 
-        print_ensemble(ensemble_runs(studies=args.study or STUDIES, four_case=args.four_case),
-                       ensemble_markdown, args.json)
-        return 0
+
+def _run(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
     out = None if args.no_figures else args.out
     result = run_all(keys=args.study or None, out_dir=out, scan=not args.no_scan)
     result['wall_time_s'] = time.perf_counter() - t0
@@ -1070,18 +1049,17 @@ def _main(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser('chapter5', help='Chapter 5: bilinear self-tuning control studies 5.9.1-5.9.4',
-                              description=__doc__.splitlines()[0])
-    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p = add_study(subparsers, 'chapter5',
+                  help='Chapter 5: bilinear self-tuning control studies 5.9.1-5.9.4', doc=__doc__,
+                  run=_run, ensemble=_ensemble, markdown=ensemble_markdown,
+                  ensemble_help='run the studies over the round-off ensemble '
+                                '(tcsc_sim.ensemble.ROUND_OFF) and print the claims table '
+                                '(markdown), or with --json the raw per-member results')
     p.add_argument('--out', default='chapter5_figures', metavar='DIR',
                    help='directory for the PNG figures (default: ./chapter5_figures)')
     p.add_argument('--no-figures', action='store_true', help='do not write figures')
     p.add_argument('--no-scan', action='store_true', help='skip the 5.9.1 rho1 scan')
     p.add_argument('--study', action='append', choices=list(STUDIES), help='run only this study (repeatable)')
-    p.add_argument('--four-case', default=FOUR, metavar='CASE',
-                   help=f'detailed four-machine plant of 5.9.4 (default {FOUR}; the first '
-                        f"version's TCSC placement: {FOUR_FIRST})")
-    p.add_argument('--ensemble', action='store_true',
-                   help='run the studies over the round-off ensemble (tcsc_sim.ensemble.ROUND_OFF) and print '
-                        'the claims table (markdown), or with --json the raw per-member results')
-    p.set_defaults(func=_main)
+    p.add_argument('--four-case', default=FOUR_MACHINE_DETAILED, metavar='CASE',
+                   help=f'detailed four-machine plant of 5.9.4 (default {FOUR_MACHINE_DETAILED}; the first '
+                        f"version's TCSC placement: {FOUR_MACHINE_DETAILED_TCSC67})")

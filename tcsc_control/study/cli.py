@@ -1,16 +1,87 @@
 """``tcsc_study``: offline studies (no ROS).
 
 Each module of this package that defines ``register(subparsers)`` contributes subcommands; the
-subparser it adds sets ``func`` (called with the parsed args, returns the exit code).
+subparser it adds sets ``func`` (called with the parsed args, returns the exit code). A study
+registers through ``add_study``: it declares its own arguments and its run function, and gets the
+common ``--json``, ``--ensemble`` (its round-off ensemble, printed as its claims table or, with
+``--json``, as the raw runs ``tcsc_study results`` merges) and ``--case``.
 """
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import pkgutil
 import sys
+from typing import Callable
 
 import tcsc_control.study as study_pkg
+
+ENSEMBLE_HELP = ('run the round-off ensemble (tcsc_sim.ensemble.ROUND_OFF) and print the claims '
+                 'table (markdown); with --json the raw per-member results')
+
+
+def add_study(subparsers, name: str, *, help: str, doc: str,
+              run: Callable[[argparse.Namespace], int] | None = None,
+              ensemble: Callable[[argparse.Namespace], dict] | None = None,
+              markdown: Callable[[dict], str] | None = None,
+              check: Callable[[argparse.Namespace], int | None] | None = None,
+              errors: tuple[type[BaseException], ...] = (),
+              case: tuple[str, str] | None = None,
+              json_help: str = 'print one JSON object',
+              ensemble_help: str = ENSEMBLE_HELP) -> argparse.ArgumentParser:
+    """Add the subcommand ``name`` of a study and return its parser (for the study's own arguments).
+
+    Parameters
+    ----------
+    subparsers
+        The ``tcsc_study`` subparsers (the argument of ``register``).
+    name, help, doc : str
+        Subcommand name, one-line help; its description is the first line of ``doc``.
+    run : callable, optional
+        ``run(args) -> exit code``: the study without ``--ensemble``. None: the study is its
+        ensemble (``--ensemble`` is then accepted and changes nothing).
+    ensemble : callable, optional
+        ``ensemble(args) -> raw``: the raw round-off ensemble (JSON-ready, leaves aligned with the
+        members, as ``tcsc_sim.ensemble.merge_runs`` wants). Given: ``--ensemble`` is added.
+    markdown : callable, optional
+        ``markdown(raw) -> str``: the claims table of a raw ensemble (required with ``ensemble``).
+    check : callable, optional
+        ``check(args) -> exit code or None``: argument validation run first (a code ends the run).
+    errors : tuple of exception types
+        Raised by ``run`` or ``ensemble``: printed as ``tcsc_study NAME: error: ...``, exit 2.
+    case : (default, help), optional
+        Adds ``--case`` with that default and help.
+    json_help, ensemble_help : str
+        Help texts of ``--json`` and ``--ensemble``.
+    """
+    if ensemble is not None and markdown is None:
+        raise ValueError(f'study {name!r}: an ensemble needs its markdown function')
+    p = subparsers.add_parser(name, help=help, description=doc.splitlines()[0])
+    p.add_argument('--json', action='store_true', help=json_help)
+    if case is not None:
+        p.add_argument('--case', default=case[0], help=case[1])
+    if ensemble is not None:
+        p.add_argument('--ensemble', action='store_true', help=ensemble_help)
+    p.set_defaults(func=functools.partial(_dispatch, name, run, ensemble, markdown, check, errors))
+    return p
+
+
+def _dispatch(name, run, ensemble, markdown, check, errors, args: argparse.Namespace) -> int:
+    if check is not None:
+        code = check(args)
+        if code is not None:
+            return code
+    try:
+        if ensemble is not None and (run is None or args.ensemble):
+            from tcsc_control.study.results import print_ensemble
+
+            print_ensemble(ensemble(args), markdown, args.json)
+            return 0
+        return int(run(args) or 0)
+    except errors as exc:
+        print(f'tcsc_study {name}: error: {exc}', file=sys.stderr)
+        return 2
 
 
 def build_parser() -> argparse.ArgumentParser:

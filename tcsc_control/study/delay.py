@@ -3,10 +3,10 @@
 Offline (no ROS): ``tcsc_control.channel.loop.run_impaired_loop`` puts a measurement link (delay d
 samples, loss, noise) between ``sim.step`` and ``controller.compute`` and a command link (the
 computation delay c samples) between the controller and the TCSC. For the three Chapter 4
-contingencies (three-phase faults at the generator terminals, SPEC §4.8: gen 2 for 20 cycles,
+contingencies (three-phase faults at the generator terminals, Sec 4.10: gen 2 for 20 cycles,
 gen 3 for 3 cycles, gen 4 for 10 cycles, no line switching) and each controller, one-at-a-time
 sweeps: d = 0..5 (c = 0), c = 0..2 (d = 0), loss 0..30 % (d = c = 0, several seeds, frames lost as a
-whole, gap policy ``fill`` by default), measurement noise levels. The Chapter 5 case: the §5.9.3
+whole, gap policy ``fill`` by default), measurement noise levels. The Chapter 5 case: the Sec 5.9.3
 rotor-speed STC on the detailed SMIB (7-cycle fault, line 1-2 tripped), contingency ``smib_7cyc``.
 
 A run counts as *stabilized* when the plant never leaves the stability region (no loss of
@@ -37,21 +37,22 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from tcsc_control.study import contingencies as contingency_table
+from tcsc_control.study.cli import add_study
+from tcsc_control.study.contingencies import Contingency
 from tcsc_sim import ensemble
 from tcsc_sim.ensemble import NOMINAL, ROUND_OFF, Member
 
-CONTINGENCIES: dict[str, tuple[int, float]] = {
-    'gen2_20cyc': (2, 20.0),
-    'gen3_3cyc': (3, 3.0),
-    'gen4_10cyc': (4, 10.0),
-}
+#: the Chapter 4 contingencies under this study's output keys (tcsc_control.study.contingencies)
+CONTINGENCIES: dict[str, Contingency] = {k: contingency_table.get(k)
+                                         for k in ('gen2_20cyc', 'gen3_3cyc', 'gen4_10cyc')}
 # Small-signal check of the linear prediction: the LQR loses synchronism after every Chapter 4
 # contingency already without delay (the dissertation reports the failure for gen 3), so its
 # delay margin is measured after a half-cycle fault at gen 2, close to the linearization point.
-SMALL_SIGNAL: dict[str, tuple[int, float]] = {'gen2_0p5cyc': (2, 0.5)}
+SMALL_SIGNAL: dict[str, Contingency] = {'gen2_0p5cyc': contingency_table.get('gen2_0p5cyc')}
 # The Chapter 5 case: the detailed SMIB, 7-cycle fault with the trip of line 1-2, rotor-speed STC of
-# §5.9.3 (tcsc_control.study.chapter5 settings). Only 'stc' and 'none' apply to it.
-SMIB_CONTINGENCIES: dict[str, float] = {'smib_7cyc': 7.0}
+# Sec 5.9.3 (tcsc_control.study.chapter5 settings). Only 'stc' and 'none' apply to it.
+SMIB_CONTINGENCIES: dict[str, Contingency] = {'smib_7cyc': contingency_table.get('smib_7cyc')}
 DEFAULT_CONTROLLERS = ('lqr', 'nmpc', 'coordinated')
 # Noise level 1 ≈ a PMU at 0.3° / 0.5 mHz / 0.5 % (σ of angle, speed, voltage magnitude, phase).
 NOISE_BASE = {'angle_rad': math.radians(0.3), 'speed_pu': 0.5e-3 / 60.0, 'voltage_pu': 0.005,
@@ -74,14 +75,16 @@ class RunSpec:
 
 
 def _scenario(contingency: str, duration_s: float):
-    from tcsc_sim.events import Scenario
-    from tcsc_sim.scenario_options import scenario_from_options
+    table = CONTINGENCIES | SMALL_SIGNAL | SMIB_CONTINGENCIES
+    return table[contingency].scenario(float(duration_s))
 
-    if contingency in SMIB_CONTINGENCIES:
-        from tcsc_control.study.chapter5 import smib_fault
-        return Scenario(events=smib_fault(SMIB_CONTINGENCIES[contingency]), duration_s=duration_s)
-    bus, cycles = CONTINGENCIES.get(contingency) or SMALL_SIGNAL[contingency]
-    return scenario_from_options(fault_bus=bus, fault_cycles=cycles, duration_s=duration_s)
+
+def _config_entry(c: Contingency) -> dict[str, Any]:
+    """The ``config.contingencies`` entry of the study's JSON for ``c``."""
+    out: dict[str, Any] = {'fault_bus': c.fault_bus, 'fault_cycles': c.cycles}
+    if c.trip_line is not None:
+        out['trip_line'] = list(c.trip_line)
+    return out
 
 
 def _case(contingency: str) -> str:
@@ -94,11 +97,11 @@ def _make_controller(name: str, contingency: str, scenario):
 
     if name == 'stc':
         if contingency not in SMIB_CONTINGENCIES:
-            raise DelayStudyError('the STC of the study is the Chapter 5 SMIB setting (§5.9.3); '
+            raise DelayStudyError('the STC of the study is the Chapter 5 SMIB setting (Sec 5.9.3); '
                                   f'use it with {sorted(SMIB_CONTINGENCIES)}')
         from tcsc_control.stc.self_tuning import make_stc
-        from tcsc_control.study.chapter5 import STC_593, _Limits
-        return make_stc(_Limits('smib_detailed'), **dict(STC_593, yref=[1.0]))
+        from tcsc_control.study.chapter5 import STC_5_9_3_SETTINGS, PlantLimits
+        return make_stc(PlantLimits('smib_detailed'), **dict(STC_5_9_3_SETTINGS, yref=[1.0]))
     if contingency in SMIB_CONTINGENCIES:
         raise DelayStudyError(f'controller {name!r} is a Chapter 4 (four-machine) controller; '
                               f'{contingency} is the SMIB case (use stc or none)')
@@ -394,10 +397,7 @@ def run_study(controllers: Iterable[str] = DEFAULT_CONTROLLERS, contingencies: I
             linear[cont] = lin
     return {
         'config': {'case': {c: _case(c) for c in contingencies},
-                   'contingencies': {c: ({'fault_bus': CONTINGENCIES[c][0], 'fault_cycles': CONTINGENCIES[c][1]}
-                                         if c in CONTINGENCIES else
-                                         {'fault_bus': 1, 'fault_cycles': SMIB_CONTINGENCIES[c], 'trip_line': [1, 2]})
-                                     for c in contingencies},
+                   'contingencies': {c: _config_entry(contingency_table.get(c)) for c in contingencies},
                    'controllers': controllers, 'measurement_delays_samples': delays,
                    'computation_delays_samples': computation_delays, 'loss_fractions': losses, 'seeds': seeds,
                    'noise_levels': noise_levels, 'noise_level_1': NOISE_BASE, 'duration_s': duration_s,
@@ -423,7 +423,6 @@ def ros_check(controllers: Iterable[str], contingencies: Iterable[str], delays: 
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.parameter import Parameter
 
     from tcsc_control.channel.channel_node import ChannelNode
     from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
@@ -436,11 +435,10 @@ def ros_check(controllers: Iterable[str], contingencies: Iterable[str], delays: 
         for cont in contingencies:
             if cont not in CONTINGENCIES:
                 continue   # the STC node is not part of this check
-            bus, cycles = CONTINGENCIES[cont]
+            bus, cycles = CONTINGENCIES[cont].fault_bus, CONTINGENCIES[cont].cycles
             for d in delays:
                 ns = f'/delaystudy{os.getpid()}_{len(rows)}'
                 scen = {'case': 'four_machine', 'fault_bus': bus, 'fault_cycles': cycles, 'duration_s': duration_s}
-                P = lambda dd: [Parameter(k, value=v) for k, v in dd.items()]  # noqa: E731
                 ctx = Context()
                 rclpy.init(context=ctx)
                 ex = SingleThreadedExecutor(context=ctx)
@@ -448,13 +446,13 @@ def ros_check(controllers: Iterable[str], contingencies: Iterable[str], delays: 
                 t0 = time.perf_counter()
                 try:
                     # trajectory_out: the node keeps its per-sample history only when it writes it
-                    sim = SimulatorNode(context=ctx, namespace=ns, parameter_overrides=P(dict(
+                    sim = SimulatorNode(context=ctx, namespace=ns, parameter_overrides=_parameters(dict(
                         scen, mode='lockstep', trajectory_out=os.path.join(tmp, f'run{len(rows)}.json'))))
-                    relay = ChannelNode(context=ctx, namespace=ns, parameter_overrides=P(
+                    relay = ChannelNode(context=ctx, namespace=ns, parameter_overrides=_parameters(
                         {'meas_delay_samples': int(d), 'meas_loss': float(loss),
                          'cmd_delay_samples': int(computation_delay), 'seed': int(seed)}))
                     node = CoordinatedControllerNode(context=ctx, namespace=ns + '/remote',
-                                                     parameter_overrides=P(dict(scen, policy=ctrl)))
+                                                     parameter_overrides=_parameters(dict(scen, policy=ctrl)))
                     nodes = [sim, relay, node]
                     for n in nodes:
                         ex.add_node(n)
@@ -492,6 +490,13 @@ def ros_check(controllers: Iterable[str], contingencies: Iterable[str], delays: 
                              f'{wall:.1f} s wall')
     tmp_dir.cleanup()
     return rows
+
+
+def _parameters(values: dict[str, Any]) -> list:
+    """ROS parameter overrides from a plain dict."""
+    from rclpy.parameter import Parameter
+
+    return [Parameter(k, value=v) for k, v in values.items()]
 
 
 def _offline_angles(ctrl: str, cont: str, d: int, c: int, loss: float, seed: int, duration_s: float) -> np.ndarray:
@@ -595,11 +600,6 @@ def _main(args: argparse.Namespace) -> int:
     from tcsc_control.interface import ControllerConfigError
 
     progress = None if args.json or args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
-    if args.ensemble:
-        from tcsc_control.study.results import print_ensemble
-
-        print_ensemble(ensemble_runs(duration_s=args.duration), ensemble_markdown, args.json)
-        return 0
     if args.from_json:
         with open(args.from_json) as fh:
             study = json.load(fh)
@@ -639,14 +639,14 @@ def _main(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
-    ap = subparsers.add_parser('delay', help='controller robustness to measurement/computation delay, loss, noise',
-                               description=__doc__.splitlines()[0])
+    ap = add_study(subparsers, 'delay', help='controller robustness to measurement/computation delay, loss, noise',
+                   doc=__doc__, run=_main, ensemble=lambda args: ensemble_runs(duration_s=args.duration),
+                   markdown=ensemble_markdown,
+                   ensemble_help='delay margins over the round-off ensemble (markdown; raw runs with --json)')
     ap.add_argument('--controllers', default=','.join(DEFAULT_CONTROLLERS + ('stc',)),
-                    help='comma-separated registry names (stc: the §5.9.3 SMIB STC)')
+                    help='comma-separated registry names (stc: the Sec 5.9.3 SMIB STC)')
     ap.add_argument('--contingencies', default=','.join(tuple(CONTINGENCIES) + tuple(SMIB_CONTINGENCIES)),
                     help=f'of {", ".join(tuple(CONTINGENCIES) + tuple(SMIB_CONTINGENCIES))}')
-    ap.add_argument('--ensemble', action='store_true',
-                    help='delay margins over the round-off ensemble (markdown; raw runs with --json)')
     ap.add_argument('--delays', default='0,1,2,3,4,5', help='measurement delays (samples)')
     ap.add_argument('--computation-delays', default='0,1,2', help='computation delays (samples)')
     ap.add_argument('--losses', default='0,0.1,0.2,0.3', help='frame loss fractions')
@@ -665,5 +665,3 @@ def register(subparsers) -> None:
     ap.add_argument('--plot', default='', help='write the figure (PNG) here')
     ap.add_argument('--from-json', default='', help='re-render the table/figure of a saved --out JSON (no runs)')
     ap.add_argument('--quiet', action='store_true', help='no progress lines on stderr')
-    ap.add_argument('--json', action='store_true', help='print one JSON object')
-    ap.set_defaults(func=_main)

@@ -16,7 +16,7 @@ import sys
 from typing import Any, Sequence
 
 from tcsc_control.study import chapter4
-from tcsc_control.study.results import print_ensemble
+from tcsc_control.study.cli import add_study
 from tcsc_sim import ensemble, tcsc_rating
 from tcsc_sim.case import CaseError, MultimachineCase, Tcsc, load_case
 from tcsc_sim.ensemble import ROUND_OFF
@@ -130,24 +130,21 @@ def ensemble_markdown(raw: dict[str, Any]) -> str:
     return '\n'.join(lines) + '\n'
 
 
-def _main(args: argparse.Namespace) -> int:
-    try:
-        lines = None if args.lines == 'all' else [parse_line(x) for x in args.lines.split(',')]
-        raw = placement_runs(lines, case=args.case, cct_tolerance_s=args.cct_tolerance,
-                             capacitive_max=args.capacitive_max, inductive_max=args.inductive_max,
-                             progress=None if args.json else
-                             (lambda s: print(s, file=sys.stderr, flush=True)))
-    except (CaseError, ValueError) as exc:
-        print(f'tcsc_study placement: error: {exc}', file=sys.stderr)
-        return 2
-    print_ensemble(raw, ensemble_markdown, args.json)
-    return 0
+def _ensemble(args: argparse.Namespace) -> dict[str, Any]:
+    lines = None if args.lines == 'all' else [parse_line(x) for x in args.lines.split(',')]
+    return placement_runs(lines, case=args.case, cct_tolerance_s=args.cct_tolerance,
+                          capacitive_max=args.capacitive_max, inductive_max=args.inductive_max,
+                          progress=None if args.json else
+                          (lambda s: print(s, file=sys.stderr, flush=True)))
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser('placement', help='Chapter 4 claims for a rated TCSC on each line',
-                              description=__doc__.splitlines()[0])
-    p.add_argument('--case', default='four_machine', help='multimachine case (default four_machine)')
+    p = add_study(subparsers, 'placement', help='Chapter 4 claims for a rated TCSC on each line',
+                  doc=__doc__, ensemble=_ensemble, markdown=ensemble_markdown,
+                  errors=(CaseError, ValueError),
+                  case=('four_machine', 'multimachine case (default four_machine)'),
+                  json_help='print the raw ensembles as one JSON object',
+                  ensemble_help='accepted for tcsc_study results (the study always runs the ensemble)')
     p.add_argument('--lines', default='all', metavar='F-T,...',
                    help="candidate lines, e.g. 3-7,6-7 (default: all lines of the case)")
     p.add_argument('--capacitive-max', type=float, default=CAPACITIVE_MAX,
@@ -156,7 +153,3 @@ def register(subparsers) -> None:
                    help=f'rating: inductive limit, fraction of X (default {INDUCTIVE_MAX})')
     p.add_argument('--cct-tolerance', type=float, default=1e-3, metavar='S',
                    help='CCT bisection tolerance in s (default 1e-3)')
-    p.add_argument('--json', action='store_true', help='print the raw ensembles as one JSON object')
-    p.add_argument('--ensemble', action='store_true',
-                   help='accepted for tcsc_study results (the study always runs the ensemble)')
-    p.set_defaults(func=_main)

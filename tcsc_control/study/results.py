@@ -167,6 +167,30 @@ def regenerate(studies: Sequence[str] = STUDIES, paths: Sequence[str] | None = N
     return machine_header(paths, levels) + '\n'.join(sections)
 
 
+def merge_files(study: str, paths: Sequence[str]) -> dict:
+    """The raw ensembles saved in ``paths`` (``tcsc_study STUDY --ensemble --json``, e.g. one per
+    numpy kernel path) merged into one (tcsc_sim.ensemble.merge_runs).
+
+    Raises
+    ------
+    ResultsError
+        A file is unreadable or not JSON, or the parts do not merge.
+    """
+    from tcsc_sim.ensemble import merge_runs
+
+    parts = []
+    for path in paths:
+        try:
+            with open(path, encoding='utf-8') as fh:
+                parts.append(json.load(fh))
+        except (OSError, ValueError) as exc:
+            raise ResultsError(f'cannot read {path}: {exc}') from None
+    try:
+        return merge_runs(parts)
+    except (ValueError, KeyError) as exc:
+        raise ResultsError(f'cannot merge the {study} ensembles: {exc}') from None
+
+
 def _main(args: argparse.Namespace) -> int:
     studies = args.studies.split(',') if args.studies else list(STUDIES)
     unknown = sorted(set(studies) - set(STUDIES))
@@ -174,6 +198,18 @@ def _main(args: argparse.Namespace) -> int:
         print(f'tcsc_study results: unknown stud{"y" if len(unknown) == 1 else "ies"} {unknown}; '
               f'allowed: {list(STUDIES)}', file=sys.stderr)
         return 2
+    if args.merge:
+        if len(studies) != 1:
+            print('tcsc_study results: --merge needs one study (--studies NAME)', file=sys.stderr)
+            return 2
+        try:
+            raw = merge_files(studies[0], args.merge)
+        except ResultsError as exc:
+            print(f'tcsc_study results: {exc}', file=sys.stderr)
+            return 2
+        module = importlib.import_module(f'tcsc_control.study.{studies[0]}')
+        print_ensemble(raw, module.ensemble_markdown, args.json)
+        return 0
     try:
         text = regenerate(studies, progress=lambda s: print(s, file=sys.stderr, flush=True),
                           raw_dir=args.raw_dir, reuse=args.reuse)
@@ -198,4 +234,9 @@ def register(subparsers) -> None:
                    help='save each raw ensemble as DIR/<study>.<kernel level>.json')
     p.add_argument('--reuse', action='store_true',
                    help='with --raw-dir: read saved raw ensembles instead of re-running them')
+    p.add_argument('--merge', nargs='+', metavar='JSON',
+                   help='with --studies NAME: merge raw ensembles (from tcsc_study NAME --ensemble '
+                        '--json, e.g. one per numpy kernel path) and print the claims table to '
+                        'stdout (nothing is run)')
+    p.add_argument('--json', action='store_true', help='with --merge: print the merged raw instead')
     p.set_defaults(func=_main)

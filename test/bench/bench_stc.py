@@ -18,7 +18,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from tcsc_control.stc import bilinear_model as bm                 # noqa: E402
 from tcsc_control.stc.identifier import IdentifierConfig, RLSIdentifier   # noqa: E402
 from tcsc_control.stc.ngpc import MachineModel, gpc_cost_grad, solve_ngpc   # noqa: E402
 from tcsc_control.stc.self_tuning import STCConfig, SelfTuningController   # noqa: E402
