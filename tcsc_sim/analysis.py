@@ -1,4 +1,4 @@
-"""Linearization, modes, participation factors, critical clearing time (issue 3 item 7).
+"""Linearization of the classical multimachine model (Sec. 2.5) and its modes.
 
 Linearization of the classical multimachine model at an equilibrium with the TCSC bus variables
 eliminated: since (2.64) is linear in V_TCSC, eliminating y is exact through
@@ -12,18 +12,25 @@ Two formulations:
   x = [delta_i - delta_ref, omega_i] for i != ref (dimension 2(nG-1)), the controllers' design form.
 
 Outputs C: relative rotor angles (rad). B: d(dx/dt)/du per TCSC.
+
+The eigen-analysis is ``tcsc_sim.modes`` and the critical clearing time ``tcsc_sim.cct``; both are
+re-exported here (``Mode``, ``critical_clearing_time``, ``is_stable_after_fault``, ``CctResult``)
+for the importers of this module.
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
-from typing import Any, Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
-from tcsc_sim.case import MultimachineCase
-from tcsc_sim.events import Fault, Scenario
+from tcsc_sim.cct import CctResult, critical_clearing_time, is_stable_after_fault  # noqa: F401
+from tcsc_sim.events import Scenario
+from tcsc_sim.modes import Mode, eigen_modes, participation_factors
 from tcsc_sim.network import PSPNetwork, build_psp_network, operating_conditions
+
+if TYPE_CHECKING:
+    from tcsc_sim.multimachine_case import MultimachineCase
 
 
 @dataclass
@@ -35,19 +42,6 @@ class LinearModel:
     x0: np.ndarray                  # equilibrium state (angles rad, speeds p.u.)
     formulation: str
     transconductances: bool
-
-
-@dataclass
-class Mode:
-    eigenvalue: complex
-    freq_hz: float
-    damping_ratio: float
-    participation: dict[str, float] = field(default_factory=dict)   # normalized, largest first
-
-    def as_dict(self) -> dict[str, Any]:
-        return {'freq_hz': self.freq_hz, 'damping_ratio': self.damping_ratio,
-                'real': float(self.eigenvalue.real), 'imag': float(self.eigenvalue.imag),
-                'participation': self.participation}
 
 
 def power_jacobians(net: PSPNetwork, delta_abs: np.ndarray, u) -> tuple[np.ndarray, np.ndarray]:
@@ -145,7 +139,7 @@ def linearize(case: MultimachineCase, *, transconductances: bool = True, u0=None
     """A, B, C at the case equilibrium (pre-fault network, u = u0 = 0 by default).
 
     ``transconductances=False`` zeroes G: with ``g_zero_stage='psp'`` in Yr1..Yr4 after the first
-    reduction (the controllers' design model, SPEC §2(b)); with ``'kron'`` in the fully reduced
+    reduction (the controllers' design model (4.2)-(4.11)); with ``'kron'`` in the fully reduced
     Yint (2.55) (no TCSC input then). Only the Jacobians enter A, B, C; the angles are the case
     equilibrium angles in both variants.
     """
@@ -202,34 +196,17 @@ def linearize(case: MultimachineCase, *, transconductances: bool = True, u0=None
 
 
 def modes(model: LinearModel, *, min_freq_hz: float = 1e-3, top_participants: int = 3) -> list[Mode]:
-    """Oscillatory modes (Im > 0), lowest damping ratio first, with participation factors.
-
-    Participation factor p_ki = |phi_ki psi_ik| / sum_k |phi_ki psi_ik| (right phi, left psi).
-    """
-    lam, phi = np.linalg.eig(model.A)
-    psi = np.linalg.inv(phi)
-    out: list[Mode] = []
-    for i, l in enumerate(lam):
-        f = l.imag / (2 * math.pi)
-        if f <= min_freq_hz:
-            continue
-        p = np.abs(phi[:, i] * psi[i, :])
-        p = p / p.sum()
-        order = np.argsort(-p)[:top_participants]
-        out.append(Mode(eigenvalue=complex(l), freq_hz=float(f),
-                        damping_ratio=float(-l.real / abs(l)),
-                        participation={model.state_names[k]: float(p[k]) for k in order}))
-    out.sort(key=lambda md: md.damping_ratio)
-    return out
+    """Oscillatory modes (Im > 0) of ``model.A``, lowest damping ratio first, with participation
+    factors by state name (``tcsc_sim.modes.eigen_modes``)."""
+    return eigen_modes(model.A, model.state_names, min_freq_hz=min_freq_hz,
+                       top_participants=top_participants, order='damping')
 
 
 def machine_participation(model: LinearModel, mode: Mode) -> dict[str, float]:
     """Participation of each machine (angle + speed factors summed) in ``mode``."""
-    lam, phi = np.linalg.eig(model.A)
+    lam, pf = participation_factors(model.A)
     i = int(np.argmin(np.abs(lam - mode.eigenvalue)))
-    psi = np.linalg.inv(phi)
-    p = np.abs(phi[:, i] * psi[i, :])
-    p = p / p.sum()
+    p = pf[:, i] / pf[:, i].sum()
     out: dict[str, float] = {}
     for name, val in zip(model.state_names, p):
         mach = name.split('_', 1)[1]
@@ -237,95 +214,11 @@ def machine_participation(model: LinearModel, mode: Mode) -> dict[str, float]:
     return out
 
 
-# ------------------------------------------------------------------------------------------
-# Critical clearing time
-
-@dataclass
-class CctResult:
-    cct_s: float | None             # largest stable clearing time found (None: unstable at t_lo)
-    tolerance_s: float
-    stable_at_s: float | None
-    unstable_at_s: float | None
-    evaluations: int
-    bracket_hit: str = ''           # 'upper' if still stable at t_max, 'lower' if unstable at t_min
-    f_hz: float = 60.0              # system frequency of the case (for cct_cycles)
-
-    @property
-    def cct_cycles(self) -> float | None:
-        return None if self.cct_s is None else self.cct_s * self.f_hz
-
-
-def is_stable_after_fault(case, fault_bus: int, clearing_s: float, *, controller_factory=None,
-                          trip_line=None, duration_s: float = 5.0, h_s: float | None = None,
-                          member=None, **sim_options) -> bool:
-    """True if the run with a fault at t = 0 cleared after ``clearing_s`` stays inside Omega_x.
-
-    ``member``: a ``tcsc_sim.ensemble.Member`` whose initial-angle offsets the plant starts from.
-    """
-    from tcsc_sim.simulator import make_simulator, run_closed_loop
-
-    scen = Scenario(events=(Fault(bus=fault_bus, t_s=0.0, duration_s=clearing_s,
-                                  trip_line=trip_line),), duration_s=duration_s,
-                    name=f'cct bus {fault_bus} {clearing_s:.4f}s')
-    sim = make_simulator(case, scen, h_s=h_s, **sim_options)
-    if member is not None:
-        member.apply(sim)
-    ctrl = controller_factory(sim) if controller_factory is not None else None
-    return run_closed_loop(sim, ctrl, stop_on_loss=True).stable
-
-
-def critical_clearing_time(case, fault_bus: int, *, controller_factory: Callable | None = None,
-                           trip_line=None, t_min_s: float = 0.0, t_max_s: float = 1.0,
-                           tolerance_s: float = 1e-3, duration_s: float = 5.0,
-                           h_s: float | None = None, **sim_options) -> CctResult:
-    """CCT of a bolted fault at ``fault_bus`` (applied at t = 0) by bisection to ``tolerance_s``.
-
-    Assumes stability is monotone in the clearing time over [t_min_s, t_max_s]. A run is stable if
-    it stays in the case's Omega_x for ``duration_s``. ``controller_factory(sim)`` builds the
-    controller for each run (None: no control). Clearing times need not be multiples of h: the
-    simulator splits the control interval at the clearing instant.
-    """
-    if not tolerance_s > 0:
-        raise ValueError(f'tolerance_s must be > 0, got {tolerance_s}')
-    if isinstance(case, str):
-        from tcsc_sim.case import load_case
-        case = load_case(case)
-    result = _bisect_clearing_time(case, fault_bus, controller_factory, trip_line, t_min_s, t_max_s,
-                                   tolerance_s, duration_s, h_s, sim_options)
-    result.f_hz = float(getattr(case, 'f_hz', 60.0))
-    return result
-
-
-def _bisect_clearing_time(case, fault_bus, controller_factory, trip_line, t_min_s, t_max_s,
-                          tolerance_s, duration_s, h_s, sim_options) -> CctResult:
-    def ok(t: float) -> bool:
-        return is_stable_after_fault(case, fault_bus, t, controller_factory=controller_factory,
-                                     trip_line=trip_line, duration_s=duration_s, h_s=h_s,
-                                     **sim_options)
-
-    n = 0
-    lo, hi = t_min_s, t_max_s
-    n += 1
-    if not ok(lo):
-        return CctResult(None, tolerance_s, None, lo, n, 'lower')
-    n += 1
-    if ok(hi):
-        return CctResult(hi, tolerance_s, hi, None, n, 'upper')
-    while hi - lo > tolerance_s:
-        mid = 0.5 * (lo + hi)
-        n += 1
-        if ok(mid):
-            lo = mid
-        else:
-            hi = mid
-    return CctResult(lo, tolerance_s, lo, hi, n)
-
-
 def step_convergence(case, scenario: Scenario, *, controller_factory: Callable | None = None,
                      h_s: float | None = None, substeps: int = 1, **sim_options) -> float:
     """Max |relative-angle change| (rad) when the integration step is halved (substeps x 2).
 
-    The issue's accuracy criterion: < 1e-6 rad over the run. The control sampling h_s is
+    The accuracy criterion of the plants: < 1e-6 rad over the run. The control sampling h_s is
     unchanged; only the integration sub-steps inside each interval are doubled.
     """
     from tcsc_sim.simulator import make_simulator, run_closed_loop

@@ -1,4 +1,4 @@
-"""Cases as data: YAML loading, validation and dispatch on the ``model:`` key (issue 3 item 1).
+"""Cases as data: YAML loading, validation and dispatch on the ``model:`` key.
 
 ``load_case(name_or_path)`` reads a built-in case (``tcsc_sim/cases/<name>.yaml``, found through
 importlib.resources so it works from a plain pip install) or a file, and hands the mapping to the
@@ -6,8 +6,10 @@ class registered for its ``model`` in ``MODEL_TYPES`` (imported lazily). Every c
 ``from_dict(data, source)`` (raising CaseError), attributes ``name`` and ``model`` and
 ``make_simulator(scenario, h_s=1/60, **options)``.
 
-``MultimachineCase`` is the classical multimachine case (SPEC §1(d), §6); its YAML fields are
-documented in ``tcsc_sim/cases/four_machine.yaml``.
+A case file may start from another with ``base_case:`` (its top-level keys replace the base's).
+The models: ``multimachine_classical`` (``tcsc_sim.multimachine_case``, Sec. 2.5 and Appendix B),
+``smib_classical`` (Sec. 2.4), ``smib_detailed`` (Sec. 2.2), ``multimachine_detailed`` (Sec. 2.3).
+This module imports none of them: they import its error type and field parsers.
 """
 from __future__ import annotations
 
@@ -16,12 +18,7 @@ import importlib.resources
 import importlib.util
 import math
 import os
-from dataclasses import dataclass, field
 from typing import Any
-
-import numpy as np
-
-from tcsc_sim import tcsc_rating
 
 
 class CaseError(ValueError):
@@ -29,14 +26,11 @@ class CaseError(ValueError):
 
 
 MODEL_TYPES: dict[str, str] = {
-    'multimachine_classical': 'tcsc_sim.case:MultimachineCase',
+    'multimachine_classical': 'tcsc_sim.multimachine_case:MultimachineCase',
     'smib_classical': 'tcsc_sim.smib_classical:SmibClassicalCase',
     'smib_detailed': 'tcsc_sim.detailed_smib:SmibDetailedCase',
     'multimachine_detailed': 'tcsc_sim.detailed_multimachine:MultimachineDetailedCase',
 }
-
-CASES_PACKAGE = 'tcsc_sim.cases'
-
 
 def builtin_cases() -> list[str]:
     """Names of the YAML cases shipped as package data."""
@@ -170,389 +164,14 @@ def _list(source: str, where: str, value: Any, *, allow_empty: bool = False) -> 
     return value
 
 
-def _parse_tcsc(source: str, where: str, t: Any, lines: list) -> 'Tcsc':
-    """One ``tcscs`` entry: the line, and the rating either as ``u_min``/``u_max`` or as
-    ``compensation: {capacitive_max, inductive_max}`` of the line's reactance (tcsc_sim.tcsc_rating)."""
-    _keys(source, where, t, {'line'}, {'u_min', 'u_max', 'compensation', 'nominal_compensation_pu',
-                                       'allow_overcompensation', 'overcompensation_reason'})
-    line = t['line']
-    if isinstance(line, str):
-        line = line.replace('–', '-').split('-')
-    if not isinstance(line, (list, tuple)) or len(line) != 2:
-        raise CaseError(f'{source}: {where}.line must be [from, to], got {t["line"]!r}')
-    a, b = _int(source, f'{where}.line[0]', line[0]), _int(source, f'{where}.line[1]', line[1])
-    xc0 = _num(source, f'{where}.nominal_compensation_pu', t.get('nominal_compensation_pu', 0.0),
-               nonneg=True)
-    allow = t.get('allow_overcompensation', False)
-    if not isinstance(allow, bool):
-        raise CaseError(f'{source}: {where}.allow_overcompensation must be true or false, got {allow!r}')
-    reason = t.get('overcompensation_reason', '')
-    if allow and not (isinstance(reason, str) and reason.strip()):
-        raise CaseError(f'{source}: {where}: allow_overcompensation: true needs '
-                        'overcompensation_reason: <why these bounds are wanted>')
-    if 'overcompensation_reason' in t and not allow:
-        raise CaseError(f'{source}: {where}: overcompensation_reason given without '
-                        'allow_overcompensation: true')
-    has_u = {'u_min', 'u_max'} & set(t)
-    if 'compensation' in t:
-        if has_u:
-            raise CaseError(f'{source}: {where}: give either compensation or u_min/u_max, not both')
-        comp = _keys(source, f'{where}.compensation', t['compensation'], {'capacitive_max'},
-                     {'inductive_max'})
-        k_cap = _num(source, f'{where}.compensation.capacitive_max', comp['capacitive_max'], nonneg=True)
-        k_ind = _num(source, f'{where}.compensation.inductive_max', comp.get('inductive_max', 0.0),
-                     nonneg=True)
-        key = (min(a, b), max(a, b))
-        ln = next((ln for ln in lines if ln.key == key), None)
-        if ln is None:
-            raise CaseError(f'{source}: {where}.line: no line {a}-{b} in the case')
-        if not xc0 < ln.x_pu:
-            raise CaseError(f'{source}: {where}.nominal_compensation_pu ({xc0}) must be < the line '
-                            f'reactance {ln.x_pu}')
-        try:
-            u_min, u_max = tcsc_rating.from_compensation(ln.r_pu, ln.x_pu - xc0, k_cap, k_ind,
-                                                         where=f'{source}: {where}')
-        except tcsc_rating.RatingError as exc:
-            raise CaseError(str(exc)) from None
-        return Tcsc((a, b), u_min, u_max, xc0, (k_cap, k_ind), reason.strip() if allow else '')
-    if has_u != {'u_min', 'u_max'}:
-        raise CaseError(f'{source}: {where}: a rating is needed: compensation: {{capacitive_max, '
-                        'inductive_max}} (fractions of the line reactance) or both u_min and u_max')
-    return Tcsc((a, b), _num(source, f'{where}.u_min', t['u_min']),
-                _num(source, f'{where}.u_max', t['u_max']), xc0, None,
-                reason.strip() if allow else '')
+# Transition shim: the multimachine schema lives in tcsc_sim.multimachine_case; these names are
+# looked up there (lazily, so that this module imports no model) until every importer switched.
+_MOVED = ('Bus', 'Generator', 'Line', 'Load', 'MultimachineCase', 'StabilityRegion', 'Tcsc',
+          '_parse_tcsc')
 
 
-# --------------------------------------------------------------------------------------------
-# The classical multimachine case
-
-@dataclass(frozen=True)
-class Bus:
-    number: int
-    name: str = ''
-
-
-@dataclass(frozen=True)
-class Line:
-    from_bus: int
-    to_bus: int
-    r_pu: float
-    x_pu: float
-    b_pu: float = 0.0          # total line charging
-
-    @property
-    def key(self) -> tuple[int, int]:
-        return (min(self.from_bus, self.to_bus), max(self.from_bus, self.to_bus))
-
-
-@dataclass(frozen=True)
-class Load:
-    bus: int
-    p_pu: float                # consumed active power (at the initialization voltage)
-    q_pu: float                # consumed reactive power
-
-
-@dataclass(frozen=True)
-class Generator:
-    bus: int
-    M: float                   # inertia constant M = 2H (s), SPEC §6
-    D: float                   # damping (p.u. power per p.u. speed)
-    xd_prime: float            # transient reactance (p.u.)
-    p_pu: float | None = None  # scheduled active power (PV buses of the power flow)
-    v_pu: float = 1.0          # scheduled terminal voltage magnitude
-
-
-@dataclass(frozen=True)
-class Tcsc:
-    line: tuple[int, int]      # (from, to) of the line it sits in; "from"/"to" order of the phasors
-    u_min: float
-    u_max: float
-    nominal_compensation_pu: float = 0.0   # series capacitive reactance of the TCSC at u = 0; it is
-                                           # subtracted from the line's x_pu (x_pu = uncompensated line)
-    #: (capacitive_max, inductive_max) of X0 when rated by compensation (None: by u_min / u_max)
-    compensation: tuple[float, float] | None = None
-    #: non-empty: the case's reason for bounds that over-compensate the line (tcsc_sim.tcsc_rating)
-    allow_overcompensation: str = ''
-
-
-@dataclass(frozen=True)
-class StabilityRegion:
-    """Omega_x: relative angles (deg) and speeds relative to the reference machine (p.u.)."""
-
-    rel_angle_deg: tuple[float, float] | None = None   # None: +-180 deg around the initial angles
-    speed_pu: tuple[float, float] = (0.95, 1.05)
-
-
-@dataclass
-class MultimachineCase:
-    """Classical multimachine case (SPEC §1(d), Appendix B / §6).
-
-    Generators are listed in case order; ``reference`` (0-based index into ``generators``) is the
-    reference machine (machine 1 by default). ``powerflow`` optionally holds a printed/solved
-    solution {bus: (V, angle_rad)} used to initialize E and Pm (``initialization: given``), else the
-    Newton-Raphson power flow of the schedule is used (``initialization: solved``).
-    """
-
-    name: str
-    buses: list[Bus]
-    lines: list[Line]
-    loads: list[Load]
-    generators: list[Generator]
-    tcscs: list[Tcsc]
-    reference: int = 0
-    slack_bus: int | None = None
-    powerflow: dict[int, tuple[float, float]] | None = None
-    initialization: str = 'given'
-    omega_b: float = 377.0
-    f_hz: float = 60.0
-    stability_region: StabilityRegion = field(default_factory=StabilityRegion)
-    description: str = ''
-    source: str = '<dict>'
-    model: str = 'multimachine_classical'
-
-    # ---- derived helpers
-    @property
-    def bus_numbers(self) -> list[int]:
-        return [b.number for b in self.buses]
-
-    @property
-    def bus_index(self) -> dict[int, int]:
-        return {b.number: i for i, b in enumerate(self.buses)}
-
-    @property
-    def n_gen(self) -> int:
-        return len(self.generators)
-
-    @property
-    def machine_ids(self) -> tuple[int, ...]:
-        """1-based machine numbers in case order (reference first by convention of the YAML)."""
-        return tuple(range(1, self.n_gen + 1))
-
-    def line(self, a: int, b: int) -> Line:
-        key = (min(a, b), max(a, b))
-        for ln in self.lines:
-            if ln.key == key:
-                return ln
-        raise CaseError(f'{self.source}: no line {a}-{b}; lines: '
-                        f'{[f"{l.from_bus}-{l.to_bus}" for l in self.lines]}')
-
-    def with_tcscs(self, tcscs: list[Tcsc]) -> 'MultimachineCase':
-        """A copy with another TCSC placement (validated)."""
-        import dataclasses
-        new = dataclasses.replace(self, tcscs=list(tcscs))
-        new._validate()
-        return new
-
-    # ---- construction
-    @classmethod
-    def from_dict(cls, data: dict, source: str = '<dict>') -> 'MultimachineCase':
-        top_req = {'model', 'buses', 'lines', 'generators'}
-        top_opt = {'name', 'description', 'loads', 'tcscs', 'reference_machine', 'slack_bus',
-                   'powerflow', 'initialization', 'omega_b', 'f_hz', 'stability_region'}
-        _keys(source, 'case', data, top_req, top_opt)
-        if data['model'] != 'multimachine_classical':
-            raise CaseError(f'{source}: model: expected multimachine_classical, got {data["model"]!r}')
-        name = str(data.get('name') or os.path.splitext(os.path.basename(source))[0])
-
-        buses = []
-        for i, b in enumerate(_list(source, 'buses', data['buses'])):
-            if isinstance(b, dict):
-                _keys(source, f'buses[{i}]', b, {'bus'}, {'name'})
-                buses.append(Bus(_int(source, f'buses[{i}].bus', b['bus']), str(b.get('name', ''))))
-            else:
-                buses.append(Bus(_int(source, f'buses[{i}]', b)))
-        seen: set[int] = set()
-        for i, b in enumerate(buses):
-            if b.number in seen:
-                raise CaseError(f'{source}: buses[{i}]: duplicate bus {b.number}')
-            seen.add(b.number)
-
-        lines = []
-        for i, ln in enumerate(_list(source, 'lines', data['lines'])):
-            w = f'lines[{i}]'
-            _keys(source, w, ln, {'from', 'to', 'x_pu'}, {'r_pu', 'b_pu'})
-            lines.append(Line(_int(source, f'{w}.from', ln['from']), _int(source, f'{w}.to', ln['to']),
-                              _num(source, f'{w}.r_pu', ln.get('r_pu', 0.0), nonneg=True),
-                              _num(source, f'{w}.x_pu', ln['x_pu']),
-                              _num(source, f'{w}.b_pu', ln.get('b_pu', 0.0))))
-
-        loads = []
-        for i, ld in enumerate(_list(source, 'loads', data.get('loads'), allow_empty=True)):
-            w = f'loads[{i}]'
-            _keys(source, w, ld, {'bus'}, {'p_pu', 'q_pu'})
-            loads.append(Load(_int(source, f'{w}.bus', ld['bus']),
-                              _num(source, f'{w}.p_pu', ld.get('p_pu', 0.0)),
-                              _num(source, f'{w}.q_pu', ld.get('q_pu', 0.0))))
-
-        gens = []
-        for i, g in enumerate(_list(source, 'generators', data['generators'])):
-            w = f'generators[{i}]'
-            _keys(source, w, g, {'bus', 'M', 'D', 'xd_prime'}, {'p_pu', 'v_pu', 'name'})
-            gens.append(Generator(_int(source, f'{w}.bus', g['bus']),
-                                  _num(source, f'{w}.M', g['M'], positive=True),
-                                  _num(source, f'{w}.D', g['D']),
-                                  _num(source, f'{w}.xd_prime', g['xd_prime'], positive=True),
-                                  None if g.get('p_pu') is None else _num(source, f'{w}.p_pu', g['p_pu']),
-                                  _num(source, f'{w}.v_pu', g.get('v_pu', 1.0), positive=True)))
-
-        tcscs = [_parse_tcsc(source, f'tcscs[{i}]', t, lines) for i, t in
-                 enumerate(_list(source, 'tcscs', data.get('tcscs'), allow_empty=True))]
-
-        ref_machine = _int(source, 'reference_machine', data.get('reference_machine', 1))
-        if not 1 <= ref_machine <= len(gens):
-            raise CaseError(f'{source}: reference_machine must be in 1..{len(gens)}, got {ref_machine}')
-
-        pf = None
-        if data.get('powerflow') is not None:
-            pf = {}
-            for i, row in enumerate(_list(source, 'powerflow', data['powerflow'])):
-                w = f'powerflow[{i}]'
-                _keys(source, w, row, {'bus', 'v_pu', 'angle_deg'}, set())
-                bus = _int(source, f'{w}.bus', row['bus'])
-                if bus in pf:
-                    raise CaseError(f'{source}: {w}.bus: duplicate bus {bus}')
-                pf[bus] = (_num(source, f'{w}.v_pu', row['v_pu'], positive=True),
-                           math.radians(_num(source, f'{w}.angle_deg', row['angle_deg'])))
-        init = data.get('initialization', 'given' if pf is not None else 'solved')
-        if init not in ('given', 'solved'):
-            raise CaseError(f"{source}: initialization must be 'given' or 'solved', got {init!r}")
-        if init == 'given' and pf is None:
-            raise CaseError(f"{source}: initialization: 'given' needs a powerflow: section")
-
-        region = StabilityRegion()
-        if data.get('stability_region') is not None:
-            sr = _keys(source, 'stability_region', data['stability_region'], set(),
-                       {'rel_angle_deg', 'speed_pu'})
-            ra = sr.get('rel_angle_deg')
-            sp = sr.get('speed_pu', [0.95, 1.05])
-            for key, val in (('rel_angle_deg', ra), ('speed_pu', sp)):
-                if val is not None and (not isinstance(val, list) or len(val) != 2):
-                    raise CaseError(f'{source}: stability_region.{key} must be [low, high]')
-            region = StabilityRegion(
-                None if ra is None else (_num(source, 'stability_region.rel_angle_deg[0]', ra[0]),
-                                         _num(source, 'stability_region.rel_angle_deg[1]', ra[1])),
-                (_num(source, 'stability_region.speed_pu[0]', sp[0]),
-                 _num(source, 'stability_region.speed_pu[1]', sp[1])))
-
-        case = cls(name=name, buses=buses, lines=lines, loads=loads, generators=gens, tcscs=tcscs,
-                   reference=ref_machine - 1,
-                   slack_bus=None if data.get('slack_bus') is None
-                   else _int(source, 'slack_bus', data['slack_bus']),
-                   powerflow=pf, initialization=init,
-                   omega_b=_num(source, 'omega_b', data.get('omega_b', 377.0), positive=True),
-                   f_hz=_num(source, 'f_hz', data.get('f_hz', 60.0), positive=True),
-                   stability_region=region, description=str(data.get('description', '')),
-                   source=source)
-        case._validate()
-        return case
-
-    def _validate(self) -> None:
-        s = self.source
-        idx = self.bus_index
-        keys: dict[tuple[int, int], int] = {}
-        for i, ln in enumerate(self.lines):
-            for end, bus in (('from', ln.from_bus), ('to', ln.to_bus)):
-                if bus not in idx:
-                    raise CaseError(f'{s}: lines[{i}].{end}: unknown bus {bus}; buses: {self.bus_numbers}')
-            if ln.from_bus == ln.to_bus:
-                raise CaseError(f'{s}: lines[{i}]: from and to are the same bus {ln.from_bus}')
-            if ln.x_pu <= 0:
-                raise CaseError(f'{s}: lines[{i}].x_pu must be > 0 (inductive series reactance), '
-                                f'got {ln.x_pu}')
-            if ln.key in keys:
-                raise CaseError(f'{s}: lines[{i}]: duplicate line {ln.from_bus}-{ln.to_bus} '
-                                f'(also lines[{keys[ln.key]}]); merge parallel circuits into one')
-            keys[ln.key] = i
-        for i, ld in enumerate(self.loads):
-            if ld.bus not in idx:
-                raise CaseError(f'{s}: loads[{i}].bus: unknown bus {ld.bus}')
-        gen_buses: set[int] = set()
-        for i, g in enumerate(self.generators):
-            if g.bus not in idx:
-                raise CaseError(f'{s}: generators[{i}].bus: unknown bus {g.bus}')
-            if g.bus in gen_buses:
-                raise CaseError(f'{s}: generators[{i}].bus: a second generator on bus {g.bus}')
-            gen_buses.add(g.bus)
-        slack = self.slack_bus if self.slack_bus is not None else self.generators[self.reference].bus
-        if slack not in gen_buses:
-            raise CaseError(f'{s}: slack_bus: bus {slack} has no generator')
-        seen_t: set[tuple[int, int]] = set()
-        for i, t in enumerate(self.tcscs):
-            key = (min(t.line), max(t.line))
-            if key not in keys:
-                raise CaseError(f'{s}: tcscs[{i}].line: no line {t.line[0]}-{t.line[1]} in the case; '
-                                f'lines: {sorted(keys)}')
-            if key in seen_t:
-                raise CaseError(f'{s}: tcscs[{i}].line: a second TCSC on line {t.line[0]}-{t.line[1]}')
-            seen_t.add(key)
-            if not t.u_min <= t.u_max:
-                raise CaseError(f'{s}: tcscs[{i}]: u_min ({t.u_min}) must be <= u_max ({t.u_max})')
-            ln = self.lines[keys[key]]
-            if t.nominal_compensation_pu >= ln.x_pu:
-                raise CaseError(f'{s}: tcscs[{i}].nominal_compensation_pu ({t.nominal_compensation_pu}) '
-                                f'must be < the line reactance {ln.x_pu}')
-            try:
-                tcsc_rating.check(self.tcsc_rating(i), where=f'{s}: tcscs[{i}] (line '
-                                  f'{t.line[0]}-{t.line[1]})')
-            except tcsc_rating.RatingError as exc:
-                raise CaseError(str(exc)) from None
-        if self.powerflow is not None:
-            for bus in self.powerflow:
-                if bus not in idx:
-                    raise CaseError(f'{s}: powerflow: unknown bus {bus}')
-            missing = set(idx) - set(self.powerflow)
-            if missing:
-                raise CaseError(f'{s}: powerflow: no solution for bus(es) {sorted(missing)}')
-        for i, g in enumerate(self.generators):
-            if g.p_pu is None and g.bus != slack and self.initialization == 'solved':
-                raise CaseError(f'{s}: generators[{i}].p_pu is needed (PV bus) for initialization: solved')
-        # connectivity and a nonsingular network
-        self._check_connected()
-
-    def _check_connected(self) -> None:
-        idx = self.bus_index
-        adj: dict[int, set[int]] = {b: set() for b in idx}
-        for ln in self.lines:
-            adj[ln.from_bus].add(ln.to_bus)
-            adj[ln.to_bus].add(ln.from_bus)
-        start = self.generators[self.reference].bus
-        seen = {start}
-        stack = [start]
-        while stack:
-            for nb in adj[stack.pop()]:
-                if nb not in seen:
-                    seen.add(nb)
-                    stack.append(nb)
-        if len(seen) != len(idx):
-            raise CaseError(f'{self.source}: singular network: bus(es) {sorted(set(idx) - seen)} are '
-                            'not connected to the reference machine')
-
-    # ---- simulator
-    def make_simulator(self, scenario=None, h_s: float = 1 / 60, **options):
-        from tcsc_sim.classical import ClassicalMultimachineSimulator
-
-        return ClassicalMultimachineSimulator(self, scenario, h_s=h_s, **options)
-
-    def tcsc_line_impedance(self, ln: Line) -> complex:
-        """Series impedance of a line in the network (nominal TCSC compensation subtracted)."""
-        xc = 0.0
-        for t in self.tcscs:
-            if (min(t.line), max(t.line)) == ln.key:
-                xc = t.nominal_compensation_pu
-        return complex(ln.r_pu, ln.x_pu - xc)
-
-    def tcsc_rating(self, i: int) -> 'tcsc_rating.Rating':
-        """TCSC ``i``'s bounds with the line they act on (tcsc_sim.tcsc_rating)."""
-        t = self.tcscs[i]
-        ln = self.line(*t.line)
-        return tcsc_rating.Rating(t.u_min, t.u_max, ln.r_pu, ln.x_pu - t.nominal_compensation_pu,
-                                  'compensation' if t.compensation else 'susceptance',
-                                  t.allow_overcompensation)
-
-    @property
-    def u_min(self) -> np.ndarray:
-        return np.array([t.u_min for t in self.tcscs], dtype=float)
-
-    @property
-    def u_max(self) -> np.ndarray:
-        return np.array([t.u_max for t in self.tcscs], dtype=float)
+def __getattr__(name: str):
+    if name in _MOVED:
+        from tcsc_sim import multimachine_case
+        return getattr(multimachine_case, name)
+    raise AttributeError(f'module {__name__!r} has no attribute {name!r}')

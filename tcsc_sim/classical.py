@@ -27,10 +27,10 @@ from __future__ import annotations
 import bisect
 import cmath
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tcsc_sim.case import MultimachineCase
 from tcsc_sim.events import (Fault, MechanicalPowerModulation, ParameterOverride, Scenario,
                              ScenarioError, Topology, VoltageModulation, require_no_circuit)
 from tcsc_sim.integrators import (classical_advance, classical_advance_numpy, get_tableau,
@@ -38,6 +38,9 @@ from tcsc_sim.integrators import (classical_advance, classical_advance_numpy, ge
 from tcsc_sim.network import (NetworkError, PSPNetwork, build_psp_network, line_admittance_of,
                               operating_conditions)
 from tcsc_sim.sample import Sample
+
+if TYPE_CHECKING:
+    from tcsc_sim.multimachine_case import MultimachineCase
 
 PARAMETER_NAMES = ('D', 'M', 'Pm', 'E')
 _TIME_TOL = 1e-9

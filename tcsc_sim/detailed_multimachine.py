@@ -47,17 +47,19 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tcsc_sim.case import CaseError, MultimachineCase, _keys, _num, load_case
-from tcsc_sim.events import (Fault, LineTrip, MechanicalPowerModulation, ParameterOverride,
-                             Scenario, ScenarioError, VoltageModulation)
-from tcsc_sim.machine_detailed import (DELTA, EF, ID, IQ, N_STATES, OMEGA, VR, AvrParams,
-                                       DetailedMachine, MachineBank, MachineDataError,
+from tcsc_sim.case import CaseError, _keys, _num, load_case
+from tcsc_sim.detailed_plant import DetailedPlant
+from tcsc_sim.events import (MechanicalPowerModulation, Scenario, ScenarioError, Topology,
+                             VoltageModulation, require_no_circuit)
+from tcsc_sim.machine_detailed import (DELTA, EF, ID, IQ, N_STATES, OMEGA, STATE_NAMES, VR,
+                                       AvrParams, DetailedMachine, MachineBank, MachineDataError,
                                        MachineParams, avr_from_dict, machine_from_dict)
+from tcsc_sim.modes import eigen_modes
+from tcsc_sim.multimachine_case import MultimachineCase
 from tcsc_sim.network import operating_conditions
 from tcsc_sim.powerflow import build_ybus
 from tcsc_sim.sample import Sample
-from tcsc_sim.timeline import config_at, integrate_interval
-from tcsc_sim.stiff import ImplicitTrapezoid, batched_fd_jacobian
+from tcsc_sim.stiff import batched_fd_jacobian
 
 
 @dataclass
@@ -172,12 +174,6 @@ class MultimachineDetailedCase:
                                              h_s=h_s, **options)
 
 
-@dataclass(frozen=True)
-class _Config:
-    faulted: frozenset
-    tripped: frozenset
-
-
 @dataclass
 class _Reduced:
     Z: np.ndarray            # nG x nG: V_G = Z I_G (zero rows/cols of faulted generator buses)
@@ -185,22 +181,21 @@ class _Reduced:
     y_line: list[complex]    # TCSC line admittances incl. j u
 
 
-class MultimachineDetailedSimulator:
+#: the network configuration: the scenario topology with lines as (min, max) (no circuit ids)
+_PRE_FAULT = Topology()
+
+
+class MultimachineDetailedSimulator(DetailedPlant):
     """Step API (tcsc_sim.simulator.Simulator) for ``MultimachineDetailedCase``.
 
     options: ``substeps`` (integration steps per control sample), ``newton_tol``.
     """
 
+    plant_label = 'detailed multimachine plant'
+
     def __init__(self, case: MultimachineDetailedCase, scenario: Scenario, h_s: float = 1 / 60,
                  substeps: int | None = None, newton_tol: float = 1e-8):
-        if not (h_s > 0.0 and math.isfinite(h_s)):
-            raise ScenarioError(f'h_s must be a positive number of seconds, got {h_s!r}')
-        self.case = case
-        self.scenario = scenario
-        self.h_s = float(h_s)
-        self.substeps = int(substeps if substeps is not None else case.substeps)
-        if self.substeps < 1:
-            raise ScenarioError(f'substeps must be >= 1, got {substeps}')
+        super().__init__(case, scenario, h_s, substeps, newton_tol)
         net = case.network
         self.net = net
         self.n_gen = case.n_gen
@@ -209,7 +204,7 @@ class MultimachineDetailedSimulator:
         self.ref = net.reference
         self.u_min = case.u_min.copy()
         self.u_max = case.u_max.copy()
-        machines, avrs = self._apply_overrides(list(case.machines), list(case.avrs))
+        machines, avrs = self._overridden(case.machines, case.avrs)
         self.bank = MachineBank(machines, avrs)
         self.eq = case.equilibrium(machines, avrs)
         op = operating_conditions(net)
@@ -217,97 +212,46 @@ class MultimachineDetailedSimulator:
         self._idx = net.bus_index
         self._gen_buses = [g.bus for g in net.generators]
         self._pmods = scenario.of_type(MechanicalPowerModulation)
-        self._timeline = self._build_timeline()
         self._reduced_cache: dict = {}
-        self.integrator = ImplicitTrapezoid(tol=newton_tol)
         self._rel0 = self.eq.x0[DELTA] - self.eq.x0[DELTA, self.ref]
         #: added to the equilibrium rotor angles at reset (round-off ensembles, tcsc_sim.ensemble)
         self.angle_offset_rad = np.zeros(self.eq.x0.shape[1])
-        self.reset()
+        self._start()
 
     # ---- scenario ----------------------------------------------------------------------------
-    def _apply_overrides(self, machines, avrs):
-        mfields = set(MachineParams.__dataclass_fields__)
-        afields = set(AvrParams.__dataclass_fields__)
-        for ov in self.scenario.of_type(ParameterOverride):
-            targets = range(self.n_gen) if ov.machine is None else [ov.machine - 1]
-            if ov.machine is not None and not 1 <= ov.machine <= self.n_gen:
-                raise ScenarioError(f'ParameterOverride.machine must be in 1..{self.n_gen}, got '
-                                    f'{ov.machine}')
-            for i in targets:
-                try:
-                    if ov.name in mfields:
-                        machines[i] = replace(machines[i], **{ov.name: ov.value})
-                    elif ov.name in afields:
-                        avrs[i] = replace(avrs[i], **{ov.name: ov.value})
-                    else:
-                        raise ScenarioError(f'ParameterOverride.name {ov.name!r} is not a detailed '
-                                            f'machine parameter; allowed: {sorted(mfields | afields)}')
-                except MachineDataError as exc:
-                    raise ScenarioError(f'ParameterOverride: {exc}') from None
-        return machines, avrs
+    @property
+    def n_machines(self) -> int:
+        return self.n_gen
 
-    def _line_key(self, a: int, b: int, where: str) -> tuple[int, int]:
+    def _check_fault_bus(self, bus: int) -> None:
+        if bus not in self._idx:
+            raise ScenarioError(f'Fault.bus: unknown bus {bus}; buses: {self.net.bus_numbers}')
+
+    def _check_line_trip(self, where: str, a: int, b: int, circuit: str | None) -> None:
         key = (min(a, b), max(a, b))
         if key not in {ln.key for ln in self.net.lines}:
             raise ScenarioError(f'{where}: no line {a}-{b} in {self.net.name}')
         if key in {(min(t.line), max(t.line)) for t in self.net.tcscs}:
             raise ScenarioError(f'{where}: line {a}-{b} carries a TCSC and cannot be opened')
-        return key
+        require_no_circuit(f'{where} {a}-{b}', circuit, self.net.name)
 
-    def _build_timeline(self) -> list[tuple[float, _Config]]:
-        changes = []
-        for ev in self.scenario.of_type(Fault):
-            if ev.bus not in self._idx:
-                raise ScenarioError(f'Fault.bus: unknown bus {ev.bus}; buses: {self.net.bus_numbers}')
-            if ev.duration_s > 0.0:
-                changes.append((ev.t_s, 2, 'on', ev.bus))
-                changes.append((ev.clear_s, 0, 'off', ev.bus))
-            if ev.trip_line is not None:
-                changes.append((ev.clear_s, 1, 'trip',
-                                self._line_key(*ev.trip_line, 'Fault.trip_line')))
-        for ev in self.scenario.of_type(LineTrip):
-            changes.append((ev.t_s, 1, 'trip', self._line_key(ev.from_bus, ev.to_bus, 'LineTrip')))
-        for ev in self.scenario.of_type(MechanicalPowerModulation):
-            if ev.machine is not None and not 1 <= ev.machine <= self.n_gen:
-                raise ScenarioError(f'MechanicalPowerModulation.machine must be in 1..{self.n_gen}, '
-                                    f'got {ev.machine}')
+    def _check_other_events(self) -> None:
         if self.scenario.of_type(VoltageModulation):
             raise ScenarioError(f'{self.net.name}: VoltageModulation needs an infinite bus; the '
                                 'multimachine detailed plant has none')
-        changes.sort(key=lambda c: (c[0], c[1]))
-        faulted: dict[int, int] = {}
-        tripped: set = set()
-        cfg = _Config(frozenset(), frozenset())
-        timeline = [(-math.inf, cfg)]
-        for t, _, kind, what in changes:
-            if kind == 'on':
-                faulted[what] = faulted.get(what, 0) + 1
-            elif kind == 'off':
-                faulted[what] -= 1
-                if faulted[what] == 0:
-                    del faulted[what]
-            else:
-                tripped.add(what)
-            cfg = _Config(frozenset(faulted), frozenset(tripped))
-            if timeline[-1][0] == t:
-                timeline[-1] = (t, cfg)
-            else:
-                timeline.append((t, cfg))
-        return timeline
 
-    def _config_at(self, t: float) -> _Config:
-        return config_at(self._timeline, t)
+    def _config(self, topo: Topology) -> Topology:
+        return Topology(topo.faulted, frozenset(key[:2] for key in topo.lines_out))
 
     # ---- network (2.40)-(2.44) ---------------------------------------------------------------
-    def reduced(self, cfg: _Config, u: np.ndarray) -> _Reduced:
+    def reduced(self, cfg: Topology, u: np.ndarray) -> _Reduced:
         """Terminal-bus reduction for a topology and TCSC command (cached)."""
         key = (cfg, tuple(float(v) for v in u))
         hit = self._reduced_cache.get(key)
         if hit is not None:
             return hit
         net, idx = self.net, self._idx
-        y = build_ybus(net, out_of_service=tuple(cfg.tripped), shunts=self._loads)
+        y = build_ybus(net, out_of_service=tuple(cfg.lines_out), shunts=self._loads)
         y_line = []
         for k, t in enumerate(net.tcscs):
             a, b = idx[t.line[0]], idx[t.line[1]]
@@ -356,7 +300,7 @@ class MultimachineDetailedSimulator:
                 tm[m.machine - 1] += m.value(t)
         return tm
 
-    def _make_rhs(self, cfg: _Config, u: np.ndarray, hold: np.ndarray):
+    def _make_rhs(self, cfg: Topology, u: np.ndarray, hold: np.ndarray):
         z = self.reduced(cfg, u).Z
         bank, vref, ng = self.bank, self.eq.Vref, self.n_gen
         tm0 = self.eq.Tm
@@ -377,63 +321,39 @@ class MultimachineDetailedSimulator:
 
         return rhs, jac
 
-    # ---- step API ----------------------------------------------------------------------------
-    def reset(self) -> Sample:
-        self.k = 0
-        self.t_s = 0.0
-        self.clamped_commands = 0
+    # ---- step API hooks ----------------------------------------------------------------------
+    def _initial_state(self) -> np.ndarray:
         x0 = self.eq.x0.copy()
         x0[DELTA] += self.angle_offset_rad
-        self.x = x0.reshape(-1)
-        self.u = np.zeros(self.n_tcsc)
-        self.lost_at: float | None = None
-        self.integrator.invalidate()
-        self._key = None
-        return self._sample(self._timeline[0][1], False)
+        return x0.reshape(-1)
 
-    def step(self, u) -> Sample:
+    def _zero_command(self) -> np.ndarray:
+        return np.zeros(self.n_tcsc)
+
+    def _command(self, u) -> np.ndarray:
         u_arr = np.asarray(u, dtype=float).reshape(-1)
         if u_arr.size != self.n_tcsc or not np.all(np.isfinite(u_arr)):
             raise ValueError(f'{self.case.name} takes {self.n_tcsc} finite command(s) u (p.u.), '
                              f'got {u!r}')
         uc = np.clip(u_arr, self.u_min, self.u_max)
         self.clamped_commands += int(np.any(uc != u_arr))
-        self.u = uc
-        t0, t1 = self.k * self.h_s, (self.k + 1) * self.h_s
-        cfg, fault_seen = integrate_interval(
-            self._timeline, t0, t1, lambda c, ta, tb: self._integrate(c, uc, ta, tb),
-            faulted=lambda c: bool(c.faulted))
-        self.k += 1
-        self.t_s = t1
-        return self._sample(cfg, fault_seen)
+        return uc
 
-    def _integrate(self, cfg: _Config, u: np.ndarray, ta: float, tb: float) -> None:
-        n = max(1, math.ceil((tb - ta) / (self.h_s / self.substeps) - 1e-9))
-        h = (tb - ta) / n
-        bank, ng = self.bank, self.n_gen
-        x, t, fx = self.x, ta, None
-        for _ in range(n):
-            xs = x.reshape(N_STATES, ng)
-            hold = bank.limiter_hold(xs, self.eq.Vref)
-            key = (cfg, tuple(u), tuple(hold))
-            if key != self._key:
-                self._rhs, self._jac = self._make_rhs(cfg, u, hold)
-                # A new u alone keeps the iteration matrix: Newton still converges to the exact
-                # step solution and the contraction test rebuilds it if it has become poor.
-                if self._key is None or key[0] != self._key[0] or key[2] != self._key[2]:
-                    self.integrator.invalidate()
-                self._key = key
-                fx = None
-            if fx is None:
-                fx = self._rhs(t, x)
-            x, fx = self.integrator.step(self._rhs, self._jac, t, x, fx, h)
-            if bank.clamp_limits(x.reshape(N_STATES, ng)):
-                fx = self._rhs(t + h, x)
-            t += h
-        self.x = x
+    def _command_key(self, u: np.ndarray) -> tuple:
+        return tuple(u)
+
+    def _limiter_hold(self, x: np.ndarray) -> tuple[tuple, np.ndarray]:
+        hold = self.bank.limiter_hold(x.reshape(N_STATES, self.n_gen), self.eq.Vref)
+        return tuple(hold), hold
+
+    def _no_hold(self) -> np.ndarray:
+        return np.zeros(self.n_gen, dtype=bool)
+
+    def _clamp_limits(self, x: np.ndarray) -> bool:
+        return self.bank.clamp_limits(x.reshape(N_STATES, self.n_gen))
 
     # ---- outputs -----------------------------------------------------------------------------
-    def outputs(self, cfg: _Config | None = None) -> dict[str, np.ndarray]:
+    def outputs(self, cfg: Topology | None = None) -> dict[str, np.ndarray]:
         if cfg is None:
             cfg = self._config_at(self.t_s)
         red = self.reduced(cfg, self.u)
@@ -445,7 +365,7 @@ class MultimachineDetailedSimulator:
         return {'i_net': i_net, 'v_net': v_net, 'v_tcsc': v_tcsc, 'y_line': red.y_line,
                 'pe': (v_net * np.conj(i_net)).real, 'te': self.bank.electrical_torque(xs)}
 
-    def _sample(self, cfg: _Config, fault_seen: bool) -> Sample:
+    def _sample(self, cfg: Topology, fault_seen: bool) -> Sample:
         out = self.outputs(cfg)
         xs = self.x.reshape(N_STATES, self.n_gen)
         delta = xs[DELTA]
@@ -479,8 +399,7 @@ class MultimachineDetailedSimulator:
 
     def state_derivative(self, x: np.ndarray | None = None, u=None) -> np.ndarray:
         u = np.zeros(self.n_tcsc) if u is None else np.asarray(u, dtype=float)
-        rhs, _ = self._make_rhs(_Config(frozenset(), frozenset()), u,
-                                np.zeros(self.n_gen, dtype=bool))
+        rhs, _ = self._make_rhs(_PRE_FAULT, u, self._no_hold())
         return rhs(self.t_s, self.x if x is None else x)
 
 
@@ -490,19 +409,15 @@ def linearize(case: MultimachineDetailedCase, u=None, eps: float = 1e-6) -> np.n
     """A = ∂f/∂x (44 × 44) at the equilibrium, pre-fault network, central differences."""
     sim = case.make_simulator(Scenario())
     u = np.zeros(sim.n_tcsc) if u is None else np.asarray(u, dtype=float)
-    rhs, _ = sim._make_rhs(_Config(frozenset(), frozenset()), u, np.zeros(sim.n_gen, dtype=bool))
-    x0 = sim.eq.x0.reshape(-1)
-    n = x0.size
-    e = eps * np.eye(n)
-    return (rhs(0.0, x0[:, None] + e) - rhs(0.0, x0[:, None] - e)) / (2.0 * eps)
+    return sim.state_matrix(u, eps)
 
 
 def electromechanical_modes(case: MultimachineDetailedCase, min_rotor_share: float = 0.3):
     """Oscillatory modes of the 44-state linearization whose participation is mostly in the
-    machines' ω and δ (detailed_smib.Mode records, by frequency)."""
-    from tcsc_sim.detailed_smib import modes
-
+    machines' ω and δ (``tcsc_sim.modes.Mode`` records, by frequency)."""
     ng = case.n_gen
     rotor = tuple(OMEGA * ng + m for m in range(ng)) + tuple(DELTA * ng + m for m in range(ng))
-    return [m for m in modes(linearize(case), rotor_states=rotor)
+    names = [f'{s}_{m + 1}' for s in STATE_NAMES for m in range(ng)]
+    return [m for m in eigen_modes(linearize(case), names, min_freq_hz=1e-9 / (2 * math.pi),
+                                   rotor_states=rotor, order='frequency')
             if m.rotor_participation >= min_rotor_share]

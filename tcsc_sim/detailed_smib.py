@@ -45,14 +45,16 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from tcsc_sim.case import CaseError, _keys, _num
-from tcsc_sim.events import (Fault, LineTrip, MechanicalPowerModulation, ParameterOverride,
-                             Scenario, ScenarioError, VoltageModulation)
-from tcsc_sim.machine_detailed import (DELTA, EF, ID, IF, IQ, OMEGA, VR, AvrParams,
+from tcsc_sim.cct import bisect_clearing_time
+from tcsc_sim.detailed_plant import DetailedPlant
+from tcsc_sim.events import (Fault, MechanicalPowerModulation, Scenario, ScenarioError, Topology,
+                             VoltageModulation, require_no_circuit)
+from tcsc_sim.machine_detailed import (DELTA, EF, ID, IF, IQ, OMEGA, STATE_NAMES, VR, AvrParams,
                                        DetailedMachine, MachineDataError, MachineParams,
                                        avr_from_dict, machine_from_dict)
+from tcsc_sim.modes import Mode, eigen_modes
 from tcsc_sim.sample import Sample
-from tcsc_sim.timeline import config_at, integrate_interval
-from tcsc_sim.stiff import ImplicitTrapezoid, batched_fd_jacobian
+from tcsc_sim.stiff import batched_fd_jacobian
 
 TERMINAL_BUS = 1
 INFINITE_BUS = 2
@@ -205,116 +207,68 @@ class _Config:
     fault_bus: int | None
     tripped: int          # how many times line 1-2 was opened (0 or 1)
 
+    @property
+    def fault_on(self) -> bool:
+        return self.fault_bus is not None
 
-class SmibDetailedSimulator:
+
+_PRE_FAULT = _Config(None, 0)
+
+
+class SmibDetailedSimulator(DetailedPlant):
     """Step API (tcsc_sim.simulator.Simulator) for ``SmibDetailedCase``.
 
     options: ``substeps`` (integration steps per control sample, default the case's),
-    ``newton_tol`` (default 1e-10).
+    ``newton_tol`` (default 1e-8).
     """
 
     machine_ids = (1,)
     n_tcsc = 1
+    n_machines = 1
+    plant_label = 'detailed SMIB'
+    batched_linearization = False
 
     def __init__(self, case: SmibDetailedCase, scenario: Scenario, h_s: float = 1 / 60,
                  substeps: int | None = None, newton_tol: float = 1e-8):
-        if not (h_s > 0.0 and math.isfinite(h_s)):
-            raise ScenarioError(f'h_s must be a positive number of seconds, got {h_s!r}')
-        self.case = case
-        self.scenario = scenario
-        self.h_s = float(h_s)
-        self.substeps = int(substeps if substeps is not None else case.substeps)
-        if self.substeps < 1:
-            raise ScenarioError(f'substeps must be >= 1, got {substeps}')
+        super().__init__(case, scenario, h_s, substeps, newton_tol)
         self.u_min = np.array([case.u_min])
         self.u_max = np.array([case.u_max])
-        machine, avr = self._apply_overrides(case.machine, case.avr)
+        (machine,), (avr,) = self._overridden([case.machine], [case.avr])
         self.machine = DetailedMachine(machine, avr)
         self.eq = case.equilibrium(machine, avr)
-        self._timeline = self._build_timeline()
         self._vmods = scenario.of_type(VoltageModulation)
         self._pmods = scenario.of_type(MechanicalPowerModulation)
-        self.integrator = ImplicitTrapezoid(tol=newton_tol)
         #: added to the equilibrium rotor angles at reset (round-off ensembles, tcsc_sim.ensemble)
         self.angle_offset_rad = np.zeros(1)
-        self.reset()
+        self._start()
 
     # ---- scenario ----------------------------------------------------------------------------
-    def _apply_overrides(self, machine: MachineParams, avr: AvrParams):
-        mfields = set(MachineParams.__dataclass_fields__)
-        afields = set(AvrParams.__dataclass_fields__)
-        for ov in self.scenario.of_type(ParameterOverride):
-            if ov.machine not in (None, 1):
-                raise ScenarioError(f'ParameterOverride.machine: the SMIB has machine 1 only, got '
-                                    f'{ov.machine}')
-            try:
-                if ov.name in mfields:
-                    machine = replace(machine, **{ov.name: ov.value})
-                elif ov.name in afields:
-                    avr = replace(avr, **{ov.name: ov.value})
-                else:
-                    raise ScenarioError(f'ParameterOverride.name {ov.name!r} is not a parameter of the '
-                                        f'detailed SMIB; allowed: {sorted(mfields | afields)}')
-            except MachineDataError as exc:
-                raise ScenarioError(f'ParameterOverride: {exc}') from None
-        return machine, avr
+    def _check_machine(self, where: str, machine: int | None) -> None:
+        if machine not in (None, 1):
+            raise ScenarioError(f'{where}: the SMIB has machine 1 only, got {machine}')
 
-    def _build_timeline(self) -> list[tuple[float, _Config]]:
-        """[(t, config in force after t)], sorted; events at equal times applied together.
+    def _check_fault_bus(self, bus: int) -> None:
+        if bus not in (TERMINAL_BUS, INFINITE_BUS):
+            raise ScenarioError(f'Fault.bus must be {TERMINAL_BUS} (generator terminal) or '
+                                f'{INFINITE_BUS} (infinite bus) in smib_detailed, got {bus}')
 
-        Faults are counted per bus, so overlapping faults and a zero-length fault (no effect, its
-        line trip still happens) are handled; with both buses faulted the terminal short dominates.
-        """
-        changes: list[tuple[float, int, str, object]] = []
-        for ev in self.scenario.of_type(Fault):
-            if ev.bus not in (TERMINAL_BUS, INFINITE_BUS):
-                raise ScenarioError(f'Fault.bus must be {TERMINAL_BUS} (generator terminal) or '
-                                    f'{INFINITE_BUS} (infinite bus) in smib_detailed, got {ev.bus}')
-            if ev.duration_s > 0.0:
-                changes.append((ev.t_s, 2, 'on', ev.bus))
-                changes.append((ev.clear_s, 0, 'off', ev.bus))
-            if ev.trip_line is not None:
-                self._check_line(ev.trip_line, 'Fault.trip_line')
-                changes.append((ev.clear_s, 1, 'trip', None))
-        for ev in self.scenario.of_type(LineTrip):
-            self._check_line((ev.from_bus, ev.to_bus), 'LineTrip')
-            changes.append((ev.t_s, 1, 'trip', None))
-        for ev in self.scenario.of_type(MechanicalPowerModulation):
-            if ev.machine not in (None, 1):
-                raise ScenarioError(f'MechanicalPowerModulation.machine: the SMIB has machine 1 '
-                                    f'only, got {ev.machine}')
-        changes.sort(key=lambda c: (c[0], c[1]))
-        faulted: dict[int, int] = {}
-        tripped = 0
-        timeline = [(-math.inf, _Config(None, 0))]
-        for t, _, kind, bus in changes:
-            if kind == 'on':
-                faulted[bus] = faulted.get(bus, 0) + 1
-            elif kind == 'off':
-                faulted[bus] -= 1
-                if not faulted[bus]:
-                    del faulted[bus]
-            else:
-                if tripped >= 1:
-                    raise ScenarioError('smib_detailed: line 1-2 can be opened once (the TCSC line '
-                                        'stays in service)')
-                tripped += 1
-            fb = TERMINAL_BUS if TERMINAL_BUS in faulted else (INFINITE_BUS if faulted else None)
-            cfg = _Config(fb, tripped)
-            if timeline[-1][0] == t:
-                timeline[-1] = (t, cfg)
-            else:
-                timeline.append((t, cfg))
-        return timeline
-
-    @staticmethod
-    def _check_line(line, where: str) -> None:
-        if tuple(sorted(line)) != (TERMINAL_BUS, INFINITE_BUS):
+    def _check_line_trip(self, where: str, a: int, b: int, circuit: str | None) -> None:
+        if tuple(sorted((a, b))) != (TERMINAL_BUS, INFINITE_BUS):
             raise ScenarioError(f'{where}: smib_detailed has only the parallel lines 1-2, got '
-                                f'{line[0]}-{line[1]}')
+                                f'{a}-{b}')
+        require_no_circuit(f'{where} {a}-{b}', circuit, 'smib_detailed')
 
-    def _config_at(self, t: float) -> _Config:
-        return config_at(self._timeline, t)
+    def _check_other_events(self) -> None:
+        if len(self.scenario.line_trips()) > 1:
+            raise ScenarioError('smib_detailed: line 1-2 can be opened once (the TCSC line stays '
+                                'in service)')
+
+    def _config(self, topo: Topology) -> _Config:
+        """The faulted bus (with both buses faulted the terminal short dominates) and whether the
+        plain line 1-2 is open."""
+        fb = TERMINAL_BUS if TERMINAL_BUS in topo.faulted else (
+            INFINITE_BUS if topo.faulted else None)
+        return _Config(fb, 1 if topo.lines_out else 0)
 
     # ---- network -----------------------------------------------------------------------------
     def _network(self, cfg: _Config, u: float) -> tuple[float, float, bool, bool]:
@@ -363,64 +317,33 @@ class SmibDetailedSimulator:
 
         return rhs, jac
 
-    # ---- step API ----------------------------------------------------------------------------
-    def reset(self) -> Sample:
-        self.k = 0
-        self.t_s = 0.0
-        self.clamped_commands = 0
-        self.x = self.eq.x0.copy()
-        self.x[DELTA] += float(self.angle_offset_rad[0])
-        self.u = 0.0
-        self.lost_at: float | None = None
-        self.integrator.invalidate()
-        self._key = None
-        cfg = self._timeline[0][1]
-        return self._sample(cfg, fault_seen=False)
+    # ---- step API hooks ----------------------------------------------------------------------
+    def _initial_state(self) -> np.ndarray:
+        x = self.eq.x0.copy()
+        x[DELTA] += float(self.angle_offset_rad[0])
+        return x
 
-    def step(self, u) -> Sample:
+    def _zero_command(self) -> float:
+        return 0.0
+
+    def _command(self, u) -> float:
         u_arr = np.asarray(u, dtype=float).reshape(-1)
         if u_arr.size != 1 or not np.isfinite(u_arr[0]):
             raise ValueError(f'smib_detailed takes one finite command u (p.u.), got {u!r}')
         uc = float(min(max(u_arr[0], self.u_min[0]), self.u_max[0]))
         if uc != u_arr[0]:
             self.clamped_commands += 1
-        self.u = uc
-        t0 = self.k * self.h_s
-        t1 = (self.k + 1) * self.h_s
-        cfg, fault_seen = integrate_interval(
-            self._timeline, t0, t1, lambda c, ta, tb: self._integrate(c, uc, ta, tb),
-            faulted=lambda c: c.fault_bus is not None)
-        self.k += 1
-        self.t_s = t1
-        return self._sample(cfg, fault_seen)
+        return uc
 
-    def _integrate(self, cfg: _Config, u: float, ta: float, tb: float) -> None:
-        n = max(1, math.ceil((tb - ta) / (self.h_s / self.substeps) - 1e-9))
-        h = (tb - ta) / n
-        mach, avr = self.machine, self.machine.avr
-        x = self.x
-        t = ta
-        fx = None
-        for _ in range(n):
-            hold = mach.limiter_hold(x, self.eq.Vref)
-            key = (cfg, u, hold)
-            if key != self._key:
-                self._rhs, self._jac = self._make_rhs(cfg, u, hold)
-                # A new u alone keeps the iteration matrix: Newton still converges to the exact
-                # step solution and the contraction test rebuilds it if it has become poor.
-                if self._key is None or key[0] != self._key[0] or key[2] != self._key[2]:
-                    self.integrator.invalidate()
-                self._key = key
-                fx = None
-            if fx is None:
-                fx = self._rhs(t, x)
-            x, fx = self.integrator.step(self._rhs, self._jac, t, x, fx, h)
-            if not (avr.VRmin <= x[VR] <= avr.VRmax):
-                # The regulator crossed its limit inside the step: stop it there.
-                mach.clamp_limits(x)
-                fx = self._rhs(t + h, x)
-            t += h
-        self.x = x
+    def _limiter_hold(self, x: np.ndarray) -> tuple[bool, bool]:
+        hold = self.machine.limiter_hold(x, self.eq.Vref)
+        return hold, hold
+
+    def _no_hold(self) -> bool:
+        return False
+
+    def _clamp_limits(self, x: np.ndarray) -> bool:
+        return self.machine.clamp_limits(x)
 
     # ---- outputs -----------------------------------------------------------------------------
     def outputs(self, cfg: _Config | None = None) -> dict[str, float]:
@@ -465,58 +388,39 @@ class SmibDetailedSimulator:
     def state_derivative(self, x: np.ndarray | None = None, u: float = 0.0,
                          cfg: _Config | None = None) -> np.ndarray:
         """dx/dt at x (default: the current state), pre-fault network unless cfg is given."""
-        rhs, _ = self._make_rhs(cfg or _Config(None, 0), u)
+        rhs, _ = self._make_rhs(cfg or _PRE_FAULT, u)
         return rhs(self.t_s, self.x if x is None else x)
 
 
 # ---- analysis --------------------------------------------------------------------------------
 
-@dataclass(frozen=True)
-class Mode:
-    eigenvalue: complex
-    freq_hz: float
-    damping_ratio: float
-    rotor_participation: float    # share of |ω| and |δ| participation factors in this mode
+#: the rotor states ω, δ (participation shares of ``small_signal``)
+ROTOR_STATES = (OMEGA, DELTA)
 
 
 def linearize(case: SmibDetailedCase, u: float = 0.0, eps: float = 1e-6) -> np.ndarray:
     """A = ∂f/∂x at the equilibrium (central differences, pre-fault network)."""
-    sim = case.make_simulator(Scenario())
-    rhs, _ = sim._make_rhs(_Config(None, 0), u)
-    x0 = sim.eq.x0
-    n = x0.size
-    a = np.empty((n, n))
-    for j in range(n):
-        e = np.zeros(n)
-        e[j] = eps
-        a[:, j] = (rhs(0.0, x0 + e) - rhs(0.0, x0 - e)) / (2 * eps)
-    return a
+    return case.make_simulator(Scenario()).state_matrix(u, eps)
 
 
-def modes(a: np.ndarray, rotor_states: tuple[int, ...] = (OMEGA, DELTA)) -> list[Mode]:
-    """Oscillatory modes (Im λ > 0) of A, with the rotor states' participation share."""
-    lam, v = np.linalg.eig(a)
-    w = np.linalg.inv(v)
-    out = []
-    for i, l in enumerate(lam):
-        if l.imag <= 1e-9:
-            continue
-        p = np.abs(v[:, i] * w[i, :])
-        share = float(p[list(rotor_states)].sum() / p.sum())
-        out.append(Mode(complex(l), l.imag / (2 * math.pi), -l.real / abs(l), share))
-    return sorted(out, key=lambda m: m.freq_hz)
+def _modes(a: np.ndarray) -> list[Mode]:
+    return eigen_modes(a, STATE_NAMES[:a.shape[0]], min_freq_hz=1e-9 / (2 * math.pi),
+                       rotor_states=ROTOR_STATES, order='frequency')
 
 
 def small_signal(case: SmibDetailedCase) -> dict:
     """Eigenvalues of the detailed SMIB with the AVR, and with EF held constant (AVR removed).
 
-    Returns {'with_avr': [Mode], 'without_avr': [Mode], 'rotor_with_avr': Mode,
-    'rotor_without_avr': Mode}; the rotor mode is the oscillatory mode with the largest ω/δ
-    participation.
+    Returns
+    -------
+    dict
+        'with_avr', 'without_avr': lists of ``tcsc_sim.modes.Mode`` by frequency;
+        'rotor_with_avr', 'rotor_without_avr': the oscillatory mode with the largest ω/δ
+        participation; 'eigenvalues_with_avr', 'eigenvalues_without_avr': all eigenvalues.
     """
     a = linearize(case)
     a7 = a[:DELTA + 1, :DELTA + 1]      # EF constant: the AVR states drop out exactly
-    m_avr, m_free = modes(a), modes(a7)
+    m_avr, m_free = _modes(a), _modes(a7)
     pick = lambda ms: max(ms, key=lambda m: m.rotor_participation)
     return {'with_avr': m_avr, 'without_avr': m_free, 'rotor_with_avr': pick(m_avr),
             'rotor_without_avr': pick(m_free), 'eigenvalues_with_avr': np.linalg.eigvals(a),
@@ -538,14 +442,8 @@ def loses_synchronism(case: SmibDetailedCase, fault_s: float, duration_s: float 
 
 def critical_clearing_time(case: SmibDetailedCase, tol_s: float = 1e-3, t_max_s: float = 0.5,
                            **kw) -> float | None:
-    """Largest stable fault duration (bisection to tol_s); None if t_max_s is still stable."""
-    lo, hi = 0.0, t_max_s
-    if not loses_synchronism(case, hi, **kw):
-        return None
-    while hi - lo > tol_s:
-        mid = 0.5 * (lo + hi)
-        if loses_synchronism(case, mid, **kw):
-            hi = mid
-        else:
-            lo = mid
-    return lo
+    """Largest stable fault duration by the ``tcsc_sim.cct`` bisection to ``tol_s`` over
+    [0, t_max_s]; None if t_max_s is still stable. ``kw`` go to ``loses_synchronism``."""
+    res = bisect_clearing_time(lambda t: not loses_synchronism(case, t, **kw), 0.0, t_max_s, tol_s,
+                               check_lower=False)
+    return None if res.bracket_hit == 'upper' else res.cct_s

@@ -268,13 +268,16 @@ class DetailedMachine:
         dvr = a.KA * (Vref - x[V1] - x[V3]) - x[VR]
         return bool((x[VR] >= a.VRmax and dvr > 0.0) or (x[VR] <= a.VRmin and dvr < 0.0))
 
-    def clamp_limits(self, x: np.ndarray) -> None:
-        """Project VR onto [VRmin, VRmax] in place (after an integration step)."""
+    def clamp_limits(self, x: np.ndarray) -> bool:
+        """Project VR onto [VRmin, VRmax] in place (after an integration step); True if VR was
+        not inside the limits (out of them, or not a number)."""
         a = self.avr
+        outside = not (a.VRmin <= x[VR] <= a.VRmax)
         if x[VR] > a.VRmax:
             x[VR] = a.VRmax
         elif x[VR] < a.VRmin:
             x[VR] = a.VRmin
+        return outside
 
     # -- steady state --------------------------------------------------------------------------
     def steady_state(self, vt: complex, it: complex) -> tuple[np.ndarray, float, float, float]:
@@ -310,11 +313,6 @@ class DetailedMachine:
         tm = float(self.electrical_torque(x0))
         vref = abs(vt) + a.KE * ef / a.KA
         return x0, tm, vref, delta
-
-
-def dq_to_network(fd, fq, delta):
-    """Network phasor F = (fd + j fq)·e^{j(δ - π/2)} (δ: q-axis angle in the network frame)."""
-    return (fd + 1j * fq) * np.exp(1j * (delta - 0.5 * math.pi))
 
 
 def network_to_dq(f, delta):

@@ -16,11 +16,14 @@ diagonal): Pe_i = Re{E_i conj(I_i)}, I = Yr1 E + Yr2 V_TCSC.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tcsc_sim.case import CaseError, MultimachineCase
 from tcsc_sim.powerflow import build_ybus, bus_injections, operating_point
+
+if TYPE_CHECKING:
+    from tcsc_sim.multimachine_case import MultimachineCase
 
 
 class NetworkError(ValueError):
@@ -273,10 +276,3 @@ def full_bus_voltages(case: MultimachineCase, delta_abs: np.ndarray, u, *,
     I = Y[:nG] @ full
     return V, I
 
-
-def check_case_network(case: MultimachineCase) -> None:
-    """Raise CaseError if the pre-fault network cannot be reduced (singular)."""
-    try:
-        build_psp_network(case)
-    except NetworkError as exc:
-        raise CaseError(f'{case.source}: {exc}') from None

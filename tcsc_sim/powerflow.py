@@ -9,10 +9,14 @@ dynamics are initialized from: the case's printed ``powerflow`` solution when
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tcsc_sim.case import CaseError, MultimachineCase
+from tcsc_sim.case import CaseError
+
+if TYPE_CHECKING:
+    from tcsc_sim.multimachine_case import MultimachineCase
 
 
 class PowerFlowError(RuntimeError):

@@ -45,6 +45,25 @@ def batched_fd_jacobian(rhs: Rhs, t: float, x: np.ndarray, fx: np.ndarray,
     return (fb - fx[:, None]) / eps[None, :]
 
 
+def central_fd_jacobian(rhs: Rhs, t: float, x: np.ndarray, eps: float = 1e-6, *,
+                        batched: bool = True) -> np.ndarray:
+    """Central-difference Jacobian ∂f/∂x (absolute step ``eps``): the state matrix of a plant.
+
+    ``batched``: ``rhs`` takes the (n, n) batches x ± eps·I in one call each; otherwise it is
+    called column by column on single states.
+    """
+    n = x.size
+    if batched:
+        e = eps * np.eye(n)
+        return (rhs(t, x[:, None] + e) - rhs(t, x[:, None] - e)) / (2.0 * eps)
+    a = np.empty((n, n))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = eps
+        a[:, j] = (rhs(t, x + e) - rhs(t, x - e)) / (2 * eps)
+    return a
+
+
 @dataclass
 class StiffStats:
     steps: int = 0

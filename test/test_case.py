@@ -106,7 +106,7 @@ def test_missing_file_and_bad_yaml(tmp_path):
 
 
 def test_model_table_names_the_other_helpers_classes():
-    assert MODEL_TYPES['multimachine_classical'] == 'tcsc_sim.case:MultimachineCase'
+    assert MODEL_TYPES['multimachine_classical'] == 'tcsc_sim.multimachine_case:MultimachineCase'
     assert set(MODEL_TYPES) >= {'smib_classical', 'smib_detailed', 'multimachine_detailed'}
 
 
