@@ -153,6 +153,17 @@ def kernel_path() -> dict[str, Any]:
             'avx512': avx512, 'disabled': os.environ.get('NPY_DISABLE_CPU_FEATURES', '')}
 
 
+def transpose(records: Sequence[Any]) -> Any:
+    """Per-member nested dicts -> one nested dict whose leaves are lists aligned with the members.
+
+    ``[{a: {b: v0}}, {a: {b: v1}}] -> {a: {b: [v0, v1]}}``: the ``runs`` layout of a raw ensemble
+    (what ``merge_runs`` concatenates). Every record must have the keys of the first.
+    """
+    if isinstance(records[0], dict):
+        return {k: transpose([r[k] for r in records]) for k in records[0]}
+    return list(records)
+
+
 def merge_runs(parts: Sequence[dict]) -> dict:
     """Concatenate ensemble results of several processes (one per numpy kernel path).
 

@@ -70,7 +70,7 @@ def test_n2_matches_brute_force_and_closed_form(model):
                           options=dict(xatol=1e-12, fatol=1e-18, maxiter=20000))
         np.testing.assert_allclose(res.u, polish.x, atol=1e-6)
         assert res.f <= polish.fun + 1e-12
-        # Closed form (SPEC §3.1 [R]): δk+1 = α δk, α = ρ1/(ρ1 + 1 + ρ1/(1 + ρ1)) = 0.98049.
+        # Closed form of the N = 2 GPC (3.24)-(3.28) (a reconstruction): δk+1 = α δk, α = ρ1/(ρ1 + 1 + ρ1/(1 + ρ1)) = 0.98049.
         alpha = 100 / (101 + 100 / 101)
         assert round(alpha, 5) == 0.98049
         u_cf = (alpha * dk - c['a1'] * dk - c['a2'] * dkm1 - c['b1'] * s - c['d']) / (c['c1'] * s)

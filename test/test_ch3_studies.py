@@ -4,7 +4,7 @@ Each assertion states what the text claims and what happens here (see docs/issue
 reproduction table). 'accurate' = RK4 with 1 ms sub-steps (the reference), 'euler' = forward Euler
 at the 0.01 s sample.
 
-Round-off (issue 13): every claim-bearing assertion is made over the ROUND_OFF ensemble of
+Round-off: every claim-bearing assertion is made over the ROUND_OFF ensemble of
 tcsc_sim.ensemble (nominal, initial angle ±1e-9 rad, fault ±0.1 ms): a boolean claim must hold in
 every member, an ordering must hold between the whole spreads with the relative gap
 chapter3.MARGIN (2 %). Claims whose verdict changes inside the ensemble are reported as fragile

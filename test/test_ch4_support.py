@@ -1,7 +1,7 @@
 """Test support for the Chapter 4 tests (no tests here): the Appendix B four-machine network.
 
 Built independently of ``tcsc_sim`` from the printed Appendix B data so the design model can be
-checked against a second construction of the partial structure-preserving partition (SPEC §1(d)).
+checked against a second construction of the partial structure-preserving partition (Sec 2.5).
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""tcsc_study powerflow / modes / simulate / cct: --json keys and the CSV header (issue 3 item 8)."""
+"""tcsc_study powerflow / modes / simulate / cct: --json keys and the CSV header."""
 from __future__ import annotations
 
 import csv

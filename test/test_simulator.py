@@ -1,4 +1,4 @@
-"""The Simulator step API, Sample contents, clamping, and run_closed_loop (issue 3 items 4, 6)."""
+"""The Simulator step API, Sample contents, clamping, and run_closed_loop."""
 from __future__ import annotations
 
 import numpy as np

@@ -26,7 +26,6 @@ command has no effect while E = 0). Metrics use tcsc_sim.metrics. Definitions (d
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -42,9 +41,9 @@ from tcsc_control.smib.lqr import SmibLQR
 from tcsc_control.smib.model import SmibDesignModel
 from tcsc_sim import metrics
 from tcsc_sim.ensemble import (FRAGILE, NOMINAL, ROUND_OFF, Member, kernel_path, ordering, spread,
-                               verdict)
+                               transpose, verdict)
 from tcsc_control.study import contingencies
-from tcsc_control.study.cli import add_study
+from tcsc_control.study.cli import add_study, print_result
 from tcsc_sim.events import MechanicalPowerModulation, ParameterOverride, VoltageModulation
 from tcsc_sim.simulator import Trajectory, run_closed_loop
 from tcsc_sim.smib_classical import SmibClassicalCase, load_chapter3_case
@@ -297,13 +296,6 @@ def wrong_be_fixed_points(case: SmibClassicalCase | None = None) -> dict[str, di
             'gpc': {'delta_deg': math.degrees(d_gpc), 'u': needed(d_gpc)}}
 
 
-def _transpose(rows: list[Any]) -> Any:
-    """[nested dict per member] -> nested dict whose leaves are lists aligned with the members."""
-    if isinstance(rows[0], dict):
-        return {k: _transpose([r[k] for r in rows]) for k in rows[0]}
-    return list(rows)
-
-
 def ensemble_runs(members=ROUND_OFF, *, integrators=INTEGRATORS, keys: list[str] | None = None,
                   duration_s: float = DURATION_S, case: SmibClassicalCase | None = None) -> dict:
     """Every study × integration × controller for each member (tcsc_sim.ensemble).
@@ -330,8 +322,8 @@ def ensemble_runs(members=ROUND_OFF, *, integrators=INTEGRATORS, keys: list[str]
         per_member.append(table)
     fp = wrong_be_fixed_points(case)
     return {'members': [m.name for m in members], 'kernel_path': kernel_path(),
-            'runs': {'studies': _transpose(per_member),
-                     'fixed_points': _transpose([fp] * len(members))}}
+            'runs': {'studies': transpose(per_member),
+                     'fixed_points': transpose([fp] * len(members))}}
 
 
 def _pick(raw: dict, key: str, integ: str, ctl: str, *metric: str) -> list | None:
@@ -662,12 +654,7 @@ def _run(args: argparse.Namespace) -> int:
     out = None if args.no_figures else args.out
     result, _ = run_all(duration_s=args.duration, keys=args.study or None, out_dir=out)
     result['wall_time_s'] = time.perf_counter() - t0
-    if args.json:
-        print(json.dumps(result, indent=None, allow_nan=False))
-    else:
-        print(format_table(result))
-        if out:
-            print(f'figures in {out}/')
+    print_result(result, args.json, format_table, out, indent=None, allow_nan=False)
     return 0
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import functools
 import importlib
+import json
 import pkgutil
 import sys
 from typing import Callable
@@ -65,6 +66,18 @@ def add_study(subparsers, name: str, *, help: str, doc: str,
         p.add_argument('--ensemble', action='store_true', help=ensemble_help)
     p.set_defaults(func=functools.partial(_dispatch, name, run, ensemble, markdown, check, errors))
     return p
+
+
+def print_result(result: dict, as_json: bool, text: Callable[[dict], str],
+                 figures_dir: str | None = None, **json_options) -> None:
+    """What a study prints: ``result`` as one JSON object (``json_options`` go to ``json.dumps``),
+    or ``text(result)`` and where its figures went."""
+    if as_json:
+        print(json.dumps(result, **json_options))
+    else:
+        print(text(result))
+        if figures_dir:
+            print(f'figures in {figures_dir}/')
 
 
 def _dispatch(name, run, ensemble, markdown, check, errors, args: argparse.Namespace) -> int:

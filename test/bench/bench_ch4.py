@@ -11,7 +11,7 @@ Run: .venv/bin/python test/bench/bench_ch4.py [--quick]
    Σ_k ½|Y_k - Ys|²_V + ½|Y_k - Y_{k-1}|²_W + (ρ/2) u_k² over the run (and the mean optimal J).
    Rows: CDFP (the controller's default: ≤ 10 iterations, tol 1e-5, H = I each sample), CDFP+H
    (previous sample's H as H0), CDFP50 (≤ 50 iterations, tol 1e-8: converged CDFP).
-Targets (issue 6): coordinated median ≤ 0.5 ms, p99 ≤ 2 ms at horizon 4. The whole-run median is
+Targets: coordinated median ≤ 0.5 ms, p99 ≤ 2 ms at horizon 4. The whole-run median is
 over a 10 s run whose quiet tail needs few iterations; the "0-3s" columns are the transient window
 (fault and first swings) alone. "median/p99 ms" are wall
 times (perf_counter, as in the controller's diagnostics); "cpu" columns use the thread's CPU time,

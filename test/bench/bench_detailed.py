@@ -1,4 +1,4 @@
-"""Benchmark of the detailed plants (issue 4): wall time of 10 s simulations at 1-cycle sampling.
+"""Benchmark of the detailed plants: wall time of 10 s simulations at 1-cycle sampling.
 
 Run: .venv/bin/python test/bench/bench_detailed.py [--repeat N]
 Targets: SMIB detailed, 7-cycle terminal fault + line trip, 10 s <= 1 s; 44-state four-machine,

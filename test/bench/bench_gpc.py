@@ -1,4 +1,4 @@
-"""GPC step-time benchmark (issue 5): complementary DFP vs scipy L-BFGS-B on the same problem.
+"""GPC step-time benchmark: complementary DFP vs scipy L-BFGS-B on the same problem.
 
 Closed loop: study 3.7.1 (10-cycle fault, D = 0.5, accurate RK4 plant), 5 s at h = 0.01 s.
 For N = 2, 4, 10, 20 it times ``controller.compute(sample)`` (measurement -> command, i.e. the full

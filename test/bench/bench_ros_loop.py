@@ -1,4 +1,4 @@
-"""Benchmark: the closed loop over ROS 2 (issue 8). Prints a table; run on demand.
+"""Benchmark: the closed loop over ROS 2. Prints a table; run on demand.
 
     .venv/bin/python test/bench/bench_ros_loop.py [--duration 10] [--realtime-seconds 600]
 

@@ -1,4 +1,4 @@
-"""Benchmark of the classical grid simulator (issue 3): prints a table.
+"""Benchmark of the classical grid simulator: prints a table.
 
 Run: .venv/bin/python test/bench/bench_sim.py [--repeat 5] [--quick]
 

@@ -2,7 +2,7 @@
 
     .venv/bin/python test/bench/bench_stc.py [--samples 3000]
 
-Prints median and p99 per call (ms). Targets (issue 7): STC step <= 0.2 ms for the SMIB (N = 2) and
+Prints median and p99 per call (ms). Targets: STC step <= 0.2 ms for the SMIB (N = 2) and
 <= 0.5 ms for the four-machine case (three identifiers, one-step). The samples replayed are recorded
 from a closed-loop run on a bilinear ARX plant, so the plant's cost is not in the numbers.
 """
