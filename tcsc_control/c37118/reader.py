@@ -5,8 +5,9 @@ FRAMESIZE, waits for the whole frame and checks CHK.  Anything that fails (garba
 outside ``[16, max_frame_size]``, a CRC mismatch) costs one byte: the reader drops the 0xAA and
 searches again from the next byte, so it resynchronizes on the first real frame after garbage.
 Memory is bounded: at most one incomplete candidate frame (< ``max_frame_size`` bytes) is kept
-between calls.  A false SYNC inside garbage may hold the stream back until ``FRAMESIZE`` bytes
-have arrived; a smaller ``max_frame_size`` bounds that delay.
+between calls.  A false SYNC in garbage (0xAA and a plausible header with a large FRAMESIZE) does
+not stall the stream: while the candidate is incomplete the reader looks ahead, and a complete
+CRC-valid frame later in the buffer makes it abandon the candidate (``false_syncs``).
 
 :class:`StreamDecoder` adds decoding: it remembers the latest configuration frame of each stream
 IDCODE and decodes data frames with it; frames that cannot be decoded are counted and kept in
@@ -28,23 +29,76 @@ _SYNC = bytes([SYNC_BYTE])
 class FrameReader:
     """Split a byte stream into whole frames (each still ``bytes``, CRC verified)."""
 
+    MAX_LOOKAHEAD_CANDIDATES = 32
+
     def __init__(self, max_frame_size: int = MAX_FRAME_SIZE):
         if not MIN_FRAME_SIZE <= max_frame_size <= MAX_FRAME_SIZE:
             raise ValueError(f'max_frame_size must be in [{MIN_FRAME_SIZE}, {MAX_FRAME_SIZE}]')
         self.max_frame_size = max_frame_size
         self._buf = bytearray()
+        self._cands: list[int] = []  # later SYNC positions with a plausible header, incomplete
+        self._scan_from = 1          # lookahead has judged the SYNC candidates before this offset
         self.frames = 0              # whole frames returned
         self.discarded_bytes = 0     # bytes dropped while searching for SYNC
         self.crc_errors = 0          # candidates whose CHK did not match
+        self.false_syncs = 0         # incomplete candidates abandoned for a later valid frame
 
     @property
     def pending(self) -> int:
         """Bytes held back, waiting for the rest of a frame."""
         return len(self._buf)
 
-    def _drop(self, n: int) -> None:
+    def _consume(self, n: int) -> None:
         del self._buf[:n]
+        self._cands = [c - n for c in self._cands if c - n > 0]
+        self._scan_from = max(1, self._scan_from - n)
+
+    def _drop(self, n: int) -> None:
+        self._consume(n)
         self.discarded_bytes += n
+
+    def _plausible_size(self, pos: int) -> int:
+        """FRAMESIZE of a plausible header at ``pos`` (4 bytes available), else 0."""
+        buf = self._buf
+        b1 = buf[pos + 1]
+        size = (buf[pos + 2] << 8) | buf[pos + 3]
+        if (b1 & 0x80 or (b1 >> 4) > FrameType.CFG3 or (b1 & 0x0F) not in SUPPORTED_VERSIONS
+                or not MIN_FRAME_SIZE <= size <= self.max_frame_size):
+            return 0
+        return size
+
+    def _crc_ok(self, pos: int, size: int) -> bool:
+        buf = self._buf
+        chk = (buf[pos + size - 2] << 8) | buf[pos + size - 1]
+        return crc_ccitt(memoryview(buf)[pos:pos + size - CHK_SIZE]) == chk
+
+    def _lookahead(self) -> int:
+        """Offset of a later complete, CRC-valid frame inside the buffer, or 0.
+
+        While the candidate at offset 0 is incomplete, a false SYNC with a large FRAMESIZE
+        (garbage) would otherwise stall the stream until that many bytes arrived."""
+        buf = self._buf
+        pos = self._scan_from
+        while len(self._cands) < self.MAX_LOOKAHEAD_CANDIDATES:
+            pos = buf.find(_SYNC, pos, max(pos, len(buf) - 3))
+            if pos < 0:
+                pos = max(self._scan_from, len(buf) - 3)
+                break
+            if self._plausible_size(pos):
+                self._cands.append(pos)
+            pos += 1
+        self._scan_from = max(self._scan_from, pos)
+        keep = []
+        found = 0
+        for c in self._cands:
+            size = self._plausible_size(c)
+            if found or c + size > len(buf):
+                keep.append(c)
+            elif self._crc_ok(c, size):
+                found = c
+            # complete and CRC-invalid: forget it
+        self._cands = keep
+        return found
 
     def feed(self, chunk: bytes) -> list[bytes]:
         """Add a chunk; return the frames it completed, in stream order."""
@@ -60,21 +114,23 @@ class FrameReader:
                 self._drop(i)
             if len(buf) < 4:
                 break
-            b1 = buf[1]
-            size = (buf[2] << 8) | buf[3]
-            if (b1 & 0x80 or (b1 >> 4) > FrameType.CFG3 or (b1 & 0x0F) not in SUPPORTED_VERSIONS
-                    or not MIN_FRAME_SIZE <= size <= self.max_frame_size):
+            size = self._plausible_size(0)
+            if not size:
                 self._drop(1)
                 continue
             if len(buf) < size:
-                break
-            chk = (buf[size - 2] << 8) | buf[size - 1]
-            if crc_ccitt(memoryview(buf)[:size - CHK_SIZE]) != chk:
+                j = self._lookahead()
+                if not j:
+                    break
+                self.false_syncs += 1
+                self._drop(j)
+                continue
+            if not self._crc_ok(0, size):
                 self.crc_errors += 1
                 self._drop(1)
                 continue
             out.append(bytes(buf[:size]))
-            del buf[:size]
+            self._consume(size)
         self.frames += len(out)
         return out
 
