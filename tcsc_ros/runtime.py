@@ -20,7 +20,8 @@ def make_executor(kind: str | None = None):
     """The executor of a node process: ``TCSC_WAC_EXECUTOR`` = events (default) | single.
 
     rclpy's EventsExecutor was measured fastest here (about twice the lockstep rate of the
-    SingleThreadedExecutor); it hangs when spun without a timeout, so run_node only ever spins
+    SingleThreadedExecutor, and about a third of its CPU for the recorder at 1 kHz,
+    test/bench/bench_bag.py); it hangs when spun without a timeout, so run_node only ever spins
     with one.
     """
     import os
@@ -36,13 +37,16 @@ def make_executor(kind: str | None = None):
 
 
 def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
-             done: Callable[[Any], bool] | None = None, spin_timeout_s: float = 0.05) -> int:
+             done: Callable[[Any], bool] | None = None, spin_timeout_s: float = 0.05,
+             config_errors: tuple[type[BaseException], ...] = (),
+             exit_code: Callable[[Any, Any], int] | None = None) -> int:
     """Console-script main: network defaults, rclpy.init(args), spin until shutdown or ``done(node)``.
 
     SIGINT and SIGTERM end the spin loop (the node's own handlers, not rclpy's); the node's
-    ``close()`` (if any) runs before it is destroyed, so files are flushed. A NodeConfigError or an
-    invalid parameter (wrong type, out of range) while building the node prints the message and
-    returns 2 (no traceback).
+    ``close()`` (if any) runs before it is destroyed, so files are flushed. A NodeConfigError, one
+    of ``config_errors`` or an invalid parameter (wrong type, out of range) while building the node
+    prints the message and returns 2 (no traceback). ``exit_code(node, closed)``, given the return
+    value of ``close()``, decides the exit code of a run that ended normally (default 0).
     """
     apply_network_defaults()
     import signal
@@ -51,6 +55,7 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
     import rclpy
     from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                                   ParameterException)
+    from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
     # Our own SIGINT/SIGTERM handling: a flag the spin loop checks, so that the context is never
@@ -72,18 +77,19 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
             if done is not None and done(node):
                 break
     except (NodeConfigError, InvalidParameterTypeException, InvalidParameterValueException,
-            ParameterException) as exc:
+            ParameterException, *config_errors) as exc:
         hint = (' (a floating-point parameter needs a decimal point, e.g. 5.0)'
                 if isinstance(exc, InvalidParameterTypeException) else '')
         print(f'error: {exc}{hint}', file=sys.stderr)
         code = 2
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if node is not None:
             close = getattr(node, 'close', None)
-            if close is not None:
-                close()
+            closed = close() if close is not None else None
+            if exit_code is not None and code == 0:
+                code = exit_code(node, closed)
             if executor is not None:
                 executor.remove_node(node)  # EventsExecutor aborts if a node dies under it
             node.destroy_node()
@@ -93,6 +99,20 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return code
+
+
+def matching_qos(offers: Sequence[Any], base: Any):
+    """A subscription QoS (history and depth of ``base``) that matches every offered profile:
+    RELIABLE / TRANSIENT_LOCAL only if every publisher offers it (a RELIABLE request does not
+    match a BEST_EFFORT publisher; TRANSIENT_LOCAL gets what a latching publisher sent before the
+    subscriber joined). No offers: RELIABLE, VOLATILE."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offers)
+    latched = bool(offers) and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offers)
+    return QoSProfile(history=base.history, depth=base.depth,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
 class Throttle:

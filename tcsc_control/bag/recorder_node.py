@@ -16,63 +16,35 @@ dropped and counted).
 from __future__ import annotations
 
 import importlib
-import os
-import re
-import signal
 import sys
 import threading
-import time
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 
-from tcsc_ros.env import apply_network_defaults
-from msg_defs.contract import CLOCK_TOPIC, DIAGNOSTICS_TOPIC, TOPICS
+from msg_defs.contract import DIAGNOSTICS_TOPIC
 from msg_defs.qos import DIAGNOSTICS_QOS, RECORDER_QOS
 from tcsc_control.bag.errors import BagError
-from tcsc_control.bag.writer import BagWriter, ThreadedBagWriter, make_qos, typestore
+from tcsc_control.bag.recording import (DIAGNOSTICS_TYPE, RecorderConfigError, TopicSelection,  # noqa: F401
+                                        check_periods, contract_types, default_output, offered_qos,
+                                        recorder_stats, recorder_status, refusal, summary_line)
+from tcsc_control.bag.writer import BagWriter, ThreadedBagWriter, typestore
+from tcsc_ros.runtime import matching_qos, run_node
 
 NODE_NAME = 'tcsc_recorder'
-ARRAY_TYPE = 'std_msgs/msg/Float64MultiArray'
-CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
-DIAGNOSTICS_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
-
-
-class RecorderConfigError(BagError):
-    """A recorder parameter is invalid (the message says which and what is allowed)."""
-
-
-def offered_qos(profile: QoSProfile):
-    """A publisher's offered rclpy QoSProfile as a rosbags Qos (rmw enum numbering is shared)."""
-    return make_qos(history=int(profile.history), depth=int(profile.depth),
-                    reliability=int(profile.reliability), durability=int(profile.durability),
-                    deadline_ns=profile.deadline.nanoseconds, lifespan_ns=profile.lifespan.nanoseconds,
-                    liveliness=int(profile.liveliness),
-                    liveliness_lease_ns=profile.liveliness_lease_duration.nanoseconds,
-                    avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions)
+_LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN, 'error': DiagnosticStatus.ERROR}
 
 
 def request_qos(offers: list[QoSProfile]) -> QoSProfile:
-    """RECORDER_QOS adapted to the offers: RELIABLE/TRANSIENT_LOCAL only if every publisher offers it.
-
-    (A RELIABLE request does not match a BEST_EFFORT publisher; TRANSIENT_LOCAL gets the events a
-    latching publisher sent before the recorder joined.)
-    """
-    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offers)
-    latched = bool(offers) and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offers)
-    return QoSProfile(history=RECORDER_QOS.history, depth=RECORDER_QOS.depth,
-                      reliability=ReliabilityPolicy.RELIABLE if reliable
-                      else ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
-                      else DurabilityPolicy.VOLATILE)
+    """RECORDER_QOS adapted to the publishers' offers (tcsc_ros.runtime.matching_qos)."""
+    return matching_qos(offers, RECORDER_QOS)
 
 
 def _message_class(msgtype: str):
@@ -99,22 +71,9 @@ class RecorderNode(Node):
         self._discovery_period = float(d('discovery_period_s', 0.5).value)
         diag_period = float(d('diagnostics_period_s', 1.0).value)
         max_queue = int(d('max_queue', 500_000).value)
-        if not self._discovery_period > 0 or not diag_period > 0 or max_queue < 1:
-            raise RecorderConfigError('discovery_period_s and diagnostics_period_s must be > 0 and '
-                                      'max_queue >= 1')
-        try:
-            self._regex = re.compile(regex) if regex else None
-        except re.error as exc:
-            raise RecorderConfigError(f'regex {regex!r} is not a valid regular expression: {exc}') \
-                from None
-        explicit = [self._resolve(t) for t in (topics or []) if t]
-        if explicit or self._regex:
-            self._names = set(explicit)
-        else:
-            self._names = {self._resolve(t) for t in TOPICS} | {CLOCK_TOPIC, DIAGNOSTICS_TOPIC}
-        if not output:
-            output = time.strftime('tcsc_bag_%Y%m%d_%H%M%S', time.gmtime())
-        self.output = output
+        check_periods(self._discovery_period, diag_period, max_queue)
+        self.selection = TopicSelection.build(topics, regex, self._resolve)
+        self.output = output = output or default_output()
         writer = BagWriter(output, overwrite=bool(overwrite),
                            custom_data={'tcsc_wac.recorder': NODE_NAME})
         self._writer = ThreadedBagWriter(writer, max_queue=max_queue)
@@ -140,9 +99,6 @@ class RecorderNode(Node):
             return self.resolve_topic_name(topic)
         except Exception as exc:
             raise RecorderConfigError(f'topic {topic!r} is not a valid topic name: {exc}') from None
-
-    def wanted(self, topic: str) -> bool:
-        return topic in self._names or bool(self._regex and self._regex.fullmatch(topic))
 
     @property
     def recorded_topics(self) -> list[str]:
@@ -173,16 +129,13 @@ class RecorderNode(Node):
                         self._warn_once(name, f'not recording {name}: published as {foreign}, the '
                                               f'contract type is {expected}')
                 continue
-            if not self.wanted(name):
+            if not self.selection.wanted(name):
                 continue
-            if len(types) != 1:
-                self._warn_once(name, f'not recording {name}: several types {types}')
+            why_not = refusal(name, types, typestore().types)
+            if why_not:
+                self._warn_once(name, why_not)
                 continue
             msgtype = types[0]
-            if msgtype not in typestore().types:
-                self._warn_once(name, f'not recording {name}: type {msgtype} unknown to the bag '
-                                      f'type store')
-                continue
             pubs = self.get_publishers_info_by_topic(name)
             if not pubs:
                 continue  # wait for a publisher: its offered QoS go into the bag
@@ -195,12 +148,9 @@ class RecorderNode(Node):
         that have no publisher yet, so that the first sample of a run starting after the
         recorder is not lost to the discovery period. RELIABLE/VOLATILE as the contract offers
         them; the offered QoS are stored when the first message arrives."""
-        known = {self._resolve(t): ARRAY_TYPE for t in TOPICS}
-        known.update({CLOCK_TOPIC: CLOCK_TYPE, DIAGNOSTICS_TOPIC: DIAGNOSTICS_TYPE})
-        qos = QoSProfile(history=RECORDER_QOS.history, depth=RECORDER_QOS.depth,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
-        for name in sorted(self._names):
+        known = contract_types(self._resolve)
+        qos = request_qos([])   # RELIABLE/VOLATILE, as the contract offers them
+        for name in sorted(self.selection.names):
             if name in known and name not in self._subs:
                 self._subscribe(name, known[name], qos, 'waiting for publishers')
 
@@ -254,28 +204,14 @@ class RecorderNode(Node):
         self.get_logger().info(f'recording {name} [{msgtype}] ({why})')
 
     def stats(self) -> dict[str, Any]:
-        s = self._writer.stats
-        return {'output': self.output, 'messages_received': s.received,
-                'messages_written': s.written, 'messages_dropped': s.dropped + s.failed,
-                'messages_lost': self._lost, 'queue_length': self._writer.queue_length,
-                'queue_high_water': s.queue_high_water, 'topics': dict(s.per_topic),
-                'topic_errors': self._writer.topic_errors, 'error': s.error}
+        return recorder_stats(self._writer, self.output, self._lost)
 
     def diagnostics_message(self) -> DiagnosticArray:
         """The recorder's status: messages received, written, dropped (queue), lost (DDS)."""
-        st = self.stats()
-        status = DiagnosticStatus(name=f'{self.get_name()}: bag writer', hardware_id=self.output)
-        if st['error']:
-            status.level, status.message = DiagnosticStatus.ERROR, st['error']
-        elif st['messages_dropped'] or st['messages_lost'] or st['topic_errors']:
-            status.level, status.message = DiagnosticStatus.WARN, 'messages dropped or lost'
-        else:
-            status.level, status.message = DiagnosticStatus.OK, 'recording'
-        values = [(k, st[k]) for k in ('messages_received', 'messages_written', 'messages_dropped',
-                                       'messages_lost', 'queue_length', 'queue_high_water')]
-        values += [('topics_recorded', len(self._subs))]
-        values += [(f'written {t}', n) for t, n in sorted(st['topics'].items())]
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in values]
+        level, message, values = recorder_status(self.stats(), len(self._subs))
+        status = DiagnosticStatus(name=f'{self.get_name()}: bag writer', hardware_id=self.output,
+                                  level=_LEVELS[level], message=message,
+                                  values=[KeyValue(key=k, value=str(v)) for k, v in values])
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         return msg
@@ -311,57 +247,15 @@ class RecorderNode(Node):
         super().destroy_node()
 
 
+def _exit_code(node: RecorderNode, stats: dict[str, Any]) -> int:
+    print(summary_line(NODE_NAME, stats), file=sys.stderr)
+    return 1 if stats['error'] else 0
+
+
 def main(args: list[str] | None = None) -> int:
     """Console script: record until SIGINT/SIGTERM or context shutdown, then complete the bag."""
-    apply_network_defaults()
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    previous = {s: signal.signal(s, lambda signum, frame: stop.set())
-                for s in (signal.SIGINT, signal.SIGTERM)}
-    node = None
-    code = 0
-    try:
-        from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-        try:
-            node = RecorderNode()
-        except (BagError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
-            print(f'{NODE_NAME}: {exc}', file=sys.stderr)
-            return 2
-        # The EventsExecutor costs about a third of the CPU of the SingleThreadedExecutor at
-        # 1 kHz (test/bench/bench_bag.py); TCSC_RECORDER_EXECUTOR=single selects the latter.
-        choice = os.environ.get('TCSC_RECORDER_EXECUTOR', 'events')
-        if choice not in ('events', 'single'):
-            print(f'{NODE_NAME}: TCSC_RECORDER_EXECUTOR must be events or single, got {choice!r}',
-                  file=sys.stderr)
-            return 2
-        if choice == 'events':
-            from rclpy.experimental import EventsExecutor
-            executor = EventsExecutor()
-        else:
-            executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        try:
-            while not stop.is_set() and rclpy.ok():
-                executor.spin_once(timeout_sec=0.1)
-        except (ExternalShutdownException, KeyboardInterrupt):
-            pass
-        finally:
-            st = node.close()
-            executor.shutdown(timeout_sec=1.0)
-        print(f'{NODE_NAME}: bag {st["output"]!r}: {st["messages_written"]} messages written, '
-              f'{st["messages_dropped"]} dropped, {st["messages_lost"]} lost'
-              + (f', error: {st["error"]}' if st['error'] else ''), file=sys.stderr)
-        code = 1 if st['error'] else 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        for s, h in previous.items():
-            signal.signal(s, h)
-    return code
+    return run_node(lambda: RecorderNode(), args, spin_timeout_s=0.1, config_errors=(BagError,),
+                    exit_code=_exit_code)
 
 
 if __name__ == '__main__':
