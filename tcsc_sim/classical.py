@@ -1,6 +1,6 @@
 """Classical multimachine plant with TCSCs: the Simulator for ``multimachine_classical`` cases.
 
-Model (SPEC §1(d)): every machine integrated, the reference included, in absolute angles,
+Model (Sec. 2.5, (2.51)-(2.52)): every machine integrated, the reference included, in absolute angles,
     d delta_i/dt = omega_b (omega_i - 1),  M_i d omega_i/dt = Pm_i - Pe_i - D_i (omega_i - 1),
 with Pe from the full network (transconductances and the full Yr1 coupling kept). The printed
 (2.51)-(2.52) write the damping as D_i (omega_i - omega_1) with omega_1 = 1 (reference fixed); with
@@ -33,8 +33,7 @@ import numpy as np
 
 from tcsc_sim.events import (Fault, MechanicalPowerModulation, ParameterOverride, Scenario,
                              ScenarioError, Topology, VoltageModulation, require_no_circuit)
-from tcsc_sim.integrators import (classical_advance, classical_advance_numpy, get_tableau,
-                                  pack_classical_params)
+from tcsc_sim.integrators import classical_advance, classical_advance_numpy, get_tableau
 from tcsc_sim.network import (NetworkError, PSPNetwork, build_psp_network, line_admittance_of,
                               operating_conditions)
 from tcsc_sim.sample import Sample

@@ -1,4 +1,4 @@
-"""Detailed multimachine plant (SPEC §1(b), (2.40)-(2.48)): every machine with the 11-state model.
+"""Detailed multimachine plant (Sec. 2.3, (2.40)-(2.48)): every machine with the 11-state model.
 
 Network and operating point come from a classical multimachine case (``network_case``, default
 ``four_machine`` = Appendix B): lines, loads as constant admittances at the initialization voltages,
@@ -8,7 +8,7 @@ generator terminal buses (2.43)-(2.44): V_G = Z I_G, Z = (Y_GG - Y_GL Y_LL⁻¹ 
 * Frames (2.45)-(2.48): the common D-Q frame is the network's synchronously rotating phasor frame;
   machine i's q-axis is at the absolute angle δ_i in it, and F = (f_d + j f_q)·e^{j(δ_i - π/2)}
   (i.e. α_i = δ_i - π/2 in (2.45)). dδ_i/dt = ωb(ω_i - 1) with (2.30) for every machine, the
-  reference included [R: SPEC §1(b)].
+  reference included (a reconstruction: the printed text holds ω_ref fixed).
 * Machine data: Appendix A's per-unit machine with every reactance *and* resistance multiplied by
   s_i = x'd_i(Appendix B) / x'd(Appendix A) = x'd_i / 0.24482 (1.3218 for x'd = 0.3236, 1.4133 for
   0.346), so that each machine's transient reactance is Appendix B's and all its time constants stay

@@ -1,6 +1,6 @@
 """Detailed SMIB plant of Chapter 5: 11-state machine + IEEE Type I AVR, two parallel TCSC lines.
 
-Network (SPEC §1(a), Appendix A): bus 1 is the generator terminal, bus 2 the infinite bus. Two
+Network (Sec. 2.2, Appendix A): bus 1 is the generator terminal, bus 2 the infinite bus. Two
 parallel lines 1-2, each re + j(xe - xc0) = 0.04 + j(1.0 - 0.4). Line 0 carries the TCSC and stays
 in service; line 1 is the one a ``trip_line: (1, 2)`` opens. The line di/dt and capacitor transients
 are neglected (assumptions 5-6), so (2.35)-(2.38) give the terminal voltage algebraically:
@@ -22,9 +22,9 @@ Faults: a bolted three-phase fault at bus 1 sets vd = vq = 0; at bus 2 it sets V
 impedance then loads the machine). The state (currents are flux-like states) is continuous across
 switching, so no re-initialization is needed.
 
-Operating point: SPEC leaves the Chapter 5 point unspecified; the shipped case uses a heavily loaded,
-lagging point (``smib_detailed.yaml``) chosen so that the 7-cycle terminal fault cleared by opening
-line 1 loses synchronism without control (the CCT is reported in docs/issue4.md).
+Operating point: the dissertation does not give the Chapter 5 point (Sec. 5.9); the shipped case uses
+a heavily loaded, lagging point (``smib_detailed.yaml``) chosen so that the 7-cycle terminal fault
+cleared by opening line 1 loses synchronism without control (``critical_clearing_time``: 0.104 s).
 
 Loss of synchronism: the rotor angle δ (q-axis w.r.t. the infinite bus) leaves (-π, π) (a pole slip).
 
@@ -178,7 +178,7 @@ class SmibDetailedCase:
     # ---- equilibrium -------------------------------------------------------------------------
     def equilibrium(self, machine: MachineParams | None = None,
                     avr: AvrParams | None = None) -> SmibEquilibrium:
-        """Steady state from the terminal P + jQ and |Vt| with both lines in and u = 0 (SPEC §1(a)).
+        """Steady state from the terminal P + jQ and |Vt| with both lines in and u = 0 (Sec. 2.2).
 
         It = conj(S/Vt); the q-axis along Vt + (ra + j xq) It; V∞ = Vt - z_eq It; angles are then
         rotated so that V∞ is the reference (δ = q-axis angle w.r.t. V∞); Vref = Vt + KE EF/KA.

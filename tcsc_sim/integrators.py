@@ -1,4 +1,4 @@
-"""Fixed-step explicit Runge-Kutta integration (issue 3 item 4).
+"""Fixed-step explicit Runge-Kutta integration of the classical plants (Sec. 2.4, Sec. 2.5).
 
 * ``Tableau``: explicit Butcher tableaus (classical RK4, Butcher's 7-stage RK6).
 * ``integrate_fixed``: generic numpy integration of dx/dt = f(t, x) with n equal steps.

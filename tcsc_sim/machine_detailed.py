@@ -1,4 +1,4 @@
-"""Detailed synchronous machine in current state space with the IEEE Type I AVR (SPEC §1(a)).
+"""Detailed synchronous machine in current state space with the IEEE Type I AVR (Sec. 2.2).
 
 One machine has 11 states, in this order (``STATE_NAMES``)::
 
@@ -10,7 +10,8 @@ own rotor frame; the plants (``detailed_smib``, ``detailed_multimachine``) compu
 network. The electrical equations (2.24)-(2.28) are ``Lmat · di/dt = ωb · g(x, vd, vq)`` with the
 constant matrix ``Lmat`` of the left-hand-side reactances; we precompute ``Lmat⁻¹``.
 
-Signs (SPEC restored them; each is checked against the steady state in the tests):
+Signs (re-derived where the printed equations lose them; each is checked against the steady
+state in the tests):
 
 * flux linkages (2.6)-(2.7): ψd = -xd id + xad iF + xad ikD, ψq = -xq iq + xaq ikQ;
 * (2.24) -xd did + xad diF + xad dikD = ωb[vd + ra id + ω(xaq ikQ - xq iq)]   (= dψd/dt)
@@ -33,7 +34,7 @@ IEEE Type I AVR (2.31)-(2.34) [R: "Ka" in (2.34) read as KE]::
     TA dVR/dt = KA (Vref - V1 - V3) - VR,     VRMIN <= VR <= VRMAX  (non-windup limit)
     TF dV3/dt = (KF/TE)(VR - KE EF) - V3
 
-EF is the field voltage in the "xad base" (EF = xad iF in steady state; SPEC assumption 4).
+EF is the field voltage in the "xad base" (EF = xad iF in steady state; Sec. 2.2, assumption 4).
 """
 from __future__ import annotations
 
@@ -296,7 +297,7 @@ class DetailedMachine:
         idq = rot * it
         vdq = rot * vt
         i_d, i_q = idq.real, idq.imag
-        vd, vq = vdq.real, vdq.imag
+        vq = vdq.imag
         i_f = (vq + p.ra * i_q + p.xd * i_d) / p.xad
         ef = p.xad * i_f
         x0 = np.zeros(N_STATES)

@@ -1,6 +1,6 @@
 """Classical network: internal nodes, Kron reduction and the partial structure-preserving (PSP) form.
 
-SPEC §1(d), (2.53)-(2.64). The augmented network has the nG generator internal nodes (behind
+Sec. 2.5, (2.53)-(2.64). The augmented network has the nG generator internal nodes (behind
 j x'd), every case bus, loads as constant admittances y = -conj(S_load)/|V|^2 at the initialization
 voltage, and a bolted fault as a grounded bus (V = 0, the bus is removed). The PSP partition keeps
 the internal nodes and the TCSC buses and eliminates every other bus (first-stage reduction
@@ -10,7 +10,7 @@ follow from the direct solve of (2.64) — no iteration.
 Sign convention (literal (2.62)): TCSC k adds j u_k to the series admittance of its line, so
 u_k > 0 makes the line's (inductive, negative) susceptance smaller in magnitude.
 
-Electrical power keeps the full Yr1 coupling (SPEC §1(d) [A]; the printed (2.63) keeps only its
+Electrical power keeps the full Yr1 coupling (a choice: the printed (2.63) keeps only its
 diagonal): Pe_i = Re{E_i conj(I_i)}, I = Yr1 E + Yr2 V_TCSC.
 """
 from __future__ import annotations
@@ -154,7 +154,7 @@ class PSPNetwork:
         return self.Yr1 @ e + self.Yr2 @ self.retained_voltages(delta_abs, u)
 
     def electrical_power(self, delta_abs: np.ndarray, u) -> np.ndarray:
-        """Pe_i = Re{E_i conj(I_i)} with the full Yr1 coupling (2.63 + SPEC §1(d) [A])."""
+        """Pe_i = Re{E_i conj(I_i)} with the full Yr1 coupling ((2.63) with the full Yr1, Sec. 2.5)."""
         e = self.E * np.exp(1j * np.asarray(delta_abs, dtype=float))
         return (e * np.conj(self.internal_currents(delta_abs, u))).real
 
@@ -201,7 +201,7 @@ def build_psp_network(case: MultimachineCase, *, transconductances: bool = True,
     """PSP network of ``case`` for a topology (fault = grounded bus, lines out of service).
 
     ``transconductances=False`` sets every G of Yr1..Yr4 to zero after the first-stage reduction
-    (the controllers' design model, SPEC §2(b)).
+    (the controllers' design model (4.2)-(4.11)).
     """
     if op is None:
         op = operating_conditions(case)

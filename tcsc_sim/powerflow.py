@@ -1,4 +1,4 @@
-"""Bus admittance matrix, Newton-Raphson AC power flow and line flows (issue 3 item 2).
+"""Bus admittance matrix, Newton-Raphson AC power flow and line flows (Appendix B data).
 
 Bus types: the slack bus (the reference machine's bus unless the case names ``slack_bus``) holds
 V and angle 0; the other generator buses are PV (scheduled P = p_pu - local load, |V| = v_pu); all

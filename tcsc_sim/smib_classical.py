@@ -1,4 +1,4 @@
-"""Classical single-machine infinite-bus plant with a series TCSC (SPEC §1(c), Chapter 3).
+"""Classical single-machine infinite-bus plant with a series TCSC (Sec. 2.4, Chapter 3).
 
 Deviation form (3.12)-(3.13), with δ and ω deviations from δe and synchronous speed::
 
@@ -13,7 +13,7 @@ Circuit and buses (used for the TCSC bus phasors and fault locations)::
 
 The series reactance is X(u) = 1/(Be + u), so the capacitor reactance is Xc(u) = X'd + Xt + Xe - X(u).
 The infinite bus is the angle reference. A fault (at any of the buses 1-4) is represented as E = 0
-for its duration (SPEC §3.4); bus phasors during the fault are those of the same circuit with E = 0.
+for its duration (Sec. 3.7); bus phasors during the fault are those of the same circuit with E = 0.
 
 Sample conventions (documented choice):
 
@@ -35,6 +35,7 @@ whereas with forward Euler u_k first acts on δ_{k+2}.
 """
 from __future__ import annotations
 
+import bisect
 import cmath
 import math
 from dataclasses import dataclass
@@ -243,12 +244,15 @@ class SmibClassicalSimulator:
                     raise ScenarioError(f'ParameterOverride(M) = {ev.value} must be > 0')
                 setattr(params, ev.name, ev.value)
         self.params = params
-        self._switch_times = sorted({t for f in self._faults for t in (f.t_s, f.clear_s)})
+        timeline = self.scenario.topology_timeline()
+        self._switch_times = [t for t, _ in timeline[1:]]
+        self._fault_epochs = [topo.fault_on for _, topo in timeline]
         self.reset()
 
     # ---------------------------------------------------------------- time-varying data
     def fault_on(self, t: float) -> bool:
-        return any(f.t_s <= t < f.clear_s for f in self._faults)
+        """A fault is on at t (right-continuous: a fault applied at t is on, one cleared at t off)."""
+        return self._fault_epochs[bisect.bisect_right(self._switch_times, t)]
 
     def _E(self, t: float) -> float:
         return 0.0 if self.fault_on(t) else self.params.E

@@ -38,7 +38,6 @@ class IntegrationError(RuntimeError):
 def batched_fd_jacobian(rhs: Rhs, t: float, x: np.ndarray, fx: np.ndarray,
                         rel_eps: float = 1e-7) -> np.ndarray:
     """Forward-difference Jacobian ∂f/∂x with ``rhs`` evaluated once on an (n, n) batch of states."""
-    n = x.size
     eps = rel_eps * np.maximum(1.0, np.abs(x))
     xb = x[:, None] + np.diag(eps)
     fb = rhs(t, xb)

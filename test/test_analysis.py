@@ -7,7 +7,8 @@ import pytest
 from tcsc_control.lyapunov import LyapunovDamping
 from tcsc_sim.analysis import (critical_clearing_time, linearize, machine_participation, modes,
                                power_jacobians)
-from tcsc_sim.case import Tcsc, load_case
+from tcsc_sim.case import load_case
+from tcsc_sim.multimachine_case import Tcsc
 from tcsc_sim.events import Fault, Scenario
 from tcsc_sim.network import build_psp_network, initial_conditions
 from tcsc_sim.simulator import make_simulator, run_closed_loop

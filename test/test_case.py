@@ -1,4 +1,4 @@
-"""Case loading, validation errors and the model dispatch (issue 3 item 1)."""
+"""Case loading, validation errors and the model dispatch."""
 from __future__ import annotations
 
 import copy
@@ -111,7 +111,7 @@ def test_model_table_names_the_other_helpers_classes():
 
 
 def test_tcsc_location_is_a_case_parameter():
-    from tcsc_sim.case import Tcsc
+    from tcsc_sim.multimachine_case import Tcsc
     case = load_case('four_machine').with_tcscs([Tcsc((6, 8), -0.2, 0.3)])
     assert case.tcscs[0].line == (6, 8)
     with pytest.raises(CaseError, match='no line 1-2'):
@@ -134,3 +134,49 @@ def test_scenario_round_trip_and_errors():
         Fault('two')
     with pytest.raises(ScenarioError, match='unknown field'):
         Scenario.from_dict({'events': [{'kind': 'fault', 'bus': 2, 'cycles': 3}]})
+
+
+@pytest.mark.parametrize('text', ['3-7', '3–7', ' 3 - 7 ', '3-7:1'])
+def test_tcsc_line_as_text(four_dict, text):
+    from tcsc_sim.case import case_from_dict
+
+    d = copy.deepcopy(four_dict)
+    d['tcscs'][0]['line'] = text
+    assert case_from_dict(d).tcscs[0].line == (3, 7)
+
+
+@pytest.mark.parametrize('text, match', [('3/7', 'FROM-TO'), ('3-7:2', "circuit '2'"),
+                                         ('', 'FROM-TO')])
+def test_tcsc_line_text_errors(four_dict, text, match):
+    from tcsc_sim.case import case_from_dict
+
+    d = copy.deepcopy(four_dict)
+    d['tcscs'][0]['line'] = text
+    with pytest.raises(CaseError, match=match) as info:
+        case_from_dict(d)
+    assert 'tcscs[0].line' in str(info.value)
+
+
+def test_case_registry_imports_no_model():
+    """case.py is generic: importing it loads no plant and no schema (no import circle)."""
+    import subprocess
+    import sys
+
+    code = ('import sys, tcsc_sim.case; '
+            'print(sorted(m for m in sys.modules if m.startswith("tcsc_sim")))')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "['tcsc_sim', 'tcsc_sim.case']"
+    # the schema imports the registry's helpers, not a plant
+    code = ('import sys, tcsc_sim.multimachine_case; '
+            'print(sorted(m for m in sys.modules if m.startswith("tcsc_sim")))')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)
+    assert 'tcsc_sim.classical' not in out.stdout and 'tcsc_sim.network' not in out.stdout
+
+
+def test_moved_schema_names_still_resolve_from_case():
+    from tcsc_sim import case, multimachine_case
+
+    for name in ('MultimachineCase', 'Tcsc', 'Line', 'Bus', 'Load', 'Generator', 'StabilityRegion'):
+        assert getattr(case, name) is getattr(multimachine_case, name)
+    with pytest.raises(AttributeError):
+        case.CASES_PACKAGE

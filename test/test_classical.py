@@ -1,4 +1,4 @@
-"""Classical multimachine dynamics: Chapter 4 contingencies and numerical checks (issue 3 item 4)."""
+"""Classical multimachine dynamics: Chapter 4 contingencies and numerical checks (Sec. 2.5)."""
 from __future__ import annotations
 
 import numpy as np
@@ -151,7 +151,7 @@ def test_transconductance_free_plant_option(case):
 @pytest.mark.parametrize('faulted', [(), (6,), (3,)])
 def test_low_rank_u_update_is_exact(case, faulted):
     """The per-command Woodbury update of Yred(u) and W(u) equals the direct PSP solve."""
-    from tcsc_sim.case import Tcsc
+    from tcsc_sim.multimachine_case import Tcsc
     from tcsc_sim.classical import ClassicalMultimachineSimulator
     for c in (case, case.with_tcscs([Tcsc((6, 7), -.5, .5, allow_overcompensation=LEGACY),
                                      Tcsc((6, 8), -.5, .5, allow_overcompensation=LEGACY),

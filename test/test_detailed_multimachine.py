@@ -1,4 +1,4 @@
-"""Detailed four-machine plant (issue 4): 44 states, equilibrium, identities, contingencies."""
+"""Detailed four-machine plant (Sec. 2.3, Sec. 5.9.4): 44 states, equilibrium, identities, contingencies."""
 from __future__ import annotations
 
 

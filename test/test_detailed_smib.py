@@ -1,4 +1,4 @@
-"""Detailed SMIB (issue 4): equilibrium, identities, convergence, contingencies, modes, bad input."""
+"""Detailed SMIB (Sec. 2.2, the Chapter 5 plant): equilibrium, identities, convergence, contingencies, modes, bad input."""
 from __future__ import annotations
 
 import math

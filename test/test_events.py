@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from tcsc_sim.events import (Fault, LineTrip, Scenario, ScenarioError, Topology, event_from_dict,
@@ -116,3 +117,32 @@ def test_scenario_options_shim():
     assert scenario_options.parse_line is parse_line
     assert scenario_options.scenario_from_options(fault_bus=3, fault_cycles=3) == \
         Scenario.from_options(fault_bus=3, fault_cycles=3)
+
+
+@pytest.mark.parametrize('case_name, line', [('four_machine', (7, 8)), ('smib_detailed', (1, 2)),
+                                             ('four_machine_detailed', (7, 8))])
+def test_plants_without_circuit_ids_accept_circuit_1_only(case_name, line):
+    from tcsc_sim.case import load_case
+
+    case = load_case(case_name)
+    bus = line[0]
+    ok = (Scenario((Fault(bus, 0.0, 0.05, trip_line=line + ('1',)),), 1.0),
+          Scenario((LineTrip(*line, 0.1, circuit='1'),), 1.0))
+    for sc in ok:
+        sim = case.make_simulator(sc)
+        assert sim.step(np.zeros(np.size(sim.u_min))).k == 1
+    for sc in (Scenario((Fault(bus, 0.0, 0.05, trip_line=line + ('2',)),), 1.0),
+               Scenario((LineTrip(*line, 0.1, circuit='B'),), 1.0)):
+        with pytest.raises(ScenarioError, match='circuit'):
+            case.make_simulator(sc)
+
+
+def test_circuit_1_trip_is_the_same_trajectory_as_no_circuit():
+    from tcsc_sim.case import load_case
+
+    case = load_case('four_machine')
+    runs = []
+    for tl in ((7, 8), (7, 8, '1')):
+        sim = case.make_simulator(Scenario((Fault(7, 0.0, 0.05, trip_line=tl),), 1.0))
+        runs.append([sim.step([0.0]).rel_angles_rad for _ in range(30)])
+    assert np.array_equal(np.array(runs[0]), np.array(runs[1]))

@@ -1,10 +1,11 @@
-"""Internal nodes, Kron reduction and the PSP network (issue 3 item 3; SPEC §1(d))."""
+"""Internal nodes, Kron reduction and the PSP network (Sec. 2.5, (2.53)-(2.64))."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from tcsc_sim.case import Tcsc, load_case
+from tcsc_sim.case import load_case
+from tcsc_sim.multimachine_case import Tcsc
 from tcsc_sim.network import (augmented_admittance, build_psp_network, full_bus_voltages,
                               initial_conditions, operating_conditions)
 from fixtures.ring_case import ring_case
@@ -26,7 +27,7 @@ def case67():
 
 
 def test_internal_emfs_and_pm(case):
-    """E = V + j x'd conj(S/V) from the printed voltages (SPEC §6 derived values, 1e-4 tol)."""
+    """E = V + j x'd conj(S/V) from the printed voltages (Appendix B derived values, 1e-4 tol)."""
     E, d0, Pm = initial_conditions(case)
     assert E == pytest.approx([1.15224, 1.00019, 1.11017, 1.03412], abs=1e-5)
     assert np.degrees(d0) == pytest.approx([17.629, -52.166, -38.573, -69.095], abs=1e-3)
@@ -75,7 +76,7 @@ def test_psp_solution_satisfies_current_balance(case, u, faulted):
 
 
 def test_psp_real_constraint_equations_2_65_2_66(case):
-    """The four real equations (2.65)-(2.66) (signs as re-derived in SPEC) vanish at the solution."""
+    """The four real equations (2.65)-(2.66) (signs re-derived against the printed (2.66)) vanish at the solution."""
     net = build_psp_network(case)
     d = initial_conditions(case)[1] - initial_conditions(case)[1][0]
     u = 0.2

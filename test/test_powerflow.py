@@ -1,4 +1,4 @@
-"""Appendix B power flow (issue 3 item 2, acceptance 'Appendix B reproduced').
+"""Appendix B power flow (acceptance: 'Appendix B reproduced').
 
 Tolerances: line flows computed from the printed bus voltages agree with the printed from-end flows
 to 5e-5 p.u. (worst: line 5-6, 4.7e-5); the printed flows carry 4-5 significant digits. The
@@ -18,7 +18,7 @@ from tcsc_sim.case import load_case
 from tcsc_sim.powerflow import (PowerFlowError, build_ybus, bus_injections, given_voltages,
                                 line_flows, scheduled_injections, solve_power_flow)
 
-# Appendix B "PF" column: P - jQ at the from end (SPEC §6).
+# Appendix B "PF" column: P - jQ at the from end.
 PRINTED_FLOWS = {(1, 5): 1.0783 - 0.30323j, (2, 6): 0.030020 - 0.00050990j,
                  (3, 7): 0.69820 - 0.26860j, (4, 8): 0.13300 - 0.095650j,
                  (5, 6): 0.26230 + 0.010430j, (6, 7): 0.010620 - 0.0020070j,

@@ -1,4 +1,4 @@
-"""Independent oracle for the classical multimachine plant with a TCSC command (SPEC §1(d)).
+"""Independent oracle for the classical multimachine plant with a TCSC command (Sec. 2.5).
 
 The model below is built from the case *data* only (no tcsc_sim.network / powerflow / classical
 code): the bus admittance matrix of the lines, the TCSC as y_line + j u on its line ((2.57)-(2.64):

@@ -10,7 +10,8 @@ import yaml
 
 from tcsc_control.study.cli import main
 from tcsc_sim import tcsc_rating as tr
-from tcsc_sim.case import CaseError, MultimachineCase, Tcsc, load_case
+from tcsc_sim.case import CaseError, load_case
+from tcsc_sim.multimachine_case import MultimachineCase, Tcsc
 
 
 @pytest.fixture(scope='module')
