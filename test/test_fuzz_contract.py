@@ -263,7 +263,7 @@ def test_channel_relay_callbacks_fuzzed(ros_context, mode):
             _fuzz_callback(cb, lambda: node.rejected, lambda m, spec=spec: not _decodes(spec, m),
                            st.one_of(near_valid(spec, p_clean=0.5), near_valid(), random_msg()))
         if mode == 'lockstep':
-            assert len(node._inbox) <= INBOX_LIMIT + 1 and len(node._ready_frames) <= INBOX_LIMIT + 1
+            assert len(node.relay.inbox) <= INBOX_LIMIT + 1 and len(node.relay.ready_frames) <= INBOX_LIMIT + 1
             assert node.forwarded == 0   # no controller side: nothing may leave in lockstep
     finally:
         node.destroy_node()

@@ -14,28 +14,18 @@ ge_p_good_to_bad, ge_p_bad_to_good, ge_loss_good, ge_loss_bad, duplicate, reorde
 reorder_delay_samples), measurement noise ``noise_angle_rad``, ``noise_speed_pu``,
 ``noise_voltage_pu``, ``noise_phase_rad`` (never on the t_s/sample header), ``seed``.
 
-Modes
-* ``lockstep`` (deterministic, the same semantics and random draws as
-  ``tcsc_control.channel.loop.run_impaired_loop``): the relay's clock is the plant's sample. When all
-  three measurements of plant sample k have arrived, their frame enters the measurement link at t_k
-  (one PMU frame: lost/delayed as a whole); the frames due at t_k are published to the controller;
-  the relay waits (``answer_timeout_s`` wall) for the controller's commands to the frames it released
-  (predicted as the controller node does: a complete frame newer than the last one it used), puts
-  them into the command link, and publishes to the simulator the newest command the link has delivered
-  by t_k, stamped (t_k, k) so the lockstep simulator advances — the TCSC actuator's zero-order hold.
-  If no command arrived (delay, loss) the held command is repeated (``held``). If the controller does
-  not answer in time nothing is published for that sample (``controller_timeouts``), so the
-  simulator's own deadline and watchdog stay in charge of a dead controller.
-* ``realtime``: the clock is time.monotonic(); each topic has its own link (seed derived from
-  ``seed`` and the topic name) and messages leave unchanged (header kept) when due (``poll_period_s``).
+Modes (``tcsc_control.channel.relay``, where the semantics are documented)
+* ``lockstep``: deterministic, the same semantics and random draws as
+  ``tcsc_control.channel.loop.run_impaired_loop``; the relay's clock is the plant's sample, and a
+  controller that does not answer within ``answer_timeout_s`` gets nothing sent for that sample
+  (``controller_timeouts``), so the simulator's own deadline and watchdog stay in charge;
+* ``realtime``: the clock is time.monotonic(); messages leave unchanged when due (``poll_period_s``).
 Malformed input is rejected by msg_defs.decode, counted (``rejected``) and never forwarded.
 Diagnostics on /diagnostics every second: counters and per-link statistics (loss, latency).
 """
 from __future__ import annotations
 
 import math
-import time
-import zlib
 from dataclasses import fields
 from typing import Any
 
@@ -49,12 +39,13 @@ import msg_defs
 from msg_defs import MalformedMessage, decode, encode
 from msg_defs.qos import COMMAND_QOS, DIAGNOSTICS_QOS, MEASUREMENT_QOS
 from tcsc_ros.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array, run_node
-from tcsc_control.channel.impairment import ImpairedChannel, ImpairmentConfig, ImpairmentConfigError
-from tcsc_control.channel.loop import MeasurementNoise, command_seed, measurement_seed
+from tcsc_control.channel.impairment import ImpairmentConfig, ImpairmentConfigError
+from tcsc_control.channel.loop import MeasurementNoise
+from tcsc_control.channel.relay import INBOX_LIMIT, LockstepRelay, RealtimeRelay  # noqa: F401
 
 MODES = ('lockstep', 'realtime')
 MEAS_SPECS = (msg_defs.ROTOR_ANGLES, msg_defs.ROTOR_SPEEDS, msg_defs.TCSC_PHASORS)
-INBOX_LIMIT = 64
+_SPEC = {s.name: s for s in MEAS_SPECS}
 _CFG_FIELDS = [f for f in fields(ImpairmentConfig) if f.name != 'noise_std']
 
 
@@ -124,213 +115,89 @@ class ChannelNode(Node):
         self.sub_cmd = self.create_subscription(Float64MultiArray, _join(remote, msg_defs.SUSCEPTANCE_CMD.name),
                                                 self.on_command, COMMAND_QOS)
 
-        self.rejected = 0
-        self.stale_input = 0
-        self.forwarded = 0
-        self.held = 0
-        self.controller_timeouts = 0
-        self.commands_to_plant = 0
-        self.command_age_max = 0
         self._log_throttle = Throttle(2.0)
-        self._u_hold: np.ndarray | None = None
+        topics = tuple(spec.name for spec in MEAS_SPECS)
         if self.mode == 'lockstep':
-            self.meas_link = ImpairedChannel(self.meas_cfg, self.h_s, measurement_seed(self.seed), 'measurement')
-            self.cmd_link = ImpairedChannel(self.cmd_cfg, self.h_s, command_seed(self.seed), 'command')
-            self._inbox: dict[int, dict[str, msg_defs.LabelledArray]] = {}
-            self._ready_frames: list[int] = []
-            self._plant: tuple[float, int] | None = None
-            self._last_plant_k = -1
-            self._ctrl_last_used = -1
-            self._awaiting: set[int] = set()
-            self._await_t0 = 0.0
-            self._last_cmd_in = -1
-            self.create_timer(0.005, self._lockstep_tick)
+            self.relay = LockstepRelay(topics, self.meas_cfg, self.cmd_cfg, self.h_s, self.seed, self.noise,
+                                       answer_timeout_s=self.answer_timeout_s, publish_frame=self._publish_frame,
+                                       publish_command=self._publish_command,
+                                       downstream_ready=self._downstream_ready, log=self._warn)
+            self.create_timer(0.005, self.relay.tick)
         else:
-            self.links = {s.name: ImpairedChannel(self.meas_cfg, self.h_s, self._topic_seed(s.name), s.name)
-                          for s in MEAS_SPECS}
-            self.cmd_link = ImpairedChannel(self.cmd_cfg, self.h_s, command_seed(self.seed), 'command')
-            self.create_timer(float(p('poll_period_s')), self._realtime_tick)
+            self.relay = RealtimeRelay(topics, self.meas_cfg, self.cmd_cfg, self.h_s, self.seed, self.noise,
+                                       publish_measurement=self._publish_measurement,
+                                       publish_command=self._publish_command, log=self._warn)
+            self.create_timer(float(p('poll_period_s')), self.relay.tick)
         self.create_timer(1.0, self.publish_diagnostics)
         self.get_logger().info(f'{self.mode} link: measurements {self.meas_cfg.to_dict()}, '
                                f'commands {self.cmd_cfg.to_dict()}, noise {self.noise}, seed {self.seed}; '
                                f'controller side under {remote!r}')
 
-    def _topic_seed(self, topic: str) -> int:
-        return (measurement_seed(self.seed) * 1_000_003 + zlib.crc32(topic.encode())) % (2**63)
+    # The relay's counters and links, for callers that watch the run (tests, studies).
+    rejected = property(lambda self: self.relay.rejected)
+    forwarded = property(lambda self: self.relay.forwarded)
+    held = property(lambda self: self.relay.held)
+    controller_timeouts = property(lambda self: self.relay.controller_timeouts)
+    meas_link = property(lambda self: self.relay.meas_link)
+    links = property(lambda self: self.relay.meas_links)
 
-    def _noise_std(self, spec: msg_defs.TopicSpec, arr: msg_defs.LabelledArray) -> np.ndarray | None:
-        if not self.noise.any:
-            return None
-        n = len(arr.item_ids)
-        if spec is msg_defs.ROTOR_ANGLES:
-            return np.full(n, self.noise.angle_rad)
-        if spec is msg_defs.ROTOR_SPEEDS:
-            return np.full(n, self.noise.speed_pu)
-        return self.noise.frame_std(0, 0, n)
-
-    def _reject(self, what: str, exc: Exception) -> None:
-        self.rejected += 1
+    def _warn(self, text: str) -> None:
         if self._log_throttle():
-            self.get_logger().warning(f'rejected {what} ({self.rejected} so far): {exc}')
+            self.get_logger().warning(text)
 
-    # -- input callbacks ---------------------------------------------------------------------
+    # -- messages in -------------------------------------------------------------------------
     def on_measurement(self, spec: msg_defs.TopicSpec, msg: Float64MultiArray) -> None:
         try:
             arr = decode(spec, msg)
         except MalformedMessage as exc:
-            self._reject(f'{spec.name}', exc)
+            self.relay.reject(spec.name, exc)
             return
-        if self.mode == 'realtime':
-            self.links[spec.name].submit((arr.t_s, arr.sample, arr.item_ids), time.monotonic(),
-                                         values=arr.flat, noise_std=self._noise_std(spec, arr))
-            return
-        k = arr.sample
-        if k <= self._last_plant_k:
-            self.stale_input += 1
-            return
-        parts = self._inbox.setdefault(k, {})
-        if spec.name in parts:
-            self.stale_input += 1
-            return
-        parts[spec.name] = arr
-        if len(parts) == len(MEAS_SPECS):
-            self._ready_frames.append(k)
-            self._lockstep_tick()
-        if len(self._inbox) > INBOX_LIMIT:   # bounded memory when no downstream ever appears
-            del self._inbox[min(self._inbox)]
-            self._ready_frames = [j for j in self._ready_frames if j in self._inbox]
+        self.relay.measurement(spec.name, arr)
 
     def on_command(self, msg: Float64MultiArray) -> None:
         try:
             cmd = decode(msg_defs.SUSCEPTANCE_CMD, msg)
         except MalformedMessage as exc:
-            self._reject('command', exc)
+            self.relay.reject('command', exc)
             return
-        if self._u_hold is not None and cmd.flat.size != self._u_hold.size:
-            self._reject('command', MalformedMessage(f'{cmd.flat.size} TCSC values, the plant has {self._u_hold.size}'))
-            return
-        if self.mode == 'realtime':
-            self.cmd_link.submit((cmd.t_s, cmd.sample), time.monotonic(), values=cmd.flat)
-            return
-        if cmd.sample <= self._last_cmd_in or self._plant is None:
-            self.stale_input += 1
-            return
-        self._last_cmd_in = cmd.sample
-        self.cmd_link.submit((cmd.t_s, cmd.sample), self._plant[0], values=cmd.flat)
-        if self._awaiting:
-            self._awaiting = {j for j in self._awaiting if j > cmd.sample}
-            if not self._awaiting:
-                self._deliver_command()
+        self.relay.command(cmd.t_s, cmd.sample, cmd.flat)
 
-    # -- lockstep ----------------------------------------------------------------------------
     def _downstream_ready(self) -> bool:
         # A controller subscribes only to the measurements it feeds back (e.g. the rotor angles).
         return (any(p.get_subscription_count() > 0 for p in self.pub_meas.values())
                 and self.sub_cmd.get_publisher_count() > 0)
 
-    def _lockstep_tick(self) -> None:
-        if self._awaiting:
-            if time.monotonic() - self._await_t0 > self.answer_timeout_s:
-                self.controller_timeouts += 1
-                if self._log_throttle():
-                    self.get_logger().warning(f'controller did not answer frames {sorted(self._awaiting)} '
-                                              f'within {self.answer_timeout_s} s')
-                self._awaiting = set()
-                self._plant = None  # nothing is sent for this sample: the simulator's deadline applies
-            return
-        # Frames complete in arrival order; one older than the plant's current sample, or trimmed
-        # from the inbox, can never be a plant sample any more.
-        while self._ready_frames and (self._ready_frames[0] <= self._last_plant_k
-                                      or self._ready_frames[0] not in self._inbox):
-            self._ready_frames.pop(0)
-            self.stale_input += 1
-        if not self._ready_frames or not self._downstream_ready():
-            return
-        k = self._ready_frames.pop(0)
-        parts = self._inbox.pop(k)
-        for old in [j for j in self._inbox if j < k]:
-            del self._inbox[old]
-        self._last_plant_k = k
-        a, w, ph = (parts[s.name] for s in MEAS_SPECS)
-        if self._u_hold is None:
-            self._u_hold = np.zeros(len(ph.item_ids))
-        t = a.t_s
-        self._plant = (t, k)
-        frame = np.concatenate([a.flat, w.flat, ph.flat])
-        std = self.noise.frame_std(a.flat.size, w.flat.size, len(ph.item_ids)) if self.noise.any else None
-        self.meas_link.submit((t, k, a.item_ids, w.item_ids, ph.item_ids), t, values=frame, noise_std=std)
-        expected: set[int] = set()
-        for dlv in self.meas_link.poll(t):
-            t_j, j, ia, iw, ip = dlv.payload
-            na, nw = len(ia), len(iw)
-            v = dlv.values
-            try:
-                msgs = [encode(msg_defs.ROTOR_ANGLES, t_j, j, v[:na], ia),
-                        encode(msg_defs.ROTOR_SPEEDS, t_j, j, v[na:na + nw], iw),
-                        encode(msg_defs.TCSC_PHASORS, t_j, j, v[na + nw:], ip)]
-            except MalformedMessage as exc:  # noise cannot make finite data non-finite, but never crash
-                self._reject('frame after noise', exc)
-                continue
-            for spec, m in zip(MEAS_SPECS, msgs):
-                self.pub_meas[spec.name].publish(m)
-            self.forwarded += 1
-            if j > self._ctrl_last_used:   # the controller node computes a complete, newer frame
-                self._ctrl_last_used = j
-                expected.add(j)
-        if expected:
-            self._awaiting = expected
-            self._await_t0 = time.monotonic()
-        else:
-            self._deliver_command()
+    # -- messages out ------------------------------------------------------------------------
+    def _publish_frame(self, t_s: float, k: int, parts: list) -> bool:
+        try:
+            msgs = [(topic, encode(_SPEC[topic], t_s, k, values, ids)) for topic, values, ids in parts]
+        except MalformedMessage as exc:  # noise cannot make finite data non-finite, but never crash
+            self.relay.reject('frame after noise', exc)
+            return False
+        for topic, m in msgs:
+            self.pub_meas[topic].publish(m)
+        return True
 
-    def _deliver_command(self) -> None:
-        if self._plant is None:
-            return
-        t, k = self._plant
-        arrived = self.cmd_link.poll(t)
-        if arrived:
-            self._u_hold = np.asarray(arrived[-1].values, float)
-            self.command_age_max = max(self.command_age_max, k - int(arrived[-1].payload[1]))
-        else:
-            self.held += 1
-        self.pub_cmd.publish(encode(msg_defs.SUSCEPTANCE_CMD, t, k, self._u_hold))
-        self.commands_to_plant += 1
-        self._plant = None
+    def _publish_measurement(self, topic: str, t_s: float, k: int, values: np.ndarray, ids: tuple) -> bool:
+        try:
+            self.pub_meas[topic].publish(encode(_SPEC[topic], t_s, k, values, ids))
+            return True
+        except MalformedMessage as exc:
+            self.relay.reject(f'{topic} after noise', exc)
+            return False
 
-    # -- realtime ----------------------------------------------------------------------------
-    def _realtime_tick(self) -> None:
-        now = time.monotonic()
-        for spec in MEAS_SPECS:
-            for dlv in self.links[spec.name].poll(now):
-                t_j, j, ids = dlv.payload
-                try:
-                    self.pub_meas[spec.name].publish(encode(spec, t_j, j, dlv.values, ids))
-                    self.forwarded += 1
-                except MalformedMessage as exc:
-                    self._reject(f'{spec.name} after noise', exc)
-        for dlv in self.cmd_link.poll(now):
-            t_j, j = dlv.payload
-            self.pub_cmd.publish(encode(msg_defs.SUSCEPTANCE_CMD, t_j, j, dlv.values))
-            self.commands_to_plant += 1
+    def _publish_command(self, t_s: float, k: int, u: np.ndarray) -> None:
+        self.pub_cmd.publish(encode(msg_defs.SUSCEPTANCE_CMD, t_s, k, u))
 
     # -- reporting ---------------------------------------------------------------------------
     def counters(self) -> dict[str, Any]:
-        out: dict[str, Any] = {'mode': self.mode, 'rejected': self.rejected, 'stale_input': self.stale_input,
-                               'forwarded': self.forwarded, 'commands_to_plant': self.commands_to_plant,
-                               'held': self.held, 'controller_timeouts': self.controller_timeouts,
-                               'command_age_max_samples': self.command_age_max}
-        links = ({'measurement': self.meas_link} if self.mode == 'lockstep' else dict(self.links))
-        links['command'] = self.cmd_link
-        for name, link in links.items():
-            for key, value in link.stats().items():
-                out[f'{name}.{key}'] = value
-        return out
+        return {'mode': self.mode, **self.relay.counters()}
 
     def publish_diagnostics(self) -> None:
         c = self.counters()
         self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(), self.get_name(),
                                                self.get_fully_qualified_name(), c,
-                                               level_warn=bool(self.rejected or self.controller_timeouts)))
+                                               level_warn=bool(self.relay.rejected or self.relay.controller_timeouts)))
 
 
 def main(args: list[str] | None = None) -> int:
