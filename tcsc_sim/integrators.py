@@ -154,22 +154,6 @@ def classical_advance(n_gen: int, tableau_name: str = 'rk4') -> Callable:
     return ns['advance']
 
 
-def pack_classical_params(Yred: np.ndarray, E: np.ndarray, Pm: np.ndarray, D: np.ndarray,
-                          M: np.ndarray, omega_b: float) -> tuple:
-    """Parameter tuple of ``classical_advance`` for a symmetric reduced admittance Yred."""
-    n = len(E)
-    EE = np.outer(E, E)
-    G = (EE * Yred.real)
-    B = (EE * Yred.imag)
-    pm = (np.asarray(Pm, dtype=float) - np.diag(G)).tolist()
-    iu = np.triu_indices(n, 1)
-    gb = np.empty(2 * len(iu[0]))
-    gb[0::2] = G[iu]
-    gb[1::2] = B[iu]
-    return tuple(pm) + tuple(np.asarray(D, float).tolist()) + tuple((1.0 / np.asarray(M, float)).tolist()) \
-        + (float(omega_b),) + tuple(gb.tolist())
-
-
 def classical_advance_numpy(d: np.ndarray, s: np.ndarray, nsteps: int, h: float, Yred: np.ndarray,
                             E: np.ndarray, Pm: np.ndarray, D: np.ndarray, M: np.ndarray,
                             omega_b: float, tableau: Tableau = RK4,
