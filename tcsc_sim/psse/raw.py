@@ -519,7 +519,9 @@ def _read_transformer(tokens, line: int, cursor: _Lines, ctx: _Context, rev: int
                                   f'{k - 1}')
         ln, text = got
         toks, _ = tokenize(text, file, ln)
-        if _is_terminator(toks) or _is_q(toks):
+        # inside the record a line may start with 0 (R1-2 = 0); only a bare '0' (or 'Q') is a
+        # terminator that truncates it
+        if (_is_terminator(toks) and len(toks) == 1) or (_is_q(toks) and len(toks) == 1):
             raise PsseFormatError(file, ln, 'record',
                                   f'transformer record starting at line {line} is truncated: '
                                   f'line {k} of {n_lines} expected, got {text.strip()!r}')
