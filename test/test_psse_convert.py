@@ -38,7 +38,8 @@ def test_gencls_and_genrou_to_classical():
                                         "4.0 2.0 1.8 1.7 0.3 0.55 0.25 0.2 0 0 /\n")
     m1, m2 = machines(case)                  # in-service generators, numbered in RAW order
     assert (m1.number, m1.bus, m1.model) == (1, 1, 'GENCLS')
-    assert m1.h == pytest.approx(10.0) and m1.M == pytest.approx(20.0) and m1.D == pytest.approx(2.0)
+    assert m1.h == pytest.approx(10.0) and m1.M == pytest.approx(20.0)
+    assert m1.D == pytest.approx(2.0)
     assert m1.xd_prime == pytest.approx(0.15) and m1.ra == pytest.approx(0.002)   # ZSORCE on MBASE
     assert m1.p_pu == pytest.approx(1.0) and m1.vs == 1.02
     assert (m2.number, m2.bus, m2.model) == (2, 3, 'GENROU')

@@ -198,8 +198,8 @@ def combine(case: PsseCase, dyr: DyrData) -> PsseCase:
                     else f'the RAW case has no generator at bus {rec.bus}')
             raise PsseConsistencyError(rec.file or dyr.file, rec.line, 'ID',
                                        f'{rec.model} record for machine {rec.bus} ID {rec.id!r}, '
-                                       f'which is not a generator of {case.raw_file or "the RAW case"}'
-                                       f' ({hint})')
+                                       f'which is not a generator of '
+                                       f'{case.raw_file or "the RAW case"} ({hint})')
     have = {(r.bus, normalize_id(r.id)) for r in dyr.records}
     for key, g in gens.items():
         if g.stat == 1 and key not in have and key not in dyr.omitted_machines:

@@ -84,7 +84,10 @@ class Load:
 
 @dataclass(frozen=True)
 class FixedShunt:
-    """Fixed Bus Shunt Data record: I, ID, STATUS, GL, BL (MW / Mvar at 1 p.u.; BL > 0 capacitive)."""
+    """Fixed Bus Shunt Data record: I, ID, STATUS, GL, BL.
+
+    GL, BL in MW / Mvar at 1 p.u. voltage; BL > 0 is capacitive.
+    """
 
     i: int
     id: str = '1'

@@ -12,6 +12,16 @@ Only what :class:`PsseCase` models is written: records the reader skipped under
 ``allow_omissions`` (``case.omissions``) and the ignored categories (areas, zones, owners,
 inter-area transfers) are not. Use :func:`tcsc_sim.psse.convert.classical_case` first for a
 GENCLS-only DYR file.
+
+References for the layout: Siemens PTI, *PSS(R)E 33.5 Program Operation Manual*, chapter 5
+"Reading Power Flow Raw Data into the Working Case", Figure 5-1 "Power Flow Raw Data Input
+Structure" (copy at https://vdocuments.net/psse-335-power-flow-data-entry-modification-and-.html);
+the record field lists as documented by PowerFlowData.jl (``Buses33``, ``Loads``,
+``Generators``, ``Branches33``, ``Transformers``: https://docs.rs/power_flow_data and
+github.com/nickrobinson251/PowerFlowData.jl ``src/types.jl``); MATPOWER ``save2psse.m`` writes the
+same v33 layout (two-winding transformer lines ``I,J,K,CKT,CW,CZ,CM,MAG1,MAG2,NMETR,'NAME',STAT,
+O1,F1,...,O4,F4,VECGRP`` / ``R1-2,X1-2,SBASE1-2`` / ``WINDV1,NOMV1,ANG1,...,CNXA1`` /
+``WINDV2,NOMV2``).
 """
 from __future__ import annotations
 
