@@ -29,6 +29,8 @@ if os.environ.get('AMENT_PREFIX_PATH') and not os.environ.get('TCSC_WAC_PIP_DEPS
 # (package-relative source glob, install dir under share/tcsc_wac)
 DATA_DIRS = [
     ('tcsc_sim/cases/*.yaml', 'cases'),
+    ('tcsc_sim/cases/psse/*.raw', 'cases/psse'),
+    ('tcsc_sim/cases/psse/*.dyr', 'cases/psse'),
     ('tcsc_control/params/*.yaml', 'params'),
 ]
 
@@ -57,7 +59,7 @@ setup(
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
     package_data={
-        'tcsc_sim': ['cases/*.yaml'],
+        'tcsc_sim': ['cases/*.yaml', 'cases/psse/*.raw', 'cases/psse/*.dyr'],
         'tcsc_control': ['params/*.yaml'],
         'msg_defs': ['README.md'],
     },

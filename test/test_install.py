@@ -40,7 +40,7 @@ def test_plain_pip_install_in_empty_venv(tmp_path):
     for warning in ('Unknown distribution option', 'SetuptoolsDeprecationWarning',
                     'SetuptoolsWarning'):
         assert warning not in log, warning
-    code = ('import tcsc_sim, tcsc_control, msg_defs, importlib.resources as r;'
+    code = ('import tcsc_sim, tcsc_control, tcsc_ros, msg_defs, importlib.resources as r;'
             'print(sorted(p.name for p in r.files("tcsc_sim").joinpath("cases").iterdir()'
             ' if p.name.endswith(".yaml")))')
     out = subprocess.run([str(py), '-c', code], check=True, capture_output=True, text=True,
@@ -55,6 +55,13 @@ def test_plain_pip_install_in_empty_venv(tmp_path):
     assert (venv / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'tcsc_wac').exists()
     assert (share / 'cases' / 'four_machine.yaml').exists()
     assert (share / 'params' / 'ch4_gen3_3c_coordinated.yaml').exists()
+    for name in ('kundur_two_area.raw', 'kundur_two_area.dyr', 'ieee39.raw', 'ieee39.dyr'):
+        assert (share / 'cases' / 'psse' / name).exists(), name
+    code = ('import importlib.resources as r; d = r.files("tcsc_sim").joinpath("cases", "psse");'
+            'print(sorted(p.name for p in d.iterdir()))')
+    out = subprocess.run([str(py), '-c', code], check=True, capture_output=True, text=True,
+                         cwd=tmp_path, env=env).stdout
+    assert 'ieee39.raw' in out and 'kundur_two_area.dyr' in out
     # The installed console scripts run (no ROS needed for the study tool).
     modes = subprocess.run([str(venv / 'bin' / 'tcsc_study'), 'modes', '--json'], check=True,
                            capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120).stdout
