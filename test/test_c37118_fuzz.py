@@ -2,6 +2,7 @@
 (whatever it accepts re-encodes to the same bytes).  Needs ``hypothesis`` (skipped without it)."""
 from __future__ import annotations
 
+import os
 import struct
 
 import pytest
@@ -16,7 +17,7 @@ from tcsc_control.c37118 import (AnalogChannel, CommandFrame, ConfigFrame, DataF
                                  encode_data)
 from tcsc_control.c37118.examples import example_data  # noqa: E402
 
-FUZZ = settings(max_examples=300, deadline=None, database=None,
+FUZZ = settings(max_examples=int(os.environ.get('TCSC_WAC_FUZZ_EXAMPLES', '300')), deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 names = st.text(alphabet=st.characters(min_codepoint=0x21, max_codepoint=0x7E), max_size=16)
