@@ -101,20 +101,6 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
     return code
 
 
-def matching_qos(offers: Sequence[Any], base: Any):
-    """A subscription QoS (history and depth of ``base``) that matches every offered profile:
-    RELIABLE / TRANSIENT_LOCAL only if every publisher offers it (a RELIABLE request does not
-    match a BEST_EFFORT publisher; TRANSIENT_LOCAL gets what a latching publisher sent before the
-    subscriber joined). No offers: RELIABLE, VOLATILE."""
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-
-    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offers)
-    latched = bool(offers) and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offers)
-    return QoSProfile(history=base.history, depth=base.depth,
-                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-
-
 class Throttle:
     """True at most once per ``period_s`` of wall time (for throttled logging)."""
 

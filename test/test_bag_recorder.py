@@ -54,7 +54,7 @@ def test_round_trip_every_topic(ros_context, executor, spin, tmp_path):
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float64MultiArray
 
-    from msg_defs.qos import CLOCK_PUB_QOS, EVENT_QOS, MEASUREMENT_QOS
+    from tcsc_ros.qos import CLOCK_PUB_QOS, EVENT_QOS, MEASUREMENT_QOS
     assert ros_context.get_domain_id() == int(os.environ['ROS_DOMAIN_ID'])   # private domain
     pub_node = _publisher_node(ros_context)
     pubs = {spec: pub_node.create_publisher(Float64MultiArray, spec.name, MEASUREMENT_QOS)
@@ -106,7 +106,7 @@ def test_late_topic_and_sim_time_stamps(ros_context, executor, spin, tmp_path):
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float64MultiArray, String
 
-    from msg_defs.qos import CLOCK_PUB_QOS, MEASUREMENT_QOS
+    from tcsc_ros.qos import CLOCK_PUB_QOS, MEASUREMENT_QOS
     rec = _recorder(ros_context, tmp_path / 'late', use_sim_time=True,
                     topics=['grid/rotor_speeds', '/clock'], regex='/late/.*')
     executor.add_node(rec)
@@ -190,7 +190,7 @@ def test_signal_leaves_complete_bag(ros_context, executor, spin, tmp_path, sig):
     from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import Float64MultiArray
 
-    from msg_defs.qos import DIAGNOSTICS_QOS, MEASUREMENT_QOS
+    from tcsc_ros.qos import DIAGNOSTICS_QOS, MEASUREMENT_QOS
     out = tmp_path / 'sigbag'
     proc = subprocess.Popen([sys.executable, '-m', 'tcsc_control.bag.recorder_node', '--ros-args',
                              '-p', f'output:={out}', '-p', 'discovery_period_s:=0.2',

@@ -11,7 +11,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray
 
 import msg_defs
-from msg_defs.qos import COMMAND_QOS, MEASUREMENT_QOS
+from tcsc_ros.qos import COMMAND_QOS, MEASUREMENT_QOS
 from tcsc_ros.runtime import NodeConfigError
 
 pytestmark = pytest.mark.ros
@@ -152,7 +152,7 @@ def test_link_statistics_on_diagnostics(ros_context, executor, spin):
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from tcsc_control.channel.channel_node import ChannelNode
-    from msg_defs.qos import DIAGNOSTICS_QOS
+    from tcsc_ros.qos import DIAGNOSTICS_QOS
 
     relay = ChannelNode(context=ros_context, namespace=NS, parameter_overrides=_params({'meas_loss': 0.25}))
     peer = rclpy.create_node('diag_listener', context=ros_context, namespace=NS)

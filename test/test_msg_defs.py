@@ -9,7 +9,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 import msg_defs
 from msg_defs import MalformedMessage, decode, encode
-from msg_defs.qos import COMMAND_QOS, EVENT_QOS, MEASUREMENT_QOS
+from tcsc_ros.qos import COMMAND_QOS, EVENT_QOS, MEASUREMENT_QOS
 from tcsc_ros.env import apply_network_defaults
 
 CASES = [
@@ -146,3 +146,24 @@ def test_network_defaults_respect_user_settings():
     apply_network_defaults(domain_id=9, env=env)
     assert env == {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'ROS_DOMAIN_ID': '9',
                    'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
+
+
+def test_contract_qos_is_data_and_maps_to_rclpy_profiles():
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+    from msg_defs import qos as spec
+    from msg_defs.qos import QosSpec
+    from tcsc_ros import qos as ros_qos
+
+    names = [n for n in dir(spec) if n.endswith('_QOS')]
+    assert len(names) == 8
+    for n in names:
+        s, p = getattr(spec, n), getattr(ros_qos, n)
+        assert isinstance(s, QosSpec) and p.depth == s.depth
+        assert p.reliability == ReliabilityPolicy.RELIABLE
+        assert p.durability == (DurabilityPolicy.TRANSIENT_LOCAL if n == 'EVENT_QOS'
+                                else DurabilityPolicy.VOLATILE)
+    with pytest.raises(ValueError, match='depth'):
+        QosSpec(0)
+    with pytest.raises(ValueError, match='reliability'):
+        QosSpec(1, 'sometimes')

@@ -14,7 +14,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray
 
 import msg_defs
-from msg_defs.qos import COMMAND_QOS, MEASUREMENT_QOS
+from tcsc_ros.qos import COMMAND_QOS, MEASUREMENT_QOS
 from tcsc_ros.runtime import NodeConfigError
 
 pytestmark = pytest.mark.ros

@@ -30,20 +30,20 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 
 from msg_defs.contract import DIAGNOSTICS_TOPIC
-from msg_defs.qos import DIAGNOSTICS_QOS, RECORDER_QOS
 from tcsc_control.bag.errors import BagError
 from tcsc_control.bag.recording import (DIAGNOSTICS_TYPE, RecorderConfigError, TopicSelection,  # noqa: F401
                                         check_periods, contract_types, default_output, offered_qos,
                                         recorder_stats, recorder_status, refusal, summary_line)
 from tcsc_control.bag.writer import BagWriter, ThreadedBagWriter, typestore
-from tcsc_ros.runtime import matching_qos, run_node
+from tcsc_ros.qos import DIAGNOSTICS_QOS, RECORDER_QOS, matching_qos
+from tcsc_ros.runtime import run_node
 
 NODE_NAME = 'tcsc_recorder'
 _LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN, 'error': DiagnosticStatus.ERROR}
 
 
 def request_qos(offers: list[QoSProfile]) -> QoSProfile:
-    """RECORDER_QOS adapted to the publishers' offers (tcsc_ros.runtime.matching_qos)."""
+    """RECORDER_QOS adapted to the publishers' offers (tcsc_ros.qos.matching_qos)."""
     return matching_qos(offers, RECORDER_QOS)
 
 

@@ -37,7 +37,7 @@ from std_msgs.msg import Float64MultiArray
 
 import msg_defs
 from msg_defs import MalformedMessage, decode, encode
-from msg_defs.qos import COMMAND_QOS, DIAGNOSTICS_QOS, MEASUREMENT_QOS
+from tcsc_ros.qos import COMMAND_QOS, DIAGNOSTICS_QOS, MEASUREMENT_QOS
 from tcsc_ros.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array, run_node
 from tcsc_control.channel.impairment import ImpairmentConfig, ImpairmentConfigError
 from tcsc_control.channel.loop import MeasurementNoise

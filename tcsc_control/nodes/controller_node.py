@@ -34,7 +34,7 @@ from std_msgs.msg import Float64MultiArray
 
 import msg_defs
 from msg_defs import MalformedMessage, decode, encode
-from msg_defs.qos import COMMAND_PUB_QOS, DIAGNOSTICS_QOS, MEASUREMENT_QOS
+from tcsc_ros.qos import COMMAND_PUB_QOS, DIAGNOSTICS_QOS, MEASUREMENT_QOS
 from tcsc_ros.runtime import NodeConfigError, StepTimer, Throttle, check_choice, diagnostic_array
 from tcsc_control.sample_assembly import SampleAssembler
 from tcsc_sim.sample import Sample

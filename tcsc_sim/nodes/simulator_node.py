@@ -22,7 +22,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 import msg_defs
 from msg_defs import MalformedMessage, decode, encode
-from msg_defs.qos import CLOCK_PUB_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENT_QOS, MEASUREMENT_PUB_QOS
+from tcsc_ros.qos import CLOCK_PUB_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENT_QOS, MEASUREMENT_PUB_QOS
 from tcsc_ros.runtime import Throttle, check_choice, diagnostic_array, run_node
 from tcsc_sim.sample import Sample
 from tcsc_sim.stepping import MODES, GridEvent, SteppingSession

@@ -41,7 +41,7 @@ import rclpy
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 from msg_defs.contract import ROTOR_SPEEDS, encode
-from msg_defs.qos import MEASUREMENT_QOS
+from tcsc_ros.qos import MEASUREMENT_QOS
 rate, duration = float(sys.argv[1]), float(sys.argv[2])
 rclpy.init()
 node = Node('bench_bag_publisher')
