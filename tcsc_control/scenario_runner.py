@@ -310,7 +310,8 @@ def _analyze_bag(bag: str, out: Path) -> dict[str, Any] | str:
 
 def format_summary(s: dict[str, Any]) -> str:
     step = s['step_time_ms']
-    fmt = (lambda v: 'n/a' if v is None else f'{v:.3f}')
+    def fmt(v):
+        return ('n/a' if v is None else f'{v:.3f}')
     lines = [
         f"case {s['case']}, {s['fault_cycles']:g}-cycle fault at bus {s['fault_bus']}, "
         f"controller {s['controller']}, {s['mode']}",

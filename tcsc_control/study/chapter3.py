@@ -202,7 +202,8 @@ def positive_peaks(u: np.ndarray, frac: float = 0.5) -> int:
 def design_summary(case: SmibClassicalCase, h_s: float = H_S) -> dict[str, Any]:
     model = SmibDesignModel.from_case(case, h_s=h_s)
     lqr, dfl = SmibLQR(model), SmibDFL(model)
-    pairs = lambda ev: [[float(z.real), float(z.imag)] for z in sorted(ev, key=lambda z: -z.imag)]
+    def pairs(ev):
+        return [[float(z.real), float(z.imag)] for z in sorted(ev, key=lambda z: -z.imag)]
     A, _ = model.state_space()
     return {
         'coefficients': model.coefficients(),
@@ -521,7 +522,8 @@ def _fmt_spread(values: list) -> str:
     s = spread(values)
     if s['n'] == 0:
         return 'n/a' if all(v is None for v in values) else '–'
-    f = lambda v: f'{v:.4g}'
+    def f(v):
+        return f'{v:.4g}'
     missing = sum(v is None for v in values)
     out = f'{f(s["min"])} / {f(s["median"])} / {f(s["max"])}'
     return out + (f' ({missing} n/a)' if missing else '')
@@ -616,7 +618,8 @@ def format_table(result: dict[str, Any]) -> str:
     for key, per_int in result['studies'].items():
         for integ, table in per_int.items():
             for name, m in table.items():
-                fmt = lambda v: '   -  ' if v is None else f'{v:6.2f}'
+                def fmt(v):
+                    return '   -  ' if v is None else f'{v:6.2f}'
                 lines.append(f'{key:<12}{integ:<12}{name:<6}{str(m["stable"]):<8}'
                              f'{m["peak_deg"]:8.1f}{fmt(m["settling_s"]["1deg"]):>7}'
                              f'{fmt(m["settling_s"]["0.1deg"]):>7}{m["control_energy"]:10.2e}'
@@ -625,7 +628,8 @@ def format_table(result: dict[str, Any]) -> str:
     lines.append('GPC variants (accurate plant; beyond the text):')
     for key, per in result.get('gpc_variants', {}).items():
         for label, m in per.items():
-            fmt = lambda v: '   -  ' if v is None else f'{v:6.2f}'
+            def fmt(v):
+                return '   -  ' if v is None else f'{v:6.2f}'
             lines.append(f'{key:<12}{label:<12}{str(m["stable"]):<8}{m["peak_deg"]:8.1f}'
                          f'{fmt(m["settling_s"]["1deg"]):>7}{fmt(m["settling_s"]["0.1deg"]):>7}'
                          f'{m["control_energy"]:10.2e}{m["abs_control_integral"]:9.4f}'

@@ -173,7 +173,8 @@ def _combine(states: Sequence[str]) -> bool | str:
 def _order(lower: Sequence[float | None], upper: Sequence[float | None], margin: float) -> bool | str:
     """``tcsc_sim.ensemble.ordering`` with None (never settled / never happened) read as +inf;
     when neither side ever settles the ordering holds in no member (False)."""
-    inf = lambda vs: [math.inf if v is None else v for v in vs]
+    def inf(vs):
+        return [math.inf if v is None else v for v in vs]
     lo, up = inf(lower), inf(upper)
     if all(math.isinf(v) for v in lo + up):
         return False
@@ -227,7 +228,8 @@ def ensemble_claims(raw: dict) -> list[dict[str, Any]]:
                      'verdict': judge(L), 'spread': number(L)})
 
     V = verdict
-    about = lambda x: (x * (1 - ABOUT), x * (1 + ABOUT))
+    def about(x):
+        return (x * (1 - ABOUT), x * (1 + ABOUT))
     # 5.9.1 --------------------------------------------------------------------------------------
     s1 = '5.9.1 (5.75)–(5.76), (5.37)'
     add('591.none', f'{s1}, Figs 5.2/5.4', 'no control, 7- and 8-cycle fault + line removal: unstable',
@@ -405,7 +407,8 @@ def ensemble_markdown(raw: dict) -> str:
              f'unless stated); "about X s" is read as X ± {ABOUT:.0%}. Spreads are min / median / max.', '',
              '| claim (dissertation) | the text says | read here as | verdict | spread |',
              '|---|---|---|---|---|']
-    cell = lambda x: str(x).replace('|', '\\|')
+    def cell(x):
+        return str(x).replace('|', '\\|')
     for r in rows:
         lines.append(f"| {cell(r['section'])} | {cell(r['claim'])} | {cell(r['reading'])} "
                      f"| {VERDICT_WORDS[r['verdict']]} | {cell(r['spread'])} |")

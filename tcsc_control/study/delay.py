@@ -514,7 +514,8 @@ def _offline_angles(ctrl: str, cont: str, d: int, c: int, loss: float, seed: int
 
 def format_table(study: dict[str, Any]) -> str:
     """Markdown table: per controller and contingency, the largest stabilized impairment."""
-    fmt = (lambda v: '—' if v is None else (f'{v:g}' if isinstance(v, float) else str(v)))
+    def fmt(v):
+        return ('—' if v is None else (f'{v:g}' if isinstance(v, float) else str(v)))
     lines = ['| controller | contingency | max meas. delay (samples) | max comp. delay (samples) | '
              'max loss | max noise level | ζ_min at d = 0 | linear prediction (LQR, samples) |',
              '|---|---|---|---|---|---|---|---|']
@@ -530,7 +531,8 @@ def format_table(study: dict[str, Any]) -> str:
 
 
 def format_comparison(study: dict[str, Any]) -> str:
-    fmt = (lambda v: '—' if v is None else str(v))
+    def fmt(v):
+        return ('—' if v is None else str(v))
     lines = ['| contingency | LQR max delay predicted by (4.45)-(4.49) | observed (nonlinear plant) |', '|---|---|---|']
     for cont, r in study['linear_vs_observed_lqr'].items():
         extra = ''

@@ -25,6 +25,7 @@ from tcsc_control.smib.gpc import SmibGPC
 from tcsc_control.smib.model import SmibDesignModel, measured_state
 from tcsc_sim.case import load_case
 from tcsc_sim.events import Fault, Scenario
+from tcsc_sim.simulator import run_closed_loop
 
 
 class ScipyGPC(SmibGPC):
@@ -46,23 +47,35 @@ class ScipyGPC(SmibGPC):
         return np.array([min(max(float(res.x[0]), self.model.u_min), self.model.u_max)])
 
 
+class Timed:
+    """The controller with the wall time of each compute() recorded (run_closed_loop drives it)."""
+
+    def __init__(self, ctl) -> None:
+        self.ctl = ctl
+        self.times: list[float] = []
+
+    def reset(self) -> None:
+        self.ctl.reset()
+        self.times = []
+
+    def compute(self, sample):
+        t0 = time.perf_counter()
+        u = self.ctl.compute(sample)
+        self.times.append(time.perf_counter() - t0)
+        return u
+
+    def diagnostics(self) -> dict:
+        return self.ctl.diagnostics()
+
+
 def closed_loop(ctl, case, seconds: float):
     sim = case.make_simulator(Scenario(events=(Fault.cycles(1, 10),)))
-    ctl.reset()
-    s = sim.reset()
-    times, iters = [], []
-    prev = s.extra['delta_dev_rad']
-    cost = 0.0
-    for _ in range(int(round(seconds / sim.h_s))):
-        t0 = time.perf_counter()
-        u = ctl.compute(s)
-        times.append(time.perf_counter() - t0)
-        iters.append(ctl.diagnostics().get('iterations', 0))
-        s = sim.step(u)
-        d = s.extra['delta_dev_rad']
-        cost += 0.5 * d * d + 0.5 * ctl.rho1 * (d - prev) ** 2
-        prev = d
-    return np.array(times) * 1e3, float(np.mean(iters)), cost, sim.lost_synchronism
+    timed = Timed(ctl)
+    tr = run_closed_loop(sim, timed, seconds)
+    iters = [d.get('iterations', 0) for d in tr.diagnostics]
+    d = tr.extra['delta_dev_rad']
+    cost = float(np.sum(0.5 * d[1:] ** 2 + 0.5 * ctl.rho1 * np.diff(d) ** 2))
+    return np.array(timed.times) * 1e3, float(np.mean(iters)), cost, not tr.stable
 
 
 def main() -> None:
