@@ -31,44 +31,20 @@ from typing import Any, Sequence
 import numpy as np
 
 from tcsc_control.stc import bilinear_model as bm
-from tcsc_control.study.chapter5_claims import (  # noqa: F401
-    ABOUT,
-    MARGIN,
-    ROUND_OFF_3,
-    SCAN_POINT,
-    STUDIES,
-    ensemble_claims,
-    ensemble_markdown,
-    ensemble_runs,
-    member_record,
-    within,
-)
-from tcsc_control.study.chapter5_four_machine import (  # noqa: F401
-    FOUR_MACHINE_DETAILED,
-    FOUR_MACHINE_DETAILED_TCSC67,
-    STC_5_9_4_SETTINGS,
-    mm_metrics,
-    reproduce_sec_5_9_4,
-)
-from tcsc_control.study.chapter5_smib import (  # noqa: F401
-    H_S,
-    PUBLISHED,
-    RETUNED_5_9_2_SETTINGS,
-    SMIB,
-    STC_5_9_2_SETTINGS,
-    STC_5_9_3_SETTINGS,
-    PlantLimits,
-    command,
-    fit_arx,
-    identification_experiment,
-    reproduce_sec_5_9_1,
-    reproduce_sec_5_9_2,
-    reproduce_sec_5_9_3,
-    simulate,
-    smib_fault,
-    smib_metrics,
-    smib_post_fault_reference,
-)
+from tcsc_control.study.chapter5_claims import (ABOUT, MARGIN, ROUND_OFF_3,  # noqa: F401
+                                                SCAN_POINT, STUDIES, ensemble_claims,
+                                                ensemble_markdown, ensemble_runs, member_record,
+                                                within)
+from tcsc_control.study.chapter5_four_machine import (FOUR_MACHINE_DETAILED,  # noqa: F401
+                                                      FOUR_MACHINE_DETAILED_TCSC67,
+                                                      STC_5_9_4_SETTINGS, mm_metrics,
+                                                      reproduce_sec_5_9_4)
+from tcsc_control.study.chapter5_smib import (H_S, PUBLISHED, RETUNED_5_9_2_SETTINGS,  # noqa: F401
+                                              SMIB, STC_5_9_2_SETTINGS, STC_5_9_3_SETTINGS,
+                                              PlantLimits, command, fit_arx,
+                                              identification_experiment, reproduce_sec_5_9_1,
+                                              reproduce_sec_5_9_2, reproduce_sec_5_9_3, simulate,
+                                              smib_fault, smib_metrics, smib_post_fault_reference)
 from tcsc_control.study.cli import add_study, print_result
 from tcsc_sim.ensemble import NOMINAL, Member
 from tcsc_sim.simulator import Trajectory

@@ -9,26 +9,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from tcsc_control.study.chapter5_four_machine import (
-    FOUR_MACHINE_DETAILED,
-    reproduce_sec_5_9_4,
-)
-from tcsc_control.study.chapter5_smib import (
-    reproduce_sec_5_9_1,
-    reproduce_sec_5_9_2,
-    reproduce_sec_5_9_3,
-    smib_post_fault_reference,
-)
-from tcsc_sim.ensemble import (
-    FRAGILE,
-    ROUND_OFF,
-    Member,
-    kernel_path,
-    ordering,
-    spread,
-    transpose,
-    verdict,
-)
+from tcsc_control.study.chapter5_four_machine import (FOUR_MACHINE_DETAILED, reproduce_sec_5_9_4)
+from tcsc_control.study.chapter5_smib import (reproduce_sec_5_9_1, reproduce_sec_5_9_2,
+                                              reproduce_sec_5_9_3, smib_post_fault_reference)
+from tcsc_sim.ensemble import (FRAGILE, ROUND_OFF, Member, kernel_path, ordering, spread,
+                               transpose, verdict)
 
 STUDIES = ('5.9.1', '5.9.2', '5.9.3', '5.9.4')
 

@@ -13,14 +13,8 @@ import numpy as np
 
 from tcsc_control.stc import bilinear_model as bm
 from tcsc_control.stc.self_tuning import make_stc
-from tcsc_control.study.chapter5_smib import (
-    H_S,
-    PUBLISHED,
-    SPEED_BAND_PU,
-    PlantLimits,
-    command,
-    simulate,
-)
+from tcsc_control.study.chapter5_smib import (H_S, PUBLISHED, SPEED_BAND_PU, PlantLimits,
+                                              command, simulate)
 from tcsc_sim import metrics
 from tcsc_sim.ensemble import NOMINAL, Member
 from tcsc_sim.events import Fault, Scenario
