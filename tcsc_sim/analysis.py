@@ -24,7 +24,6 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
-from tcsc_sim.cct import CctResult, critical_clearing_time, is_stable_after_fault  # noqa: F401
 from tcsc_sim.events import Scenario
 from tcsc_sim.modes import Mode, eigen_modes, participation_factors
 from tcsc_sim.network import PSPNetwork, build_psp_network, operating_conditions
@@ -229,11 +228,3 @@ def step_convergence(case, scenario: Scenario, *, controller_factory: Callable |
         ctrl = controller_factory(sim) if controller_factory is not None else None
         runs.append(run_closed_loop(sim, ctrl).rel_angles_rad)
     return float(np.max(np.abs(runs[0] - runs[1])))
-
-
-def __getattr__(name: str):
-    # Transition shim: the Lyapunov damping law is a controller and lives in tcsc_control.lyapunov.
-    if name == 'LyapunovDamping':
-        from tcsc_control.lyapunov import LyapunovDamping
-        return LyapunovDamping
-    raise AttributeError(f'module {__name__!r} has no attribute {name!r}')

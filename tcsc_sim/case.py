@@ -32,6 +32,12 @@ MODEL_TYPES: dict[str, str] = {
     'multimachine_detailed': 'tcsc_sim.detailed_multimachine:MultimachineDetailedCase',
 }
 
+#: plants of case data that does not define its own (the multimachine schema is shared by the
+#: classical and the detailed plant; naming the plant here keeps the schema free of plant imports)
+PLANT_TYPES: dict[str, str] = {
+    'multimachine_classical': 'tcsc_sim.classical:ClassicalMultimachineSimulator',
+}
+
 def builtin_cases() -> list[str]:
     """Names of the YAML cases shipped as package data."""
     root = importlib.resources.files('tcsc_sim') / 'cases'
@@ -82,16 +88,25 @@ def _overlay(data: dict, source: str, here: str, depth: int = 0) -> dict:
 
 
 def case_class(model: str, source: str = '<dict>') -> type:
-    """The class registered for ``model`` (lazily imported)."""
-    if model not in MODEL_TYPES:
+    """The case class registered for ``model`` (lazily imported)."""
+    return _registered(MODEL_TYPES, model, source)
+
+
+def plant_class(model: str, source: str = '<dict>') -> type:
+    """The simulator class of a ``model`` whose case data names its plant in ``PLANT_TYPES``."""
+    return _registered(PLANT_TYPES, model, source)
+
+
+def _registered(registry: dict[str, str], model: str, source: str) -> type:
+    if model not in registry:
         raise CaseError(f'{source}: model: unknown model {model!r}; known models: '
-                        f'{sorted(MODEL_TYPES)}')
-    module_name, _, attr = MODEL_TYPES[model].partition(':')
+                        f'{sorted(registry)}')
+    module_name, _, attr = registry[model].partition(':')
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
         if exc.name and module_name.startswith(exc.name) or exc.name == module_name:
-            available = [m for m, target in MODEL_TYPES.items()
+            available = [m for m, target in registry.items()
                          if importlib.util.find_spec(target.partition(':')[0]) is not None]
             raise CaseError(f'{source}: model: {model!r} is registered but its module '
                             f'{module_name} is not installed; available models: {available}') from None
@@ -162,16 +177,3 @@ def _list(source: str, where: str, value: Any, *, allow_empty: bool = False) -> 
     if not isinstance(value, list) or (not value and not allow_empty):
         raise CaseError(f'{source}: {where} must be a non-empty list')
     return value
-
-
-# Transition shim: the multimachine schema lives in tcsc_sim.multimachine_case; these names are
-# looked up there (lazily, so that this module imports no model) until every importer switched.
-_MOVED = ('Bus', 'Generator', 'Line', 'Load', 'MultimachineCase', 'StabilityRegion', 'Tcsc',
-          '_parse_tcsc')
-
-
-def __getattr__(name: str):
-    if name in _MOVED:
-        from tcsc_sim import multimachine_case
-        return getattr(multimachine_case, name)
-    raise AttributeError(f'module {__name__!r} has no attribute {name!r}')

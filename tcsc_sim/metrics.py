@@ -90,7 +90,7 @@ def speed_deviation_integral(t_s: np.ndarray, speeds_pu: np.ndarray, t_from_s: f
 
 
 @dataclass(frozen=True)
-class Mode:
+class FittedMode:
     """An oscillatory (or real) mode fitted to a signal."""
 
     freq_hz: float
@@ -100,7 +100,7 @@ class Mode:
 
 @dataclass(frozen=True)
 class ModeFit:
-    modes: list[Mode]
+    modes: list[FittedMode]
     residual: float       # ‖y - y_fit‖ / ‖y‖ on the fitted window
 
 
@@ -142,13 +142,13 @@ def matrix_pencil_modes(t_s: np.ndarray, y: np.ndarray, order: int | None = None
     amps, *_ = np.linalg.lstsq(vand, a.astype(complex), rcond=None)
     fit = (vand @ amps).real
     residual = float(np.linalg.norm(a - fit) / max(np.linalg.norm(a), 1e-300))
-    modes: list[Mode] = []
+    modes: list[FittedMode] = []
     for j, lj in enumerate(lam):
         if lj.imag < -1e-9:
             continue  # conjugate of a listed mode
         w_n = abs(lj)
         zeta = float(-lj.real / w_n) if w_n > 0 else 1.0
-        modes.append(Mode(float(lj.imag / (2 * math.pi)), zeta, float(np.max(np.abs(amps[j])))))
+        modes.append(FittedMode(float(lj.imag / (2 * math.pi)), zeta, float(np.max(np.abs(amps[j])))))
     modes.sort(key=lambda md: md.damping_ratio)
     return ModeFit(modes, residual)
 

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from tcsc_sim import tcsc_rating
-from tcsc_sim.case import CaseError, _int, _keys, _list, _num
+from tcsc_sim.case import CaseError, _int, _keys, _list, _num, plant_class
 from tcsc_sim.events import ScenarioError, parse_line
 
 __all__ = ['Bus', 'Generator', 'Line', 'Load', 'MultimachineCase', 'StabilityRegion', 'Tcsc']
@@ -324,9 +324,7 @@ class MultimachineCase:
 
     # ---- simulator
     def make_simulator(self, scenario=None, h_s: float = 1 / 60, **options):
-        from tcsc_sim.classical import ClassicalMultimachineSimulator
-
-        return ClassicalMultimachineSimulator(self, scenario, h_s=h_s, **options)
+        return plant_class('multimachine_classical', self.source)(self, scenario, h_s=h_s, **options)
 
     def tcsc_line_impedance(self, ln: Line) -> complex:
         """Series impedance of a line in the network (nominal TCSC compensation subtracted)."""

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from tcsc_control.lyapunov import LyapunovDamping
-from tcsc_sim.analysis import (critical_clearing_time, linearize, machine_participation, modes,
-                               power_jacobians)
+from tcsc_sim.analysis import linearize, machine_participation, modes, power_jacobians
+from tcsc_sim.cct import critical_clearing_time
 from tcsc_sim.case import load_case
 from tcsc_sim.multimachine_case import Tcsc
 from tcsc_sim.events import Fault, Scenario
@@ -107,7 +107,7 @@ def test_cct_brackets_the_chapter4_contingencies(case, bus, lo, hi):
     assert res.unstable_at_s - res.stable_at_s <= 1e-3
     assert lo < res.cct_cycles < hi
     # consistent with direct runs just below and above
-    from tcsc_sim.analysis import is_stable_after_fault
+    from tcsc_sim.cct import is_stable_after_fault
     assert is_stable_after_fault(case, bus, res.stable_at_s, duration_s=5.0)
     assert not is_stable_after_fault(case, bus, res.unstable_at_s, duration_s=5.0)
 

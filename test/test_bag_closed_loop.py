@@ -25,10 +25,10 @@ def private_domain(monkeypatch):
 
 def _in_process(policy: str):
     from tcsc_control.registry import make_controller
-    from tcsc_sim.scenario_options import scenario_from_options
+    from tcsc_sim.events import Scenario
     from tcsc_sim.simulator import make_simulator, run_closed_loop
 
-    scen = scenario_from_options(fault_bus=SCENARIO['fault_bus'],
+    scen = Scenario.from_options(fault_bus=SCENARIO['fault_bus'],
                                  fault_cycles=SCENARIO['fault_cycles'],
                                  duration_s=SCENARIO['duration_s'])
     sim = make_simulator(SCENARIO['case'], scen)

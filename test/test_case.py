@@ -173,10 +173,8 @@ def test_case_registry_imports_no_model():
     assert 'tcsc_sim.classical' not in out.stdout and 'tcsc_sim.network' not in out.stdout
 
 
-def test_moved_schema_names_still_resolve_from_case():
-    from tcsc_sim import case, multimachine_case
+def test_case_registry_holds_no_schema():
+    from tcsc_sim import case
 
-    for name in ('MultimachineCase', 'Tcsc', 'Line', 'Bus', 'Load', 'Generator', 'StabilityRegion'):
-        assert getattr(case, name) is getattr(multimachine_case, name)
-    with pytest.raises(AttributeError):
-        case.CASES_PACKAGE
+    for name in ('MultimachineCase', 'Tcsc', 'Line', 'CASES_PACKAGE'):
+        assert not hasattr(case, name), name

@@ -30,9 +30,5 @@ def test_bracket_ends_and_lower_check():
         bisect_clearing_time(lambda t: True, 0.0, 1.0, 0.0)
 
 
-def test_cycles_and_reexports():
+def test_cycles():
     assert CctResult(0.1, 1e-3, 0.1, 0.101, 5, f_hz=50.0).cct_cycles == pytest.approx(5.0)
-    from tcsc_sim import analysis, cct
-
-    assert analysis.critical_clearing_time is cct.critical_clearing_time
-    assert analysis.is_stable_after_fault is cct.is_stable_after_fault

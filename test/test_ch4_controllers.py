@@ -273,7 +273,8 @@ def test_two_tcscs_numpy_path():
     """m = 2 (the default TCSC in line 3-7 and one in 4-8): exact gradient and a controller step,
     numpy path."""
     from tcsc_control.multimachine.criterion import Criterion
-    from tcsc_sim.case import Tcsc, load_case
+    from tcsc_sim.case import load_case
+    from tcsc_sim.multimachine_case import Tcsc
 
     case = load_case('four_machine')
     case2 = case.with_tcscs([case.tcscs[0], Tcsc(line=(4, 8), u_min=-0.5, u_max=0.5,

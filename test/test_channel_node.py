@@ -34,10 +34,10 @@ def _offline(policy: str):
     from tcsc_control.channel import ImpairmentConfig
     from tcsc_control.channel.loop import MeasurementNoise, run_impaired_loop
     from tcsc_control.registry import make_controller
-    from tcsc_sim.scenario_options import scenario_from_options
+    from tcsc_sim.events import Scenario
     from tcsc_sim.simulator import make_simulator
 
-    scen = scenario_from_options(fault_bus=SCENARIO['fault_bus'], fault_cycles=SCENARIO['fault_cycles'],
+    scen = Scenario.from_options(fault_bus=SCENARIO['fault_bus'], fault_cycles=SCENARIO['fault_cycles'],
                                  duration_s=SCENARIO['duration_s'])
     return run_impaired_loop(
         make_simulator('four_machine', scen), make_controller(policy, make_simulator('four_machine', scen)),

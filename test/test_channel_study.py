@@ -45,10 +45,10 @@ class LinearPlant:
 @pytest.fixture(scope='module')
 def lqr_setup():
     from tcsc_control.multimachine.coordinated import build_setup
-    from tcsc_sim.scenario_options import scenario_from_options
+    from tcsc_sim.events import Scenario
     from tcsc_sim.simulator import make_simulator
 
-    return build_setup(make_simulator('four_machine', scenario_from_options(fault_bus=2, fault_cycles=1.0,
+    return build_setup(make_simulator('four_machine', Scenario.from_options(fault_bus=2, fault_cycles=1.0,
                                                                             duration_s=1.0)))
 
 
@@ -76,10 +76,10 @@ def test_loop_delay_indexing_matches_the_augmented_matrix_of_4_49(lqr_setup):
 
 def test_identity_links_reproduce_run_closed_loop():
     from tcsc_control.registry import make_controller
-    from tcsc_sim.scenario_options import scenario_from_options
+    from tcsc_sim.events import Scenario
     from tcsc_sim.simulator import make_simulator, run_closed_loop
 
-    scen = scenario_from_options(fault_bus=2, fault_cycles=20.0, duration_s=2.0)
+    scen = Scenario.from_options(fault_bus=2, fault_cycles=20.0, duration_s=2.0)
     ref = run_closed_loop(make_simulator('four_machine', scen), make_controller('lqr', make_simulator('four_machine', scen)))
     run = run_impaired_loop(make_simulator('four_machine', scen), make_controller('lqr', make_simulator('four_machine', scen)))
     assert np.array_equal(run.rel_angles_rad, ref.rel_angles_rad) and np.array_equal(run.u_pu, ref.u_pu)
@@ -143,10 +143,10 @@ def test_gap_policy_naive_and_reset():
 
 def test_lossy_link_counts_match_the_link(lqr_setup):
     from tcsc_control.registry import make_controller
-    from tcsc_sim.scenario_options import scenario_from_options
+    from tcsc_sim.events import Scenario
     from tcsc_sim.simulator import make_simulator
 
-    scen = scenario_from_options(fault_bus=2, fault_cycles=20.0, duration_s=3.0)
+    scen = Scenario.from_options(fault_bus=2, fault_cycles=20.0, duration_s=3.0)
     g = GapPolicy(make_controller('lqr', make_simulator('four_machine', scen)), 'fill')
     run = run_impaired_loop(make_simulator('four_machine', scen), g, measurement=ImpairmentConfig(loss=0.2),
                             seed=5)

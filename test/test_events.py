@@ -111,14 +111,6 @@ def test_from_options(tmp_path):
         Scenario.from_options(fault_bus=3, fault_cycles=3, trip_line='7/8')
 
 
-def test_scenario_options_shim():
-    from tcsc_sim import scenario_options
-
-    assert scenario_options.parse_line is parse_line
-    assert scenario_options.scenario_from_options(fault_bus=3, fault_cycles=3) == \
-        Scenario.from_options(fault_bus=3, fault_cycles=3)
-
-
 @pytest.mark.parametrize('case_name, line', [('four_machine', (7, 8)), ('smib_detailed', (1, 2)),
                                              ('four_machine_detailed', (7, 8))])
 def test_plants_without_circuit_ids_accept_circuit_1_only(case_name, line):

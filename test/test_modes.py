@@ -47,9 +47,19 @@ def test_participation_factors_sum_to_one_per_mode():
 
 
 def test_one_mode_class_for_every_plant():
-    from tcsc_sim import analysis, detailed_smib
+    import ast
+    from pathlib import Path
 
-    assert analysis.Mode is Mode and detailed_smib.Mode is Mode
+    import tcsc_sim
+
+    root = Path(tcsc_sim.__file__).parent
+    defining = [str(p.relative_to(root)) for p in root.rglob('*.py')
+                if any(isinstance(n, ast.ClassDef) and n.name == 'Mode'
+                       for n in ast.walk(ast.parse(p.read_text())))]
+    assert defining == ['modes.py']
+    from tcsc_sim import detailed_smib
+
+    assert detailed_smib.Mode is Mode
 
 
 def test_central_differences_batched_and_columnwise_agree():

@@ -191,7 +191,7 @@ def test_three_hosts_closed_loop_with_wide_area_delay(tmp_path):
         pytest.skip(reason)
     from tcsc_control.bag.reader import read_run
     from tcsc_control.registry import make_controller
-    from tcsc_sim.scenario_options import scenario_from_options
+    from tcsc_sim.events import Scenario
     from tcsc_sim.simulator import make_simulator, run_closed_loop
 
     procs: dict[str, subprocess.Popen] = {}
@@ -246,7 +246,7 @@ def test_three_hosts_closed_loop_with_wide_area_delay(tmp_path):
     # 1. the closed loop works and is exactly the in-process loop (the link only delays)
     c = run['counters']
     assert c['missed'] == 0 and c['rejected'] == 0 and c['watchdog_trips'] == 0, c
-    scen = scenario_from_options(fault_bus=SCEN['fault_bus'], fault_cycles=SCEN['fault_cycles'],
+    scen = Scenario.from_options(fault_bus=SCEN['fault_bus'], fault_cycles=SCEN['fault_cycles'],
                                  duration_s=SCEN['duration_s'])
     ref = run_closed_loop(make_simulator('four_machine', scen),
                           make_controller('coordinated', make_simulator('four_machine', scen)))

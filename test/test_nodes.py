@@ -28,10 +28,10 @@ def _params(d: dict) -> list[Parameter]:
 
 def _in_process(policy: str, duration_s: float):
     from tcsc_control.registry import make_controller
-    from tcsc_sim.scenario_options import scenario_from_options
+    from tcsc_sim.events import Scenario
     from tcsc_sim.simulator import make_simulator, run_closed_loop
 
-    scen = scenario_from_options(fault_bus=SCENARIO['fault_bus'], fault_cycles=SCENARIO['fault_cycles'],
+    scen = Scenario.from_options(fault_bus=SCENARIO['fault_bus'], fault_cycles=SCENARIO['fault_cycles'],
                                  duration_s=duration_s)
     sim = make_simulator(SCENARIO['case'], scen)
     design = make_simulator(SCENARIO['case'], scen)
@@ -202,7 +202,7 @@ def test_stc_lockstep_over_ros_equals_in_process_loop(ros_context, executor, spi
     from tcsc_control.nodes.stc_node import STCControllerNode
     from tcsc_control.registry import make_controller
     from tcsc_sim.nodes.simulator_node import SimulatorNode
-    from tcsc_sim.scenario_options import scenario_from_options
+    from tcsc_sim.events import Scenario
     from tcsc_sim.simulator import make_simulator, run_closed_loop
 
     sim_node = SimulatorNode(context=ros_context, parameter_overrides=_params(
@@ -211,7 +211,7 @@ def test_stc_lockstep_over_ros_equals_in_process_loop(ros_context, executor, spi
     executor.add_node(sim_node)
     executor.add_node(ctrl_node)
     assert spin(executor, lambda: sim_node.done, timeout=60.0)
-    scen = scenario_from_options(fault_bus=1, fault_cycles=7, trip_line='1-2', duration_s=2.0)
+    scen = Scenario.from_options(fault_bus=1, fault_cycles=7, trip_line='1-2', duration_s=2.0)
     params = dict(STC_SPEED, param_bounds={'b1': (0.1, 2.0), 'c1': (-3.0, -0.1)})
     ref = run_closed_loop(make_simulator('smib_detailed', scen),
                           make_controller('stc', make_simulator('smib_detailed', scen), **params))

@@ -10,10 +10,10 @@ from msg_defs import LabelledArray
 from tcsc_control.registry import available_controllers, make_controller
 from tcsc_control.sample_assembly import SampleAssembler
 from tcsc_sim.plant import PlantDescription
-from tcsc_sim.scenario_options import scenario_from_options
+from tcsc_sim.events import Scenario
 from tcsc_sim.simulator import make_simulator, run_closed_loop
 
-SCEN = scenario_from_options(fault_bus=3, fault_cycles=3.0, duration_s=0.5)
+SCEN = Scenario.from_options(fault_bus=3, fault_cycles=3.0, duration_s=0.5)
 FOUR = PlantDescription.from_simulator(make_simulator('four_machine', SCEN))
 
 

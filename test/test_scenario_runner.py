@@ -15,7 +15,7 @@ pytestmark = pytest.mark.ros
 def test_scenario_across_processes_matches_in_process(tmp_path):
     from tcsc_control.registry import make_controller
     from tcsc_sim import metrics
-    from tcsc_sim.scenario_options import scenario_from_options
+    from tcsc_sim.events import Scenario
     from tcsc_sim.simulator import make_simulator, run_closed_loop
 
     out = tmp_path / 'run'
@@ -31,7 +31,7 @@ def test_scenario_across_processes_matches_in_process(tmp_path):
                 'missed', 'bag', 'wall_time_s', 'sim_time_s'):
         assert key in summary, key
 
-    scen = scenario_from_options(fault_bus=3, fault_cycles=3, duration_s=10)
+    scen = Scenario.from_options(fault_bus=3, fault_cycles=3, duration_s=10)
     ref = run_closed_loop(make_simulator('four_machine', scen),
                           make_controller('coordinated', make_simulator('four_machine', scen)))
     assert summary['stable'] == ref.stable is True

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tcsc_sim.scenario_options import scenario_from_options
+from tcsc_sim.events import Scenario
 from tcsc_sim.simulator import make_simulator
 from tcsc_sim.stepping import GridEvent, SteppingSession
 
@@ -18,7 +18,7 @@ class FakeClock:
 
 
 def _session(mode='lockstep', duration_s=0.2, fault=True, **kw):
-    scen = scenario_from_options(fault_bus=3 if fault else 0, fault_cycles=3.0 if fault else 0.0,
+    scen = Scenario.from_options(fault_bus=3 if fault else 0, fault_cycles=3.0 if fault else 0.0,
                                  duration_s=duration_s)
     clock = FakeClock()
     samples: list = []
@@ -166,7 +166,7 @@ def test_no_history_unless_asked():
 
 
 def test_lost_synchronism_event_once():
-    scen = scenario_from_options(fault_bus=3, fault_cycles=30.0, duration_s=3.0)
+    scen = Scenario.from_options(fault_bus=3, fault_cycles=30.0, duration_s=3.0)
     events: list[GridEvent] = []
     s = SteppingSession(make_simulator('four_machine', scen), on_event=events.append, clock=FakeClock())
     s.start()

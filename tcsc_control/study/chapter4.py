@@ -15,7 +15,7 @@ angle stays within ±1° of the post-fault equilibrium (null: not settled / unst
 shorter than 10 s); ``control_energy``: Σu²h;
 ``time_at_limit_s``; ``step_time_ms``: median / p99 of the controller's compute() wall time;
 ``iterations_mean``: CDFP iterations per sample. The CCT table bisects the clearing time of a fault at
-each generator terminal (tcsc_sim.analysis.critical_clearing_time, 5 s runs).
+each generator terminal (tcsc_sim.cct.critical_clearing_time, 5 s runs).
 """
 from __future__ import annotations
 
@@ -112,7 +112,7 @@ def cct_table(controllers=CCT_CONTROLLERS, buses=(2, 3, 4), tolerance_s: float =
     bisection sets the duration).
     """
     from tcsc_control.registry import make_controller
-    from tcsc_sim.analysis import critical_clearing_time
+    from tcsc_sim.cct import critical_clearing_time
     from tcsc_sim.case import load_case
 
     case = load_case(CASE if case is None else case)

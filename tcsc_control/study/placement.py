@@ -18,9 +18,10 @@ from typing import Any, Sequence
 from tcsc_control.study import chapter4
 from tcsc_control.study.cli import add_study
 from tcsc_sim import ensemble, tcsc_rating
-from tcsc_sim.case import CaseError, MultimachineCase, Tcsc, load_case
+from tcsc_sim.case import CaseError, load_case
+from tcsc_sim.multimachine_case import MultimachineCase, Tcsc
 from tcsc_sim.ensemble import ROUND_OFF
-from tcsc_sim.scenario_options import parse_line
+from tcsc_sim.events import parse_line
 
 #: the planning rating of the study: capacitive up to 70 %, inductive (vernier) up to 20 % of X
 CAPACITIVE_MAX = 0.7

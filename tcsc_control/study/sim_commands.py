@@ -21,15 +21,14 @@ class UsageError(ValueError):
     """A command-line argument that is malformed or does not fit the case."""
 
 
-def _trip_line(text: str | None) -> tuple[int, int] | None:
-    if text is None:
-        return None
-    parts = text.replace('–', '-').split('-')
+def _trip_line(text: str | None):
+    """--trip-line F-T[:CKT] through the one line parser (a malformed line is a usage error)."""
+    from tcsc_sim.events import ScenarioError, parse_line
+
     try:
-        a, b = (int(p) for p in parts)
-    except ValueError:
-        raise UsageError(f'--trip-line must be FROM-TO (two bus numbers), got {text!r}') from None
-    return a, b
+        return parse_line(text)
+    except ScenarioError as exc:
+        raise UsageError(f'--trip-line: {exc}') from None
 
 
 def _params(items: list[str] | None) -> dict[str, Any]:
@@ -51,7 +50,7 @@ def _load(name: str):
 
 
 def _need_multimachine(case, command: str):
-    from tcsc_sim.case import MultimachineCase
+    from tcsc_sim.multimachine_case import MultimachineCase
 
     if not isinstance(case, MultimachineCase):
         raise UsageError(f'{command} needs a multimachine_classical case; {case.name!r} is '
@@ -277,7 +276,7 @@ def _plot(tr, others, ids, path: str, title: str) -> None:
 # ------------------------------------------------------------------------------- cct
 @_guard
 def cmd_cct(args) -> int:
-    from tcsc_sim.analysis import critical_clearing_time
+    from tcsc_sim.cct import critical_clearing_time
 
     case = _load(args.case)
     factory = _controller_factory(args)

@@ -8,7 +8,7 @@ from __future__ import annotations
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from tcsc_ros.runtime import NodeConfigError
-from tcsc_sim.scenario_options import scenario_from_options
+from tcsc_sim.events import Scenario
 
 
 def float_param(text: str, lo: float, hi: float) -> ParameterDescriptor:
@@ -40,7 +40,7 @@ def simulator_from_parameters(node):
 
     p = node.get_parameter
     try:
-        scenario = scenario_from_options(
+        scenario = Scenario.from_options(
             scenario_file=p('scenario_file').value, fault_bus=p('fault_bus').value,
             fault_cycles=p('fault_cycles').value, fault_at_s=p('fault_at_s').value,
             trip_line=p('trip_line').value, duration_s=p('duration_s').value)
