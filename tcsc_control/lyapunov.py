@@ -2,7 +2,7 @@
 
 The law is a state feedback on the classical multimachine model (2.51)-(2.52): dPe/du is taken
 from the Kron-reduced network with the TCSC bus phasors eliminated, as in the linearization of
-``tcsc_sim.analysis``.
+``tcsc_sim.routines.linearization``.
 """
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from tcsc_sim.network import build_psp_network
+from tcsc_sim.grid.network import build_psp_network
 
 __all__ = ['LyapunovDamping']
 

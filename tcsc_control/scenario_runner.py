@@ -22,8 +22,8 @@ import numpy as np
 import yaml
 
 from tcsc_ros.env import apply_network_defaults
-from tcsc_sim import metrics
-from tcsc_sim.latency import latency_summary
+from tcsc_sim.routines import metrics
+from tcsc_sim.routines.latency import latency_summary
 
 SETTLING_BAND_RAD = np.deg2rad(1.0)
 STC_POLICIES = ('stc',)

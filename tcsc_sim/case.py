@@ -7,7 +7,7 @@ class registered for its ``model`` in ``MODEL_TYPES`` (imported lazily). Every c
 ``make_simulator(scenario, h_s=1/60, **options)``.
 
 A case file may start from another with ``base_case:`` (its top-level keys replace the base's).
-The models: ``multimachine_classical`` (``tcsc_sim.multimachine_case``, Sec. 2.5 and Appendix B),
+The models: ``multimachine_classical`` (``tcsc_sim.grid.multimachine_case``, Sec. 2.5 and Appendix B),
 ``smib_classical`` (Sec. 2.4), ``smib_detailed`` (Sec. 2.2), ``multimachine_detailed`` (Sec. 2.3).
 This module imports none of them: they import its error type and field parsers.
 """
@@ -26,16 +26,16 @@ class CaseError(ValueError):
 
 
 MODEL_TYPES: dict[str, str] = {
-    'multimachine_classical': 'tcsc_sim.multimachine_case:MultimachineCase',
-    'smib_classical': 'tcsc_sim.smib_classical:SmibClassicalCase',
-    'smib_detailed': 'tcsc_sim.detailed_smib:SmibDetailedCase',
-    'multimachine_detailed': 'tcsc_sim.detailed_multimachine:MultimachineDetailedCase',
+    'multimachine_classical': 'tcsc_sim.grid.multimachine_case:ClassicalMultimachineCase',
+    'smib_classical': 'tcsc_sim.plants.classical_smib:ClassicalSmibCase',
+    'smib_detailed': 'tcsc_sim.plants.detailed_smib:DetailedSmibCase',
+    'multimachine_detailed': 'tcsc_sim.plants.detailed_multimachine:DetailedMultimachineCase',
 }
 
 #: plants of case data that does not define its own (the multimachine schema is shared by the
 #: classical and the detailed plant; naming the plant here keeps the schema free of plant imports)
 PLANT_TYPES: dict[str, str] = {
-    'multimachine_classical': 'tcsc_sim.classical:ClassicalMultimachineSimulator',
+    'multimachine_classical': 'tcsc_sim.plants.classical_multimachine:ClassicalMultimachineSimulator',
 }
 
 def builtin_cases() -> list[str]:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from collections import deque
 
-from tcsc_sim.latency import latency_summary
+from tcsc_sim.routines.latency import latency_summary
 
 
 class StepTimer:

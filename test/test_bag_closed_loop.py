@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 
-from tcsc_sim import metrics
+from tcsc_sim.routines import metrics
 
 pytestmark = pytest.mark.ros
 

@@ -106,12 +106,12 @@ def test_missing_file_and_bad_yaml(tmp_path):
 
 
 def test_model_table_names_the_other_helpers_classes():
-    assert MODEL_TYPES['multimachine_classical'] == 'tcsc_sim.multimachine_case:MultimachineCase'
+    assert MODEL_TYPES['multimachine_classical'] == 'tcsc_sim.grid.multimachine_case:ClassicalMultimachineCase'
     assert set(MODEL_TYPES) >= {'smib_classical', 'smib_detailed', 'multimachine_detailed'}
 
 
 def test_tcsc_location_is_a_case_parameter():
-    from tcsc_sim.multimachine_case import Tcsc
+    from tcsc_sim.grid.multimachine_case import Tcsc
     case = load_case('four_machine').with_tcscs([Tcsc((6, 8), -0.2, 0.3)])
     assert case.tcscs[0].line == (6, 8)
     with pytest.raises(CaseError, match='no line 1-2'):
@@ -167,14 +167,14 @@ def test_case_registry_imports_no_model():
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "['tcsc_sim', 'tcsc_sim.case']"
     # the schema imports the registry's helpers, not a plant
-    code = ('import sys, tcsc_sim.multimachine_case; '
+    code = ('import sys, tcsc_sim.grid.multimachine_case; '
             'print(sorted(m for m in sys.modules if m.startswith("tcsc_sim")))')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)
-    assert 'tcsc_sim.classical' not in out.stdout and 'tcsc_sim.network' not in out.stdout
+    assert 'tcsc_sim.plants.classical_multimachine' not in out.stdout and 'tcsc_sim.grid.network' not in out.stdout
 
 
 def test_case_registry_holds_no_schema():
     from tcsc_sim import case
 
-    for name in ('MultimachineCase', 'Tcsc', 'Line', 'CASES_PACKAGE'):
+    for name in ('ClassicalMultimachineCase', 'Tcsc', 'Line', 'CASES_PACKAGE'):
         assert not hasattr(case, name), name

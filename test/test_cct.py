@@ -1,9 +1,9 @@
-"""tcsc_sim.cct: one bisection on the clearing time for every plant."""
+"""tcsc_sim.routines.cct: one bisection on the clearing time for every plant."""
 from __future__ import annotations
 
 import pytest
 
-from tcsc_sim.cct import CctResult, bisect_clearing_time
+from tcsc_sim.routines.cct import CctResult, bisect_clearing_time
 
 
 def test_bisection_brackets_the_threshold():

@@ -1,14 +1,14 @@
 """Chapter 3 studies (Sec 3.7): qualitative outcomes asserted from computed trajectories.
 
-Each assertion states what the text claims and what happens here (see docs/issue5.md, the
+Each assertion states what the text claims and what happens here (see docs/chapter3-smib.md, the
 reproduction table). 'accurate' = RK4 with 1 ms sub-steps (the reference), 'euler' = forward Euler
 at the 0.01 s sample.
 
 Round-off: every claim-bearing assertion is made over the ROUND_OFF ensemble of
-tcsc_sim.ensemble (nominal, initial angle ±1e-9 rad, fault ±0.1 ms): a boolean claim must hold in
+tcsc_sim.routines.ensemble (nominal, initial angle ±1e-9 rad, fault ±0.1 ms): a boolean claim must hold in
 every member, an ordering must hold between the whole spreads with the relative gap
 chapter3.MARGIN (2 %). Claims whose verdict changes inside the ensemble are reported as fragile
-(``tcsc_study chapter3 --ensemble``, docs/issue5.md) and not asserted; they are listed in comments
+(``tcsc_study chapter3 --ensemble``, docs/chapter3-smib.md) and not asserted; they are listed in comments
 at the place where they used to be asserted.
 """
 from __future__ import annotations
@@ -22,7 +22,7 @@ from scipy.optimize import brentq
 from tcsc_control.study import chapter3
 from tcsc_control.study.cli import main as study_main
 from tcsc_sim.case import load_case
-from tcsc_sim.ensemble import NOMINAL, ROUND_OFF, Member, merge_runs, separated, spread
+from tcsc_sim.routines.ensemble import NOMINAL, ROUND_OFF, Member, merge_runs, separated, spread
 
 CTLS = ('gpc', 'dfl', 'lqr')
 MARGIN = chapter3.MARGIN

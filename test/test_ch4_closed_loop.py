@@ -1,7 +1,7 @@
 """Chapter 4 acceptance on the four-machine plant with the bundled TCSC: line 3-7, rated 20 %
 capacitive / 20 % inductive (u in [-0.5, +1/3] p.u.; docs/tcsc-placement.md). Transconductances in
-the plant; the controllers' design model keeps them too by default (docs/issue6.md). Every verdict
-and ordering is asserted over the round-off ensemble (tcsc_sim.ensemble). Slow: 10 s closed loops."""
+the plant; the controllers' design model keeps them too by default (docs/chapter4-multimachine.md). Every verdict
+and ordering is asserted over the round-off ensemble (tcsc_sim.routines.ensemble). Slow: 10 s closed loops."""
 from __future__ import annotations
 
 import json
@@ -12,14 +12,14 @@ import pytest
 from tcsc_control.study import chapter4
 from tcsc_control.study.contingencies import CONTINGENCIES
 from tcsc_control.study.cli import build_parser, main
-from tcsc_sim import ensemble
+from tcsc_sim.routines import ensemble
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope='module')
 def results():
-    """{contingency: {controller: {metric: [value per round-off member]}}} (tcsc_sim.ensemble)."""
+    """{contingency: {controller: {metric: [value per round-off member]}}} (tcsc_sim.routines.ensemble)."""
     return {key: {name: chapter4.contingency_ensemble(key, name) for name in chapter4.CONTROLLERS}
             for key in chapter4.CONTINGENCIES}
 

@@ -16,7 +16,7 @@ from tcsc_sim.sample import Sample
 from tcsc_sim.simulator import make_simulator
 
 #: the ±0.5 p.u. (and wider) ranges of the first package version over-compensate most lines; the
-#: network-algebra and location tests below keep them on purpose (tcsc_sim.tcsc_rating)
+#: network-algebra and location tests below keep them on purpose (tcsc_sim.grid.tcsc_rating)
 LEGACY = 'legacy ±0.5 p.u. range, network algebra / location test'
 
 NAMES = ['lqr', 'nmpc', 'coordinated', 'coordinated-switch', 'coordinated-lyapunov',
@@ -274,7 +274,7 @@ def test_two_tcscs_numpy_path():
     numpy path."""
     from tcsc_control.multimachine.criterion import Criterion
     from tcsc_sim.case import load_case
-    from tcsc_sim.multimachine_case import Tcsc
+    from tcsc_sim.grid.multimachine_case import Tcsc
 
     case = load_case('four_machine')
     case2 = case.with_tcscs([case.tcscs[0], Tcsc(line=(4, 8), u_min=-0.5, u_max=0.5,

@@ -66,10 +66,10 @@ def test_phasors_satisfy_47_48(net):
 
 
 def test_simulator_network_gives_same_design_model(net):
-    """helper-independent construction (test support, TCSC in line 6-7) == tcsc_sim.network's PSP
+    """helper-independent construction (test support, TCSC in line 6-7) == tcsc_sim.grid.network's PSP
     partition of the same placement (four_machine_tcsc67)."""
     from tcsc_sim.case import load_case
-    from tcsc_sim.network import build_psp_network
+    from tcsc_sim.grid.network import build_psp_network
 
     n2 = build_psp_network(load_case('four_machine_tcsc67'))
     for a, b in zip(net[:4], (n2.Yr1, n2.Yr2, n2.Yr3, n2.Yr4_0)):
@@ -117,7 +117,7 @@ def test_gradient_on_faulted_network():
     a TCSC bus, which drops out of the kept buses, and the design model (2m TCSC phasors) does not
     represent that network."""
     from tcsc_sim.case import load_case
-    from tcsc_sim.network import build_psp_network, initial_conditions
+    from tcsc_sim.grid.network import build_psp_network, initial_conditions
 
     case = load_case('four_machine_tcsc67')
     E, dabs, Pm = initial_conditions(case)

@@ -220,7 +220,7 @@ def test_stc_loses_synchronism_for_one_seed_at_10_percent_loss():
     """STC at 10 % frame loss: seeds 0 and 1 stabilized, seed 2 loses synchronism (frames lost in
     the first swing), in every member."""
     from tcsc_control.study import delay as study
-    from tcsc_sim.ensemble import ROUND_OFF
+    from tcsc_sim.routines.ensemble import ROUND_OFF
 
     for seed, expected in ((0, True), (1, True), (2, False)):
         spec = study.RunSpec('stc', 'smib_7cyc', loss=0.1, seed=seed)

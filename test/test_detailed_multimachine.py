@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from tcsc_sim.case import CaseError, load_case
-from tcsc_sim.detailed_multimachine import MultimachineDetailedCase
+from tcsc_sim.plants.detailed_multimachine import DetailedMultimachineCase
 from tcsc_sim.events import Fault, LineTrip, Scenario, ScenarioError
-from tcsc_sim.machine_detailed import (APPENDIX_A_MACHINE, DELTA, ID, IF, IQ, N_STATES,
+from tcsc_sim.plants.machine_detailed import (APPENDIX_A_MACHINE, DELTA, ID, IF, IQ, N_STATES,
                                        DetailedMachine, MachineBank, network_to_dq)
 
 
 @pytest.fixture(scope='module')
-def case() -> MultimachineDetailedCase:
+def case() -> DetailedMultimachineCase:
     return load_case('four_machine_detailed')
 
 
@@ -62,7 +62,7 @@ def test_network_reduction_closes(case):
     np.testing.assert_allclose(out['v_net'], eq.vt, atol=1e-12)
     # TCSC bus voltages (the default TCSC in line 3-7: buses 3, 7) equal the power-flow solution
     # (printed to 1e-7).
-    from tcsc_sim.network import operating_conditions
+    from tcsc_sim.grid.network import operating_conditions
     v = operating_conditions(case.network).V
     idx = case.network.bus_index
     np.testing.assert_allclose(out['v_tcsc'], [v[idx[3]], v[idx[7]]], atol=1e-10)
@@ -140,10 +140,10 @@ def test_bad_input(case):
     with pytest.raises(ScenarioError, match='infinite bus'):
         case.make_simulator(Scenario(events=(VoltageModulation(0.1, 1.0),)))
     with pytest.raises(CaseError, match='damping'):
-        MultimachineDetailedCase.from_dict({'model': 'multimachine_detailed', 'damping': 'x'})
+        DetailedMultimachineCase.from_dict({'model': 'multimachine_detailed', 'damping': 'x'})
     with pytest.raises(CaseError, match='machine 1'):
         # Appendix A's +-2 regulator limits leave machine 1 without an equilibrium.
-        MultimachineDetailedCase.from_dict({'model': 'multimachine_detailed'})
+        DetailedMultimachineCase.from_dict({'model': 'multimachine_detailed'})
 
 
 def test_cli_simulate_json(capsys):
@@ -160,7 +160,7 @@ def test_cli_simulate_json(capsys):
 
 
 def test_small_signal_electromechanical_modes(case):
-    from tcsc_sim.detailed_multimachine import electromechanical_modes, linearize
+    from tcsc_sim.plants.detailed_multimachine import electromechanical_modes, linearize
 
     lam = np.linalg.eigvals(linearize(case))
     assert lam.size == 44

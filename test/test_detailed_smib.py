@@ -9,15 +9,15 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from tcsc_sim.case import CaseError, load_case
-from tcsc_sim.detailed_smib import (SmibDetailedCase, critical_clearing_time, loses_synchronism,
+from tcsc_sim.plants.detailed_smib import (DetailedSmibCase, critical_clearing_time, loses_synchronism,
                                     small_signal)
 from tcsc_sim.events import Fault, LineTrip, ParameterOverride, Scenario, ScenarioError
-from tcsc_sim.machine_detailed import (DELTA, EF, ID, IF, IQ, VR, V1, V3, DetailedMachine,
+from tcsc_sim.plants.machine_detailed import (DELTA, EF, ID, IF, IQ, VR, V1, V3, DetailedMachine,
                                        MachineDataError, MachineParams, network_to_dq)
 
 
 @pytest.fixture(scope='module')
-def case() -> SmibDetailedCase:
+def case() -> DetailedSmibCase:
     return load_case('smib_detailed')
 
 
@@ -204,13 +204,13 @@ def test_bad_input(case):
         case.make_simulator(Scenario()).step(float('nan'))
     base = {'model': 'smib_detailed'}
     with pytest.raises(CaseError, match='lines.xc_pu'):
-        SmibDetailedCase.from_dict({**base, 'lines': {'xc_pu': 1.2}})
+        DetailedSmibCase.from_dict({**base, 'lines': {'xc_pu': 1.2}})
     with pytest.raises(CaseError, match='operating_point'):
-        SmibDetailedCase.from_dict({**base, 'operating_point': {'p_pu': 1.0, 'q_pu': 0.5}})
+        DetailedSmibCase.from_dict({**base, 'operating_point': {'p_pu': 1.0, 'q_pu': 0.5}})
     with pytest.raises(CaseError, match='unknown field'):
-        SmibDetailedCase.from_dict({**base, 'bogus': 1})
+        DetailedSmibCase.from_dict({**base, 'bogus': 1})
     with pytest.raises(CaseError, match='machine'):
-        SmibDetailedCase.from_dict({**base, 'machine': {'xkD': 0.5}})
+        DetailedSmibCase.from_dict({**base, 'machine': {'xkD': 0.5}})
     with pytest.raises(MachineDataError):
         MachineParams(xd=-1.0)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tcsc_sim import ensemble as E
+from tcsc_sim.routines import ensemble as E
 from tcsc_sim.events import Fault, LineTrip, Scenario
 from tcsc_sim.simulator import make_simulator
 

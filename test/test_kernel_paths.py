@@ -7,14 +7,14 @@ import os
 import subprocess
 import sys
 
-from tcsc_sim.ensemble import kernel_path
+from tcsc_sim.routines.ensemble import kernel_path
 
 AVX2 = 'X86_V4 AVX512_ICL AVX512_SPR'
 BASELINE = 'X86_V3 X86_V4 AVX512_ICL AVX512_SPR'
 
 _PROBE = '''
 import json, numpy as np
-from tcsc_sim.ensemble import kernel_path
+from tcsc_sim.routines.ensemble import kernel_path
 x = np.random.default_rng(3).normal(size=1003)
 z = (x + 1j) * (x[::-1] - 2j)           # complex multiply: FMA-contracted in the AVX2 loops
 print(json.dumps({"path": kernel_path(), "bits": z.tobytes().hex()}))

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from tcsc_sim import metrics
+from tcsc_sim.routines import metrics
 
 
 def test_matrix_pencil_recovers_two_damped_modes():
@@ -61,7 +61,7 @@ def test_matrix_pencil_with_offset_and_automatic_order():
 
 
 def test_tcsc_bus_voltages_band_after_clearing():
-    from tcsc_sim.metrics import tcsc_bus_voltages
+    from tcsc_sim.routines.metrics import tcsc_bus_voltages
 
     t = np.arange(6) * 0.1
     ph = np.zeros((6, 2, 4))
@@ -81,7 +81,7 @@ def test_tcsc_bus_voltages_band_after_clearing():
 
 
 def test_tcsc_bus_voltages_stop_at_the_loss_of_synchronism():
-    from tcsc_sim.metrics import tcsc_bus_voltages
+    from tcsc_sim.routines.metrics import tcsc_bus_voltages
 
     t = np.arange(6) * 0.1
     ph = np.ones((6, 1, 4))

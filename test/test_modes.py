@@ -1,4 +1,4 @@
-"""tcsc_sim.modes: modes of a state matrix (frequency, damping ratio, participation)."""
+"""tcsc_sim.routines.modes: modes of a state matrix (frequency, damping ratio, participation)."""
 from __future__ import annotations
 
 import math
@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from tcsc_sim.modes import Mode, eigen_modes, participation_factors
-from tcsc_sim.stiff import central_fd_jacobian
+from tcsc_sim.routines.modes import Mode, eigen_modes, participation_factors
+from tcsc_sim.plants.stiff import central_fd_jacobian
 
 
 def _oscillator(f_hz: float, zeta: float) -> np.ndarray:
@@ -56,8 +56,8 @@ def test_one_mode_class_for_every_plant():
     defining = [str(p.relative_to(root)) for p in root.rglob('*.py')
                 if any(isinstance(n, ast.ClassDef) and n.name == 'Mode'
                        for n in ast.walk(ast.parse(p.read_text())))]
-    assert defining == ['modes.py']
-    from tcsc_sim import detailed_smib
+    assert defining == ['routines/modes.py']
+    from tcsc_sim.plants import detailed_smib
 
     assert detailed_smib.Mode is Mode
 

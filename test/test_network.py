@@ -5,13 +5,13 @@ import numpy as np
 import pytest
 
 from tcsc_sim.case import load_case
-from tcsc_sim.multimachine_case import Tcsc
-from tcsc_sim.network import (augmented_admittance, build_psp_network, full_bus_voltages,
+from tcsc_sim.grid.multimachine_case import Tcsc
+from tcsc_sim.grid.network import (augmented_admittance, build_psp_network, full_bus_voltages,
                               initial_conditions, operating_conditions)
 from fixtures.ring_case import ring_case
 
 #: the ±0.5 p.u. (and wider) ranges of the first package version over-compensate most lines; the
-#: network-algebra and location tests below keep them on purpose (tcsc_sim.tcsc_rating)
+#: network-algebra and location tests below keep them on purpose (tcsc_sim.grid.tcsc_rating)
 LEGACY = 'legacy ±0.5 p.u. range, network algebra / location test'
 
 
@@ -170,6 +170,6 @@ def test_u_enters_linearly_through_yr4(case):
 
 
 def test_bad_fault_bus(case):
-    from tcsc_sim.network import NetworkError
+    from tcsc_sim.grid.network import NetworkError
     with pytest.raises(NetworkError, match='fault bus 42'):
         build_psp_network(case, faulted_bus=42)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 
 from tcsc_control.study import placement
-from tcsc_sim import ensemble
+from tcsc_sim.routines import ensemble
 from tcsc_sim.case import load_case
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from tcsc_sim.case import load_case
-from tcsc_sim.powerflow import (PowerFlowError, build_ybus, bus_injections, given_voltages,
+from tcsc_sim.grid.powerflow import (PowerFlowError, build_ybus, bus_injections, given_voltages,
                                 line_flows, scheduled_injections, solve_power_flow)
 
 # Appendix B "PF" column: P - jQ at the from end.

@@ -14,7 +14,7 @@ pytestmark = pytest.mark.ros
 
 def test_scenario_across_processes_matches_in_process(tmp_path):
     from tcsc_control.registry import make_controller
-    from tcsc_sim import metrics
+    from tcsc_sim.routines import metrics
     from tcsc_sim.events import Scenario
     from tcsc_sim.simulator import make_simulator, run_closed_loop
 

@@ -162,7 +162,7 @@ def test_cases_without_tcsc_and_rings():
 def test_step_convergence_helper_under_closed_loop():
     """Accuracy with a controller that switches every sample (bang-bang Lyapunov law)."""
     from tcsc_control.lyapunov import LyapunovDamping
-    from tcsc_sim.analysis import step_convergence
+    from tcsc_sim.routines.linearization import step_convergence
     err = step_convergence('four_machine', Scenario((Fault.cycles(4, 10),), 10.0),
                            controller_factory=LyapunovDamping)
     assert err < 1e-6

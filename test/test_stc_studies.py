@@ -1,10 +1,10 @@
 """Chapter 5 studies on the detailed plants: the claims of Sec 5.9 judged over a round-off ensemble.
 
 Every verdict asserted here holds in every member of an ensemble of physically irrelevant
-perturbations (``tcsc_sim.ensemble``: initial rotor angles +-1e-9 rad, faults +-0.1 ms), with a
+perturbations (``tcsc_sim.routines.ensemble``: initial rotor angles +-1e-9 rad, faults +-0.1 ms), with a
 margin: a threshold must be cleared by 2 % (``c5.MARGIN``), an ordering must separate the two
 spreads (``separated``). A claim whose verdict changes inside the ensemble is "fragile" and is not
-asserted; docs/issue7.md lists it with its spread.
+asserted; docs/chapter5-stc.md lists it with its spread.
 
 Ensembles: 5.9.2 and 5.9.3 run all five ``ROUND_OFF`` members. 5.9.1 (five identification runs per
 member) and 5.9.4 (44-state plant, 15 s) are dearer and run ``c5.ROUND_OFF_3`` (nominal, angles
@@ -14,7 +14,7 @@ identification runs of 5.9.1 and every closed-loop run see the member. The CLI
 (``tcsc_study chapter5 --ensemble``) runs all five members and every case.
 
 Where the dissertation's outcome does not reproduce on this plant the test says so explicitly
-(the claim is asserted to fail in every member, and docs/issue7.md records the measured value):
+(the claim is asserted to fail in every member, and docs/chapter5-stc.md records the measured value):
 5.9.1's linear model does not fail at 8 cycles; 5.9.2 needs retuned parameter bounds (the published
 ones lose synchronism); the "about 2 s" settling of 5.9.2/5.9.3 and the "about 10 s" of gens 3 and 4
 in 5.9.4 are not met. "About X s" is read as X +- 25 % (``c5.ABOUT``). No timing is asserted here
@@ -26,7 +26,7 @@ import pytest
 
 from tcsc_control.study import chapter5 as c5
 from tcsc_control.study.cli import main as cli_main
-from tcsc_sim.ensemble import ROUND_OFF, merge_runs, separated
+from tcsc_sim.routines.ensemble import ROUND_OFF, merge_runs, separated
 
 pytestmark = pytest.mark.slow
 
@@ -102,7 +102,7 @@ def test_592_armature_current_stc(smib5):
     assert every(r['stc_published']['lost_synchronism'])
     stc = r['stc']
     assert every(stc['stable'])                                        # retuned bounds and zeta
-    # "current damped within about 2 s": NOT reproduced (docs/issue7.md: about 4.1 s)
+    # "current damped within about 2 s": NOT reproduced (docs/chapter5-stc.md: about 4.1 s)
     assert above(stc['settling_current_s'], ABOUT_2S)
     # "trace Q falls from 12 to below 4"
     assert every(v == pytest.approx(12.0, abs=1e-9) for v in stc['trace_q_initial'])
@@ -117,7 +117,7 @@ def test_593_rotor_speed_stc_with_and_without_delays(smib5):
     r = smib5['runs']['5.9.3']
     assert every(r['none']['lost_synchronism'])
     assert every(r['stc']['stable']) and every(r['stc_delayed']['stable'])
-    # "speed damped within about 2 s": NOT reproduced (docs/issue7.md: about 5.4 s)
+    # "speed damped within about 2 s": NOT reproduced (docs/chapter5-stc.md: about 5.4 s)
     assert above(r['stc']['settling_s'], ABOUT_2S)
     # with one-sample measurement + computation delay "slightly worse": longer settling (5 % margin)
     assert separated(r['stc']['settling_s'], r['stc_delayed']['settling_s'], 0.05)

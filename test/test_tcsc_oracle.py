@@ -1,11 +1,11 @@
 """Independent oracle for the classical multimachine plant with a TCSC command (Sec. 2.5).
 
-The model below is built from the case *data* only (no tcsc_sim.network / powerflow / classical
+The model below is built from the case *data* only (no tcsc_sim.grid.network / powerflow / classical
 code): the bus admittance matrix of the lines, the TCSC as y_line + j u on its line ((2.57)-(2.64):
 + j u Fr4 between its two buses), loads as constant admittances y = -conj(S)/|V|^2 with S the
 injection the network gives at the printed initialization voltages, generator internal nodes
 E∠δ behind j x'd with E = V + j x'd conj(S/V) and Pm = Re S, Kron reduction to the internal nodes,
-and the swing equations of tcsc_sim/classical.py's docstring (every machine integrated):
+and the swing equations of tcsc_sim/plants/classical_multimachine.py's docstring (every machine integrated):
     dδ/dt = ω_b ω,   M dω/dt = Pm - Pe - D ω     (ω = speed deviation, p.u.),
 integrated with scipy's DOP853 (rtol 1e-11, atol 1e-12) over each zero-order-hold interval.
 

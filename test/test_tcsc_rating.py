@@ -9,9 +9,9 @@ import pytest
 import yaml
 
 from tcsc_control.study.cli import main
-from tcsc_sim import tcsc_rating as tr
+from tcsc_sim.grid import tcsc_rating as tr
 from tcsc_sim.case import CaseError, load_case
-from tcsc_sim.multimachine_case import MultimachineCase, Tcsc
+from tcsc_sim.grid.multimachine_case import ClassicalMultimachineCase, Tcsc
 
 
 @pytest.fixture(scope='module')
@@ -119,7 +119,7 @@ def test_compensation_rating_converted(tmp_path, four_dict):
 
 def test_with_tcscs_checks_the_rating():
     case = load_case('four_machine')
-    assert isinstance(case, MultimachineCase)
+    assert isinstance(case, ClassicalMultimachineCase)
     with pytest.raises(CaseError, match='over-compensates'):
         case.with_tcscs([Tcsc((6, 8), -0.5, 0.5)])
     case.with_tcscs([Tcsc((3, 7), -0.5, 0.3)])

@@ -1,6 +1,6 @@
-"""Metrics of a recorded run, computed with tcsc_sim.metrics (the offline studies use the same).
+"""Metrics of a recorded run, computed with tcsc_sim.routines.metrics (the offline studies use the same).
 
-Definitions (chosen here where the issue leaves them open; the docstrings of tcsc_sim.metrics give
+Definitions (chosen here where the issue leaves them open; the docstrings of tcsc_sim.routines.metrics give
 the formulas):
 - ``stable``: no ``lost_synchronism`` event in the bag and every relative rotor angle within
   ±180° (the simulator's own detector, e.g. the region Ωx of the four-machine case, publishes the
@@ -11,7 +11,7 @@ the formulas):
 - ``settling_s``: time from the start of the run (the scenario's t = 0) after which every relative
   angle stays within ±``settle_band_deg`` (default 1°) of its final value; None when not settled
   or unstable (as the scenario runner's summary computes it).
-- ``modes``: matrix-pencil fit (tcsc_sim.metrics.matrix_pencil_modes) of all relative angles on
+- ``modes``: matrix-pencil fit (tcsc_sim.routines.metrics.matrix_pencil_modes) of all relative angles on
   ``[t_clear_s, t_clear_s + mode_window_s]`` (decimated to <= 600 samples); the oscillatory modes
   (f > 0.05 Hz) by decreasing amplitude, at most 3, each with the fit's relative residual.
 - ``speed_dev_integral``: ∫|ωi − ω1| dt over 2–10 s (clipped to the run) per non-reference machine.
@@ -24,7 +24,7 @@ the formulas):
   ``step_median_ms`` & co (tcsc_ros.runtime's step timer); empty when none was recorded.
 - ``tcsc_bus_voltage``: largest / smallest TCSC-bus voltage magnitude over the run and from
   ``t_clear_s`` on, and ``outside_band`` when it leaves [0.8, 1.2] p.u. after clearing
-  (tcsc_sim.metrics.tcsc_bus_voltages).
+  (tcsc_sim.routines.metrics.tcsc_bus_voltages).
 - ``rejected`` / ``missed``: sum over diagnostic statuses of the last value of keys containing
   ``rejected`` / ``missed``, plus malformed arrays skipped by the reader; ``dropped``: the
   recorder's dropped + lost counters; ``missing_samples``: gaps in the sample index per topic.
@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from tcsc_control.bag.reader import RunData
-from tcsc_sim import metrics as M
+from tcsc_sim.routines import metrics as M
 
 MODE_MIN_FREQ_HZ = 0.05
 MODE_MAX_SAMPLES = 600

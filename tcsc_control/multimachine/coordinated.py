@@ -51,10 +51,10 @@ def build_setup(sim: Any, *, v=None, w=None, rho: float | None = None,
     which stays available as ``transconductances=False``): on the four-machine system the
     transconductances come mostly from the resistive constant-admittance loads, and the G = 0
     model predicts the *opposite* sign of the TCSC's effect on generator 4 (and δ2 barely moving),
-    so every G = 0 predictive controller destabilizes the plant (see docs/issue6.md and
+    so every G = 0 predictive controller destabilizes the plant (see docs/chapter4-multimachine.md and
     test_ch4_design.py::test_g0_model_has_wrong_control_sign).
     """
-    from tcsc_sim.network import build_psp_network, initial_conditions
+    from tcsc_sim.grid.network import build_psp_network, initial_conditions
 
     case = sim.case
     if not hasattr(case, 'generators') or not hasattr(case, 'n_gen'):

@@ -170,7 +170,7 @@ class DesignModel:
     @classmethod
     def from_network(cls, net: Any, M: np.ndarray, D: np.ndarray, Pm: np.ndarray,
                      delta_eq_rel: np.ndarray, **kwargs: Any) -> 'DesignModel':
-        """From a ``tcsc_sim.network.PSPNetwork``-like object (Yr1..Yr4_0, F, E attributes)."""
+        """From a ``tcsc_sim.grid.network.PSPNetwork``-like object (Yr1..Yr4_0, F, E attributes)."""
         return cls(net.Yr1, net.Yr2, net.Yr3, net.Yr4_0, net.F, net.E, M, D, Pm,
                    delta_eq=delta_eq_rel, **kwargs)
 

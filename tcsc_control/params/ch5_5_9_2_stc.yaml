@@ -1,4 +1,4 @@
-# Chapter 5.9.2: STC with armature-current feedback (retuned bounds b1 in [0.1, 0.5], c1 in [-3, -1], compensation 2; the published settings lose synchronism on this plant, see docs/issue7.md).
+# Chapter 5.9.2: STC with armature-current feedback (retuned bounds b1 in [0.1, 0.5], c1 in [-3, -1], compensation 2; the published settings lose synchronism on this plant, see docs/chapter5-stc.md).
 # ros2 run tcsc_wac tcsc_simulator --ros-args --params-file <this file>   (and tcsc_stc_controller, tcsc_recorder)
 tcsc_simulator:
   ros__parameters:

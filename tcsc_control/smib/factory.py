@@ -16,10 +16,10 @@ from tcsc_control.smib.model import SmibDesignModel
 
 
 def _model(sim, model: dict | None) -> SmibDesignModel:
-    from tcsc_sim.smib_classical import SmibClassicalCase
+    from tcsc_sim.plants.classical_smib import ClassicalSmibCase
 
     case = getattr(sim, 'case', None)
-    if not isinstance(case, SmibClassicalCase):
+    if not isinstance(case, ClassicalSmibCase):
         raise ControllerConfigError('the SMIB controllers need a smib_classical simulator, got case '
                                     f'{type(case).__name__}')
     if model is not None and not isinstance(model, dict):

@@ -62,7 +62,7 @@ class SmibDesignModel:
 
     @classmethod
     def from_case(cls, case: Any, h_s: float = 0.01, **overrides: float) -> 'SmibDesignModel':
-        """Nominal model from a SmibClassicalCase; keyword overrides (D=..., Be=..., V=...)."""
+        """Nominal model from a ClassicalSmibCase; keyword overrides (D=..., Be=..., V=...)."""
         base = cls(M=case.M, D=case.D, E=case.E, V=case.V, Be=case.Be,
                    delta_e_rad=case.delta_e_rad, Tm=case.Tm, omega_b=case.omega_b, h_s=h_s,
                    u_min=case.u_min, u_max=case.u_max)

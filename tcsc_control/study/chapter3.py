@@ -15,7 +15,7 @@ whose difference equation has the structure of the design model (3.23):
   gives no fault duration for it; 9 cycles as in 3.7.4, which it is said to resemble).
 
 The fault starts at t = 0 from the equilibrium; every controller acts during the fault too (its
-command has no effect while E = 0). Metrics use tcsc_sim.metrics. Definitions (documented choice):
+command has no effect while E = 0). Metrics use tcsc_sim.routines.metrics. Definitions (documented choice):
 ``stable``: no loss of synchronism (|δe + δ| > π) and the peak-to-peak angle swing over the last
 2 s is not larger than over the 2 s before (×1.05 + 0.01°); ``peak_deg``: max |δ| (deviation from
 δe) over the run (the first swing for a stable run); ``settling_s``: time after which δ stays within
@@ -39,14 +39,14 @@ from tcsc_control.smib.dfl import SmibDFL
 from tcsc_control.smib.gpc import SmibGPC
 from tcsc_control.smib.lqr import SmibLQR
 from tcsc_control.smib.model import SmibDesignModel
-from tcsc_sim import metrics
-from tcsc_sim.ensemble import (FRAGILE, NOMINAL, ROUND_OFF, Member, kernel_path, ordering, spread,
+from tcsc_sim.routines import metrics
+from tcsc_sim.routines.ensemble import (FRAGILE, NOMINAL, ROUND_OFF, Member, kernel_path, ordering, spread,
                                transpose, verdict)
 from tcsc_control.study import contingencies
 from tcsc_control.study.cli import add_study, print_result
 from tcsc_sim.events import MechanicalPowerModulation, ParameterOverride, VoltageModulation
 from tcsc_sim.simulator import Trajectory, run_closed_loop
-from tcsc_sim.smib_classical import SmibClassicalCase, load_chapter3_case
+from tcsc_sim.plants.classical_smib import ClassicalSmibCase, load_chapter3_case
 
 H_S = 0.01
 DURATION_S = 10.0
@@ -79,7 +79,7 @@ class Study:
     model_overrides: dict = field(default_factory=dict)
 
 
-def studies(case: SmibClassicalCase) -> dict[str, Study]:
+def studies(case: ClassicalSmibCase) -> dict[str, Study]:
     d373 = -1.91
     return {
         '3.7.1': Study('3.7.1', 'Bounded control, D = 0.5, 10-cycle fault', 'smib_classical_10c'),
@@ -111,7 +111,7 @@ def make_controller(name: str, model: SmibDesignModel, **gpc_options: Any):
     raise ValueError(f'unknown controller {name!r}; allowed: {CONTROLLER_NAMES}')
 
 
-def simulate(case: SmibClassicalCase, study: Study, controller_name: str, integrator: str,
+def simulate(case: ClassicalSmibCase, study: Study, controller_name: str, integrator: str,
              duration_s: float = DURATION_S, h_s: float = H_S, *, member: Member = NOMINAL,
              **gpc_options: Any) -> Trajectory:
     """One Sec 3.7 run: ``run_closed_loop`` (u_k = controller(sample_k)), stopped at loss of
@@ -119,7 +119,7 @@ def simulate(case: SmibClassicalCase, study: Study, controller_name: str, integr
 
     Parameters
     ----------
-    case : SmibClassicalCase
+    case : ClassicalSmibCase
         The classical SMIB (Sec 3.7, Appendix A data).
     study : Study
         The Sec 3.7 case: fault, plant events, the controllers' model overrides.
@@ -128,7 +128,7 @@ def simulate(case: SmibClassicalCase, study: Study, controller_name: str, integr
     integrator : str
         Plant integration, one of ``INTEGRATORS``.
     member : Member
-        Perturbs the run (tcsc_sim.ensemble): the fault lasts ``member.fault_offset_s`` longer and
+        Perturbs the run (tcsc_sim.routines.ensemble): the fault lasts ``member.fault_offset_s`` longer and
         the initial rotor angle is offset by ``member.angle_offset_rad``.
     **gpc_options
         Overrides of the GPC settings (``horizon``, ``constrained`` ...).
@@ -156,7 +156,7 @@ def solve_times_ms(traj: Trajectory) -> list[float]:
     return [d['solve_ms'] for d in traj.diagnostics if 'solve_ms' in d]
 
 
-def run_metrics(run: Trajectory, case: SmibClassicalCase, h_s: float = H_S) -> dict[str, Any]:
+def run_metrics(run: Trajectory, case: ClassicalSmibCase, h_s: float = H_S) -> dict[str, Any]:
     """The metrics table row for one run (definitions in the module docstring)."""
     deg = np.degrees(run.extra['delta_dev_rad'])
     u_pu = run.u_pu[:, 0]
@@ -199,7 +199,7 @@ def positive_peaks(u: np.ndarray, frac: float = 0.5) -> int:
     return int(np.count_nonzero(above[1:] & ~above[:-1]) + int(above[0]))
 
 
-def design_summary(case: SmibClassicalCase, h_s: float = H_S) -> dict[str, Any]:
+def design_summary(case: ClassicalSmibCase, h_s: float = H_S) -> dict[str, Any]:
     model = SmibDesignModel.from_case(case, h_s=h_s)
     lqr, dfl = SmibLQR(model), SmibDFL(model)
     def pairs(ev):
@@ -218,7 +218,7 @@ def design_summary(case: SmibClassicalCase, h_s: float = H_S) -> dict[str, Any]:
     }
 
 
-def run_all(case: SmibClassicalCase | None = None, duration_s: float = DURATION_S,
+def run_all(case: ClassicalSmibCase | None = None, duration_s: float = DURATION_S,
             keys: list[str] | None = None, integrators=INTEGRATORS,
             out_dir: str | None = None, gpc_variants: bool = True, *,
             member: Member = NOMINAL) -> tuple[dict[str, Any], dict]:
@@ -272,7 +272,7 @@ def run_all(case: SmibClassicalCase | None = None, duration_s: float = DURATION_
 MARGIN = 0.02       # relative gap an ordering needs over the whole ensemble to be asserted
 
 
-def wrong_be_fixed_points(case: SmibClassicalCase | None = None) -> dict[str, dict[str, float]]:
+def wrong_be_fixed_points(case: ClassicalSmibCase | None = None) -> dict[str, dict[str, float]]:
     """3.7.2, independent of the closed-loop runs: the rest points (δ∞ in deg, u∞) of the DFL and
     the N = 2 GPC that use Be' = 0.8 Be, where each controller's steady command equals what the
     plant needs to be at rest there, u = Tm/(E V sin(δe + δ)) - Be.
@@ -298,8 +298,8 @@ def wrong_be_fixed_points(case: SmibClassicalCase | None = None) -> dict[str, di
 
 
 def ensemble_runs(members=ROUND_OFF, *, integrators=INTEGRATORS, keys: list[str] | None = None,
-                  duration_s: float = DURATION_S, case: SmibClassicalCase | None = None) -> dict:
-    """Every study × integration × controller for each member (tcsc_sim.ensemble).
+                  duration_s: float = DURATION_S, case: ClassicalSmibCase | None = None) -> dict:
+    """Every study × integration × controller for each member (tcsc_sim.routines.ensemble).
 
     Returns ``{'members': [names], 'kernel_path': kernel_path(), 'runs': {'studies': {study:
     {integration: {controller: {metric: [one value per member]}}}}, 'fixed_points': {'dfl'|'gpc':
@@ -531,7 +531,7 @@ def _fmt_spread(values: list) -> str:
 
 def ensemble_markdown(raw: dict) -> str:
     """Markdown: the Chapter 3 claims with their ensemble verdicts and spreads, from ``raw`` only
-    (the output of ``ensemble_runs``, or several of them merged by tcsc_sim.ensemble.merge_runs).
+    (the output of ``ensemble_runs``, or several of them merged by tcsc_sim.routines.ensemble.merge_runs).
     """
     paths = raw.get('kernel_paths') or [raw.get('kernel_path')]
     path_txt = '; '.join(f"{p.get('level', '?')} (numpy {p.get('numpy', '?')}"
@@ -562,7 +562,7 @@ def ensemble_markdown(raw: dict) -> str:
     return '\n'.join(lines)
 
 
-def plot_study(case: SmibClassicalCase, study: Study, integrator: str, runs: dict[str, Trajectory],
+def plot_study(case: ClassicalSmibCase, study: Study, integrator: str, runs: dict[str, Trajectory],
                out_dir: str) -> str:
     """Figs 3.1-3.4 style: rotor angle, speed and control against time, all controllers."""
     import matplotlib

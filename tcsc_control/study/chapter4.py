@@ -8,14 +8,14 @@ version's 6-7 with ±0.5). Settings of the text: v = (1, 1, 10), w = (100, 100, 
 ρ = 0.025, horizon 4, ≤ 10 CDFP iterations, control clipped; LQR with Q (4.31), R = ρ.
 Controllers act during the fault too (they see only the measurements).
 
-Metrics (tcsc_sim.metrics; documented choices): ``peak_deg``: max |δi - δis| over the run per
+Metrics (tcsc_sim.routines.metrics; documented choices): ``peak_deg``: max |δi - δis| over the run per
 machine (the first-swing peak; null for an unstable run); ``settling_s``: time after which every relative
 angle stays within ±1° of the post-fault equilibrium (null: not settled / unstable);
 ``speed_dev_integral``: ∫|ωi - ω1| dt over 2-10 s per machine (p.u.·s; null when unstable or
 shorter than 10 s); ``control_energy``: Σu²h;
 ``time_at_limit_s``; ``step_time_ms``: median / p99 of the controller's compute() wall time;
 ``iterations_mean``: CDFP iterations per sample. The CCT table bisects the clearing time of a fault at
-each generator terminal (tcsc_sim.cct.critical_clearing_time, 5 s runs).
+each generator terminal (tcsc_sim.routines.cct.critical_clearing_time, 5 s runs).
 """
 from __future__ import annotations
 
@@ -28,10 +28,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from tcsc_sim import metrics
-from tcsc_sim.latency import latency_summary
-from tcsc_sim import ensemble
-from tcsc_sim.ensemble import NOMINAL, ROUND_OFF, Member
+from tcsc_sim.routines import metrics
+from tcsc_sim.routines.latency import latency_summary
+from tcsc_sim.routines import ensemble
+from tcsc_sim.routines.ensemble import NOMINAL, ROUND_OFF, Member
 from tcsc_control.study import contingencies
 from tcsc_control.study.cli import add_study
 from tcsc_control.study.contingencies import Contingency
@@ -112,7 +112,7 @@ def cct_table(controllers=CCT_CONTROLLERS, buses=(2, 3, 4), tolerance_s: float =
     bisection sets the duration).
     """
     from tcsc_control.registry import make_controller
-    from tcsc_sim.cct import critical_clearing_time
+    from tcsc_sim.routines.cct import critical_clearing_time
     from tcsc_sim.case import load_case
 
     case = load_case(CASE if case is None else case)
@@ -211,7 +211,7 @@ def _fmt_verdict(v: bool | str | None, yes: str = 'yes', no: str = 'no') -> str:
 
 def damping_ordering(lower: dict, upper: dict, machine: int) -> bool | str:
     """``lower`` damps machine ``machine`` (2..4) better than ``upper``: ∫|ωi − ω1| spreads
-    separated by ORDERING_MARGIN (tcsc_sim.ensemble.ordering); None when one of the two is unstable
+    separated by ORDERING_MARGIN (tcsc_sim.routines.ensemble.ordering); None when one of the two is unstable
     in every member (nothing to compare)."""
     a = _column(lower['speed_dev_integral'], machine - 2)
     b = _column(upper['speed_dev_integral'], machine - 2)

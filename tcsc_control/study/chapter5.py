@@ -17,7 +17,7 @@ Modules: ``chapter5_smib`` (5.9.1-5.9.3 and what 5.9.4 shares), ``chapter5_four_
 ``chapter5_claims`` (the round-off ensemble and the claims table); this module re-exports their
 public names and holds the figures and the command line.
 
-Round-off: every study takes ``member`` (``tcsc_sim.ensemble.Member``: fault-duration and initial-angle
+Round-off: every study takes ``member`` (``tcsc_sim.routines.ensemble.Member``: fault-duration and initial-angle
 perturbations). ``ensemble_runs`` reruns the studies over an ensemble (leaves: lists aligned with the
 members), ``ensemble_claims`` / ``ensemble_markdown`` judge each claim of the text over it
 (reproduced / not reproduced / fragile, with the spread); ``--ensemble`` on the command line.
@@ -46,7 +46,7 @@ from tcsc_control.study.chapter5_smib import (H_S, PUBLISHED, RETUNED_5_9_2_SETT
                                               reproduce_sec_5_9_2, reproduce_sec_5_9_3, simulate,
                                               smib_fault, smib_metrics, smib_post_fault_reference)
 from tcsc_control.study.cli import add_study, print_result
-from tcsc_sim.ensemble import NOMINAL, Member
+from tcsc_sim.routines.ensemble import NOMINAL, Member
 from tcsc_sim.simulator import Trajectory
 
 
@@ -230,7 +230,7 @@ def register(subparsers) -> None:
                   help='Chapter 5: bilinear self-tuning control studies 5.9.1-5.9.4', doc=__doc__,
                   run=_run, ensemble=_ensemble, markdown=ensemble_markdown,
                   ensemble_help='run the studies over the round-off ensemble '
-                                '(tcsc_sim.ensemble.ROUND_OFF) and print the claims table '
+                                '(tcsc_sim.routines.ensemble.ROUND_OFF) and print the claims table '
                                 '(markdown), or with --json the raw per-member results')
     p.add_argument('--out', default='chapter5_figures', metavar='DIR',
                    help='directory for the PNG figures (default: ./chapter5_figures)')

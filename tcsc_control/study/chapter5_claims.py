@@ -1,5 +1,5 @@
 """Chapter 5 over a round-off ensemble: every study rerun under each member
-(``tcsc_sim.ensemble``) and each claim of Sec 5.9 judged over the members (reproduced / not
+(``tcsc_sim.routines.ensemble``) and each claim of Sec 5.9 judged over the members (reproduced / not
 reproduced / fragile, with the spread). ``tcsc_study chapter5 --ensemble`` prints the table.
 """
 from __future__ import annotations
@@ -12,13 +12,13 @@ import numpy as np
 from tcsc_control.study.chapter5_four_machine import (FOUR_MACHINE_DETAILED, reproduce_sec_5_9_4)
 from tcsc_control.study.chapter5_smib import (reproduce_sec_5_9_1, reproduce_sec_5_9_2,
                                               reproduce_sec_5_9_3, smib_post_fault_reference)
-from tcsc_sim.ensemble import (FRAGILE, ROUND_OFF, Member, kernel_path, ordering, spread,
+from tcsc_sim.routines.ensemble import (FRAGILE, ROUND_OFF, Member, kernel_path, ordering, spread,
                                transpose, verdict)
 
 STUDIES = ('5.9.1', '5.9.2', '5.9.3', '5.9.4')
 
 # ---------------------------------------------------------------------------------- ensemble
-# The round-off ensemble (tcsc_sim.ensemble): every study is rerun under each member and each claim
+# The round-off ensemble (tcsc_sim.routines.ensemble): every study is rerun under each member and each claim
 # of the text is judged in every member. ROUND_OFF_3 (nominal, angles +1e-9, fault +0.1 ms) is the
 # documented subset the test suite uses for the two expensive studies (5.9.1 and 5.9.4).
 ROUND_OFF_3: tuple[Member, ...] = tuple(m for m in ROUND_OFF
@@ -99,7 +99,7 @@ def member_record(member: Member, studies: Sequence[str] = STUDIES, light: bool 
 def ensemble_runs(members: Sequence[Member] = ROUND_OFF, studies: Sequence[str] = STUDIES,
                   light: bool = False, four_case: str = FOUR_MACHINE_DETAILED) -> dict:
     """Every study under every member: ``{'members', 'kernel_path', 'runs'}``, JSON-able, with the
-    leaves of ``runs`` lists aligned with ``members`` (``tcsc_sim.ensemble.merge_runs`` joins the
+    leaves of ``runs`` lists aligned with ``members`` (``tcsc_sim.routines.ensemble.merge_runs`` joins the
     results of processes on different numpy kernel paths).
 
     ``light`` (the test suite; see ``member_record``) also computes the SMIB post-fault reference
@@ -156,7 +156,7 @@ def _combine(states: Sequence[str]) -> bool | str:
 
 
 def _order(lower: Sequence[float | None], upper: Sequence[float | None], margin: float) -> bool | str:
-    """``tcsc_sim.ensemble.ordering`` with None (never settled / never happened) read as +inf;
+    """``tcsc_sim.routines.ensemble.ordering`` with None (never settled / never happened) read as +inf;
     when neither side ever settles the ordering holds in no member (False)."""
     def inf(vs):
         return [math.inf if v is None else v for v in vs]

@@ -15,10 +15,10 @@ from tcsc_control.stc import bilinear_model as bm
 from tcsc_control.stc.self_tuning import make_stc
 from tcsc_control.study.chapter5_smib import (H_S, PUBLISHED, SPEED_BAND_PU, PlantLimits,
                                               command, simulate)
-from tcsc_sim import metrics
-from tcsc_sim.ensemble import NOMINAL, Member
+from tcsc_sim.routines import metrics
+from tcsc_sim.routines.ensemble import NOMINAL, Member
 from tcsc_sim.events import Fault, Scenario
-from tcsc_sim.latency import latency_summary
+from tcsc_sim.routines.latency import latency_summary
 from tcsc_sim.simulator import Trajectory, make_simulator
 
 FOUR_MACHINE_DETAILED = 'four_machine_detailed'

@@ -15,10 +15,10 @@ import numpy as np
 from tcsc_control.stc import bilinear_model as bm
 from tcsc_control.stc.self_tuning import make_stc
 from tcsc_control.study.contingencies import smib_terminal_fault
-from tcsc_sim import metrics
-from tcsc_sim.ensemble import NOMINAL, Member
+from tcsc_sim.routines import metrics
+from tcsc_sim.routines.ensemble import NOMINAL, Member
 from tcsc_sim.events import LineTrip, Scenario
-from tcsc_sim.latency import latency_summary
+from tcsc_sim.routines.latency import latency_summary
 from tcsc_sim.simulator import OpenLoop, Trajectory, make_simulator, run_closed_loop
 
 SMIB = 'smib_detailed'
@@ -61,7 +61,7 @@ def simulate(case: str, events: Sequence, duration_s: float, controller: Any | N
         A controller (``compute``/``reset``/``diagnostics``), an ``OpenLoop`` command sequence, or
         None (nominal compensation).
     member : Member
-        Round-off ensemble member (``tcsc_sim.ensemble``): lengthens every fault of ``events`` by
+        Round-off ensemble member (``tcsc_sim.routines.ensemble``): lengthens every fault of ``events`` by
         its fault offset and adds its initial-angle offsets to the plant's initial state.
 
     Returns

@@ -18,7 +18,7 @@ from typing import Callable
 
 import tcsc_control.study as study_pkg
 
-ENSEMBLE_HELP = ('run the round-off ensemble (tcsc_sim.ensemble.ROUND_OFF) and print the claims '
+ENSEMBLE_HELP = ('run the round-off ensemble (tcsc_sim.routines.ensemble.ROUND_OFF) and print the claims '
                  'table (markdown); with --json the raw per-member results')
 
 
@@ -44,7 +44,7 @@ def add_study(subparsers, name: str, *, help: str, doc: str,
         ensemble (``--ensemble`` is then accepted and changes nothing).
     ensemble : callable, optional
         ``ensemble(args) -> raw``: the raw round-off ensemble (JSON-ready, leaves aligned with the
-        members, as ``tcsc_sim.ensemble.merge_runs`` wants). Given: ``--ensemble`` is added.
+        members, as ``tcsc_sim.routines.ensemble.merge_runs`` wants). Given: ``--ensemble`` is added.
     markdown : callable, optional
         ``markdown(raw) -> str``: the claims table of a raw ensemble (required with ``ensemble``).
     check : callable, optional

@@ -7,7 +7,7 @@ of 60 Hz; ``trip_line`` is the line opened at clearing (None: cleared with no li
 
 The delay study (``tcsc_study delay``) reports its results under its own, older keys
 (``gen2_20cyc`` ...); ``DELAY_KEYS`` maps them onto this table. They are kept because its JSON, its
-tests and docs/issue10.md use them.
+tests and docs/wide-area-channel.md use them.
 """
 from __future__ import annotations
 

@@ -40,8 +40,8 @@ import numpy as np
 from tcsc_control.study import contingencies as contingency_table
 from tcsc_control.study.cli import add_study
 from tcsc_control.study.contingencies import Contingency
-from tcsc_sim import ensemble
-from tcsc_sim.ensemble import NOMINAL, ROUND_OFF, Member
+from tcsc_sim.routines import ensemble
+from tcsc_sim.routines.ensemble import NOMINAL, ROUND_OFF, Member
 
 #: the Chapter 4 contingencies under this study's output keys (tcsc_control.study.contingencies)
 CONTINGENCIES: dict[str, Contingency] = {k: contingency_table.get(k)
@@ -139,7 +139,7 @@ def stabilized(t_s: np.ndarray, speeds_pu: np.ndarray, lost: bool) -> bool:
 
 def min_damping_ratio(t_s: np.ndarray, angles: np.ndarray, t_from_s: float = 1.0) -> float | None:
     """Smallest damping ratio of the electromechanical modes (0.1–3 Hz) fitted to the angles."""
-    from tcsc_sim import metrics
+    from tcsc_sim.routines import metrics
 
     mask = t_s >= t_from_s
     if np.count_nonzero(mask) < 16:

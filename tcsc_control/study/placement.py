@@ -2,12 +2,12 @@
 
 For every candidate line of the four-machine case a TCSC is rated the way a planner would rate it —
 up to ``capacitive_max`` of the line's reactance capacitive and ``inductive_max`` inductive
-(tcsc_sim.tcsc_rating) — and its command range is the text's ±0.5 p.u. where that rating allows it,
+(tcsc_sim.grid.tcsc_rating) — and its command range is the text's ±0.5 p.u. where that rating allows it,
 otherwise the rating's own bounds. On each placement the Chapter 4 study runs over the round-off
 ensemble with the text's controllers and weights (none, LQR, NMPC, coordinated) and, as the peer every
 predictive controller must beat, the package's Lyapunov damping law; plus the CCT at the three
 generator terminals. The result is one claims table per line, the CCTs and the TCSC-bus voltage
-range after clearing (tcsc_sim.metrics.tcsc_bus_voltages).
+range after clearing (tcsc_sim.routines.metrics.tcsc_bus_voltages).
 """
 from __future__ import annotations
 
@@ -17,10 +17,11 @@ from typing import Any, Sequence
 
 from tcsc_control.study import chapter4
 from tcsc_control.study.cli import add_study
-from tcsc_sim import ensemble, tcsc_rating
+from tcsc_sim.routines import ensemble
+from tcsc_sim.grid import tcsc_rating
 from tcsc_sim.case import CaseError, load_case
-from tcsc_sim.multimachine_case import MultimachineCase, Tcsc
-from tcsc_sim.ensemble import ROUND_OFF
+from tcsc_sim.grid.multimachine_case import ClassicalMultimachineCase, Tcsc
+from tcsc_sim.routines.ensemble import ROUND_OFF
 from tcsc_sim.events import parse_line
 
 #: the planning rating of the study: capacitive up to 70 %, inductive (vernier) up to 20 % of X
@@ -32,9 +33,9 @@ CONTROLLERS = ('none', 'lqr', 'nmpc', 'coordinated', chapter4.LYAPUNOV)
 CCT_CONTROLLERS = ('none', 'lqr', 'coordinated', chapter4.LYAPUNOV)
 
 
-def rated_placement(case: MultimachineCase, line: tuple[int, int],
+def rated_placement(case: ClassicalMultimachineCase, line: tuple[int, int],
                     capacitive_max: float = CAPACITIVE_MAX, inductive_max: float = INDUCTIVE_MAX,
-                    text_range_pu: float = TEXT_RANGE_PU) -> MultimachineCase:
+                    text_range_pu: float = TEXT_RANGE_PU) -> ClassicalMultimachineCase:
     """``case`` with one TCSC on ``line``: ±``text_range_pu`` clipped to the rating's bounds."""
     ln = case.line(*line)
     lo, hi = tcsc_rating.from_compensation(ln.r_pu, ln.x_pu, capacitive_max, inductive_max,
@@ -50,7 +51,7 @@ def placement_runs(lines: Sequence[tuple[int, int]] | None = None, members=ROUND
                    progress=None) -> dict[str, Any]:
     """Raw ensembles per line (JSON; leaves are lists aligned with the members, as merge_runs wants)."""
     base = load_case(case)
-    if not isinstance(base, MultimachineCase):
+    if not isinstance(base, ClassicalMultimachineCase):
         raise CaseError(f'placement needs a multimachine_classical case, got {base.name}')
     lines = [ln.key for ln in base.lines] if lines is None else [tuple(ln) for ln in lines]
     runs: dict[str, Any] = {}

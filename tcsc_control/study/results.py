@@ -1,7 +1,7 @@
 """``tcsc_study results``: regenerate the claims tables of the README and docs from the current code.
 
 Every study that makes claims (chapter3, chapter4, chapter5, delay, placement) runs its round-off ensemble
-(tcsc_sim.ensemble.ROUND_OFF) once per numpy kernel path — this machine's default, the AVX2 path
+(tcsc_sim.routines.ensemble.ROUND_OFF) once per numpy kernel path — this machine's default, the AVX2 path
 and the baseline path, each in its own process because numpy fixes its kernels at import — and the
 members of all paths are merged before the verdicts and spreads are computed. The output is one
 markdown file (default ``docs/results.md``) headed by the machine, the numpy version, the kernel
@@ -68,7 +68,7 @@ def _env(disabled: str) -> dict[str, str]:
 
 def kernel_level(disabled: str) -> str:
     """The numpy x86 level a process started with ``NPY_DISABLE_CPU_FEATURES=disabled`` runs."""
-    code = 'from tcsc_sim.ensemble import kernel_path; print(kernel_path()["level"])'
+    code = 'from tcsc_sim.routines.ensemble import kernel_path; print(kernel_path()["level"])'
     return subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True,
                           env=_env(disabled), timeout=120).stdout.strip()
 
@@ -135,7 +135,7 @@ def regenerate(studies: Sequence[str] = STUDIES, paths: Sequence[str] | None = N
     ``raw_dir``: each study's raw ensemble per kernel level is saved there as
     ``<study>.<level>.json``; with ``reuse`` an existing file is read instead of re-running.
     """
-    from tcsc_sim.ensemble import merge_runs
+    from tcsc_sim.routines.ensemble import merge_runs
 
     paths = distinct_paths() if paths is None else list(paths)
     levels = [kernel_level(p) for p in paths]
@@ -169,14 +169,14 @@ def regenerate(studies: Sequence[str] = STUDIES, paths: Sequence[str] | None = N
 
 def merge_files(study: str, paths: Sequence[str]) -> dict:
     """The raw ensembles saved in ``paths`` (``tcsc_study STUDY --ensemble --json``, e.g. one per
-    numpy kernel path) merged into one (tcsc_sim.ensemble.merge_runs).
+    numpy kernel path) merged into one (tcsc_sim.routines.ensemble.merge_runs).
 
     Raises
     ------
     ResultsError
         A file is unreadable or not JSON, or the parts do not merge.
     """
-    from tcsc_sim.ensemble import merge_runs
+    from tcsc_sim.routines.ensemble import merge_runs
 
     parts = []
     for path in paths:

@@ -1,6 +1,6 @@
 """``tcsc_study`` subcommands of the grid simulator core: powerflow, modes, simulate, cct.
 
-Each takes ``--json`` and then prints exactly one JSON object on stdout (schema in docs/issue3.md).
+Each takes ``--json`` and then prints exactly one JSON object on stdout (schema in docs/grid-models.md).
 Errors in the input (case, scenario, controller) print a message on stderr and exit with code 2.
 """
 from __future__ import annotations
@@ -50,9 +50,9 @@ def _load(name: str):
 
 
 def _need_multimachine(case, command: str):
-    from tcsc_sim.multimachine_case import MultimachineCase
+    from tcsc_sim.grid.multimachine_case import ClassicalMultimachineCase
 
-    if not isinstance(case, MultimachineCase):
+    if not isinstance(case, ClassicalMultimachineCase):
         raise UsageError(f'{command} needs a multimachine_classical case; {case.name!r} is '
                          f'{getattr(case, "model", type(case).__name__)}')
     return case
@@ -83,7 +83,7 @@ def _guard(func):
 # ------------------------------------------------------------------------------- powerflow
 @_guard
 def cmd_powerflow(args) -> int:
-    from tcsc_sim.powerflow import (build_ybus, bus_injections, line_flows, operating_point,
+    from tcsc_sim.grid.powerflow import (build_ybus, bus_injections, line_flows, operating_point,
                                     scheduled_injections, solve_power_flow)
 
     case = _need_multimachine(_load(args.case), 'powerflow')
@@ -121,7 +121,7 @@ def cmd_powerflow(args) -> int:
 # ------------------------------------------------------------------------------- modes
 @_guard
 def cmd_modes(args) -> int:
-    from tcsc_sim.analysis import linearize, modes
+    from tcsc_sim.routines.linearization import linearize, modes
 
     case = _need_multimachine(_load(args.case), 'modes')
     lm = linearize(case, transconductances=not args.no_transconductances,
@@ -227,7 +227,7 @@ def cmd_simulate(args) -> int:
         _plot(tr, others, ids, args.plot, title)
         payload['plot'] = args.plot
     if args.check_convergence:
-        from tcsc_sim.analysis import step_convergence
+        from tcsc_sim.routines.linearization import step_convergence
 
         opts = _sim_options(args)
         n = opts.pop('substeps', 1)
@@ -276,7 +276,7 @@ def _plot(tr, others, ids, path: str, title: str) -> None:
 # ------------------------------------------------------------------------------- cct
 @_guard
 def cmd_cct(args) -> int:
-    from tcsc_sim.cct import critical_clearing_time
+    from tcsc_sim.routines.cct import critical_clearing_time
 
     case = _load(args.case)
     factory = _controller_factory(args)

@@ -1,7 +1,7 @@
 # Four-machine, eight-bus system of the dissertation's Appendix B (SPEC §6); Chapter 4 and §5.9.4.
 # "Main features of the Northwest American power system" (ref. [32]). Per-unit on the system base.
 #
-# Fields (model: multimachine_classical, loaded by tcsc_sim.case.MultimachineCase):
+# Fields (model: multimachine_classical, loaded by tcsc_sim.case.ClassicalMultimachineCase):
 #   buses:       list of bus numbers (or {bus, name}).
 #   lines:       {from, to, r_pu (>= 0, default 0), x_pu (> 0), b_pu (total charging, default 0)};
 #                one entry per bus pair (merge parallel circuits). The printed data are the network as
@@ -21,7 +21,7 @@
 #                compensation: {capacitive_max, inductive_max} (fractions of the line reactance,
 #                converted to u bounds) or u_min, u_max; bounds that over-compensate the line are
 #                refused unless allow_overcompensation: true with an overcompensation_reason
-#                (tcsc_sim/tcsc_rating.py, docs/tcsc-placement.md). "from"/"to" fix the order of
+#                (tcsc_sim/grid/tcsc_rating.py, docs/tcsc-placement.md). "from"/"to" fix the order of
 #                the TCSC bus phasors.
 #   powerflow:   optional solution {bus, v_pu, angle_deg}; with initialization: given (the default when
 #                present) E and Pm are computed from it (E = V + j x'd conj(S/V), Pm = Re S).

@@ -1,6 +1,6 @@
 # Detailed SMIB of Chapter 5 (SPEC §1(a), Appendix A): 11-state current-space machine + IEEE Type I
 # AVR, two parallel lines to the infinite bus, the TCSC in line 0 (the one that stays in service).
-# Loaded by tcsc_sim.detailed_smib.SmibDetailedCase. Bus 1 = generator terminal, bus 2 = infinite bus;
+# Loaded by tcsc_sim.plants.detailed_smib.DetailedSmibCase. Bus 1 = generator terminal, bus 2 = infinite bus;
 # `trip_line: [1, 2]` opens the plain parallel line.
 #
 # Fields (all optional except model):
@@ -17,7 +17,7 @@
 #             The dissertation does not print the Chapter 5 point. This one is heavily loaded for the
 #             Appendix A exciter (EF0 = 1.79 of the VRmax = 2.0 ceiling; delta0 = 62.4 deg, q-axis) and makes
 #             the 7-cycle terminal fault cleared by opening line 1-2 lose synchronism without control
-#             (CCT 0.1047 s = 6.28 cycles, see docs/issue4.md).
+#             (CCT 0.1047 s = 6.28 cycles, see docs/detailed-machines.md).
 #   integration: substeps = implicit-trapezoid steps per control sample (default 16, i.e. 1.04 ms at
 #             h = 1/60 s).
 model: smib_detailed

@@ -13,7 +13,7 @@ The simulator node keeps every sample in memory only when it is to write a traje
 (``trajectory_out``); ``--keep-history`` sets it (the history then grows with the run, by design).
 
     .venv/bin/python test/bench/soak.py                    # one hour simulated (≈ 20–40 min wall here)
-    .venv/bin/python test/bench/soak.py --sim-time 300     # the shortened run of docs/issue10.md
+    .venv/bin/python test/bench/soak.py --sim-time 300     # the shortened run of docs/wide-area-channel.md
 """
 from __future__ import annotations
 

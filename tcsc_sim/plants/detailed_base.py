@@ -1,6 +1,6 @@
 """Shared core of the detailed plants: 11-state machines (2.24)-(2.34) on a switched network.
 
-``DetailedPlant`` holds what the detailed SMIB (Sec. 2.2, ``detailed_smib``) and the detailed
+``DetailedPlantBase`` holds what the detailed SMIB (Sec. 2.2, ``detailed_smib``) and the detailed
 multimachine plant (Sec. 2.3, ``detailed_multimachine``) have in common:
 
 * the scenario: parameter overrides of the machine and AVR data, the scenario's topology timeline
@@ -26,13 +26,13 @@ import numpy as np
 
 from tcsc_sim.events import (Fault, MechanicalPowerModulation, ParameterOverride, Scenario,
                              ScenarioError, Topology)
-from tcsc_sim.machine_detailed import AvrParams, MachineDataError, MachineParams
+from tcsc_sim.plants.machine_detailed import AvrParams, MachineDataError, MachineParams
 from tcsc_sim.sample import Sample
-from tcsc_sim.stiff import ImplicitTrapezoid, central_fd_jacobian
-from tcsc_sim.timeline import config_at, integrate_interval
+from tcsc_sim.plants.stiff import ImplicitTrapezoid, central_fd_jacobian
+from tcsc_sim.plants.timeline import config_at, integrate_interval
 
 
-class DetailedPlant:
+class DetailedPlantBase:
     """Step API (tcsc_sim.simulator.Simulator) machinery shared by the detailed plants.
 
     Parameters

@@ -9,11 +9,11 @@ import pytest
 from tcsc_sim.case import CaseError, load_case
 from tcsc_sim.events import (Fault, LineTrip, MechanicalPowerModulation, ParameterOverride,
                              Scenario, ScenarioError, VoltageModulation)
-from tcsc_sim.smib_classical import SmibClassicalCase, SmibClassicalSimulator, SmibInputError
+from tcsc_sim.plants.classical_smib import ClassicalSmibCase, ClassicalSmibSimulator, SmibInputError
 
 
 @pytest.fixture(scope='module')
-def case() -> SmibClassicalCase:
+def case() -> ClassicalSmibCase:
     return load_case('smib_classical')
 
 
@@ -29,7 +29,7 @@ def run_open_loop(sim, seconds: float, u: float = 0.0):
 
 
 def test_builtin_case_is_chapter3_data(case):
-    assert isinstance(case, SmibClassicalCase) and case.model == 'smib_classical'
+    assert isinstance(case, ClassicalSmibCase) and case.model == 'smib_classical'
     assert case.Be == pytest.approx(1 / 3, rel=1e-15)
     # Printed: umax = 0.06667, umin = -0.04762 (0-100 % of Xe), Tm = 0.252795.
     assert round(case.u_max, 5) == 0.06667 and round(case.u_min, 5) == -0.04762
@@ -39,7 +39,7 @@ def test_builtin_case_is_chapter3_data(case):
 
 
 def test_case_round_trip_and_overrides(case):
-    again = SmibClassicalCase.from_dict(case.to_dict(), 'rt')
+    again = ClassicalSmibCase.from_dict(case.to_dict(), 'rt')
     assert again == case
     low_d = case.with_overrides(D=-1.91)
     assert low_d.D == -1.91 and low_d.Be == case.Be
@@ -62,18 +62,18 @@ def test_bad_case_names_the_field(case, section, key, value, match):
     data = case.to_dict()
     data[section][key] = value
     with pytest.raises(CaseError, match=match):
-        SmibClassicalCase.from_dict(data, 'bad.yaml')
+        ClassicalSmibCase.from_dict(data, 'bad.yaml')
 
 
 def test_bad_case_structure(case):
     data = case.to_dict()
     del data['machine']
     with pytest.raises(CaseError, match='machine'):
-        SmibClassicalCase.from_dict(data, 'bad.yaml')
+        ClassicalSmibCase.from_dict(data, 'bad.yaml')
     data = case.to_dict()
     data['machine']['H'] = 3.0
     with pytest.raises(CaseError, match='unknown field'):
-        SmibClassicalCase.from_dict(data, 'bad.yaml')
+        ClassicalSmibCase.from_dict(data, 'bad.yaml')
 
 
 def test_no_fault_stays_at_equilibrium(case):
@@ -213,4 +213,4 @@ def test_bad_commands_and_options(case):
     with pytest.raises(ValueError, match='h_s'):
         case.make_simulator(Scenario(), h_s=0.0)
     with pytest.raises(ValueError, match='substeps'):
-        SmibClassicalSimulator(case, Scenario(), substeps=0)
+        ClassicalSmibSimulator(case, Scenario(), substeps=0)

@@ -20,10 +20,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tcsc_sim.powerflow import build_ybus, bus_injections, operating_point
+from tcsc_sim.grid.powerflow import build_ybus, bus_injections, operating_point
 
 if TYPE_CHECKING:
-    from tcsc_sim.multimachine_case import MultimachineCase
+    from tcsc_sim.grid.multimachine_case import ClassicalMultimachineCase
 
 
 class NetworkError(ValueError):
@@ -41,7 +41,7 @@ class OperatingPoint:
     S_gen: np.ndarray                  # generator complex output at the terminal
 
 
-def operating_conditions(case: MultimachineCase) -> OperatingPoint:
+def operating_conditions(case: ClassicalMultimachineCase) -> OperatingPoint:
     """E_i = V_i + j x'd_i conj(S_i / V_i) (2.53 ff), Pm_i = Re S_i, loads as admittances.
 
     The injections are those the network gives at the initialization voltages (S = V conj(Y V));
@@ -74,13 +74,13 @@ def operating_conditions(case: MultimachineCase) -> OperatingPoint:
     return OperatingPoint(V=V, E=E, Pm=Pm, load_admittance=loads, S_gen=S_gen)
 
 
-def initial_conditions(case: MultimachineCase) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def initial_conditions(case: ClassicalMultimachineCase) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(|E|, absolute rotor angles delta0 (rad), Pm), machine order."""
     op = operating_conditions(case)
     return np.abs(op.E), np.angle(op.E), op.Pm
 
 
-def augmented_admittance(case: MultimachineCase, op: OperatingPoint | None = None, *,
+def augmented_admittance(case: ClassicalMultimachineCase, op: OperatingPoint | None = None, *,
                          out_of_service=()) -> np.ndarray:
     """(nG + N) square admittance: internal nodes first, then the case buses (loads included)."""
     if op is None:
@@ -190,12 +190,12 @@ def _as_bus_set(faulted_bus) -> set[int]:
     return {int(b) for b in faulted_bus}
 
 
-def line_admittance_of(case: MultimachineCase, line: tuple[int, int]) -> complex:
+def line_admittance_of(case: ClassicalMultimachineCase, line: tuple[int, int]) -> complex:
     """Series admittance (nominal compensation) of the line between the two buses."""
     return 1.0 / case.tcsc_line_impedance(case.line(*line))
 
 
-def build_psp_network(case: MultimachineCase, *, transconductances: bool = True,
+def build_psp_network(case: ClassicalMultimachineCase, *, transconductances: bool = True,
                       faulted_bus: int | tuple[int, ...] | None = None, out_of_service=(),
                       op: OperatingPoint | None = None) -> PSPNetwork:
     """PSP network of ``case`` for a topology (fault = grounded bus, lines out of service).
@@ -247,7 +247,7 @@ def build_psp_network(case: MultimachineCase, *, transconductances: bool = True,
     return net
 
 
-def full_bus_voltages(case: MultimachineCase, delta_abs: np.ndarray, u, *,
+def full_bus_voltages(case: ClassicalMultimachineCase, delta_abs: np.ndarray, u, *,
                       faulted_bus: int | None = None, out_of_service=(),
                       op: OperatingPoint | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Reference solution of the whole augmented network (for checks): (bus V, internal I).

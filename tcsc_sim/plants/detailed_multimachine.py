@@ -48,18 +48,18 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from tcsc_sim.case import CaseError, _keys, _num, load_case
-from tcsc_sim.detailed_plant import DetailedPlant
+from tcsc_sim.plants.detailed_base import DetailedPlantBase
 from tcsc_sim.events import (MechanicalPowerModulation, Scenario, ScenarioError, Topology,
                              VoltageModulation, require_no_circuit)
-from tcsc_sim.machine_detailed import (DELTA, EF, ID, IQ, N_STATES, OMEGA, STATE_NAMES, VR,
+from tcsc_sim.plants.machine_detailed import (DELTA, EF, ID, IQ, N_STATES, OMEGA, STATE_NAMES, VR,
                                        AvrParams, DetailedMachine, MachineBank, MachineDataError,
                                        MachineParams, avr_from_dict, machine_from_dict)
-from tcsc_sim.modes import eigen_modes
-from tcsc_sim.multimachine_case import MultimachineCase
-from tcsc_sim.network import operating_conditions
-from tcsc_sim.powerflow import build_ybus
+from tcsc_sim.routines.modes import eigen_modes
+from tcsc_sim.grid.multimachine_case import ClassicalMultimachineCase
+from tcsc_sim.grid.network import operating_conditions
+from tcsc_sim.grid.powerflow import build_ybus
 from tcsc_sim.sample import Sample
-from tcsc_sim.stiff import batched_fd_jacobian
+from tcsc_sim.plants.stiff import batched_fd_jacobian
 
 
 @dataclass
@@ -72,11 +72,11 @@ class MultimachineEquilibrium:
 
 
 @dataclass
-class MultimachineDetailedCase:
+class DetailedMultimachineCase:
     """Detailed machines on a classical case's network (see the module docstring)."""
 
     name: str
-    network: MultimachineCase
+    network: ClassicalMultimachineCase
     machines: list[MachineParams]
     avrs: list[AvrParams]
     substeps: int = 16
@@ -87,7 +87,7 @@ class MultimachineDetailedCase:
     model: str = 'multimachine_detailed'
 
     @classmethod
-    def from_dict(cls, data: dict, source: str = '<dict>') -> 'MultimachineDetailedCase':
+    def from_dict(cls, data: dict, source: str = '<dict>') -> 'DetailedMultimachineCase':
         _keys(source, 'case', data, {'model'},
               {'name', 'description', 'network_case', 'machine', 'avr', 'damping',
                'scale_to_xd_prime', 'integration', 'loss_of_synchronism'})
@@ -97,7 +97,7 @@ class MultimachineDetailedCase:
         if not isinstance(net_name, str):
             raise CaseError(f'{source}: network_case must be a case name or path, got {net_name!r}')
         network = load_case(net_name)
-        if not isinstance(network, MultimachineCase):
+        if not isinstance(network, ClassicalMultimachineCase):
             raise CaseError(f'{source}: network_case: {net_name!r} is not a multimachine_classical '
                             'case')
         damping = data.get('damping', 'appendix_b')
@@ -169,8 +169,8 @@ class MultimachineDetailedCase:
         return MultimachineEquilibrium(x0=x0, Tm=tm, Vref=vref, vt=vt, it=it)
 
     def make_simulator(self, scenario: Scenario | None = None, h_s: float = 1 / 60,
-                       **options) -> 'MultimachineDetailedSimulator':
-        return MultimachineDetailedSimulator(self, scenario if scenario is not None else Scenario(),
+                       **options) -> 'DetailedMultimachineSimulator':
+        return DetailedMultimachineSimulator(self, scenario if scenario is not None else Scenario(),
                                              h_s=h_s, **options)
 
 
@@ -185,15 +185,15 @@ class _Reduced:
 _PRE_FAULT = Topology()
 
 
-class MultimachineDetailedSimulator(DetailedPlant):
-    """Step API (tcsc_sim.simulator.Simulator) for ``MultimachineDetailedCase``.
+class DetailedMultimachineSimulator(DetailedPlantBase):
+    """Step API (tcsc_sim.simulator.Simulator) for ``DetailedMultimachineCase``.
 
     options: ``substeps`` (integration steps per control sample), ``newton_tol``.
     """
 
     plant_label = 'detailed multimachine plant'
 
-    def __init__(self, case: MultimachineDetailedCase, scenario: Scenario, h_s: float = 1 / 60,
+    def __init__(self, case: DetailedMultimachineCase, scenario: Scenario, h_s: float = 1 / 60,
                  substeps: int | None = None, newton_tol: float = 1e-8):
         super().__init__(case, scenario, h_s, substeps, newton_tol)
         net = case.network
@@ -214,7 +214,7 @@ class MultimachineDetailedSimulator(DetailedPlant):
         self._pmods = scenario.of_type(MechanicalPowerModulation)
         self._reduced_cache: dict = {}
         self._rel0 = self.eq.x0[DELTA] - self.eq.x0[DELTA, self.ref]
-        #: added to the equilibrium rotor angles at reset (round-off ensembles, tcsc_sim.ensemble)
+        #: added to the equilibrium rotor angles at reset (round-off ensembles, tcsc_sim.routines.ensemble)
         self.angle_offset_rad = np.zeros(self.eq.x0.shape[1])
         self._start()
 
@@ -405,16 +405,16 @@ class MultimachineDetailedSimulator(DetailedPlant):
 
 # ---- analysis --------------------------------------------------------------------------------
 
-def linearize(case: MultimachineDetailedCase, u=None, eps: float = 1e-6) -> np.ndarray:
+def linearize(case: DetailedMultimachineCase, u=None, eps: float = 1e-6) -> np.ndarray:
     """A = ∂f/∂x (44 × 44) at the equilibrium, pre-fault network, central differences."""
     sim = case.make_simulator(Scenario())
     u = np.zeros(sim.n_tcsc) if u is None else np.asarray(u, dtype=float)
     return sim.state_matrix(u, eps)
 
 
-def electromechanical_modes(case: MultimachineDetailedCase, min_rotor_share: float = 0.3):
+def electromechanical_modes(case: DetailedMultimachineCase, min_rotor_share: float = 0.3):
     """Oscillatory modes of the 44-state linearization whose participation is mostly in the
-    machines' ω and δ (``tcsc_sim.modes.Mode`` records, by frequency)."""
+    machines' ω and δ (``tcsc_sim.routines.modes.Mode`` records, by frequency)."""
     ng = case.n_gen
     rotor = tuple(OMEGA * ng + m for m in range(ng)) + tuple(DELTA * ng + m for m in range(ng))
     names = [f'{s}_{m + 1}' for s in STATE_NAMES for m in range(ng)]

@@ -7,12 +7,12 @@ import pytest
 from tcsc_sim.case import load_case
 from tcsc_sim.events import (Fault, LineTrip, MechanicalPowerModulation, ParameterOverride,
                              Scenario, ScenarioError, VoltageModulation)
-from tcsc_sim.metrics import matrix_pencil_modes
-from tcsc_sim.network import build_psp_network
+from tcsc_sim.routines.metrics import matrix_pencil_modes
+from tcsc_sim.grid.network import build_psp_network
 from tcsc_sim.simulator import make_simulator, run_closed_loop
 
 #: the ±0.5 p.u. (and wider) ranges of the first package version over-compensate most lines; the
-#: network-algebra and location tests below keep them on purpose (tcsc_sim.tcsc_rating)
+#: network-algebra and location tests below keep them on purpose (tcsc_sim.grid.tcsc_rating)
 LEGACY = 'legacy ±0.5 p.u. range, network algebra / location test'
 
 
@@ -151,8 +151,8 @@ def test_transconductance_free_plant_option(case):
 @pytest.mark.parametrize('faulted', [(), (6,), (3,)])
 def test_low_rank_u_update_is_exact(case, faulted):
     """The per-command Woodbury update of Yred(u) and W(u) equals the direct PSP solve."""
-    from tcsc_sim.multimachine_case import Tcsc
-    from tcsc_sim.classical import ClassicalMultimachineSimulator
+    from tcsc_sim.grid.multimachine_case import Tcsc
+    from tcsc_sim.plants.classical_multimachine import ClassicalMultimachineSimulator
     for c in (case, case.with_tcscs([Tcsc((6, 7), -.5, .5, allow_overcompensation=LEGACY),
                                      Tcsc((6, 8), -.5, .5, allow_overcompensation=LEGACY),
                                      Tcsc((4, 8), -1, 1, allow_overcompensation=LEGACY)])):
@@ -172,7 +172,7 @@ def test_against_an_independent_reference_solution(case):
     simulator (PSP / Woodbury / generated RK6), with a fault, a line trip and a held u != 0."""
     from scipy.integrate import solve_ivp
 
-    from tcsc_sim.network import full_bus_voltages, operating_conditions
+    from tcsc_sim.grid.network import full_bus_voltages, operating_conditions
 
     op = operating_conditions(case)
     E, Pm = np.abs(op.E), op.Pm

@@ -1,6 +1,6 @@
 """Small-signal modes of a state matrix: eigenvalues, frequency, damping ratio, participation.
 
-Every plant's linearization ends here: the classical multimachine model (``tcsc_sim.analysis``,
+Every plant's linearization ends here: the classical multimachine model (``tcsc_sim.routines.linearization``,
 the linearization of (2.51)-(2.52)), the detailed SMIB (Sec. 2.2, ``detailed_smib.small_signal``)
 and the detailed multimachine plant (Sec. 2.3, ``detailed_multimachine.electromechanical_modes``).
 

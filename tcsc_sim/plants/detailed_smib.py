@@ -45,16 +45,16 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from tcsc_sim.case import CaseError, _keys, _num
-from tcsc_sim.cct import bisect_clearing_time
-from tcsc_sim.detailed_plant import DetailedPlant
+from tcsc_sim.routines.cct import bisect_clearing_time
+from tcsc_sim.plants.detailed_base import DetailedPlantBase
 from tcsc_sim.events import (Fault, MechanicalPowerModulation, Scenario, ScenarioError, Topology,
                              VoltageModulation, require_no_circuit)
-from tcsc_sim.machine_detailed import (DELTA, EF, ID, IF, IQ, OMEGA, STATE_NAMES, VR, AvrParams,
+from tcsc_sim.plants.machine_detailed import (DELTA, EF, ID, IF, IQ, OMEGA, STATE_NAMES, VR, AvrParams,
                                        DetailedMachine, MachineDataError, MachineParams,
                                        avr_from_dict, machine_from_dict)
-from tcsc_sim.modes import Mode, eigen_modes
+from tcsc_sim.routines.modes import Mode, eigen_modes
 from tcsc_sim.sample import Sample
-from tcsc_sim.stiff import batched_fd_jacobian
+from tcsc_sim.plants.stiff import batched_fd_jacobian
 
 TERMINAL_BUS = 1
 INFINITE_BUS = 2
@@ -71,7 +71,7 @@ class SmibEquilibrium:
 
 
 @dataclass
-class SmibDetailedCase:
+class DetailedSmibCase:
     """The Chapter 5 SMIB plant (see the module docstring for the conventions)."""
 
     name: str = 'smib_detailed'
@@ -91,7 +91,7 @@ class SmibDetailedCase:
 
     # ---- construction ------------------------------------------------------------------------
     @classmethod
-    def from_dict(cls, data: dict, source: str = '<dict>') -> 'SmibDetailedCase':
+    def from_dict(cls, data: dict, source: str = '<dict>') -> 'DetailedSmibCase':
         _keys(source, 'case', data, {'model'},
               {'name', 'description', 'machine', 'avr', 'lines', 'tcsc', 'operating_point',
                'integration'})
@@ -140,7 +140,7 @@ class SmibDetailedCase:
             raise CaseError(f'{s}: operating_point: no valid equilibrium: {exc}') from None
 
     def with_operating_point(self, p_pu: float, q_pu: float, vt_pu: float | None = None
-                             ) -> 'SmibDetailedCase':
+                             ) -> 'DetailedSmibCase':
         new = replace(self, p_pu=p_pu, q_pu=q_pu, vt_pu=self.vt_pu if vt_pu is None else vt_pu)
         new._validate()
         return new
@@ -197,8 +197,8 @@ class SmibDetailedCase:
 
     # ---- simulator ---------------------------------------------------------------------------
     def make_simulator(self, scenario: Scenario | None = None, h_s: float = 1 / 60,
-                       **options) -> 'SmibDetailedSimulator':
-        return SmibDetailedSimulator(self, scenario if scenario is not None else Scenario(),
+                       **options) -> 'DetailedSmibSimulator':
+        return DetailedSmibSimulator(self, scenario if scenario is not None else Scenario(),
                                      h_s=h_s, **options)
 
 
@@ -215,8 +215,8 @@ class _Config:
 _PRE_FAULT = _Config(None, 0)
 
 
-class SmibDetailedSimulator(DetailedPlant):
-    """Step API (tcsc_sim.simulator.Simulator) for ``SmibDetailedCase``.
+class DetailedSmibSimulator(DetailedPlantBase):
+    """Step API (tcsc_sim.simulator.Simulator) for ``DetailedSmibCase``.
 
     options: ``substeps`` (integration steps per control sample, default the case's),
     ``newton_tol`` (default 1e-8).
@@ -228,7 +228,7 @@ class SmibDetailedSimulator(DetailedPlant):
     plant_label = 'detailed SMIB'
     batched_linearization = False
 
-    def __init__(self, case: SmibDetailedCase, scenario: Scenario, h_s: float = 1 / 60,
+    def __init__(self, case: DetailedSmibCase, scenario: Scenario, h_s: float = 1 / 60,
                  substeps: int | None = None, newton_tol: float = 1e-8):
         super().__init__(case, scenario, h_s, substeps, newton_tol)
         self.u_min = np.array([case.u_min])
@@ -238,7 +238,7 @@ class SmibDetailedSimulator(DetailedPlant):
         self.eq = case.equilibrium(machine, avr)
         self._vmods = scenario.of_type(VoltageModulation)
         self._pmods = scenario.of_type(MechanicalPowerModulation)
-        #: added to the equilibrium rotor angles at reset (round-off ensembles, tcsc_sim.ensemble)
+        #: added to the equilibrium rotor angles at reset (round-off ensembles, tcsc_sim.routines.ensemble)
         self.angle_offset_rad = np.zeros(1)
         self._start()
 
@@ -398,7 +398,7 @@ class SmibDetailedSimulator(DetailedPlant):
 ROTOR_STATES = (OMEGA, DELTA)
 
 
-def linearize(case: SmibDetailedCase, u: float = 0.0, eps: float = 1e-6) -> np.ndarray:
+def linearize(case: DetailedSmibCase, u: float = 0.0, eps: float = 1e-6) -> np.ndarray:
     """A = ∂f/∂x at the equilibrium (central differences, pre-fault network)."""
     return case.make_simulator(Scenario()).state_matrix(u, eps)
 
@@ -408,13 +408,13 @@ def _modes(a: np.ndarray) -> list[Mode]:
                        rotor_states=ROTOR_STATES, order='frequency')
 
 
-def small_signal(case: SmibDetailedCase) -> dict:
+def small_signal(case: DetailedSmibCase) -> dict:
     """Eigenvalues of the detailed SMIB with the AVR, and with EF held constant (AVR removed).
 
     Returns
     -------
     dict
-        'with_avr', 'without_avr': lists of ``tcsc_sim.modes.Mode`` by frequency;
+        'with_avr', 'without_avr': lists of ``tcsc_sim.routines.modes.Mode`` by frequency;
         'rotor_with_avr', 'rotor_without_avr': the oscillatory mode with the largest ω/δ
         participation; 'eigenvalues_with_avr', 'eigenvalues_without_avr': all eigenvalues.
     """
@@ -427,7 +427,7 @@ def small_signal(case: SmibDetailedCase) -> dict:
             'eigenvalues_without_avr': np.linalg.eigvals(a7)}
 
 
-def loses_synchronism(case: SmibDetailedCase, fault_s: float, duration_s: float = 5.0,
+def loses_synchronism(case: DetailedSmibCase, fault_s: float, duration_s: float = 5.0,
                       trip: bool = True, bus: int = TERMINAL_BUS, **options) -> bool:
     """Uncontrolled run (u = 0) of a fault at t = 0 lasting fault_s, optionally opening line 1-2."""
     sc = Scenario(events=(Fault(bus, 0.0, fault_s, trip_line=(1, 2) if trip else None),),
@@ -440,9 +440,9 @@ def loses_synchronism(case: SmibDetailedCase, fault_s: float, duration_s: float 
     return False
 
 
-def critical_clearing_time(case: SmibDetailedCase, tol_s: float = 1e-3, t_max_s: float = 0.5,
+def critical_clearing_time(case: DetailedSmibCase, tol_s: float = 1e-3, t_max_s: float = 0.5,
                            **kw) -> float | None:
-    """Largest stable fault duration by the ``tcsc_sim.cct`` bisection to ``tol_s`` over
+    """Largest stable fault duration by the ``tcsc_sim.routines.cct`` bisection to ``tol_s`` over
     [0, t_max_s]; None if t_max_s is still stable. ``kw`` go to ``loses_synchronism``."""
     res = bisect_clearing_time(lambda t: not loses_synchronism(case, t, **kw), 0.0, t_max_s, tol_s,
                                check_lower=False)

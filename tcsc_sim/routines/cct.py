@@ -90,7 +90,7 @@ def is_stable_after_fault(case, fault_bus: int, clearing_s: float, *, controller
                           member=None, **sim_options) -> bool:
     """True if the run with a fault at t = 0 cleared after ``clearing_s`` stays inside Omega_x.
 
-    ``member``: a ``tcsc_sim.ensemble.Member`` whose initial-angle offsets the plant starts from.
+    ``member``: a ``tcsc_sim.routines.ensemble.Member`` whose initial-angle offsets the plant starts from.
     """
     from tcsc_sim.simulator import make_simulator, run_closed_loop
 

@@ -16,19 +16,19 @@ import numpy as np
 from tcsc_sim.case import CaseError
 
 if TYPE_CHECKING:
-    from tcsc_sim.multimachine_case import MultimachineCase
+    from tcsc_sim.grid.multimachine_case import ClassicalMultimachineCase
 
 
 class PowerFlowError(RuntimeError):
     """Newton-Raphson did not converge (message gives iterations and the final mismatch)."""
 
 
-def line_admittance(case: MultimachineCase, line) -> complex:
+def line_admittance(case: ClassicalMultimachineCase, line) -> complex:
     """Series admittance of ``line`` at nominal TCSC compensation."""
     return 1.0 / case.tcsc_line_impedance(line)
 
 
-def build_ybus(case: MultimachineCase, *, out_of_service=(),
+def build_ybus(case: ClassicalMultimachineCase, *, out_of_service=(),
                shunts: dict[int, complex] | None = None) -> np.ndarray:
     """Ybus (N x N, case bus order) of the lines (charging included), plus optional bus shunts.
 
@@ -62,7 +62,7 @@ def bus_injections(Y: np.ndarray, V: np.ndarray) -> np.ndarray:
     return V * np.conj(Y @ V)
 
 
-def line_flows(case: MultimachineCase, V: np.ndarray) -> list[dict]:
+def line_flows(case: ClassicalMultimachineCase, V: np.ndarray) -> list[dict]:
     """Flow at the from end of each line: {from, to, p_pu, q_pu} (S_from = V_f conj(I_f))."""
     idx = case.bus_index
     out = []
@@ -92,11 +92,11 @@ class PowerFlowResult:
         return np.angle(self.V)
 
 
-def slack_bus(case: MultimachineCase) -> int:
+def slack_bus(case: ClassicalMultimachineCase) -> int:
     return case.slack_bus if case.slack_bus is not None else case.generators[case.reference].bus
 
 
-def scheduled_injections(case: MultimachineCase) -> np.ndarray:
+def scheduled_injections(case: ClassicalMultimachineCase) -> np.ndarray:
     """Scheduled complex injections (generator P scheduled minus loads; Q of PQ loads)."""
     idx = case.bus_index
     S = np.zeros(len(idx), dtype=complex)
@@ -108,7 +108,7 @@ def scheduled_injections(case: MultimachineCase) -> np.ndarray:
     return S
 
 
-def solve_power_flow(case: MultimachineCase, *, tol: float = 1e-12, max_iter: int = 30,
+def solve_power_flow(case: ClassicalMultimachineCase, *, tol: float = 1e-12, max_iter: int = 30,
                      V0: np.ndarray | None = None) -> PowerFlowResult:
     """Newton-Raphson power flow in polar coordinates (slack / PV / PQ)."""
     idx = case.bus_index
@@ -153,14 +153,14 @@ def solve_power_flow(case: MultimachineCase, *, tol: float = 1e-12, max_iter: in
                          f'(max mismatch {mismatch:.3e} p.u.)')
 
 
-def given_voltages(case: MultimachineCase) -> np.ndarray:
+def given_voltages(case: ClassicalMultimachineCase) -> np.ndarray:
     if case.powerflow is None:
         raise CaseError(f'{case.source}: powerflow: the case has no printed solution')
     return np.array([case.powerflow[b][0] * np.exp(1j * case.powerflow[b][1])
                      for b in case.bus_numbers])
 
 
-def operating_point(case: MultimachineCase) -> np.ndarray:
+def operating_point(case: ClassicalMultimachineCase) -> np.ndarray:
     """Bus voltages used to initialize the dynamics (given or solved, per ``case.initialization``)."""
     if case.initialization == 'given':
         return given_voltages(case)

@@ -48,7 +48,7 @@ from tcsc_sim.events import (Fault, LineTrip, MechanicalPowerModulation, Paramet
                              Scenario, ScenarioError, VoltageModulation)
 from tcsc_sim.sample import Sample
 
-__all__ = ['SmibClassicalCase', 'SmibClassicalSimulator', 'SmibInputError']
+__all__ = ['ClassicalSmibCase', 'ClassicalSmibSimulator', 'SmibInputError']
 
 OVERRIDABLE = ('D', 'M', 'E', 'V', 'Tm')
 BUSES = (1, 2, 3, 4)
@@ -59,7 +59,7 @@ class SmibInputError(ValueError):
 
 
 @dataclass(frozen=True)
-class SmibClassicalCase:
+class ClassicalSmibCase:
     """Data of the Chapter 3 SMIB (Sec 3.7). Reactances in p.u., M in s, angles in rad.
 
     ``compensation_min``/``compensation_max`` are the TCSC range as fractions of Xe (0-100 % in the
@@ -99,7 +99,7 @@ class SmibClassicalCase:
     def u_max(self) -> float:
         return self._u_at(self.compensation_max)
 
-    def with_overrides(self, **values: float) -> 'SmibClassicalCase':
+    def with_overrides(self, **values: float) -> 'ClassicalSmibCase':
         """A copy with some parameters changed (validated like the YAML)."""
         data = self.to_dict()
         for key, value in values.items():
@@ -109,7 +109,7 @@ class SmibClassicalCase:
             if section is None:
                 raise CaseError(f'{self.name}: cannot override {key!r}')
             data[section][key] = value
-        return SmibClassicalCase.from_dict(data, f'{self.name} (overridden)')
+        return ClassicalSmibCase.from_dict(data, f'{self.name} (overridden)')
 
     def to_dict(self) -> dict:
         return {
@@ -125,7 +125,7 @@ class SmibClassicalCase:
         }
 
     @classmethod
-    def from_dict(cls, data: dict, source: str = '<dict>') -> 'SmibClassicalCase':
+    def from_dict(cls, data: dict, source: str = '<dict>') -> 'ClassicalSmibCase':
         d = _keys(source, 'case', data, {'model', 'network', 'machine', 'infinite_bus', 'tcsc'},
                   {'name', 'description', 'omega_b'})
         if d['model'] != 'smib_classical':
@@ -172,8 +172,8 @@ class SmibClassicalCase:
                    description=str(d.get('description', '')))
 
     def make_simulator(self, scenario: Scenario | None = None, h_s: float = 0.01,
-                       **options: Any) -> 'SmibClassicalSimulator':
-        return SmibClassicalSimulator(self, scenario, h_s=h_s, **options)
+                       **options: Any) -> 'ClassicalSmibSimulator':
+        return ClassicalSmibSimulator(self, scenario, h_s=h_s, **options)
 
 
 @dataclass
@@ -185,17 +185,17 @@ class _PlantParams:
     Tm: float
 
 
-class SmibClassicalSimulator:
+class ClassicalSmibSimulator:
     """Step API over the classical SMIB (Simulator protocol of tcsc_sim.simulator)."""
 
     n_tcsc = 1
     machine_ids = (1,)
 
-    def __init__(self, case: SmibClassicalCase, scenario: Scenario | None = None,
+    def __init__(self, case: ClassicalSmibCase, scenario: Scenario | None = None,
                  h_s: float = 0.01, integrator: str = 'rk4', substeps: int = 10,
                  slip_limit_rad: float = math.pi) -> None:
-        if not isinstance(case, SmibClassicalCase):
-            raise CaseError(f'SmibClassicalSimulator needs a SmibClassicalCase, got {type(case).__name__}')
+        if not isinstance(case, ClassicalSmibCase):
+            raise CaseError(f'ClassicalSmibSimulator needs a ClassicalSmibCase, got {type(case).__name__}')
         if not (isinstance(h_s, (int, float)) and math.isfinite(h_s) and h_s > 0):
             raise ValueError(f'h_s must be a positive number of seconds, got {h_s!r}')
         if integrator not in ('rk4', 'accurate', 'euler', 'euler_semi'):
@@ -211,7 +211,7 @@ class SmibClassicalSimulator:
         self.slip_limit_rad = float(slip_limit_rad)
         self.u_min = np.array([case.u_min])
         self.u_max = np.array([case.u_max])
-        #: added to the equilibrium rotor angle at reset (round-off ensembles, tcsc_sim.ensemble)
+        #: added to the equilibrium rotor angle at reset (round-off ensembles, tcsc_sim.routines.ensemble)
         self.angle_offset_rad = np.zeros(1)
         self._faults: list[Fault] = []
         self._vmods: list[VoltageModulation] = []
@@ -378,12 +378,12 @@ class SmibClassicalSimulator:
         return not self.lost_synchronism
 
 
-def load_chapter3_case() -> SmibClassicalCase:
+def load_chapter3_case() -> ClassicalSmibCase:
     """The built-in Chapter 3 case (convenience wrapper around tcsc_sim.case.load_case)."""
     from tcsc_sim.case import load_case
 
     case = load_case('smib_classical')
-    if not isinstance(case, SmibClassicalCase):
+    if not isinstance(case, ClassicalSmibCase):
         raise CaseError(f'built-in smib_classical loaded as {type(case).__name__}')
     return case
 

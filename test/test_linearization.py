@@ -5,16 +5,16 @@ import numpy as np
 import pytest
 
 from tcsc_control.lyapunov import LyapunovDamping
-from tcsc_sim.analysis import linearize, machine_participation, modes, power_jacobians
-from tcsc_sim.cct import critical_clearing_time
+from tcsc_sim.routines.linearization import linearize, machine_participation, modes, power_jacobians
+from tcsc_sim.routines.cct import critical_clearing_time
 from tcsc_sim.case import load_case
-from tcsc_sim.multimachine_case import Tcsc
+from tcsc_sim.grid.multimachine_case import Tcsc
 from tcsc_sim.events import Fault, Scenario
-from tcsc_sim.network import build_psp_network, initial_conditions
+from tcsc_sim.grid.network import build_psp_network, initial_conditions
 from tcsc_sim.simulator import make_simulator, run_closed_loop
 
 #: the ±0.5 p.u. (and wider) ranges of the first package version over-compensate most lines; the
-#: network-algebra and location tests below keep them on purpose (tcsc_sim.tcsc_rating)
+#: network-algebra and location tests below keep them on purpose (tcsc_sim.grid.tcsc_rating)
 LEGACY = 'legacy ±0.5 p.u. range, network algebra / location test'
 
 
@@ -107,7 +107,7 @@ def test_cct_brackets_the_chapter4_contingencies(case, bus, lo, hi):
     assert res.unstable_at_s - res.stable_at_s <= 1e-3
     assert lo < res.cct_cycles < hi
     # consistent with direct runs just below and above
-    from tcsc_sim.cct import is_stable_after_fault
+    from tcsc_sim.routines.cct import is_stable_after_fault
     assert is_stable_after_fault(case, bus, res.stable_at_s, duration_s=5.0)
     assert not is_stable_after_fault(case, bus, res.unstable_at_s, duration_s=5.0)
 
@@ -153,7 +153,7 @@ def test_tcsc_sensitivity_by_location(case):
 
 
 def test_equilibrium_solver(case):
-    from tcsc_sim.analysis import find_equilibrium
+    from tcsc_sim.routines.linearization import find_equilibrium
     from tcsc_sim.events import LineTrip
     e = find_equilibrium(case)
     assert e.iterations == 0 and e.omega_pu == 1.0          # the case point is an equilibrium

@@ -13,7 +13,7 @@ Two formulations:
 
 Outputs C: relative rotor angles (rad). B: d(dx/dt)/du per TCSC.
 
-The eigen-analysis is ``tcsc_sim.modes`` and the critical clearing time ``tcsc_sim.cct``; both are
+The eigen-analysis is ``tcsc_sim.routines.modes`` and the critical clearing time ``tcsc_sim.routines.cct``; both are
 re-exported here (``Mode``, ``critical_clearing_time``, ``is_stable_after_fault``, ``CctResult``)
 for the importers of this module.
 """
@@ -25,11 +25,11 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from tcsc_sim.events import Scenario
-from tcsc_sim.modes import Mode, eigen_modes, participation_factors
-from tcsc_sim.network import PSPNetwork, build_psp_network, operating_conditions
+from tcsc_sim.routines.modes import Mode, eigen_modes, participation_factors
+from tcsc_sim.grid.network import PSPNetwork, build_psp_network, operating_conditions
 
 if TYPE_CHECKING:
-    from tcsc_sim.multimachine_case import MultimachineCase
+    from tcsc_sim.grid.multimachine_case import ClassicalMultimachineCase
 
 
 @dataclass
@@ -87,7 +87,7 @@ class Equilibrium:
     iterations: int
 
 
-def find_equilibrium(case: MultimachineCase, u=None, *, out_of_service=(),
+def find_equilibrium(case: ClassicalMultimachineCase, u=None, *, out_of_service=(),
                      transconductances: bool = True, delta_guess: np.ndarray | None = None,
                      tol: float = 1e-12, max_iter: int = 50) -> Equilibrium:
     """Steady state of the plant (all machines integrated, damping D_i (omega_i - 1)).
@@ -131,7 +131,7 @@ def find_equilibrium(case: MultimachineCase, u=None, *, out_of_service=(),
                            'Newton iterations)')
 
 
-def linearize(case: MultimachineCase, *, transconductances: bool = True, u0=None,
+def linearize(case: ClassicalMultimachineCase, *, transconductances: bool = True, u0=None,
               formulation: str = 'absolute', delta_abs: np.ndarray | None = None,
               net: PSPNetwork | None = None, D: np.ndarray | None = None,
               g_zero_stage: str = 'psp') -> LinearModel:
@@ -196,7 +196,7 @@ def linearize(case: MultimachineCase, *, transconductances: bool = True, u0=None
 
 def modes(model: LinearModel, *, min_freq_hz: float = 1e-3, top_participants: int = 3) -> list[Mode]:
     """Oscillatory modes (Im > 0) of ``model.A``, lowest damping ratio first, with participation
-    factors by state name (``tcsc_sim.modes.eigen_modes``)."""
+    factors by state name (``tcsc_sim.routines.modes.eigen_modes``)."""
     return eigen_modes(model.A, model.state_names, min_freq_hz=min_freq_hz,
                        top_participants=top_participants, order='damping')
 

@@ -33,13 +33,13 @@ import numpy as np
 
 from tcsc_sim.events import (Fault, MechanicalPowerModulation, ParameterOverride, Scenario,
                              ScenarioError, Topology, VoltageModulation, require_no_circuit)
-from tcsc_sim.integrators import classical_advance, classical_advance_numpy, get_tableau
-from tcsc_sim.network import (NetworkError, PSPNetwork, build_psp_network, line_admittance_of,
+from tcsc_sim.plants.integrators import classical_advance, classical_advance_numpy, get_tableau
+from tcsc_sim.grid.network import (NetworkError, PSPNetwork, build_psp_network, line_admittance_of,
                               operating_conditions)
 from tcsc_sim.sample import Sample
 
 if TYPE_CHECKING:
-    from tcsc_sim.multimachine_case import MultimachineCase
+    from tcsc_sim.grid.multimachine_case import ClassicalMultimachineCase
 
 PARAMETER_NAMES = ('D', 'M', 'Pm', 'E')
 _TIME_TOL = 1e-9
@@ -62,7 +62,7 @@ class ClassicalMultimachineSimulator:
       studies) and takes Pm from that network so that the start is still an equilibrium.
     """
 
-    def __init__(self, case: MultimachineCase, scenario: Scenario | None = None, *,
+    def __init__(self, case: ClassicalMultimachineCase, scenario: Scenario | None = None, *,
                  h_s: float = 1 / 60, substeps: int = 1, method: str = 'rk6',
                  backend: str = 'auto', transconductances: bool = True) -> None:
         if not (isinstance(h_s, (int, float)) and math.isfinite(h_s) and h_s > 0):
@@ -95,7 +95,7 @@ class ClassicalMultimachineSimulator:
                 .electrical_power(self.delta0, np.zeros(self.n_tcsc))
         self.M = np.array([g.M for g in case.generators], dtype=float)
         self.D = np.array([g.D for g in case.generators], dtype=float)
-        #: added to the equilibrium rotor angles at reset (round-off ensembles, tcsc_sim.ensemble)
+        #: added to the equilibrium rotor angles at reset (round-off ensembles, tcsc_sim.routines.ensemble)
         self.angle_offset_rad = np.zeros(case.n_gen)
         self._apply_overrides()
         self._E_list = self.E.tolist()

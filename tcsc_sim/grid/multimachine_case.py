@@ -1,9 +1,9 @@
 """The classical multimachine case (Sec. 2.5, Appendix B): buses, lines, loads, generators, TCSCs.
 
-``MultimachineCase`` is the ``multimachine_classical`` model of the case registry
+``ClassicalMultimachineCase`` is the ``multimachine_classical`` model of the case registry
 (``tcsc_sim.case``); its YAML fields are documented in ``tcsc_sim/cases/four_machine.yaml``. A
 TCSC is rated either by its incremental series susceptance bounds ``u_min``/``u_max`` or by the
-compensation of its line's reactance (``tcsc_sim.tcsc_rating``).
+compensation of its line's reactance (``tcsc_sim.grid.tcsc_rating``).
 """
 from __future__ import annotations
 
@@ -15,11 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from tcsc_sim import tcsc_rating
+from tcsc_sim.grid import tcsc_rating
 from tcsc_sim.case import CaseError, _int, _keys, _list, _num, plant_class
 from tcsc_sim.events import ScenarioError, parse_line
 
-__all__ = ['Bus', 'Generator', 'Line', 'Load', 'MultimachineCase', 'StabilityRegion', 'Tcsc']
+__all__ = ['Bus', 'Generator', 'Line', 'Load', 'ClassicalMultimachineCase', 'StabilityRegion', 'Tcsc']
 
 
 @dataclass(frozen=True)
@@ -67,7 +67,7 @@ class Tcsc:
                                            # subtracted from the line's x_pu (x_pu = uncompensated line)
     #: (capacitive_max, inductive_max) of X0 when rated by compensation (None: by u_min / u_max)
     compensation: tuple[float, float] | None = None
-    #: non-empty: the case's reason for bounds that over-compensate the line (tcsc_sim.tcsc_rating)
+    #: non-empty: the case's reason for bounds that over-compensate the line (tcsc_sim.grid.tcsc_rating)
     allow_overcompensation: str = ''
 
 
@@ -80,7 +80,7 @@ class StabilityRegion:
 
 
 @dataclass
-class MultimachineCase:
+class ClassicalMultimachineCase:
     """Classical multimachine case (Sec. 2.5, Appendix B).
 
     Generators are listed in case order; ``reference`` (0-based index into ``generators``) is the
@@ -132,7 +132,7 @@ class MultimachineCase:
         raise CaseError(f'{self.source}: no line {a}-{b}; lines: '
                         f'{[f"{l.from_bus}-{l.to_bus}" for l in self.lines]}')
 
-    def with_tcscs(self, tcscs: list[Tcsc]) -> 'MultimachineCase':
+    def with_tcscs(self, tcscs: list[Tcsc]) -> 'ClassicalMultimachineCase':
         """A copy with another TCSC placement (validated)."""
         new = dataclasses.replace(self, tcscs=list(tcscs))
         new._validate()
@@ -140,7 +140,7 @@ class MultimachineCase:
 
     # ---- construction
     @classmethod
-    def from_dict(cls, data: dict, source: str = '<dict>') -> 'MultimachineCase':
+    def from_dict(cls, data: dict, source: str = '<dict>') -> 'ClassicalMultimachineCase':
         top_req = {'model', 'buses', 'lines', 'generators'}
         top_opt = {'name', 'description', 'loads', 'tcscs', 'reference_machine', 'slack_bus',
                    'powerflow', 'initialization', 'omega_b', 'f_hz', 'stability_region'}
@@ -335,7 +335,7 @@ class MultimachineCase:
         return complex(ln.r_pu, ln.x_pu - xc)
 
     def tcsc_rating(self, i: int) -> 'tcsc_rating.Rating':
-        """TCSC ``i``'s bounds with the line they act on (tcsc_sim.tcsc_rating)."""
+        """TCSC ``i``'s bounds with the line they act on (tcsc_sim.grid.tcsc_rating)."""
         t = self.tcscs[i]
         ln = self.line(*t.line)
         return tcsc_rating.Rating(t.u_min, t.u_max, ln.r_pu, ln.x_pu - t.nominal_compensation_pu,
@@ -353,7 +353,7 @@ class MultimachineCase:
 
 def _parse_tcsc(source: str, where: str, t: Any, lines: list) -> 'Tcsc':
     """One ``tcscs`` entry: the line, and the rating either as ``u_min``/``u_max`` or as
-    ``compensation: {capacitive_max, inductive_max}`` of the line's reactance (tcsc_sim.tcsc_rating)."""
+    ``compensation: {capacitive_max, inductive_max}`` of the line's reactance (tcsc_sim.grid.tcsc_rating)."""
     _keys(source, where, t, {'line'}, {'u_min', 'u_max', 'compensation', 'nominal_compensation_pu',
                                        'allow_overcompensation', 'overcompensation_reason'})
     line = t['line']
