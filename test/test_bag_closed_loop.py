@@ -1,5 +1,5 @@
 """A bag recorded during a lockstep closed-loop run over ROS analyses to the same metrics as the
-in-process run of the same scenario (issue 9 acceptance)."""
+in-process run of the same scenario."""
 from __future__ import annotations
 
 import math

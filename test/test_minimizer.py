@@ -1,4 +1,4 @@
-"""Tests of the shared complementary-DFP minimizer (SPEC §4.8)."""
+"""Tests of the shared complementary-DFP minimizer (Sec. 4.7)."""
 from __future__ import annotations
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""Explicit handling of late and missing measurement frames (issue 10 item 2), as a Controller wrapper.
+"""Explicit handling of late and missing measurement frames, as a Controller wrapper.
 
 The Chapter 4 controllers keep δ_{k-1} from the previous call (``MeasurementBuffer``), i.e. they
 assume consecutive frames. Over a lossy link the previous frame may be δ_{k-3}: the difference

@@ -1,4 +1,4 @@
-"""Coordination of the NMPC and the LQR (SPEC §4.7) and the registry factories of Chapter 4.
+"""Coordination of the NMPC and the LQR ((4.50)-(4.57)) and the registry factories of Chapter 4.
 
 Policies:
   (a) ``coordinated-switch``: fixed switching time (4.50): NMPC until T after reset, then LQR.

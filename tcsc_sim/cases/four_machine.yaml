@@ -1,4 +1,4 @@
-# Four-machine, eight-bus system of the dissertation's Appendix B (SPEC §6); Chapter 4 and §5.9.4.
+# Four-machine, eight-bus system of the dissertation's Appendix B; Chapter 4 and §5.9.4.
 # "Main features of the Northwest American power system" (ref. [32]). Per-unit on the system base.
 #
 # Fields (model: multimachine_classical, loaded by tcsc_sim.case.ClassicalMultimachineCase):

@@ -1,5 +1,5 @@
 # Four-machine system of Appendix B with every machine as the detailed 11-state model + IEEE Type I
-# AVR (44 states; SPEC §1(b), §5.9.4). Loaded by tcsc_sim.plants.detailed_multimachine.DetailedMultimachineCase.
+# AVR (44 states; Sec. 2.3, §5.9.4). Loaded by tcsc_sim.plants.detailed_multimachine.DetailedMultimachineCase.
 #
 # Fields (all optional except model):
 #   network_case: the classical case that supplies the network, loads, power flow, M, D, x'd and the

@@ -1,4 +1,4 @@
-# Chapter 3 classical single-machine infinite-bus system with a series TCSC (SPEC §1(c), §3.4).
+# Chapter 3 classical single-machine infinite-bus system with a series TCSC (Sec. 2.4, Sec. 3.7).
 # E∠δ --jX'd-- [1] --jXt-- [2] --TCSC (-jXc)-- [3] --jXe-- [4] infinite bus V∠0.
 # Be = 1/(X'd + Xt + Xe - Xc_nominal) = 1/3; the TCSC range 0-100 % of Xe gives
 # u ∈ [-0.04762, 0.06667] p.u.; Tm = E V Be sin(δe) = 0.252795 (computed when Tm is omitted).

@@ -1,4 +1,4 @@
-# Detailed SMIB of Chapter 5 (SPEC §1(a), Appendix A): 11-state current-space machine + IEEE Type I
+# Detailed SMIB of Chapter 5 (Sec. 2.2, Appendix A): 11-state current-space machine + IEEE Type I
 # AVR, two parallel lines to the infinite bus, the TCSC in line 0 (the one that stays in service).
 # Loaded by tcsc_sim.plants.detailed_smib.DetailedSmibCase. Bus 1 = generator terminal, bus 2 = infinite bus;
 # `trip_line: [1, 2]` opens the plain parallel line.
