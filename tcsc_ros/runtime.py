@@ -6,7 +6,6 @@ import time
 from typing import Any, Callable, Iterable, Sequence
 
 from tcsc_ros.env import apply_network_defaults
-from tcsc_sim.step_timer import StepTimer  # noqa: F401  (re-exported for the nodes)
 
 
 class NodeConfigError(ValueError):

@@ -29,7 +29,7 @@ import numpy as np
 
 from tcsc_sim.plant import PlantDescription
 from tcsc_sim.sample import Sample
-from tcsc_sim.step_timer import StepTimer
+from tcsc_sim.routines.latency import StepTimer
 
 MODES = ('lockstep', 'realtime')
 #: Wall time the start condition must hold before sample 0 goes out (both ends of every match set up).

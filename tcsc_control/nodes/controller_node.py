@@ -35,7 +35,8 @@ from std_msgs.msg import Float64MultiArray
 import msg_defs
 from msg_defs import MalformedMessage, decode, encode
 from tcsc_ros.qos import COMMAND_PUB_QOS, DIAGNOSTICS_QOS, MEASUREMENT_QOS
-from tcsc_ros.runtime import NodeConfigError, StepTimer, Throttle, check_choice, diagnostic_array
+from tcsc_ros.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array
+from tcsc_sim.routines.latency import StepTimer
 from tcsc_control.sample_assembly import SampleAssembler
 from tcsc_sim.sample import Sample
 from tcsc_sim.nodes.grid_params import declare_grid_parameters, float_param, plant_from_parameters
