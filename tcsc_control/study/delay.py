@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import tempfile
 import time
@@ -416,17 +417,7 @@ def ros_check(controllers: Iterable[str], contingencies: Iterable[str], delays: 
     controller node (in a ``/remote`` namespace), one process, localhost DDS. Each run is compared
     with the offline loop under the same seed; the controller node uses frames as they come, so the
     offline reference is the ``naive`` gap policy (identical to ``fill`` when nothing is lost)."""
-    import os
-
-    from tcsc_ros.env import apply_network_defaults
-    apply_network_defaults()
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-
-    from tcsc_control.channel.channel_node import ChannelNode
-    from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
-    from tcsc_sim.nodes.simulator_node import SimulatorNode
+    from tcsc_control.nodes.inprocess import run_channel_chain, unique_namespace
 
     rows: list[dict[str, Any]] = []
     tmp_dir = tempfile.TemporaryDirectory(prefix='tcsc_delay_ros_')
@@ -437,36 +428,14 @@ def ros_check(controllers: Iterable[str], contingencies: Iterable[str], delays: 
                 continue   # the STC node is not part of this check
             bus, cycles = CONTINGENCIES[cont].fault_bus, CONTINGENCIES[cont].cycles
             for d in delays:
-                ns = f'/delaystudy{os.getpid()}_{len(rows)}'
                 scen = {'case': 'four_machine', 'fault_bus': bus, 'fault_cycles': cycles, 'duration_s': duration_s}
-                ctx = Context()
-                rclpy.init(context=ctx)
-                ex = SingleThreadedExecutor(context=ctx)
-                nodes = []
                 t0 = time.perf_counter()
-                try:
-                    # trajectory_out: the node keeps its per-sample history only when it writes it
-                    sim = SimulatorNode(context=ctx, namespace=ns, parameter_overrides=_parameters(dict(
-                        scen, mode='lockstep', trajectory_out=os.path.join(tmp, f'run{len(rows)}.json'))))
-                    relay = ChannelNode(context=ctx, namespace=ns, parameter_overrides=_parameters(
-                        {'meas_delay_samples': int(d), 'meas_loss': float(loss),
-                         'cmd_delay_samples': int(computation_delay), 'seed': int(seed)}))
-                    node = CoordinatedControllerNode(context=ctx, namespace=ns + '/remote',
-                                                     parameter_overrides=_parameters(dict(scen, policy=ctrl)))
-                    nodes = [sim, relay, node]
-                    for n in nodes:
-                        ex.add_node(n)
-                    deadline = time.monotonic() + timeout_s
-                    while not sim.done and time.monotonic() < deadline:
-                        ex.spin_once(timeout_sec=0.05)
-                    hist = list(sim.session.history)
-                    counters = sim.counters()
-                    timeouts = relay.controller_timeouts
-                finally:
-                    for n in nodes:
-                        ex.remove_node(n)
-                        n.destroy_node()
-                    rclpy.shutdown(context=ctx)
+                out = run_channel_chain(scen, ctrl, namespace=unique_namespace('delaystudy', len(rows)),
+                                        trajectory_out=os.path.join(tmp, f'run{len(rows)}.json'),
+                                        meas_delay_samples=int(d), meas_loss=float(loss),
+                                        cmd_delay_samples=int(computation_delay), seed=int(seed),
+                                        timeout_s=timeout_s)
+                hist, counters, timeouts = out['history'], out['counters'], out['controller_timeouts']
                 wall = time.perf_counter() - t0
                 off = run_one(RunSpec(ctrl, cont, measurement_delay=int(d), computation_delay=int(computation_delay),
                                       loss=float(loss), seed=int(seed)), duration_s, 'naive')
@@ -490,13 +459,6 @@ def ros_check(controllers: Iterable[str], contingencies: Iterable[str], delays: 
                              f'{wall:.1f} s wall')
     tmp_dir.cleanup()
     return rows
-
-
-def _parameters(values: dict[str, Any]) -> list:
-    """ROS parameter overrides from a plain dict."""
-    from rclpy.parameter import Parameter
-
-    return [Parameter(k, value=v) for k, v in values.items()]
 
 
 def _offline_angles(ctrl: str, cont: str, d: int, c: int, loss: float, seed: int, duration_s: float) -> np.ndarray:
