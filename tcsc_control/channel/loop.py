@@ -18,7 +18,6 @@ same over ROS (same draws for the same seed), so the two can be compared sample 
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,6 +25,7 @@ import numpy as np
 
 from tcsc_control.channel.impairment import ImpairedChannel, ImpairmentConfig
 from tcsc_sim.sample import Sample
+from tcsc_sim.simulator import run_closed_loop
 
 
 @dataclass(frozen=True)
@@ -92,79 +92,86 @@ class ImpairedRun:
         return int(self.t_s.shape[0])
 
 
+class ImpairedLinks:
+    """A controller as the plant sees it through the measurement and command links (steps 1-4 of
+    the module doc), itself a controller for ``run_closed_loop``: ``compute(sample_k)`` returns
+    the command the actuator holds over [t_k, t_k+1].
+
+    ``controller`` None = nominal compensation (its zero commands still travel the command link).
+    """
+
+    def __init__(self, sim, controller, measurement: ImpairmentConfig, command: ImpairmentConfig,
+                 noise: MeasurementNoise, seed: int, u_min: np.ndarray, u_max: np.ndarray) -> None:
+        self.controller = controller
+        self.h = float(sim.h_s)
+        self.n_tcsc = int(sim.n_tcsc)
+        self.measurement, self.command, self.noise, self.seed = measurement, command, noise, int(seed)
+        self.lo, self.hi = np.asarray(u_min, float), np.asarray(u_max, float)
+        self._observe = getattr(controller, 'observe_plant_sample', None)
+        self.reset()
+
+    def reset(self) -> None:
+        self.meas = ImpairedChannel(self.measurement, self.h, seed=measurement_seed(self.seed), name='measurement')
+        self.cmd = ImpairedChannel(self.command, self.h, seed=command_seed(self.seed), name='command')
+        if self.controller is not None:
+            self.controller.reset()
+        self._std: np.ndarray | None = None
+        self._sizes: tuple[int, int] | None = None
+        self.u_hold = np.zeros(self.n_tcsc)
+        self.u_ctrl = np.zeros(self.n_tcsc)
+        self.last_used = -1
+        self.computed = self.held = self.out_of_order = self.age_max = 0
+
+    def compute(self, sample: Sample) -> np.ndarray:
+        if self._sizes is None:
+            self._sizes = (len(sample.rel_angles_rad), len(sample.speeds_pu))
+            if self.noise.any:
+                self._std = self.noise.frame_std(*self._sizes, self.n_tcsc)
+        n_ang, n_spd = self._sizes
+        t, k = sample.t_s, sample.k
+        if self._observe is not None:
+            self._observe(k)
+        self.meas.submit((sample.t_s, sample.k), t, values=frame_values(sample), noise_std=self._std)
+        for d in self.meas.poll(t):
+            t_j, j = d.payload
+            if j <= self.last_used:
+                self.out_of_order += 1
+                continue
+            self.last_used = j
+            if self.controller is None:
+                u = np.zeros(self.n_tcsc)
+            else:
+                s = frame_to_sample(d.values, j, t_j, n_ang, n_spd, self.n_tcsc, self.u_ctrl)
+                u = np.asarray(self.controller.compute(s), float).reshape(self.n_tcsc)
+                if not np.all(np.isfinite(u)):
+                    u = np.zeros(self.n_tcsc)   # the controller node's fallback
+            self.u_ctrl = np.clip(u, self.lo, self.hi)
+            self.computed += 1
+            self.cmd.submit((t_j, j), t, values=self.u_ctrl)
+        arrived = self.cmd.poll(t)
+        if arrived:
+            self.u_hold = arrived[-1].values
+            self.age_max = max(self.age_max, k - arrived[-1].payload[1])
+        else:
+            self.held += 1
+        return self.u_hold.copy()
+
+
 def run_impaired_loop(sim, controller, measurement: ImpairmentConfig | None = None,
                       command: ImpairmentConfig | None = None, noise: MeasurementNoise | None = None,
                       seed: int = 0, duration_s: float | None = None, stop_on_loss: bool = False,
                       u_min: np.ndarray | None = None, u_max: np.ndarray | None = None) -> ImpairedRun:
-    """Run ``controller`` on ``sim`` through the measurement and command links (see module doc).
+    """Run ``controller`` on ``sim`` through the measurement and command links (see module doc):
+    ``run_closed_loop`` with the controller wrapped in ``ImpairedLinks``.
 
     ``controller`` None = nominal compensation. ``u_pu[k]`` is the command held over [t_k, t_k+1].
     """
-    measurement = measurement or ImpairmentConfig()
-    command = command or ImpairmentConfig()
-    noise = noise or MeasurementNoise()
-    h = float(sim.h_s)
-    meas = ImpairedChannel(measurement, h, seed=measurement_seed(seed), name='measurement')
-    cmd = ImpairedChannel(command, h, seed=command_seed(seed), name='command')
-    if duration_s is None:
-        duration_s = sim.scenario.duration_s
-    n_steps = int(round(duration_s / h))
-    n_tcsc = int(sim.n_tcsc)
-    lo = np.asarray(sim.u_min if u_min is None else u_min, float)
-    hi = np.asarray(sim.u_max if u_max is None else u_max, float)
-    if controller is not None:
-        controller.reset()
-    observe = getattr(controller, 'observe_plant_sample', None)
-    t0 = time.perf_counter()
-    sample = sim.reset()
-    n_ang, n_spd = len(sample.rel_angles_rad), len(sample.speeds_pu)
-    std = noise.frame_std(n_ang, n_spd, n_tcsc) if noise.any else None
-    rows_t, rows_a, rows_w, rows_u = [sample.t_s], [sample.rel_angles_rad], [sample.speeds_pu], []
-    u_hold = np.zeros(n_tcsc)
-    u_ctrl = np.zeros(n_tcsc)
-    last_used = -1
-    computed = held = out_of_order = age_max = 0
-    lost_at = sample.t_s if sample.lost_synchronism else None
-    for _ in range(n_steps):
-        if lost_at is not None and stop_on_loss:
-            break
-        t, k = sample.t_s, sample.k
-        if observe is not None:
-            observe(k)
-        meas.submit((sample.t_s, sample.k), t, values=frame_values(sample), noise_std=std)
-        for d in meas.poll(t):
-            t_j, j = d.payload
-            if j <= last_used:
-                out_of_order += 1
-                continue
-            last_used = j
-            if controller is None:
-                u = np.zeros(n_tcsc)
-            else:
-                s = frame_to_sample(d.values, j, t_j, n_ang, n_spd, n_tcsc, u_ctrl)
-                u = np.asarray(controller.compute(s), float).reshape(n_tcsc)
-                if not np.all(np.isfinite(u)):
-                    u = np.zeros(n_tcsc)   # the controller node's fallback
-            u_ctrl = np.clip(u, lo, hi)
-            computed += 1
-            cmd.submit((t_j, j), t, values=u_ctrl)
-        arrived = cmd.poll(t)
-        if arrived:
-            u_hold = arrived[-1].values
-            age_max = max(age_max, k - arrived[-1].payload[1])
-        else:
-            held += 1
-        rows_u.append(u_hold.copy())
-        sample = sim.step(u_hold)
-        rows_t.append(sample.t_s)
-        rows_a.append(sample.rel_angles_rad)
-        rows_w.append(sample.speeds_pu)
-        if lost_at is None and sample.lost_synchronism:
-            lost_at = sample.t_s
-    rows_u.append(rows_u[-1] if rows_u else u_hold)
-    return ImpairedRun(t_s=np.array(rows_t), rel_angles_rad=np.array(rows_a, float),
-                       speeds_pu=np.array(rows_w, float), u_pu=np.array(rows_u, float),
-                       stable=lost_at is None, lost_synchronism_at_s=lost_at, computed=computed,
-                       held=held, out_of_order=out_of_order, command_age_samples_max=age_max,
-                       measurement_stats=meas.stats(), command_stats=cmd.stats(),
-                       wall_time_s=time.perf_counter() - t0)
+    links = ImpairedLinks(sim, controller, measurement or ImpairmentConfig(), command or ImpairmentConfig(),
+                          noise or MeasurementNoise(), seed,
+                          sim.u_min if u_min is None else u_min, sim.u_max if u_max is None else u_max)
+    run = run_closed_loop(sim, links, duration_s=duration_s, stop_on_loss=stop_on_loss)
+    return ImpairedRun(t_s=run.t_s, rel_angles_rad=run.rel_angles_rad, speeds_pu=run.speeds_pu,
+                       u_pu=run.u_pu, stable=run.stable, lost_synchronism_at_s=run.lost_synchronism_at_s,
+                       computed=links.computed, held=links.held, out_of_order=links.out_of_order,
+                       command_age_samples_max=links.age_max, measurement_stats=links.meas.stats(),
+                       command_stats=links.cmd.stats(), wall_time_s=run.wall_time_s)
