@@ -96,7 +96,7 @@ def test_fault_with_line_trip_changes_post_fault_network(case):
     d, _ = sim.state
     net = build_psp_network(case, out_of_service=[(7, 8)])
     assert np.allclose(tr.electrical_power_pu[-1], net.electrical_power(d, [0.0]), atol=1e-12)
-    assert sim.topology(2.0) == ((), ((7, 8),))
+    assert sim.topology(2.0) == ((), ((7, 8, '1'),))      # (faulted buses, circuits out)
 
 
 def test_line_trip_without_fault_moves_to_a_new_equilibrium(case):

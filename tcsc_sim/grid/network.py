@@ -190,8 +190,8 @@ def _as_bus_set(faulted_bus) -> set[int]:
     return {int(b) for b in faulted_bus}
 
 
-def line_admittance_of(case: ClassicalMultimachineCase, line: tuple[int, int]) -> complex:
-    """Series admittance (nominal compensation) of the line between the two buses."""
+def line_admittance_of(case: ClassicalMultimachineCase, line) -> complex:
+    """Series admittance (nominal compensation) of the line (from, to) or circuit (from, to, ckt)."""
     return 1.0 / case.tcsc_line_impedance(case.line(*line))
 
 
@@ -201,7 +201,9 @@ def build_psp_network(case: ClassicalMultimachineCase, *, transconductances: boo
     """PSP network of ``case`` for a topology (fault = grounded bus, lines out of service).
 
     ``transconductances=False`` sets every G of Yr1..Yr4 to zero after the first-stage reduction
-    (the controllers' design model (4.2)-(4.11)).
+    (the controllers' design model (4.2)-(4.11)). ``out_of_service``: (from, to) opens every
+    circuit between the buses, (from, to, ckt) one circuit. A TCSC in one circuit of a parallel
+    branch adds j u to that circuit only; at the bus level this is the same F_k = a_k a_k^T (2.62).
     """
     if op is None:
         op = operating_conditions(case)
@@ -211,11 +213,14 @@ def build_psp_network(case: ClassicalMultimachineCase, *, transconductances: boo
     for fb in faulted:
         if fb not in idx:
             raise NetworkError(f'fault bus {fb} is not a bus of the case; buses: {case.bus_numbers}')
-    off = {(min(a, b), max(a, b)) for a, b in out_of_service}
+    try:
+        off = case.circuits_out(out_of_service)
+    except ValueError as exc:
+        raise NetworkError(str(exc)) from None
     for t in case.tcscs:
-        if (min(t.line), max(t.line)) in off:
-            raise NetworkError(f'line {t.line[0]}-{t.line[1]} carries a TCSC and cannot be '
-                               'switched out in the PSP model')
+        if t.circuit_key in off:
+            raise NetworkError(f'line {t.line[0]}-{t.line[1]} (circuit {t.ckt!r}) carries a TCSC '
+                               'and cannot be switched out in the PSP model')
     Y = augmented_admittance(case, op, out_of_service=out_of_service)
     tcsc_buses = [tuple(t.line) for t in case.tcscs]
     flat = [b for pair in tcsc_buses for b in pair]

@@ -14,7 +14,8 @@ instants inside an interval split it into segments, each integrated with sub-ste
 explicit RK method (RK4 by default).
 
 Faults: a bolted fault grounds its bus (V = 0) between t_s and t_s + duration_s; ``trip_line``
-opens that line at clearing. Measurements at sample k use the network as it was just before t_k
+opens that line at clearing: (F, T, CKT) exactly that circuit, (F, T) every circuit between F and T
+(a ``LineTrip`` likewise). Measurements at sample k use the network as it was just before t_k
 (left limit), so an event at t_k takes effect right after sample k.
 
 Loss of synchronism: the case's region Omega_x, checked at every sample on the non-reference
@@ -32,7 +33,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from tcsc_sim.events import (Fault, MechanicalPowerModulation, ParameterOverride, Scenario,
-                             ScenarioError, Topology, VoltageModulation, require_no_circuit)
+                             ScenarioError, Topology, VoltageModulation)
 from tcsc_sim.plants.integrators import classical_advance, classical_advance_numpy, get_tableau
 from tcsc_sim.grid.network import (NetworkError, PSPNetwork, build_psp_network, line_admittance_of,
                               operating_conditions)
@@ -142,8 +143,7 @@ class ClassicalMultimachineSimulator:
     def _validate_scenario(self) -> None:
         case = self.case
         buses = set(case.bus_numbers)
-        lines = {ln.key for ln in case.lines}
-        tlines = {(min(t.line), max(t.line)) for t in case.tcscs}
+        tlines = {t.circuit_key for t in case.tcscs}
         for ev in self.scenario.events:
             if isinstance(ev, VoltageModulation):
                 raise ScenarioError('voltage_modulation needs an infinite bus; the multimachine '
@@ -156,26 +156,35 @@ class ClassicalMultimachineSimulator:
                     and not 1 <= ev.machine <= case.n_gen:
                 raise ScenarioError(f'mechanical_power_modulation machine {ev.machine} not in '
                                     f'1..{case.n_gen}')
+        lines = sorted({ln.key for ln in case.lines})
         for where, a, b, circuit in self.scenario.line_trips():
-            key = (min(a, b), max(a, b))
-            if key not in lines:
-                raise ScenarioError(f'trip of line {a}-{b}: no such line in {case.name}; lines: '
-                                    f'{sorted(lines)}')
-            if key in tlines:
-                raise ScenarioError(f'line {a}-{b} carries a TCSC; tripping it is not supported by '
-                                    'the classical PSP plant')
-            require_no_circuit(f'{where} {a}-{b}', circuit, case.name)
+            what = f'{a}-{b}' if circuit is None else f'{a}-{b}:{circuit}'
+            if not case.circuits(a, b):
+                raise ScenarioError(f'{where}: trip of line {what}: no such line in {case.name}; '
+                                    f'lines: {lines}')
+            try:
+                keys = case.circuit_keys((a, b) if circuit is None else (a, b, circuit))
+            except ValueError:
+                raise ScenarioError(f'{where}: trip of line {what}: {case.name} has no circuit '
+                                    f'{circuit!r} between {a} and {b}; circuits: '
+                                    f'{[ln.ckt for ln in case.circuits(a, b)]}') from None
+            if tlines & set(keys):
+                raise ScenarioError(f'{where}: line {what} carries a TCSC; tripping it is not '
+                                    'supported by the classical PSP plant')
 
     # ------------------------------------------------------------------ topology
     def topology(self, t: float) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
-        """(faulted buses, lines out of service) in force at time t (inside a segment)."""
+        """(faulted buses, circuits (min, max, ckt) out of service) in force at time t (inside a segment)."""
         i = bisect.bisect_right(self._switch, t) - 1
         return self._topo_initial if i < 0 else self._epochs[i]
 
-    @staticmethod
-    def _topo_key(topo: Topology) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:
-        """(faulted buses, lines out of service) of a scenario topology, sorted (the cache key)."""
-        return tuple(sorted(topo.faulted)), tuple(sorted({key[:2] for key in topo.lines_out}))
+    def _topo_key(self, topo: Topology) -> tuple[tuple[int, ...], tuple[tuple[int, int, str], ...]]:
+        """(faulted buses, circuits out of service) of a scenario topology, sorted (the cache key);
+        a trip without a circuit id opens every circuit between its buses."""
+        out: set[tuple[int, int, str]] = set()
+        for key in topo.lines_out:
+            out.update(self.case.circuit_keys(key))
+        return tuple(sorted(topo.faulted)), tuple(sorted(out))
 
     def network(self, topo) -> PSPNetwork:
         net = self._nets.get(topo)

@@ -21,7 +21,8 @@ generator terminal buses (2.43)-(2.44): V_G = Z I_G, Z = (Y_GG - Y_GL Y_LL⁻¹ 
   exact for any u. Z(u) is recomputed when u or the topology changes (once per control sample in
   closed loop: an 8-bus reduction, tens of µs).
 * Faults: a bolted fault grounds its bus (V = 0; a faulted generator terminal bus gives that machine
-  vd = vq = 0). Line trips remove the line (a TCSC line cannot be tripped).
+  vd = vq = 0). Line trips remove the circuit (F-T:CKT) or every circuit between F and T (F-T);
+  a TCSC circuit cannot be tripped.
 * Equilibrium: terminal voltages from the power flow, currents I_G = Y_red V_G from the network (the
   printed Appendix B injections leave ~1e-3 p.u. mismatch at bus 4; the network values make the
   initial state exact), then each machine's steady state (machine_detailed.DetailedMachine).
@@ -50,7 +51,7 @@ import numpy as np
 from tcsc_sim.case import CaseError, _keys, _num, load_case
 from tcsc_sim.plants.detailed_base import DetailedPlantBase
 from tcsc_sim.events import (MechanicalPowerModulation, Scenario, ScenarioError, Topology,
-                             VoltageModulation, require_no_circuit)
+                             VoltageModulation)
 from tcsc_sim.plants.machine_detailed import (DELTA, EF, ID, IQ, N_STATES, OMEGA, STATE_NAMES, VR,
                                        AvrParams, DetailedMachine, MachineBank, MachineDataError,
                                        MachineParams, avr_from_dict, machine_from_dict)
@@ -228,12 +229,18 @@ class DetailedMultimachineSimulator(DetailedPlantBase):
             raise ScenarioError(f'Fault.bus: unknown bus {bus}; buses: {self.net.bus_numbers}')
 
     def _check_line_trip(self, where: str, a: int, b: int, circuit: str | None) -> None:
-        key = (min(a, b), max(a, b))
-        if key not in {ln.key for ln in self.net.lines}:
-            raise ScenarioError(f'{where}: no line {a}-{b} in {self.net.name}')
-        if key in {(min(t.line), max(t.line)) for t in self.net.tcscs}:
-            raise ScenarioError(f'{where}: line {a}-{b} carries a TCSC and cannot be opened')
-        require_no_circuit(f'{where} {a}-{b}', circuit, self.net.name)
+        """(a, b, circuit) opens that circuit, (a, b, None) every circuit between a and b."""
+        what = f'{a}-{b}' if circuit is None else f'{a}-{b}:{circuit}'
+        if not self.net.circuits(a, b):
+            raise ScenarioError(f'{where}: no line {what} in {self.net.name}')
+        try:
+            keys = self.net.circuit_keys((a, b) if circuit is None else (a, b, circuit))
+        except ValueError:
+            raise ScenarioError(f'{where}: {self.net.name} has no circuit {circuit!r} between {a} '
+                                f'and {b}; circuits: {[ln.ckt for ln in self.net.circuits(a, b)]}') \
+                from None
+        if {t.circuit_key for t in self.net.tcscs} & set(keys):
+            raise ScenarioError(f'{where}: line {what} carries a TCSC and cannot be opened')
 
     def _check_other_events(self) -> None:
         if self.scenario.of_type(VoltageModulation):
@@ -241,7 +248,10 @@ class DetailedMultimachineSimulator(DetailedPlantBase):
                                 'multimachine detailed plant has none')
 
     def _config(self, topo: Topology) -> Topology:
-        return Topology(topo.faulted, frozenset(key[:2] for key in topo.lines_out))
+        out: set[tuple[int, int, str]] = set()
+        for key in topo.lines_out:
+            out.update(self.net.circuit_keys(key))
+        return Topology(topo.faulted, frozenset(out))
 
     # ---- network (2.40)-(2.44) ---------------------------------------------------------------
     def reduced(self, cfg: Topology, u: np.ndarray) -> _Reduced:
@@ -260,7 +270,7 @@ class DetailedMultimachineSimulator(DetailedPlantBase):
             y[b, b] += du
             y[a, b] -= du
             y[b, a] -= du
-            y_line.append(1.0 / net.tcsc_line_impedance(net.line(*t.line)) + du)
+            y_line.append(1.0 / net.tcsc_line_impedance(net.tcsc_branch(k)) + du)
         grounded = {idx[b] for b in cfg.faulted}
         gen = [idx[b] for b in self._gen_buses]
         live = [i for i, gi in enumerate(gen) if gi not in grounded]
