@@ -6,7 +6,11 @@ class registered for its ``model`` in ``MODEL_TYPES`` (imported lazily). Every c
 ``from_dict(data, source)`` (raising CaseError), attributes ``name`` and ``model`` and
 ``make_simulator(scenario, h_s=1/60, **options)``.
 
-A case file may start from another with ``base_case:`` (its top-level keys replace the base's).
+A case file may start from another with ``base_case:`` (its top-level keys replace the base's), or
+from PSS/E data with ``psse: {raw: FILE, dyr: FILE}`` (paths relative to the YAML; the file's other
+top-level keys, e.g. ``tcscs``, ``stability_region``, ``reference_machine``, overlay the converted
+``multimachine_classical`` case, ``tcsc_sim.psse.convert``). ``psse_case_file(raw, dyr)`` writes
+such a YAML for a RAW/DYR pair given on a command line.
 The models: ``multimachine_classical`` (``tcsc_sim.grid.multimachine_case``, Sec. 2.5 and Appendix B),
 ``smib_classical`` (Sec. 2.4), ``smib_detailed`` (Sec. 2.2), ``multimachine_detailed`` (Sec. 2.3).
 This module imports none of them: they import its error type and field parsers.
@@ -54,9 +58,11 @@ def _read_yaml(name_or_path: str, _depth: int = 0) -> tuple[dict, str]:
     if os.sep not in name_or_path and '/' not in name_or_path and candidate.is_file():
         text = candidate.read_text(encoding='utf-8')
         source = f'builtin:{name_or_path}'
+        here = os.fspath(root)
     elif os.path.isfile(name_or_path):
         with open(name_or_path, encoding='utf-8') as fh:
             text = fh.read()
+        here = os.path.dirname(os.path.abspath(name_or_path))
     else:
         raise CaseError(f'case {name_or_path!r} is neither a built-in case ({builtin_cases()}) '
                         'nor an existing file')
@@ -69,7 +75,70 @@ def _read_yaml(name_or_path: str, _depth: int = 0) -> tuple[dict, str]:
     if 'base_case' in data:
         data = _overlay(data, source, os.path.dirname(name_or_path) if source == name_or_path else '',
                         _depth)
+    if 'psse' in data:
+        data = dict(data)
+        data['psse'] = _psse_paths(data['psse'], source, here)
+        data.setdefault('name', os.path.splitext(os.path.basename(name_or_path))[0])
     return data, source
+
+
+def _psse_paths(spec: Any, source: str, here: str) -> dict:
+    """``psse: {raw: F, dyr: F}`` with the paths made absolute (relative to the YAML's folder)."""
+    _keys(source, 'psse', spec, {'raw', 'dyr'}, {'allow_omissions'})
+    out = dict(spec)
+    for key in ('raw', 'dyr'):
+        val = spec[key]
+        if not isinstance(val, str) or not val:
+            raise CaseError(f'{source}: psse.{key} must be a file path, got {val!r}')
+        path = val if os.path.isabs(val) else os.path.join(here, val)
+        if not os.path.isfile(path):
+            raise CaseError(f'{source}: psse.{key}: no file {path}')
+        out[key] = path
+    if not isinstance(spec.get('allow_omissions', False), bool):
+        raise CaseError(f'{source}: psse.allow_omissions must be true or false')
+    return out
+
+
+def _from_psse(data: dict, source: str) -> object:
+    """The ``multimachine_classical`` case of a ``psse:`` mapping plus its overlay keys."""
+    from tcsc_sim.psse import read_case
+    from tcsc_sim.psse.convert import classical_multimachine_case
+
+    spec = data['psse']
+    overlay = {k: v for k, v in data.items() if k != 'psse'}
+    model = overlay.get('model', 'multimachine_classical')
+    if model != 'multimachine_classical':
+        raise CaseError(f'{source}: model: a psse: case is multimachine_classical, got {model!r}')
+    overlay['model'] = model
+    pcase = read_case(spec['raw'], spec['dyr'], allow_omissions=spec.get('allow_omissions', False))
+    return classical_multimachine_case(pcase, overlay, name=overlay.get('name'), source=source)
+
+
+def psse_case_file(raw: str, dyr: str, directory: str | None = None) -> str:
+    """Write a case YAML ``psse: {raw, dyr}`` for a RAW/DYR pair and return its path.
+
+    The case is named after the RAW file. ``directory`` default: a temporary folder removed at
+    interpreter exit. Used by the ``--raw FILE --dyr FILE`` options of the command lines, so that
+    a PSS/E case travels as a path like any other case (to worker processes and nodes too).
+    """
+    import atexit
+    import shutil
+    import tempfile
+
+    import yaml
+
+    for label, path in (('--raw', raw), ('--dyr', dyr)):
+        if not os.path.isfile(path):
+            raise CaseError(f'{label}: no file {path}')
+    if directory is None:
+        directory = tempfile.mkdtemp(prefix='tcsc_psse_')
+        atexit.register(shutil.rmtree, directory, True)
+    name = os.path.splitext(os.path.basename(raw))[0]
+    out = os.path.join(directory, f'{name}.yaml')
+    with open(out, 'w', encoding='utf-8') as fh:
+        yaml.safe_dump({'name': name, 'psse': {'raw': os.path.abspath(raw),
+                                                'dyr': os.path.abspath(dyr)}}, fh)
+    return out
 
 
 def _overlay(data: dict, source: str, here: str, depth: int = 0) -> dict:
@@ -118,6 +187,8 @@ def _registered(registry: dict[str, str], model: str, source: str) -> type:
 
 
 def case_from_dict(data: dict, source: str = '<dict>') -> object:
+    if isinstance(data, dict) and 'psse' in data:
+        return _from_psse(data, source)
     if not isinstance(data, dict) or 'model' not in data:
         raise CaseError(f'{source}: model: missing top-level "model" key; known models: '
                         f'{sorted(MODEL_TYPES)}')
@@ -125,7 +196,8 @@ def case_from_dict(data: dict, source: str = '<dict>') -> object:
 
 
 def load_case(name_or_path: str) -> object:
-    """Load a built-in case by name, or a YAML file by path, validated (CaseError on bad input)."""
+    """Load a built-in case by name, or a YAML file by path, validated (CaseError on bad input;
+    a ``psse:`` case may raise ``tcsc_sim.psse.PsseError``, a ValueError naming file and line)."""
     if not isinstance(name_or_path, str):
         return name_or_path
     data, source = _read_yaml(name_or_path)

@@ -56,7 +56,8 @@ class Line:
     ``shift_deg != 0``.
 
     Branch admittance matrix (MATPOWER's ``makeYbus`` convention; PSS/E POM "Transformer Data"
-    with the ratio on the from winding): with ``y = 1/(r + j x)``, ``a = tap exp(j shift)``,
+    with the ratio on the from winding; ``transformer: true`` marks a transformer record even at
+    tap 1 without shift): with ``y = 1/(r + j x)``, ``a = tap exp(j shift)``,
     ``[[(y + j b/2)/|a|^2 + y_from, -y/conj(a)], [-y/a, y + j b/2 + y_to]]``; ``y_from = g_from +
     j b_from`` and ``y_to`` are end shunts (PSS/E line shunts, or a transformer's magnetizing
     admittance at the from bus).
@@ -74,6 +75,7 @@ class Line:
     b_from_pu: float = 0.0
     g_to_pu: float = 0.0       # end shunt at the to bus
     b_to_pu: float = 0.0
+    transformer: bool = False  # a transformer record (also at tap 1, no shift): no TCSC in it
 
     @property
     def key(self) -> tuple[int, int]:
@@ -87,7 +89,7 @@ class Line:
 
     @property
     def is_transformer(self) -> bool:
-        return self.tap != 1.0 or self.shift_deg != 0.0
+        return self.transformer or self.tap != 1.0 or self.shift_deg != 0.0
 
     @property
     def has_end_shunts(self) -> bool:
@@ -288,7 +290,9 @@ class ClassicalMultimachineCase:
             w = f'lines[{i}]'
             _keys(source, w, ln, {'from', 'to', 'x_pu'},
                   {'r_pu', 'b_pu', 'ckt', 'tap', 'shift_deg', 'g_from_pu', 'b_from_pu', 'g_to_pu',
-                   'b_to_pu'})
+                   'b_to_pu', 'transformer'})
+            if not isinstance(ln.get('transformer', False), bool):
+                raise CaseError(f'{source}: {w}.transformer must be true or false')
             ckt = ln.get('ckt', '1')
             if isinstance(ckt, bool) or not isinstance(ckt, (str, int)) or not str(ckt).strip():
                 raise CaseError(f'{source}: {w}.ckt must be a circuit id (a non-empty string), '
@@ -301,7 +305,8 @@ class ClassicalMultimachineCase:
                               _num(source, f'{w}.tap', ln.get('tap', 1.0), positive=True),
                               _num(source, f'{w}.shift_deg', ln.get('shift_deg', 0.0)),
                               *(_num(source, f'{w}.{k}', ln.get(k, 0.0)) for k in
-                                ('g_from_pu', 'b_from_pu', 'g_to_pu', 'b_to_pu'))))
+                                ('g_from_pu', 'b_from_pu', 'g_to_pu', 'b_to_pu')),
+                              ln.get('transformer', False)))
 
         shunts = []
         for i, sh in enumerate(_list(source, 'shunts', data.get('shunts'), allow_empty=True)):

@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import cmath
 import math
+import os
 from dataclasses import dataclass, replace
 
 from tcsc_sim.psse.errors import PsseError, PsseFormatError
@@ -58,7 +59,7 @@ from tcsc_sim.psse.model import (Branch, FixedShunt, Gencls, Generator, Genrou, 
 __all__ = ['h_system', 'inertia_m', 'damping_system', 'impedance_system', 'ClassicalMachine',
            'machines', 'reference_machine', 'classical_machine', 'LoadPu', 'load_pu', 'shunt_pu',
            'BranchPu', 'branch_pu', 'TransformerPu', 'winding_ratio', 'transformer_pu',
-           'classical_case']
+           'classical_case', 'case_data', 'classical_multimachine_case', 'psse_from_case']
 
 
 # ------------------------------------------------------------------ machine base -> system base
@@ -341,3 +342,259 @@ def transformer_pu(tr: Transformer, case: PsseCase) -> TransformerPu:
                               'allowed')
     return TransformerPu(tr.i, tr.j, tr.ckt, tr.stat == 1, z_eq.real, z_eq.imag, t1 / t2,
                          tr.ang1, ym, t1, t2, z)
+
+
+# ------------------------------------------------------------------ into the case schema
+
+def case_data(case: PsseCase, name: str | None = None) -> dict:
+    """The PSS/E case as a ``multimachine_classical`` case mapping (the YAML schema of
+    :class:`tcsc_sim.grid.multimachine_case.ClassicalMultimachineCase`, ``docs/grid-models.md``).
+
+    Conventions (module docstring and ``docs/psse-import.md``): in-service records only
+    (STATUS / STAT / ST = 1); machines 1..n in RAW generator order, the swing-bus generator the
+    reference machine; the swing bus is the power-flow slack with its VA; PV set-points PG, VS
+    (QT/QB not enforced; a remote IREG is regulated locally); the RAW VM/VA only as the
+    Newton-Raphson start; loads PL + jQL, constant-admittance parts YP + jYQ and fixed shunts
+    GL + jBL as bus shunts; branches as pi circuits with their line shunts; two-winding
+    transformers reduced to one complex tap at the from bus (:func:`transformer_pu`), the
+    magnetizing admittance as the from-end shunt. The classical model ignores ZR (the machine's
+    armature resistance).
+
+    Raises
+    ------
+    PsseFormatError
+        With file and line: no or several swing buses, a generator without a machine model, two
+        in-service machines on one bus, constant-current load parts, a branch with X <= 0 or
+        R < 0, an islanded network.
+    """
+    sb = case.sbase
+    raw = case.raw_file or '<raw>'
+    ref = reference_machine(case)
+    ms = machines(case)
+    gens = _in_service(case)
+    by_bus: dict[int, Generator] = {}
+    for g in gens:
+        if g.i in by_bus:
+            raise PsseFormatError(g.file or raw, g.line, 'I',
+                                  f'a second in-service generator at bus {g.i} (ID {g.id!r}; the '
+                                  f'first is ID {by_bus[g.i].id!r}, line {by_bus[g.i].line}): the '
+                                  f'classical multimachine case holds one machine per bus; combine '
+                                  f'them into one record or set STAT = 0')
+        by_bus[g.i] = g
+    swing = next(b for b in case.buses if b.ide == 3)
+    buses = [{'bus': b.i, 'name': b.name.strip(), 'base_kv': b.baskv, 'v_start_pu': b.vm,
+              'angle_start_deg': b.va} for b in case.buses]
+    loads, shunts = [], []
+    for ld in case.loads:
+        if ld.status != 1:
+            continue
+        if ld.ip or ld.iq:
+            raise PsseFormatError(ld.file or raw, ld.line, 'IP' if ld.ip else 'IQ',
+                                  f'load {ld.id!r} at bus {ld.i} has a constant-current part (IP '
+                                  f'{ld.ip}, IQ {ld.iq}); constant power (PL, QL) and constant '
+                                  f'admittance (YP, YQ) are supported')
+        lp = load_pu(ld, sb)
+        if lp.p or lp.q:
+            loads.append({'bus': ld.i, 'p_pu': lp.p, 'q_pu': lp.q})
+        if lp.yp or lp.yq:
+            # YQ < 0 for an inductive load (POM "Load Data"): the shunt susceptance is YQ itself
+            shunts.append({'bus': ld.i, 'g_pu': lp.yp, 'b_pu': lp.yq})
+    for sh in case.shunts:
+        y = shunt_pu(sh, sb)
+        if y:
+            shunts.append({'bus': sh.i, 'g_pu': y.real, 'b_pu': y.imag})
+    lines = []
+    adj: dict[int, set[int]] = {b.i: set() for b in case.buses}
+    for br in case.branches:
+        if br.st != 1:
+            continue
+        if br.x <= 0:
+            raise PsseFormatError(br.file or raw, br.line, 'X',
+                                  f'branch {br.i}-{br.j} circuit {br.ckt!r}: X = {br.x}; the case '
+                                  f'schema allows an inductive series reactance X > 0 only')
+        if br.r < 0:
+            raise PsseFormatError(br.file or raw, br.line, 'R',
+                                  f'branch {br.i}-{br.j} circuit {br.ckt!r}: R = {br.r}; R >= 0 is '
+                                  f'allowed')
+        bp = branch_pu(br)
+        row = {'from': br.i, 'to': br.j, 'ckt': br.ckt.strip(), 'r_pu': bp.r, 'x_pu': bp.x,
+               'b_pu': bp.b}
+        for key, val in (('g_from_pu', bp.yi.real), ('b_from_pu', bp.yi.imag),
+                         ('g_to_pu', bp.yj.real), ('b_to_pu', bp.yj.imag)):
+            if val:
+                row[key] = val
+        lines.append(row)
+        adj[br.i].add(br.j)
+        adj[br.j].add(br.i)
+    for tr in case.transformers:
+        if tr.stat != 1:
+            continue
+        tp = transformer_pu(tr, case)
+        if tp.x <= 0 or tp.r < 0:
+            raise PsseFormatError(tr.file or raw, tr.line, 'X1-2' if tp.x <= 0 else 'R1-2',
+                                  f'transformer {tr.i}-{tr.j} circuit {tr.ckt!r}: series impedance '
+                                  f'{complex(tp.r, tp.x)} p.u.; R >= 0 and X > 0 are allowed')
+        row = {'from': tr.i, 'to': tr.j, 'ckt': tr.ckt.strip(), 'r_pu': tp.r, 'x_pu': tp.x,
+               'transformer': True}
+        if tp.tap != 1.0:
+            row['tap'] = tp.tap
+        if tp.shift_deg != 0.0:
+            row['shift_deg'] = tp.shift_deg
+        if tp.ym:
+            row['g_from_pu'] = tp.ym.real
+            row['b_from_pu'] = tp.ym.imag
+        lines.append(row)
+        adj[tr.i].add(tr.j)
+        adj[tr.j].add(tr.i)
+    seen, stack = {swing.i}, [swing.i]
+    while stack:
+        for nb in adj[stack.pop()]:
+            if nb not in seen:
+                seen.add(nb)
+                stack.append(nb)
+    island = [b for b in case.buses if b.i not in seen]
+    if island:
+        raise PsseFormatError(island[0].file or raw, island[0].line, 'I',
+                              f'bus {island[0].i} is not connected to the swing bus {swing.i} '
+                              f'through in-service branches (an islanded network; unconnected '
+                              f'buses: {[b.i for b in island]}); one connected network is allowed')
+    generators = [{'bus': m.bus, 'name': f'{m.bus}:{m.id}', 'M': m.M, 'D': m.D,
+                   'xd_prime': m.xd_prime, 'p_pu': m.p_pu, 'v_pu': m.vs} for m in ms]
+    title = ' / '.join(t.strip() for t in (case.case_id.title1, case.case_id.title2) if t.strip())
+    data = {'model': 'multimachine_classical',
+            'name': name or 'psse',
+            'description': f'PSS/E RAW {os.path.basename(raw)}'
+                           + (f' + DYR {os.path.basename(case.dyr_file)}' if case.dyr_file else '')
+                           + (f': {title}' if title else ''),
+            'omega_b': 2.0 * math.pi * case.case_id.basfrq, 'f_hz': case.case_id.basfrq,
+            'buses': buses, 'lines': lines, 'loads': loads, 'shunts': shunts,
+            'generators': generators, 'reference_machine': ref, 'slack_bus': swing.i,
+            'slack_angle_deg': swing.va, 'initialization': 'solved'}
+    return data
+
+
+def _bus_line(case: PsseCase, bus: int | None) -> int:
+    try:
+        return case.bus(bus).line if bus is not None else 0
+    except KeyError:
+        return 0
+
+
+def classical_multimachine_case(case: PsseCase, overlay: dict | None = None, *,
+                                name: str | None = None, source: str | None = None):
+    """A :class:`~tcsc_sim.grid.multimachine_case.ClassicalMultimachineCase` of a PSS/E case.
+
+    Parameters
+    ----------
+    case : PsseCase
+        RAW + DYR data (GENCLS or GENROU machines, reduced to the classical model: H, D, x'd).
+    overlay : dict, optional
+        Top-level case keys replacing the converted ones (``tcscs``, ``stability_region``,
+        ``reference_machine``, ``name``, ``description``...).
+    name, source : str, optional
+        Case name (default ``'psse'``) and the source named in errors (default the RAW file).
+
+    Raises
+    ------
+    PsseFormatError
+        The conversion errors of :func:`case_data`, and a power flow that does not converge
+        (named at the RAW line of the bus with the largest mismatch).
+    CaseError
+        An overlay that does not fit the case.
+    """
+    from tcsc_sim.grid.multimachine_case import ClassicalMultimachineCase
+    from tcsc_sim.grid.powerflow import PowerFlowError, solve_power_flow
+
+    data = case_data(case, name)
+    data.update(overlay or {})
+    src = source or case.raw_file or '<raw>'
+    mm = ClassicalMultimachineCase.from_dict(data, src)
+    try:
+        solve_power_flow(mm)
+    except PowerFlowError as exc:
+        raise PsseFormatError(case.raw_file or '<raw>', _bus_line(case, exc.bus), 'PG/VS/PL/QL',
+                              f'the Newton-Raphson power flow of the RAW set-points does not '
+                              f'converge ({str(exc).split(": ", 1)[-1]}); a schedule with a '
+                              f'power-flow solution near the RAW voltages is allowed') from None
+    return mm
+
+
+# ------------------------------------------------------------------ out of the case schema
+
+def psse_from_case(mm, *, title: str = '') -> PsseCase:
+    """A classical multimachine case as PSS/E data (v33 records, GENCLS machines), the inverse of
+    :func:`classical_multimachine_case` for what PSS/E can hold.
+
+    The case's initialization voltages V (the printed solution or the solved flow) become the
+    RAW set-points, so that the importer's Newton-Raphson returns V: VS = |V| at the generator
+    buses, PG = the generator's electrical output at V, the swing bus (the slack) keeps its angle,
+    and every load bus without a generator gets PL + jQL = the power the network draws there at V
+    (what the dynamics model as the load admittance, ``tcsc_sim.grid.network.operating_conditions``).
+    Loads at generator buses, fixed shunts, lines (series impedance at nominal TCSC compensation)
+    and transformers are written as they are. MBASE = SBASE = 100 MVA, so H = M / 2, D and
+    ZX = x'd carry over unchanged. Not written: the TCSCs, the stability region and other
+    overlays (not PSS/E data: keep them in a case YAML with ``psse:``).
+
+    Raises
+    ------
+    PsseError
+        A branch PSS/E cannot hold exactly (a transformer with line charging or a to-end shunt).
+    """
+    from tcsc_sim.grid.network import operating_conditions
+    from tcsc_sim.grid.powerflow import build_ybus, bus_injections
+    from tcsc_sim.psse.model import Branch, Bus, CaseIdentification, FixedShunt, Load, Transformer
+
+    sbase = 100.0
+    op = operating_conditions(mm)
+    V = op.V
+    idx = mm.bus_index
+    S = bus_injections(build_ybus(mm), V)
+    gen_buses = {g.bus for g in mm.generators}
+    slack = mm.slack_bus if mm.slack_bus is not None else mm.generators[mm.reference].bus
+    buses = []
+    for b in mm.buses:
+        v = V[idx[b.number]]
+        ide = 3 if b.number == slack else 2 if b.number in gen_buses else 1
+        buses.append(Bus(b.number, (b.name or f'BUS {b.number}')[:12], b.base_kv, ide,
+                         vm=float(abs(v)), va=math.degrees(cmath.phase(v))))
+    loads = []
+    for ld in mm.loads:
+        if ld.bus in gen_buses:
+            loads.append(Load(ld.bus, str(len([x for x in loads if x.i == ld.bus]) + 1),
+                              pl=ld.p_pu * sbase, ql=ld.q_pu * sbase))
+    for b in mm.bus_numbers:
+        s = S[idx[b]]
+        if b not in gen_buses and s != 0:
+            loads.append(Load(b, '1', pl=-s.real * sbase, ql=-s.imag * sbase))
+    loads.sort(key=lambda ld: idx[ld.i])
+    shunts = [FixedShunt(sh.bus, str(k + 1), gl=sh.g_pu * sbase, bl=sh.b_pu * sbase)
+              for k, sh in enumerate(mm.shunts)]
+    gens, dyn = [], []
+    for k, g in enumerate(mm.generators):
+        sg = op.S_gen[k]
+        gens.append(Generator(g.bus, '1', pg=float(sg.real) * sbase, qg=float(sg.imag) * sbase,
+                              vs=float(abs(V[idx[g.bus]])), mbase=sbase, zr=0.0, zx=g.xd_prime))
+        dyn.append(Gencls(g.bus, '1', g.M / 2.0, g.D))
+    branches, transformers = [], []
+    for ln in mm.lines:
+        z = mm.tcsc_line_impedance(ln)
+        if ln.is_transformer:
+            if ln.b_pu or ln.g_to_pu or ln.b_to_pu:
+                raise PsseError(f'{mm.source}: line {ln.label}: a transformer with line charging '
+                                f'or a to-end shunt has no PSS/E two-winding transformer record')
+            transformers.append(Transformer(ln.from_bus, ln.to_bus, ln.ckt, cw=1, cz=1, cm=1,
+                                            mag1=ln.g_from_pu, mag2=ln.b_from_pu, r12=z.real,
+                                            x12=z.imag, sbase12=sbase, windv1=ln.tap,
+                                            ang1=ln.shift_deg, windv2=1.0))
+        else:
+            branches.append(Branch(ln.from_bus, ln.to_bus, ln.ckt, r=z.real, x=z.imag, b=ln.b_pu,
+                                   gi=ln.g_from_pu, bi=ln.b_from_pu, gj=ln.g_to_pu,
+                                   bj=ln.b_to_pu))
+    def clean(text: str) -> str:
+        return text.replace("'", ' ').replace('"', ' ').replace('/', ' ')[:60]
+
+    cid = CaseIdentification(0, sbase, 33, 0, 0, mm.f_hz,
+                             clean(title or f'{mm.name}: exported by tcsc_sim'),
+                             clean(mm.description or ''))
+    return PsseCase(cid, tuple(buses), tuple(loads), tuple(shunts), tuple(gens),
+                    tuple(branches), tuple(transformers), tuple(dyn))
