@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -88,19 +88,51 @@ EVENT_CODES: dict[str, int] = {
     'lost_synchronism': 4,
     'scenario_end': 5,
     'watchdog_nominal': 6,
+    # Security alarms (issue 17). bus_from carries the contract topic number (TOPIC_NUMBERS) the
+    # alarm concerns, bus_to the number of offending publishers (0 when not applicable). Readers
+    # that predate these codes see an unknown code (``code_7``...) and keep working.
+    'intrusion_alarm': 7,
+    'command_conflict': 8,
+    'intrusion_cleared': 9,
+    'measurement_conflict': 10,
 }
 EVENT_NAMES: dict[int, str] = {v: k for k, v in EVENT_CODES.items()}
+#: Numbers of the contract topics (the ``bus_from`` of a security event).
+TOPIC_NUMBERS: dict[str, int] = {'grid/rotor_angles': 1, 'grid/rotor_speeds': 2, 'grid/tcsc_phasors': 3,
+                                 'grid/armature_currents': 4, 'tcsc/susceptance_cmd': 5, 'grid/events': 6}
+
+# Authentication trailer (msg_defs.auth): labelled trailing elements of the same one-dimensional
+# layout, after the items. ``auth_nonce`` is the per-run nonce (an integer < 2**53), ``auth_hmac1``
+# .. ``auth_hmac8`` the HMAC-SHA256 tag as eight big-endian 32-bit words (integers < 2**32).
+AUTH_LABELS: tuple[str, ...] = ('auth_nonce',) + tuple(f'auth_hmac{j}' for j in range(1, 9))
+AUTH_SUFFIX = LABEL_SEPARATOR + LABEL_SEPARATOR.join(AUTH_LABELS)
+AUTH_WIDTH = len(AUTH_LABELS)
+NONCE_LIMIT = 2 ** 53
+
+
+@dataclass(frozen=True)
+class AuthTrailer:
+    """The authentication elements of a tagged message (not verified by ``decode``)."""
+
+    nonce: int
+    tag: bytes          # 32 bytes, HMAC-SHA256
+    body_label: str     # the layout label without the trailer (covered by the tag)
+    body_size: int      # data elements before the trailer (t_s, sample, values)
 
 
 @dataclass(frozen=True)
 class LabelledArray:
-    """A decoded message: sample time and index, item numbers and values (items × width)."""
+    """A decoded message: sample time and index, item numbers and values (items × width).
+
+    ``auth`` is the message's authentication trailer when it carries one (msg_defs.auth checks it).
+    """
 
     topic: str
     t_s: float
     sample: int
     item_ids: tuple[int, ...]
     values: np.ndarray
+    auth: AuthTrailer | None = None
 
     @property
     def flat(self) -> np.ndarray:
@@ -113,12 +145,13 @@ _DECODED_LABELS: dict[tuple[str, str], tuple[int, ...]] = {}
 
 
 def encode(spec: TopicSpec, t_s: float, sample: int, values: Sequence[float] | np.ndarray,
-           item_ids: Sequence[int] | None = None) -> Float64MultiArray:
+           item_ids: Sequence[int] | None = None, auth: Any = None) -> Float64MultiArray:
     """Build the message of ``spec`` for sample ``sample`` at time ``t_s``.
 
     ``values`` has ``len(item_ids) * spec.width`` elements (flat, item-major) or shape (items, width).
     Default item ids are 1..items. Raises MalformedMessage for wrong sizes or non-finite values:
-    a node never publishes what its peers would reject.
+    a node never publishes what its peers would reject. ``auth`` (a msg_defs.auth.Tagger) appends
+    the authentication trailer.
     """
     flat = np.asarray(values, dtype=float).reshape(-1)
     if flat.size == 0 or flat.size % spec.width:
@@ -141,6 +174,8 @@ def encode(spec: TopicSpec, t_s: float, sample: int, values: Sequence[float] | n
     msg.layout.dim = [MultiArrayDimension(label=label, size=n, stride=n)]
     msg.layout.data_offset = 0
     msg.data = [float(t_s), float(sample)] + flat.tolist()
+    if auth is not None:
+        auth.tag(spec, msg)
     return msg
 
 
@@ -203,29 +238,47 @@ def decode(spec: TopicSpec, msg: Float64MultiArray, expected_items: int | None =
     if dim.size != n or dim.stride != n:
         raise MalformedMessage(
             f'{spec.name}: layout size/stride {dim.size}/{dim.stride} do not match {n} data elements')
-    cached = _DECODED_LABELS.get((spec.name, dim.label))
+    label = dim.label
+    tagged = label.endswith(AUTH_SUFFIX)
+    if tagged:
+        label = label[:-len(AUTH_SUFFIX)]
+        n -= AUTH_WIDTH
+    cached = _DECODED_LABELS.get((spec.name, label))
     if cached is not None and len(cached) * spec.width + 2 == n:
         ids = list(cached)
         n_items = len(ids)
         if expected_items is not None and n_items != expected_items:
             raise MalformedMessage(f'{spec.name}: expected {expected_items} items, got {n_items}')
     else:
-        ids = _parse_labels(spec, dim.label, n, expected_items)
+        ids = _parse_labels(spec, label, n, expected_items)
         n_items = len(ids)
         if len(_DECODED_LABELS) < 1024:
-            _DECODED_LABELS[(spec.name, dim.label)] = tuple(ids)
+            _DECODED_LABELS[(spec.name, label)] = tuple(ids)
     if expected_ids is not None and tuple(ids) != tuple(expected_ids):
         raise MalformedMessage(f'{spec.name}: items {tuple(ids)} are not the expected {tuple(expected_ids)}')
-    arr = np.asarray(data, dtype=float)
-    if not np.all(np.isfinite(arr)):
+    full = np.asarray(data, dtype=float)
+    if not np.all(np.isfinite(full)):
         labels = dim.label.split(LABEL_SEPARATOR)
-        bad = [labels[i] for i in np.flatnonzero(~np.isfinite(arr))[:3]]
+        bad = [labels[i] for i in np.flatnonzero(~np.isfinite(full))[:3]]
         raise MalformedMessage(f'{spec.name}: non-finite value(s) in {bad}')
+    arr = full[:n]
     sample = arr[1]
     if sample < 0 or sample != math.floor(sample):
         raise MalformedMessage(f'{spec.name}: sample index must be a non-negative integer, got {sample}')
+    trailer = _trailer(spec, label, full[n:], n) if tagged else None
     return LabelledArray(spec.name, float(arr[0]), int(sample), tuple(ids),
-                         arr[2:].reshape(n_items, spec.width))
+                         arr[2:].reshape(n_items, spec.width), trailer)
+
+
+def _trailer(spec: TopicSpec, body_label: str, elements: np.ndarray, body_size: int) -> AuthTrailer:
+    """The authentication trailer's elements as integers (MalformedMessage when out of range)."""
+    nonce, words = elements[0], elements[1:]
+    if not (0 <= nonce < NONCE_LIMIT and nonce == math.floor(nonce)):
+        raise MalformedMessage(f'{spec.name}: auth_nonce must be an integer in [0, 2**53), got {nonce}')
+    if not (np.all(words >= 0) and np.all(words < 2 ** 32) and np.all(words == np.floor(words))):
+        raise MalformedMessage(f'{spec.name}: auth_hmac words must be integers in [0, 2**32)')
+    tag = b''.join(int(w).to_bytes(4, 'big') for w in words)
+    return AuthTrailer(int(nonce), tag, body_label, body_size)
 
 
 def decode_any(msg: Float64MultiArray, topic: str, expected_items: int | None = None) -> LabelledArray:

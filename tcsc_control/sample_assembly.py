@@ -11,7 +11,9 @@ Rules (counted, never fatal):
 * completing sample k discards the incomplete samples before it (they can never complete in
   order: ``out_of_order``); at most ``buffer_limit`` incomplete samples are kept (oldest dropped);
 * sample 0 after a later sample is a new run of the plant: everything restarts (``restarts``);
-* a part that failed validation upstream is counted ``rejected`` (:meth:`SampleAssembler.reject`).
+* a part that failed validation upstream is counted ``rejected`` (:meth:`SampleAssembler.reject`);
+* a second copy of a part with *different* values (two publishers disagree about sample k) is a
+  ``conflicts`` (and a duplicate); ``on_conflict(part, k)`` is called.
 
 Sample fields of parts not fed back are NaN; the armature currents go into ``Sample.extra`` as
 ``It_pu_<i>`` (and ``It_pu`` for a single machine), the plants' own keys.
@@ -57,7 +59,8 @@ class SampleAssembler:
     """
 
     def __init__(self, parts: Sequence[str], plant: PlantDescription,
-                 on_restart: Callable[[int], None] | None = None, buffer_limit: int = 64) -> None:
+                 on_restart: Callable[[int], None] | None = None, buffer_limit: int = 64,
+                 on_conflict: Callable[[str, int], None] | None = None) -> None:
         unknown = [p for p in parts if p not in PARTS]
         if unknown or not parts:
             raise ValueError(f'parts must be a non-empty subset of {PARTS}, got {list(parts)}')
@@ -68,7 +71,10 @@ class SampleAssembler:
             'currents': plant.machine_ids}
         self.buffer_limit = int(buffer_limit)
         self._on_restart = on_restart
+        self._on_conflict = on_conflict
         self._pending: dict[int, dict[str, Part]] = {}
+        self._completed: dict[str, Part] = {}
+        self.conflicts = 0
         self.last_k = -1
         self.last_u = np.zeros(plant.n_tcsc)
         self.rejected = 0
@@ -100,12 +106,14 @@ class SampleAssembler:
         if k <= self.last_k:
             if k == self.last_k:
                 self.duplicates += 1
+                self._compare(part, self._completed.get(part), arr)
             else:
                 self.out_of_order += 1
             return None
         got = self._pending.setdefault(k, {})
         if part in got:
             self.duplicates += 1
+            self._compare(part, got[part], arr)
             return None
         got[part] = arr
         if len(got) < len(self.parts):
@@ -117,7 +125,17 @@ class SampleAssembler:
                 self.out_of_order += 1
             del self._pending[old]
         self.last_k = k
+        self._completed = got
         return self._sample(k, got)
+
+    def _compare(self, part: str, first: Part | None, again: Part) -> None:
+        if first is None or first.sample != again.sample:
+            return
+        if first.item_ids != again.item_ids or not np.array_equal(first.values, again.values) \
+                or first.t_s != again.t_s:
+            self.conflicts += 1
+            if self._on_conflict is not None:
+                self._on_conflict(part, again.sample)
 
     def _sample(self, k: int, got: dict[str, Part]) -> Sample:
         nan = math.nan
@@ -138,4 +156,4 @@ class SampleAssembler:
 
     def counters(self) -> dict[str, Any]:
         return {'last_sample': self.last_k, 'rejected': self.rejected, 'out_of_order': self.out_of_order,
-                'duplicates': self.duplicates, 'restarts': self.restarts}
+                'duplicates': self.duplicates, 'restarts': self.restarts, 'conflicts': self.conflicts}

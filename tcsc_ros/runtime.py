@@ -116,14 +116,16 @@ class Throttle:
 
 
 def diagnostic_array(stamp, name: str, hardware_id: str, values: dict[str, Any],
-                     level_warn: bool = False, message: str = 'ok'):
-    """A diagnostic_msgs/DiagnosticArray with one status carrying ``values`` as key/value strings."""
+                     level_warn: bool = False, message: str = 'ok', level_error: bool = False):
+    """A diagnostic_msgs/DiagnosticArray with one status carrying ``values`` as key/value strings
+    (level ERROR if ``level_error``, else WARN if ``level_warn``, else OK)."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
     arr = DiagnosticArray()
     arr.header.stamp = stamp
     status = DiagnosticStatus()
-    status.level = DiagnosticStatus.WARN if level_warn else DiagnosticStatus.OK
+    status.level = (DiagnosticStatus.ERROR if level_error else
+                    DiagnosticStatus.WARN if level_warn else DiagnosticStatus.OK)
     status.name = name
     status.hardware_id = hardware_id
     status.message = message
@@ -133,6 +135,8 @@ def diagnostic_array(stamp, name: str, hardware_id: str, values: dict[str, Any],
 
 
 def _fmt(v: Any) -> str:
+    if v is None:
+        return ''
     if isinstance(v, float):
         return repr(v)  # full precision: bag analysis reads limits and counters back
     if isinstance(v, (list, tuple)):

@@ -16,6 +16,13 @@ otherwise). Watchdog: after ``watchdog_samples`` consecutive samples without a v
 TCSCs return to nominal compensation (u = 0) and a ``watchdog_nominal`` event is emitted once.
 The run ends at the scenario duration with a ``scenario_end`` event.
 
+Threats (issue 17): two different commands for one sample are a conflict (``conflicts``, a
+``command_conflict`` event once per episode). While a threat is engaged — a conflict within the
+last ``conflict_hold_samples`` samples, or :meth:`set_threat` (the node's publisher watch) — the
+``on_intrusion`` policy decides what is applied: ``nominal`` (u = 0), ``hold`` (the command held
+when the threat began) or ``alarm`` (commands apply as usual). Commands still advance a lockstep
+run; the ones not applied are counted ``overridden``.
+
 The session does no I/O: samples and events go to the ``on_sample`` / ``on_event`` callbacks (a
 ROS node publishes them), log lines to ``log``; wall time comes from ``clock``.
 """
@@ -32,6 +39,9 @@ from tcsc_sim.sample import Sample
 from tcsc_sim.routines.latency import StepTimer
 
 MODES = ('lockstep', 'realtime')
+ON_INTRUSION = ('alarm', 'nominal', 'hold')
+#: Commands remembered per sample for the conflict check.
+CONFLICT_MEMORY = 128
 #: Wall time the start condition must hold before sample 0 goes out (both ends of every match set up).
 START_SETTLE_S = 0.2
 #: Re-emissions of sample 0 when no command answers it (a matched subscriber may still miss it).
@@ -85,9 +95,23 @@ class SteppingSession:
                  keep_history: bool = False, on_sample: Callable[[Sample], None] | None = None,
                  on_event: Callable[[GridEvent], None] | None = None,
                  log: Callable[[str, str, bool], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, on_intrusion: str = 'nominal',
+                 conflict_hold_samples: int = 30) -> None:
         if mode not in MODES:
             raise ValueError(f'mode must be one of {MODES}, got {mode!r}')
+        if on_intrusion not in ON_INTRUSION:
+            raise ValueError(f'on_intrusion must be one of {ON_INTRUSION}, got {on_intrusion!r}')
+        self.on_intrusion = on_intrusion
+        self.conflict_hold_samples = int(conflict_hold_samples)
+        self.conflicts = 0
+        self.overridden = 0
+        self.threat_engagements = 0
+        self._threat_external = False
+        self._conflict_until = -1
+        self._in_conflict = False
+        self._threat_on = False
+        self._hold_u = None
+        self._seen_cmds: dict[int, tuple[float, ...]] = {}
         self.sim = sim
         self.mode = mode
         self.command_timeout_s = float(command_timeout_s)
@@ -118,6 +142,7 @@ class SteppingSession:
         self.plant = PlantDescription.from_simulator(sim, self.sample)
         self.n_samples = int(round(float(sim.scenario.duration_s) / sim.h_s))
         self.held_u = np.zeros(self.plant.n_tcsc)
+        self._hold_u = self.held_u.copy()
         self.last_command_sample = -1
         self._samples_without_cmd = 0
         self._pending: tuple[int, np.ndarray] | None = None
@@ -146,6 +171,8 @@ class SteppingSession:
         if u.size != self.plant.n_tcsc or not np.all(np.isfinite(u)):
             self.reject(f'{u.tolist()} is not {self.plant.n_tcsc} finite value(s)')
             return 'rejected'
+        if k <= self.sample.k:
+            self._check_conflict(k, u)
         if k <= self.last_command_sample:
             self.stale += 1
             return 'stale'
@@ -174,12 +201,73 @@ class SteppingSession:
             return False
         self._pending = None
         self.last_command_sample = k
-        self.held_u = u
+        self._update_threat()
+        if self._threat_on and self.on_intrusion != 'alarm':
+            self.overridden += 1
+            self.held_u = self._guarded_u()
+        else:
+            self.held_u = u
         self._samples_without_cmd = 0
         if self.watchdog_active:
             self.watchdog_active = False
             self._log('info', 'valid commands again: watchdog released', False)
         return True
+
+    # -- threats -----------------------------------------------------------------------------
+    def _check_conflict(self, k: int, u: np.ndarray) -> None:
+        vals = tuple(float(x) for x in u)
+        first = self._seen_cmds.get(k)
+        if first is None:
+            self._seen_cmds[k] = vals
+            if len(self._seen_cmds) > CONFLICT_MEMORY:
+                del self._seen_cmds[next(iter(self._seen_cmds))]
+            return
+        if first == vals:
+            return
+        self.conflicts += 1
+        self._conflict_until = max(self._conflict_until, self.sample.k + self.conflict_hold_samples)
+        if not self._in_conflict:
+            self._in_conflict = True
+            self._emit_event('command_conflict', 5, 2)
+        self._log('warning', f'CONFLICT: two different commands for sample {k}: {list(first)} and '
+                             f'{list(vals)} ({self.conflicts} so far); on_intrusion={self.on_intrusion}', True)
+        self._update_threat()
+
+    def set_threat(self, active: bool) -> None:
+        """The node's publisher watch: an unlisted command publisher is present (or gone)."""
+        self._threat_external = bool(active)
+        self._update_threat()
+
+    @property
+    def threat_engaged(self) -> bool:
+        """True while the ``on_intrusion`` policy overrides the commands."""
+        return self._threat_on and self.on_intrusion != 'alarm'
+
+    def _guarded_u(self) -> np.ndarray:
+        if self.on_intrusion == 'hold':
+            return self._hold_u.copy()
+        return np.zeros(self.plant.n_tcsc)
+
+    def _update_threat(self) -> None:
+        conflict = self.sample.k <= self._conflict_until
+        if self._in_conflict and not conflict:
+            self._in_conflict = False
+        on = self._threat_external or conflict
+        if on and not self._threat_on:
+            self._threat_on = True
+            self.threat_engagements += 1
+            self._hold_u = self.held_u.copy()
+            if self.on_intrusion != 'alarm':
+                self.held_u = self._guarded_u()
+                self._log('warning', f'threat: on_intrusion={self.on_intrusion}, applying '
+                                     f'{self.held_u.tolist()} until it is gone', False)
+        elif not on and self._threat_on:
+            self._threat_on = False
+            self._log('info', 'threat gone: commands apply again', False)
+
+    def emit_event(self, name: str, bus_from: int = 0, bus_to: int = 0) -> None:
+        """Emit an event (e.g. the node's intrusion alarm) stamped with the current sample."""
+        self._emit_event(name, bus_from, bus_to)
 
     def _watchdog(self, got_command: bool) -> None:
         if got_command:
@@ -211,6 +299,7 @@ class SteppingSession:
                                  'tcsc_phasors': np.asarray(s.tcsc_phasors).tolist()})
 
     def _advance(self) -> None:
+        self._update_threat()
         t_from = self.sample.t_s
         t_to = t_from + self.sim.h_s
         # Scenario events taking effect in [t_from, t_to), stamped with their own time and the
@@ -313,6 +402,8 @@ class SteppingSession:
                 'rejected': self.rejected, 'stale': self.stale,
                 'clamped': int(self.sim.clamped_commands), 'watchdog_trips': self.watchdog_trips,
                 'start_retries': self.start_retries, 'finished': self.done,
+                'on_intrusion': self.on_intrusion, 'conflicts': self.conflicts, 'overridden': self.overridden,
+                'threat_engaged': self.threat_engaged, 'threat_engagements': self.threat_engagements,
                 'watchdog_active': self.watchdog_active, 'mode': self.mode,
                 'lost_synchronism_at_s': self.lost_synchronism_at_s,
                 'u_min_pu': [float(x) for x in self.plant.u_min],

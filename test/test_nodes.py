@@ -230,7 +230,8 @@ def test_simulator_rejects_future_and_foreign_commands(ros_context, executor, sp
     from tcsc_sim.nodes.simulator_node import SimulatorNode
 
     sim = SimulatorNode(context=ros_context, parameter_overrides=_params(dict(
-        SCENARIO, mode='realtime', duration_s=600.0, realtime_factor=10.0, start_timeout_s=0.0)))
+        SCENARIO, mode='realtime', duration_s=600.0, realtime_factor=10.0, start_timeout_s=0.0,
+        allowed_publishers=['commander'])))
     tester = rclpy.create_node('commander', context=ros_context)
     pub = tester.create_publisher(Float64MultiArray, msg_defs.SUSCEPTANCE_CMD.name, COMMAND_QOS)
     executor.add_node(sim)

@@ -42,7 +42,8 @@ def test_single_part_sample_and_nan_fields():
     assert s.tcsc_phasors.shape == (1, 4) and np.all(np.isnan(s.tcsc_phasors))
     assert s.u_pu.tolist() == [0.0]
     assert a.add('speeds', speeds(6)) is None      # not a part of this assembler: ignored, not counted
-    assert a.counters() == {'last_sample': 5, 'rejected': 0, 'out_of_order': 0, 'duplicates': 0, 'restarts': 0}
+    assert a.counters() == {'last_sample': 5, 'rejected': 0, 'out_of_order': 0, 'duplicates': 0, 'restarts': 0,
+                            'conflicts': 0}
 
 
 def test_partial_samples_complete_when_all_parts_are_in():
@@ -136,3 +137,19 @@ def test_stc_and_smib_factories_take_a_description():
     for name in ('smib_gpc', 'smib_lqr', 'stc'):
         assert make_controller(name, smib) is not None
     assert make_controller('lyapunov_damping', FOUR).compute(FOUR.probe_sample()).shape == (1,)
+
+
+def test_two_different_copies_of_a_part_are_a_conflict():
+    seen = []
+    a = SampleAssembler(('angles', 'speeds'), FOUR, on_conflict=lambda part, k: seen.append((part, k)))
+    assert a.add('angles', angles(1)) is None
+    assert a.add('angles', angles(1)) is None                     # identical copy: a duplicate only
+    assert a.conflicts == 0 and a.duplicates == 1
+    assert a.add('angles', angles(1, (0.5, 0.2, 0.3))) is None   # pending sample, other values
+    assert a.add('speeds', speeds(1)) is not None
+    assert a.add('angles', angles(1, (0.9, 0.2, 0.3))) is None   # completed sample, other values
+    assert a.conflicts == 2 and seen == [('angles', 1), ('angles', 1)]
+    a.add('angles', angles(2))
+    assert a.add('speeds', speeds(2)) is not None
+    assert a.add('angles', angles(1, (0.7, 0.2, 0.3))) is None   # older sample: out of order, no conflict
+    assert a.conflicts == 2 and a.out_of_order == 1

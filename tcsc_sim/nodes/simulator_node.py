@@ -22,13 +22,18 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 import msg_defs
 from msg_defs import MalformedMessage, decode, encode
+from msg_defs.auth import AuthenticationError
 from tcsc_ros.qos import CLOCK_PUB_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENT_QOS, MEASUREMENT_PUB_QOS
+from tcsc_ros.guard import NodeGuard, declare_security_parameters, load_auth
+from tcsc_ros.intrusion import Alarm
 from tcsc_ros.runtime import Throttle, check_choice, diagnostic_array, run_node
 from tcsc_sim.sample import Sample
 from tcsc_sim.stepping import MODES, GridEvent, SteppingSession
 from tcsc_sim.nodes.grid_params import declare_grid_parameters, float_param, int_param, simulator_from_parameters
 
 _RUNTIME_PARAMETERS = ('command_timeout_s', 'watchdog_samples')
+#: The nodes of the package that publish the command (the default allow-list).
+DEFAULT_COMMANDERS = ('tcsc_coordinated_controller', 'tcsc_stc_controller', 'tcsc_channel')
 
 
 class SimulatorNode(Node):
@@ -50,10 +55,19 @@ class SimulatorNode(Node):
         self.declare_parameter('wait_for_nodes', [''], d(
             description='names of nodes (e.g. the recorder) that must subscribe to every measurement '
                         'and event topic before sample 0 is published'))
+        self.declare_parameter('conflict_hold_samples', 30, int_param(
+            'samples the on_intrusion policy stays engaged after a command conflict', 1, 10**9))
+        declare_security_parameters(self, DEFAULT_COMMANDERS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         mode = check_choice('mode', p('mode'), MODES)
+        from msg_defs.auth import Tagger, Verifier, new_nonce
+        key, nonce = load_auth(self)
+        self.auth_nonce = (nonce or new_nonce()) if key is not None else None
+        self.tagger = Tagger(key, self.auth_nonce) if key is not None else None
+        self.verifier = Verifier(key, self.auth_nonce) if key is not None else None
+        self.on_intrusion = check_choice('on_intrusion', p('on_intrusion'), ('alarm', 'nominal', 'hold'))
         self.trajectory_out = p('trajectory_out')
         self.wait_for_nodes = {n.strip().lstrip('/') for n in p('wait_for_nodes') if n.strip()}
         self._log_throttle = Throttle(2.0)
@@ -61,7 +75,8 @@ class SimulatorNode(Node):
             simulator_from_parameters(self), mode, command_timeout_s=p('command_timeout_s'),
             watchdog_samples=p('watchdog_samples'), realtime_factor=p('realtime_factor'),
             start_timeout_s=p('start_timeout_s'), keep_history=bool(self.trajectory_out),
-            on_sample=self._publish_sample, on_event=self._publish_event, log=self._log)
+            on_sample=self._publish_sample, on_event=self._publish_event, log=self._log,
+            on_intrusion=self.on_intrusion, conflict_hold_samples=p('conflict_hold_samples'))
         plant = self.session.plant
         self.machine_ids, self.angle_ids, self.tcsc_ids = plant.machine_ids, plant.angle_ids, plant.tcsc_ids
 
@@ -75,6 +90,9 @@ class SimulatorNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, msg_defs.DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         self.sub_cmd = self.create_subscription(Float64MultiArray, msg_defs.SUSCEPTANCE_CMD.name,
                                                 self._on_command, COMMAND_QOS)
+        self.guard = NodeGuard(self, [self.sub_cmd], self._on_alarm, self._on_threat)
+        self.guard.policy.authenticated = self.verifier is not None
+        self.auth_rejected = 0
         period = 0.005 if mode == 'lockstep' else self.session.sim.h_s / self.session.realtime_factor
         self.create_timer(period, lambda: self.session.tick(self._ready_to_start))
         self.create_timer(1.0, self._publish_diagnostics)
@@ -114,13 +132,38 @@ class SimulatorNode(Node):
 
     # -- messages in and out -----------------------------------------------------------------
     def _on_command(self, msg: Float64MultiArray) -> None:
+        self.guard.poke(self.sub_cmd)
         try:
-            cmd = decode(msg_defs.SUSCEPTANCE_CMD, msg, expected_items=len(self.tcsc_ids),
-                         expected_ids=self.tcsc_ids)
+            if self.verifier is not None:
+                cmd = self.verifier.verify(msg_defs.SUSCEPTANCE_CMD, msg, expected_items=len(self.tcsc_ids),
+                                           expected_ids=self.tcsc_ids)
+            else:
+                cmd = decode(msg_defs.SUSCEPTANCE_CMD, msg, expected_items=len(self.tcsc_ids),
+                             expected_ids=self.tcsc_ids)
+        except AuthenticationError as exc:
+            self.auth_rejected += 1
+            self.session.reject(str(exc))
+            return
         except MalformedMessage as exc:
             self.session.reject(str(exc))
             return
         self.session.receive_command(cmd.sample, cmd.flat, cmd.item_ids)
+
+    # -- intrusion ---------------------------------------------------------------------------
+    def _on_alarm(self, alarm: Alarm) -> None:
+        topic_no = msg_defs.TOPIC_NUMBERS[msg_defs.SUSCEPTANCE_CMD.name]
+        if alarm.kind == 'cleared':
+            self.get_logger().warning(alarm.text)
+            self.session.emit_event('intrusion_cleared', topic_no, self.guard.watch.offenders())
+        else:
+            self.get_logger().error(f'{alarm.text}; on_intrusion={self.on_intrusion}'
+                                    + (' (commands are authenticated: its commands are rejected)'
+                                       if self.verifier is not None else ''))
+            self.session.emit_event('intrusion_alarm', topic_no, self.guard.watch.offenders())
+        self._publish_diagnostics()
+
+    def _on_threat(self, suspicious: bool) -> None:
+        self.session.set_threat(self.guard.policy.engaged(suspicious, False))
 
     def _publish_sample(self, s: Sample) -> None:
         t, k = s.t_s, s.k
@@ -129,16 +172,19 @@ class SimulatorNode(Node):
         clock.clock.sec = int(sec)
         clock.clock.nanosec = min(int(round((t - sec) * 1e9)), 999_999_999)
         self.pub_clock.publish(clock)
-        self.pub_angles.publish(encode(msg_defs.ROTOR_ANGLES, t, k, s.rel_angles_rad, self.angle_ids))
-        self.pub_speeds.publish(encode(msg_defs.ROTOR_SPEEDS, t, k, s.speeds_pu, self.machine_ids))
-        self.pub_phasors.publish(encode(msg_defs.TCSC_PHASORS, t, k, s.tcsc_phasors, self.tcsc_ids))
+        a = self.tagger
+        self.pub_angles.publish(encode(msg_defs.ROTOR_ANGLES, t, k, s.rel_angles_rad, self.angle_ids, auth=a))
+        self.pub_speeds.publish(encode(msg_defs.ROTOR_SPEEDS, t, k, s.speeds_pu, self.machine_ids, auth=a))
+        self.pub_phasors.publish(encode(msg_defs.TCSC_PHASORS, t, k, s.tcsc_phasors, self.tcsc_ids, auth=a))
         if self.pub_currents is not None:
             self.pub_currents.publish(encode(msg_defs.ARMATURE_CURRENTS, t, k, [
-                s.extra[key] for key in self.session.plant.armature_current_keys], self.machine_ids))
+                s.extra[key] for key in self.session.plant.armature_current_keys], self.machine_ids, auth=a))
 
     def _publish_event(self, ev: GridEvent) -> None:
+        # Events are tagged like the measurements but repeat a sample index, so a verifier of
+        # grid/events must accept equal samples; the recorder and tcsc_analyze read them as data.
         self.pub_events.publish(encode(msg_defs.GRID_EVENTS, ev.t_s, ev.k,
-                                       [msg_defs.EVENT_CODES[ev.name], ev.bus_from, ev.bus_to]))
+                                       [msg_defs.EVENT_CODES[ev.name], ev.bus_from, ev.bus_to], auth=self.tagger))
         if ev.name == 'scenario_end':
             self._publish_diagnostics()
             self.write_trajectory()
@@ -152,9 +198,14 @@ class SimulatorNode(Node):
         measurement and event topic. Every discovered listener must be matched. (After
         ``start_timeout_s`` the session starts anyway; its watchdog handles a missing controller.)
         """
-        commanders = {(i.node_namespace, i.node_name)
-                      for i in self.get_publishers_info_by_topic(self.sub_cmd.topic_name)}
-        if not commanders or self.sub_cmd.get_publisher_count() < len(commanders):
+        infos = self.get_publishers_info_by_topic(self.sub_cmd.topic_name)
+        if self.sub_cmd.get_publisher_count() < len(infos):
+            return False
+        allow = self.guard.watch.allow
+        # an intruder that joined before the start does not hold it up (nor count as a controller)
+        commanders = {(i.node_namespace, i.node_name) for i in infos
+                      if allow.everything or allow.allows(i.node_name, i.node_namespace)}
+        if not commanders:
             return False
         listening_commanders: set = set()
         for pub in (self.pub_angles, self.pub_speeds, self.pub_phasors, self.pub_currents, self.pub_events):
@@ -172,7 +223,13 @@ class SimulatorNode(Node):
 
     # -- reporting ---------------------------------------------------------------------------
     def counters(self) -> dict[str, Any]:
-        return self.session.counters()
+        c = self.session.counters()
+        c.update(self.guard.watch.counters())
+        c['authenticated'] = self.verifier is not None
+        c['auth_rejected'] = self.auth_rejected
+        if self.verifier is not None:
+            c.update(self.verifier.counters())
+        return c
 
     def close(self) -> None:
         """On shutdown before the end (SIGINT/SIGTERM): keep what was simulated."""
@@ -184,15 +241,22 @@ class SimulatorNode(Node):
             return
         path = Path(self.trajectory_out)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.session.trajectory()))
+        trajectory = self.session.trajectory()
+        trajectory['counters'] = self.counters()
+        path.write_text(json.dumps(trajectory))
 
     def _publish_diagnostics(self) -> None:
         c = self.counters()
         warn = bool(c['missed'] or c['rejected'] or c['watchdog_active'])
+        error = bool(c['intrusion_active'] or c['threat_engaged'] or c['intrusions'] or c['conflicts'])
+        message = ('watchdog: nominal compensation' if c['watchdog_active'] else 'ok')
+        if error:
+            message = (f"INTRUSION/CONFLICT ({c['intrusions']} intruders, {c['conflicts']} conflicts; "
+                       f"on_intrusion={c['on_intrusion']}{', engaged' if c['threat_engaged'] else ''}): "
+                       f"{c['last_alarm']}")
         self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(), 'tcsc_simulator',
                                                self.get_fully_qualified_name(), c, level_warn=warn,
-                                               message='watchdog: nominal compensation'
-                                               if c['watchdog_active'] else 'ok'))
+                                               message=message, level_error=error))
 
 
 def main(args: list[str] | None = None) -> int:
