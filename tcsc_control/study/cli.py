@@ -4,7 +4,9 @@ Each module of this package that defines ``register(subparsers)`` contributes su
 subparser it adds sets ``func`` (called with the parsed args, returns the exit code). A study
 registers through ``add_study``: it declares its own arguments and its run function, and gets the
 common ``--json``, ``--ensemble`` (its round-off ensemble, printed as its claims table or, with
-``--json``, as the raw runs ``tcsc_study results`` merges) and ``--case``.
+``--json``, as the raw runs ``tcsc_study results`` merges) and ``--case`` with its PSS/E alternative
+``--raw FILE --dyr FILE`` (the study then sees ``args.case`` = the path of a case YAML that names
+the two files, ``tcsc_sim.case.psse_case_file``).
 """
 from __future__ import annotations
 
@@ -52,7 +54,8 @@ def add_study(subparsers, name: str, *, help: str, doc: str,
     errors : tuple of exception types
         Raised by ``run`` or ``ensemble``: printed as ``tcsc_study NAME: error: ...``, exit 2.
     case : (default, help), optional
-        Adds ``--case`` with that default and help.
+        Adds ``--case`` with that default and help, and ``--raw FILE --dyr FILE`` (a PSS/E case
+        instead; malformed files end the run with exit code 2 and a message naming file and line).
     json_help, ensemble_help : str
         Help texts of ``--json`` and ``--ensemble``.
     """
@@ -61,7 +64,9 @@ def add_study(subparsers, name: str, *, help: str, doc: str,
     p = subparsers.add_parser(name, help=help, description=doc.splitlines()[0])
     p.add_argument('--json', action='store_true', help=json_help)
     if case is not None:
-        p.add_argument('--case', default=case[0], help=case[1])
+        from tcsc_control.study.sim_commands import add_case_arguments
+
+        add_case_arguments(p, case[0], case[1])
     if ensemble is not None:
         p.add_argument('--ensemble', action='store_true', help=ensemble_help)
     p.set_defaults(func=functools.partial(_dispatch, name, run, ensemble, markdown, check, errors))
@@ -80,7 +85,28 @@ def print_result(result: dict, as_json: bool, text: Callable[[dict], str],
             print(f'figures in {figures_dir}/')
 
 
+def _resolve_case(name: str, args: argparse.Namespace) -> int | None:
+    """``args.case`` from ``--case`` or ``--raw``/``--dyr``, the PSS/E files read once up front
+    so that a malformed file is a message (file, line, what is wrong) and exit code 2."""
+    if not hasattr(args, '_default_case'):
+        return None
+    from tcsc_control.study.sim_commands import UsageError, case_argument
+    from tcsc_sim.case import CaseError, load_case
+
+    try:
+        args.case = case_argument(args)
+        if getattr(args, 'raw', None) is not None:
+            load_case(args.case)
+    except (UsageError, CaseError, ValueError) as exc:
+        print(f'tcsc_study {name}: error: {exc}', file=sys.stderr)
+        return 2
+    return None
+
+
 def _dispatch(name, run, ensemble, markdown, check, errors, args: argparse.Namespace) -> int:
+    code = _resolve_case(name, args)
+    if code is not None:
+        return code
     if check is not None:
         code = check(args)
         if code is not None:

@@ -1,7 +1,9 @@
 """``tcsc_study`` subcommands of the grid simulator core: powerflow, modes, simulate, cct.
 
 Each takes ``--json`` and then prints exactly one JSON object on stdout (schema in docs/grid-models.md).
-Errors in the input (case, scenario, controller) print a message on stderr and exit with code 2.
+The case is ``--case NAME|PATH.yaml`` or a PSS/E pair ``--raw FILE --dyr FILE`` (docs/psse-import.md).
+Errors in the input (case, PSS/E files, scenario, controller) print a message on stderr and exit
+with code 2.
 """
 from __future__ import annotations
 
@@ -43,10 +45,26 @@ def _params(items: list[str] | None) -> dict[str, Any]:
     return out
 
 
-def _load(name: str):
+def _load(args):
+    """The case of ``--case``, or of ``--raw``/``--dyr`` when given (tcsc_sim.case.psse_case_file)."""
     from tcsc_sim.case import load_case
 
-    return load_case(name)
+    return load_case(case_argument(args))
+
+
+def case_argument(args) -> str:
+    """``args.case``, or the path of a case YAML for ``--raw FILE --dyr FILE`` (both needed;
+    not together with an explicit ``--case``)."""
+    from tcsc_sim.case import psse_case_file
+
+    raw, dyr = getattr(args, 'raw', None), getattr(args, 'dyr', None)
+    if raw is None and dyr is None:
+        return args.case if args.case is not None else getattr(args, '_default_case', DEFAULT_CASE)
+    if raw is None or dyr is None:
+        raise UsageError('--raw and --dyr go together: the RAW file and its DYR file')
+    if args.case is not None:
+        raise UsageError('give either --case or --raw/--dyr, not both')
+    return psse_case_file(raw, dyr)
 
 
 def _need_multimachine(case, command: str):
@@ -86,7 +104,7 @@ def cmd_powerflow(args) -> int:
     from tcsc_sim.grid.powerflow import (build_ybus, bus_injections, line_flows, operating_point,
                                     scheduled_injections, solve_power_flow)
 
-    case = _need_multimachine(_load(args.case), 'powerflow')
+    case = _need_multimachine(_load(args), 'powerflow')
     if args.solve:
         res = solve_power_flow(case)
         V, source, iters = res.V, 'solved', res.iterations
@@ -112,8 +130,9 @@ def cmd_powerflow(args) -> int:
             f'{"bus":>4} {"V pu":>10} {"angle deg":>10} {"P pu":>10} {"Q pu":>10}']
     text += [f'{r["bus"]:>4} {r["v_pu"]:10.7f} {r["angle_deg"]:10.4f} {r["p_pu"]:10.6f} '
              f'{r["q_pu"]:10.6f}' for r in buses]
-    text += [f'{"from":>4} {"to":>4} {"P pu":>10} {"Q pu":>10}']
-    text += [f'{r["from"]:>4} {r["to"]:>4} {r["p_pu"]:10.6f} {r["q_pu"]:10.6f}' for r in lines]
+    text += [f'{"from":>4} {"to":>4} {"ckt":>3} {"P pu":>10} {"Q pu":>10}']
+    text += [f'{r["from"]:>4} {r["to"]:>4} {r["ckt"]:>3} {r["p_pu"]:10.6f} {r["q_pu"]:10.6f}'
+             for r in lines]
     _emit(args, payload, text)
     return 0
 
@@ -123,7 +142,7 @@ def cmd_powerflow(args) -> int:
 def cmd_modes(args) -> int:
     from tcsc_sim.routines.linearization import linearize, modes
 
-    case = _need_multimachine(_load(args.case), 'modes')
+    case = _need_multimachine(_load(args), 'modes')
     lm = linearize(case, transconductances=not args.no_transconductances,
                    formulation=args.formulation, g_zero_stage=args.g_zero_stage)
     ms = modes(lm)
@@ -188,7 +207,7 @@ def _sim_options(args) -> dict[str, Any]:
 def cmd_simulate(args) -> int:
     from tcsc_sim.simulator import make_simulator, run_closed_loop
 
-    case = _load(args.case)
+    case = _load(args)
     scen = _scenario(args, args.duration)
     h = _sample_period(args)
     try:
@@ -278,7 +297,7 @@ def _plot(tr, others, ids, path: str, title: str) -> None:
 def cmd_cct(args) -> int:
     from tcsc_sim.routines.cct import critical_clearing_time
 
-    case = _load(args.case)
+    case = _load(args)
     factory = _controller_factory(args)
     res = critical_clearing_time(case, args.fault_bus, controller_factory=factory,
                                  trip_line=_trip_line(args.trip_line), t_max_s=args.t_max,
@@ -303,7 +322,7 @@ def cmd_cct(args) -> int:
 # ------------------------------------------------------------------------------- tcsc-ratings
 @_guard
 def cmd_tcsc_ratings(args) -> int:
-    case = _load(args.case)
+    case = _load(args)
     net = getattr(case, 'network', case)          # a detailed case rates the TCSCs of its network
     net = _need_multimachine(net, 'tcsc-ratings')
     rows = []
@@ -325,9 +344,21 @@ def cmd_tcsc_ratings(args) -> int:
 
 
 # ------------------------------------------------------------------------------- parsers
+def add_case_arguments(p: argparse.ArgumentParser, default: str = DEFAULT_CASE,
+                       help: str | None = None) -> None:
+    """``--case`` (default ``default``) and the PSS/E alternative ``--raw FILE --dyr FILE``."""
+    p.add_argument('--case', default=None,
+                   help=help or f'built-in case name or YAML path (default {default})')
+    p.set_defaults(_default_case=default)
+    p.add_argument('--raw', default=None, metavar='FILE',
+                   help='PSS/E v32/v33 RAW file instead of --case (with --dyr; machines 1..n in '
+                        'RAW generator order, the swing-bus generator the reference)')
+    p.add_argument('--dyr', default=None, metavar='FILE',
+                   help='PSS/E DYR file (GENCLS or GENROU, reduced to the classical model) for --raw')
+
+
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--case', default=DEFAULT_CASE,
-                   help=f'built-in case name or YAML path (default {DEFAULT_CASE})')
+    add_case_arguments(p)
     p.add_argument('--json', action='store_true', help='print one JSON object on stdout')
 
 
@@ -365,7 +396,9 @@ def register(subparsers) -> None:
                    help='bus of the bolted fault (none: no disturbance)')
     p.add_argument('--fault-cycles', type=float, default=3.0, help='fault duration in cycles')
     p.add_argument('--fault-at', type=float, default=0.0, help='fault time (s)')
-    p.add_argument('--trip-line', default=None, metavar='FROM-TO', help='line opened at clearing')
+    p.add_argument('--trip-line', default=None, metavar='F-T[:CKT]',
+                   help='line opened at clearing: F-T:CKT opens that circuit only, F-T every '
+                        'circuit between buses F and T')
     p.add_argument('--duration', type=float, default=10.0, help='simulated time (s)')
     p.add_argument('--samples-per-second', type=float, default=None,
                    help='control sampling rate (default 60: one sample per cycle)')
@@ -379,7 +412,9 @@ def register(subparsers) -> None:
     p = subparsers.add_parser('cct', help='critical clearing time of a fault (bisection)')
     _common(p)
     p.add_argument('--fault-bus', type=int, required=True)
-    p.add_argument('--trip-line', default=None, metavar='FROM-TO', help='line opened at clearing')
+    p.add_argument('--trip-line', default=None, metavar='F-T[:CKT]',
+                   help='line opened at clearing: F-T:CKT opens that circuit only, F-T every '
+                        'circuit between buses F and T')
     p.add_argument('--tolerance', type=float, default=1e-3, help='bisection tolerance (s)')
     p.add_argument('--t-max', type=float, default=1.0, help='largest clearing time tried (s)')
     p.add_argument('--duration', type=float, default=5.0, help='post-fault check horizon (s)')

@@ -118,7 +118,7 @@ class ClassicalMultimachineSimulator:
         self._nets: dict[tuple, PSPNetwork] = {}
         self._yred: dict[tuple, object] = {}
         self._topo_models: dict[tuple, _TopologyModel] = {}
-        self._tcsc_y = [complex(line_admittance_of(case, t.line)) for t in case.tcscs]
+        self._tcsc_y = [complex(line_admittance_of(case, t.line + (t.ckt,))) for t in case.tcscs]
         region = case.stability_region
         self._angle_bounds = None if region.rel_angle_deg is None else \
             (math.radians(region.rel_angle_deg[0]), math.radians(region.rel_angle_deg[1]))
