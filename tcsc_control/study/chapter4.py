@@ -35,6 +35,8 @@ from tcsc_sim.routines.ensemble import NOMINAL, ROUND_OFF, Member
 from tcsc_control.study import contingencies
 from tcsc_control.study.cli import add_study
 from tcsc_control.study.contingencies import Contingency
+from tcsc_control.study.engine import (Engine, EngineError, add_engine_arguments, engine_from_args,
+                                       resolve)
 from tcsc_sim.events import Fault, Scenario
 
 CASE = 'four_machine'
@@ -104,30 +106,54 @@ def _clearing_s(sim) -> float:
 
 
 def cct_table(controllers=CCT_CONTROLLERS, buses=(2, 3, 4), tolerance_s: float = 1e-3,
-              params: dict | None = None, member: Member = NOMINAL, case: Any = None
-              ) -> dict[str, dict[str, Any]]:
+              params: dict | None = None, member: Member = NOMINAL, case: Any = None,
+              engine: Engine | None = None) -> dict[str, dict[str, Any]]:
     """CCT of a fault at each generator terminal with each controller (5 s runs).
 
     ``member`` perturbs the initial angles (its fault-duration offset has no meaning here: the
-    bisection sets the duration).
+    bisection sets the duration). ``engine`` runs the bisections (tcsc_control.study.engine;
+    default serial): one task per cell, the same table whichever engine ran them.
     """
-    from tcsc_control.registry import make_controller
-    from tcsc_sim.routines.cct import critical_clearing_time
+    tasks = _cct_tasks(controllers, buses, tolerance_s, params, member, _load(case))
+    values = resolve(engine).map(_cct_cell, tasks, name='ch4-cct')
+    return _cct_assemble(values, controllers, buses)
+
+
+def _load(case: Any):
     from tcsc_sim.case import load_case
 
-    case = load_case(CASE if case is None else case)
-    out: dict[str, dict[str, Any]] = {}
-    for bus in buses:
-        row: dict[str, Any] = {}
-        for name in controllers:
-            factory = None if name == 'none' else (
-                lambda sim, _n=name: make_controller(_n, sim, **(params or {})))
-            res = critical_clearing_time(case, bus, controller_factory=factory, t_max_s=1.0,
-                                         tolerance_s=tolerance_s, member=member)
-            row[name] = {'cct_s': res.cct_s, 'cct_cycles': res.cct_cycles,
-                         'bracket_hit': res.bracket_hit}
-        out[f'gen{bus}'] = row
-    return out
+    return load_case(CASE if case is None else case)
+
+
+def _cct_tasks(controllers, buses, tolerance_s, params, member, case) -> list[dict[str, Any]]:
+    return [{'case': case, 'fault_bus': bus, 'controller': name, 'params': params,
+             'tolerance_s': tolerance_s, 'member': member} for bus in buses for name in controllers]
+
+
+def _cct_assemble(values: list, controllers, buses) -> dict[str, dict[str, Any]]:
+    it = iter(values)
+    return {f'gen{bus}': {name: next(it) for name in controllers} for bus in buses}
+
+
+def _cct_cell(task: dict[str, Any]) -> dict[str, Any]:
+    """One CCT of the table (an engine task: a pure function of the case, bus, controller and
+    member)."""
+    from tcsc_control.registry import make_controller
+    from tcsc_sim.routines.cct import critical_clearing_time
+
+    name, params = task['controller'], task['params']
+    factory = None if name == 'none' else (
+        lambda sim, _n=name: make_controller(_n, sim, **(params or {})))
+    res = critical_clearing_time(task['case'], task['fault_bus'], controller_factory=factory,
+                                 t_max_s=1.0, tolerance_s=task['tolerance_s'],
+                                 member=task['member'])
+    return {'cct_s': res.cct_s, 'cct_cycles': res.cct_cycles, 'bracket_hit': res.bracket_hit}
+
+
+def _contingency_cell(task: dict[str, Any]) -> dict[str, Any]:
+    """The metrics of one closed-loop run (an engine task)."""
+    return run_contingency(task['key'], task['controller'], duration_s=task['duration_s'],
+                           params=task['params'], member=task['member'], case=task['case'])[0]
 
 
 # ---------------------------------------------------------------------- round-off ensemble
@@ -143,11 +169,18 @@ _ENSEMBLE_KEYS = ('stable', 'lost_synchronism_at_s', 'speed_dev_integral', 'peak
 
 def contingency_ensemble(key: str, controller: str, members=ROUND_OFF, *,
                          duration_s: float = 10.0, params: dict | None = None,
-                         case: Any = None) -> dict[str, list]:
+                         case: Any = None, engine: Engine | None = None) -> dict[str, list]:
     """Metrics of one contingency and controller over ``members``: {metric: [value per member]}."""
-    runs = ensemble.run_ensemble(
-        lambda m: run_contingency(key, controller, duration_s=duration_s, params=params,
-                                  member=m, case=case)[0], members)
+    tasks = [_contingency_task(key, controller, m, duration_s, params, case) for m in members]
+    return _contingency_assemble(resolve(engine).map(_contingency_cell, tasks, name='ch4-run'))
+
+
+def _contingency_task(key, controller, member, duration_s, params, case) -> dict[str, Any]:
+    return {'key': key, 'controller': controller, 'member': member, 'duration_s': duration_s,
+            'params': params, 'case': case}
+
+
+def _contingency_assemble(runs: list[dict[str, Any]]) -> dict[str, list]:
     out = {k: [r[k] for r in runs] for k in _ENSEMBLE_KEYS}
     for k in ('min_after_clearing_pu', 'max_after_clearing_pu'):
         out[f'tcsc_voltage_{k}'] = [r['tcsc_bus_voltage'].get(k) for r in runs]
@@ -155,11 +188,20 @@ def contingency_ensemble(key: str, controller: str, members=ROUND_OFF, *,
 
 
 def cct_ensemble(members=ANGLE_MEMBERS, controllers=CCT_CONTROLLERS, buses=(2, 3, 4),
-                 tolerance_s: float = 1e-3, case: Any = None
+                 tolerance_s: float = 1e-3, case: Any = None, engine: Engine | None = None
                  ) -> dict[str, dict[str, dict[str, list]]]:
     """{genB: {controller: {'cct_s': [...], 'bracket_hit': [...]}}} over ``members``."""
-    tables = ensemble.run_ensemble(
-        lambda m: cct_table(controllers, buses, tolerance_s, member=m, case=case), members)
+    members = list(members)
+    loaded = _load(case)
+    tasks = [t for m in members for t in _cct_tasks(controllers, buses, tolerance_s, None, m, loaded)]
+    values = resolve(engine).map(_cct_cell, tasks, name='ch4-cct')
+    return _cct_ensemble_assemble(values, members, controllers, buses)
+
+
+def _cct_ensemble_assemble(values, members, controllers, buses):
+    n = len(controllers) * len(buses)
+    tables = [_cct_assemble(values[i * n:(i + 1) * n], controllers, buses)
+              for i in range(len(members))]
     return {f'gen{b}': {c: {k: [t[f'gen{b}'][c][k] for t in tables]
                             for k in ('cct_s', 'bracket_hit')} for c in controllers}
             for b in buses}
@@ -167,24 +209,49 @@ def cct_ensemble(members=ANGLE_MEMBERS, controllers=CCT_CONTROLLERS, buses=(2, 3
 
 def ensemble_runs(members=ROUND_OFF, *, controllers=CONTROLLERS, cct: bool = True,
                   cct_tolerance_s: float = 1e-3, converged: bool = True, case: Any = None,
-                  cct_controllers=CCT_CONTROLLERS) -> dict[str, Any]:
+                  cct_controllers=CCT_CONTROLLERS, engine: Engine | None = None) -> dict[str, Any]:
     """The Chapter 4 claims' raw material over a round-off ensemble (JSON; leaves are lists).
 
     ``runs['contingencies'][key][controller][metric]`` per member; ``runs['converged']`` the
     gen2_20c NMPC / coordinated runs with converged solves; ``runs['cct']`` the CCT table over the
-    angle-only members (``cct_members``).
+    angle-only members (``cct_members``). Every run is one task of ``engine`` (default serial),
+    all in one batch.
     """
-    runs: dict[str, Any] = {'contingencies': {
-        key: {c: contingency_ensemble(key, c, members, case=case) for c in controllers}
-        for key in CONTINGENCIES}}
-    if converged:
-        runs['converged'] = {c: contingency_ensemble('gen2_20c', c, members, params=CONVERGED,
-                                                     case=case)
-                             for c in ('nmpc', 'coordinated')}
+    members = list(members)
     cct_members = [m for m in members if m.fault_offset_s == 0.0]
+    pairs: list[tuple[Any, dict]] = []
+    blocks: list[tuple[tuple, int]] = []      # (where, number of tasks)
+
+    def add(where: tuple, fn, tasks: list) -> None:
+        blocks.append((where, len(tasks)))
+        pairs.extend((fn, t) for t in tasks)
+
+    for key in CONTINGENCIES:
+        for c in controllers:
+            add(('contingencies', key, c), _contingency_cell,
+                [_contingency_task(key, c, m, 10.0, None, case) for m in members])
+    if converged:
+        for c in ('nmpc', 'coordinated'):
+            add(('converged', c), _contingency_cell,
+                [_contingency_task('gen2_20c', c, m, 10.0, CONVERGED, case) for m in members])
     if cct:
-        runs['cct'] = cct_ensemble(cct_members, cct_controllers, tolerance_s=cct_tolerance_s,
-                                   case=case)
+        loaded = _load(case)
+        add(('cct',), _cct_cell, [t for m in cct_members for t in
+                                  _cct_tasks(cct_controllers, (2, 3, 4), cct_tolerance_s, None, m,
+                                             loaded)])
+    values = resolve(engine).calls(pairs, name='ch4')
+    runs: dict[str, Any] = {'contingencies': {key: {} for key in CONTINGENCIES}}
+    if converged:
+        runs['converged'] = {}
+    pos = 0
+    for where, n in blocks:
+        part, pos = values[pos:pos + n], pos + n
+        if where[0] == 'contingencies':
+            runs['contingencies'][where[1]][where[2]] = _contingency_assemble(part)
+        elif where[0] == 'converged':
+            runs['converged'][where[1]] = _contingency_assemble(part)
+        else:
+            runs['cct'] = _cct_ensemble_assemble(part, cct_members, cct_controllers, (2, 3, 4))
     return {'study': 'chapter4', 'members': [m.name for m in members],
             'cct_members': [m.name for m in cct_members], 'cct_tolerance_s': cct_tolerance_s,
             'kernel_path': ensemble.kernel_path(), 'runs': runs}
@@ -391,7 +458,9 @@ def plot_contingency(key: str, runs: dict[str, tuple[dict, Any, np.ndarray]], ou
 # ---------------------------------------------------------------------- CLI
 def run_study(controllers=CONTROLLERS, duration_s: float = 10.0, cct: bool = True,
               cct_tolerance_s: float = 1e-3, out_dir: str | None = None,
-              params: dict | None = None, case: Any = None) -> dict[str, Any]:
+              params: dict | None = None, case: Any = None, engine: Engine | None = None
+              ) -> dict[str, Any]:
+    """The Chapter 4 study; ``engine`` runs the CCT table (default serial)."""
     from tcsc_control.multimachine.coordinated import build_setup
     from tcsc_sim.case import load_case
     from tcsc_sim.simulator import make_simulator
@@ -430,7 +499,8 @@ def run_study(controllers=CONTROLLERS, duration_s: float = 10.0, cct: bool = Tru
             figures += plot_contingency(key, {n: r for n, r in runs.items() if n in
                                               ('none', 'lqr', 'nmpc', 'coordinated')}, out_dir)
     if cct:
-        result['cct'] = cct_table(tolerance_s=cct_tolerance_s, params=params, case=case)
+        result['cct'] = cct_table(tolerance_s=cct_tolerance_s, params=params, case=case,
+                                  engine=engine)
         result['cct_tolerance_s'] = cct_tolerance_s
     result['figures'] = figures
     result['wall_time_s'] = time.perf_counter() - t0
@@ -481,7 +551,9 @@ def print_tables(res: dict[str, Any], file=sys.stdout) -> None:
 
 
 def _ensemble(args: argparse.Namespace) -> dict[str, Any]:
-    return ensemble_runs(cct=not args.no_cct, cct_tolerance_s=args.cct_tolerance, case=args.case)
+    with engine_from_args(args) as engine:
+        return ensemble_runs(cct=not args.no_cct, cct_tolerance_s=args.cct_tolerance,
+                             case=args.case, engine=engine)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -489,10 +561,11 @@ def _run(args: argparse.Namespace) -> int:
     params = {}
     if args.g0:
         params['transconductances'] = False
-    res = run_study(controllers, duration_s=10.0, cct=not args.no_cct,
-                    cct_tolerance_s=args.cct_tolerance,
-                    out_dir=None if args.no_figures else args.out, params=params or None,
-                    case=args.case)
+    with engine_from_args(args) as engine:
+        res = run_study(controllers, duration_s=10.0, cct=not args.no_cct,
+                        cct_tolerance_s=args.cct_tolerance,
+                        out_dir=None if args.no_figures else args.out, params=params or None,
+                        case=args.case, engine=engine)
     if args.json:
         json.dump(res, sys.stdout, default=float)
         sys.stdout.write('\n')
@@ -506,6 +579,7 @@ def _run(args: argparse.Namespace) -> int:
 def register(subparsers) -> None:
     p = add_study(subparsers, 'chapter4', help='Chapter 4: multimachine NMPC / LQR / coordinated',
                   doc=__doc__, run=_run, ensemble=_ensemble, markdown=ensemble_markdown,
+                  errors=(EngineError,),
                   case=(CASE, f'four-machine case name or YAML path (default {CASE}; the first '
                               "version's placement: four_machine_tcsc67)"),
                   ensemble_help='the claims over the round-off ensemble (markdown; raw runs with --json)')
@@ -519,3 +593,4 @@ def register(subparsers) -> None:
                    help='also run coordinated-switch, coordinated-lyapunov, coordinated-reference')
     p.add_argument('--g0', action='store_true',
                    help="use the text's G = 0 design model (transconductances neglected)")
+    add_engine_arguments(p, default_workers_=0)

@@ -41,6 +41,8 @@ import numpy as np
 from tcsc_control.study import contingencies as contingency_table
 from tcsc_control.study.cli import add_study
 from tcsc_control.study.contingencies import Contingency
+from tcsc_control.study.engine import (Engine, EngineError, add_engine_arguments, engine_from_args,
+                                       resolve)
 from tcsc_sim.routines import ensemble
 from tcsc_sim.routines.ensemble import NOMINAL, ROUND_OFF, Member
 
@@ -190,18 +192,36 @@ def run_one(spec: RunSpec, duration_s: float, gap_policy: str = 'fill',
 
 def margin_ensemble(controller: str, contingency: str, delays: Iterable[int],
                     members=ROUND_OFF, *, kind: str = 'measurement', loss: float = 0.0,
-                    seed: int = 0, duration_s: float = 20.0) -> dict[str, list]:
+                    seed: int = 0, duration_s: float = 20.0, engine: Engine | None = None
+                    ) -> dict[str, list]:
     """Stabilized or not at each delay (``kind`` 'measurement' or 'computation'), per member:
     ``{str(d): [bool per member]}``."""
     if kind not in ('measurement', 'computation'):
         raise DelayStudyError(f"kind must be 'measurement' or 'computation', got {kind!r}")
-    out: dict[str, list] = {}
+    members, delays = list(members), [int(d) for d in delays]
+    tasks = _margin_tasks(controller, contingency, delays, members, kind, loss, seed, duration_s)
+    values = resolve(engine).map(_run_one_task, tasks, name='delay-margin')
+    return _margin_assemble(values, delays, members)
+
+
+def _margin_tasks(controller, contingency, delays, members, kind, loss, seed, duration_s) -> list:
+    out = []
     for d in delays:
         kw = {'measurement_delay' if kind == 'measurement' else 'computation_delay': int(d)}
         spec = RunSpec(controller, contingency, loss=loss, seed=seed, **kw)
-        out[str(d)] = ensemble.run_ensemble(
-            lambda m: run_one(spec, duration_s, member=m)['stabilized'], members)
+        out += [(spec, duration_s, 'fill', m) for m in members]
     return out
+
+
+def _margin_assemble(values: list, delays, members) -> dict[str, list]:
+    n = len(members)
+    return {str(d): [r['stabilized'] for r in values[i * n:(i + 1) * n]]
+            for i, d in enumerate(delays)}
+
+
+def _run_one_task(task: tuple) -> dict[str, Any]:
+    """``run_one(spec, duration_s, gap_policy[, member])`` (an engine task)."""
+    return run_one(*task)
 
 
 #: the margins (samples of measurement delay) a sweep over the round-off ensemble found on the
@@ -213,20 +233,33 @@ NOMINAL_MARGINS: dict[tuple[str, str], int | None] = {
     ('coordinated', 'gen4_10cyc'): 6, ('lqr', 'gen4_10cyc'): 1, ('stc', 'smib_7cyc'): 5}
 
 
-def ensemble_runs(members=ROUND_OFF, *, duration_s: float = 20.0, loss_seeds: int = 3
-                  ) -> dict[str, Any]:
+def ensemble_runs(members=ROUND_OFF, *, duration_s: float = 20.0, loss_seeds: int = 3,
+                  engine: Engine | None = None) -> dict[str, Any]:
     """Delay margins and the STC's 10 %-loss outcome over a round-off ensemble (JSON; list leaves).
 
     ``runs['margins'][controller][contingency][str(d)]``: stabilized per member for every
     measurement delay d from 0 to the nominal margin + 2; ``runs['stc_loss_10pct'][str(seed)]``.
     """
-    margins: dict[str, dict[str, Any]] = {}
+    members = list(members)
+    tasks: list = []
+    blocks = []
     for (ctrl, cont), m in NOMINAL_MARGINS.items():
-        margins.setdefault(ctrl, {})[cont] = margin_ensemble(ctrl, cont, range((m or 0) + 3),
-                                                             members, duration_s=duration_s)
-    loss = {str(seed): ensemble.run_ensemble(
-        lambda mb, _s=seed: run_one(RunSpec('stc', 'smib_7cyc', loss=0.1, seed=_s), duration_s,
-                                    member=mb)['stabilized'], members) for seed in range(loss_seeds)}
+        delays = list(range((m or 0) + 3))
+        part = _margin_tasks(ctrl, cont, delays, members, 'measurement', 0.0, 0, duration_s)
+        blocks.append((ctrl, cont, delays, len(part)))
+        tasks += part
+    n_margin = len(tasks)
+    tasks += [(RunSpec('stc', 'smib_7cyc', loss=0.1, seed=seed), duration_s, 'fill', mb)
+              for seed in range(loss_seeds) for mb in members]
+    values = resolve(engine).map(_run_one_task, tasks, name='delay-ensemble')
+    margins: dict[str, dict[str, Any]] = {}
+    pos = 0
+    for ctrl, cont, delays, n in blocks:
+        margins.setdefault(ctrl, {})[cont] = _margin_assemble(values[pos:pos + n], delays, members)
+        pos += n
+    k = len(members)
+    loss = {str(seed): [r['stabilized'] for r in values[n_margin + seed * k:n_margin + (seed + 1) * k]]
+            for seed in range(loss_seeds)}
     return {'study': 'delay', 'members': [m.name for m in members],
             'kernel_path': ensemble.kernel_path(), 'duration_s': duration_s,
             'runs': {'margins': margins, 'stc_loss_10pct': loss}}
@@ -308,8 +341,13 @@ def run_study(controllers: Iterable[str] = DEFAULT_CONTROLLERS, contingencies: I
               delays: Iterable[int] = range(6), computation_delays: Iterable[int] = range(3),
               losses: Iterable[float] = (0.0, 0.1, 0.2, 0.3), seeds: int = 3,
               noise_levels: Iterable[float] = (0.0, 1.0, 3.0), duration_s: float = 20.0,
-              gap_policy: str = 'fill', small_signal: bool = True, progress=None) -> dict[str, Any]:
-    """The sweeps for every (controller, contingency) and the LQR's linear prediction."""
+              gap_policy: str = 'fill', small_signal: bool = True, progress=None,
+              engine: Engine | None = None) -> dict[str, Any]:
+    """The sweeps for every (controller, contingency) and the LQR's linear prediction.
+
+    ``engine`` runs the impaired-loop runs (tcsc_control.study.engine; default serial): every run
+    of every sweep is one task of one batch; ``progress`` lines come as runs complete.
+    """
     controllers, contingencies = list(controllers), list(contingencies)
     delays, computation_delays = sorted(int(d) for d in delays), sorted(int(c) for c in computation_delays)
     losses, noise_levels = sorted(float(x) for x in losses), sorted(float(x) for x in noise_levels)
@@ -324,57 +362,76 @@ def run_study(controllers: Iterable[str] = DEFAULT_CONTROLLERS, contingencies: I
             raise DelayStudyError(f'{name} must be 0, 1, ..., n (a maximum stable delay needs every '
                                   f'smaller delay checked), got {sweep}')
     t0 = time.perf_counter()
-    results: dict[str, Any] = {}
-    for ctrl in controllers:
-        results[ctrl] = {}
-        for cont in contingencies:
-            if (ctrl == 'stc') != (cont in SMIB_CONTINGENCIES) and ctrl != 'none':
-                continue   # Chapter 4 controllers on the four-machine system, the STC on the SMIB
-            runs: list[dict[str, Any]] = []
+    # every run of every sweep is independent: plan them all, run them as one engine batch, then
+    # read them back in the order the sweeps define
+    cells = [(ctrl, cont) for ctrl in controllers for cont in contingencies
+             if not ((ctrl == 'stc') != (cont in SMIB_CONTINGENCIES) and ctrl != 'none')]
+    plan: list[tuple[str, str, str, dict[str, Any]]] = []   # (ctrl, cont, sweep, RunSpec kw)
+    per_cell: list[int] = []
+    for ctrl, cont in cells:
+        n0 = len(plan)
+        plan += [(ctrl, cont, 'measurement', {'measurement_delay': d}) for d in delays]
+        if not (delays and delays[0] == 0):
+            plan.append((ctrl, cont, 'measurement', {}))
+        plan += [(ctrl, cont, 'computation', {'computation_delay': c})
+                 for c in computation_delays if c > 0]
+        plan += [(ctrl, cont, 'loss', {'loss': p, 'seed': sd}) for p in losses if p > 0
+                 for sd in range(seeds)]
+        plan += [(ctrl, cont, 'noise', {'noise_level': lvl}) for lvl in noise_levels if lvl > 0]
+        per_cell.append(len(plan) - n0)
+    specs = [(sweep, RunSpec(ctrl, cont, **kw)) for ctrl, cont, sweep, kw in plan]
+    small = [cont for cont in SMALL_SIGNAL] if small_signal else []
+    small_specs = [RunSpec('lqr', cont, measurement_delay=d, computation_delay=c)
+                   for cont in small for c in computation_delays for d in delays]
+    tasks = ([(sp, duration_s, gap_policy) for _, sp in specs] +
+             [(sp, duration_s, gap_policy) for sp in small_specs])
 
-            def go(**kw: Any) -> dict[str, Any]:
-                r = run_one(RunSpec(ctrl, cont, **kw), duration_s, gap_policy)
-                r['sweep'] = sweep
-                runs.append(r)
-                if progress:
-                    progress(f'{ctrl:12s} {cont:11s} {sweep:12s} {kw} -> '
-                             f'{"stabilized" if r["stabilized"] else "NOT stabilized"}')
-                return r
+    def report(i: int, out) -> None:
+        if progress and i < len(plan):
+            ctrl, cont, sweep, kw = plan[i]
+            progress(f'{ctrl:12s} {cont:11s} {sweep:12s} {kw} -> '
+                     f'{"stabilized" if out.value["stabilized"] else "NOT stabilized"}')
 
-            sweep = 'measurement'
-            ok_d = {d: go(measurement_delay=d)['stabilized'] for d in delays}
-            base = runs[0] if delays and delays[0] == 0 else go()
-            sweep = 'computation'
-            ok_c = {0: base['stabilized']}
-            ok_c.update({c: go(computation_delay=c)['stabilized'] for c in computation_delays if c > 0})
-            sweep = 'loss'
-            ok_l = {0.0: base['stabilized']}
-            frac_l = {'0.0': 1.0 if base['stabilized'] else 0.0}
-            for p in losses:
-                if p > 0:
-                    oks = [go(loss=p, seed=s)['stabilized'] for s in range(seeds)]
-                    ok_l[p] = all(oks)
-                    frac_l[str(p)] = sum(oks) / len(oks)
-            sweep = 'noise'
-            ok_n = {0.0: base['stabilized']}
-            for lvl in noise_levels:
-                if lvl > 0:
-                    ok_n[lvl] = go(noise_level=lvl)['stabilized']
-            results[ctrl][cont] = {
-                'max_stable_measurement_delay_samples': _max_contiguous(delays, ok_d),
-                'max_stable_computation_delay_samples': _max_contiguous(computation_delays, ok_c),
-                'max_stable_loss_fraction': _max_contiguous(losses, ok_l),
-                'max_stable_noise_level': _max_contiguous(noise_levels, ok_n),
-                'stabilized_measurement_delays': [d for d in delays if ok_d[d]],
-                'stabilized_seed_fraction_by_loss': frac_l,
-                'min_damping_ratio_by_measurement_delay': {
-                    str(r['measurement_delay_samples']): r['min_damping_ratio'] for r in runs
-                    if r['sweep'] == 'measurement'},
-                'runs': runs,
-            }
-            if ok_d and ok_d.get(0) is not None:
-                d_max = results[ctrl][cont]['max_stable_measurement_delay_samples']
-                results[ctrl][cont]['max_stable_measurement_delay_samples'] = None if d_max is None else int(d_max)
+    values = resolve(engine).map(_run_one_task, tasks, on_result=report, name='delay')
+    results: dict[str, Any] = {ctrl: {} for ctrl in controllers}
+    pos = 0
+    for (ctrl, cont), n in zip(cells, per_cell):
+        runs: list[dict[str, Any]] = []
+        for (sweep, _), r in zip(specs[pos:pos + n], values[pos:pos + n]):
+            r['sweep'] = sweep
+            runs.append(r)
+        pos += n
+        it = iter(runs)
+        ok_d = {d: next(it)['stabilized'] for d in delays}
+        base = runs[0] if delays and delays[0] == 0 else next(it)
+        ok_c = {0: base['stabilized']}
+        ok_c.update({c: next(it)['stabilized'] for c in computation_delays if c > 0})
+        ok_l = {0.0: base['stabilized']}
+        frac_l = {'0.0': 1.0 if base['stabilized'] else 0.0}
+        for p in losses:
+            if p > 0:
+                oks = [next(it)['stabilized'] for _ in range(seeds)]
+                ok_l[p] = all(oks)
+                frac_l[str(p)] = sum(oks) / len(oks)
+        ok_n = {0.0: base['stabilized']}
+        for lvl in noise_levels:
+            if lvl > 0:
+                ok_n[lvl] = next(it)['stabilized']
+        results[ctrl][cont] = {
+            'max_stable_measurement_delay_samples': _max_contiguous(delays, ok_d),
+            'max_stable_computation_delay_samples': _max_contiguous(computation_delays, ok_c),
+            'max_stable_loss_fraction': _max_contiguous(losses, ok_l),
+            'max_stable_noise_level': _max_contiguous(noise_levels, ok_n),
+            'stabilized_measurement_delays': [d for d in delays if ok_d[d]],
+            'stabilized_seed_fraction_by_loss': frac_l,
+            'min_damping_ratio_by_measurement_delay': {
+                str(r['measurement_delay_samples']): r['min_damping_ratio'] for r in runs
+                if r['sweep'] == 'measurement'},
+            'runs': runs,
+        }
+        if ok_d and ok_d.get(0) is not None:
+            d_max = results[ctrl][cont]['max_stable_measurement_delay_samples']
+            results[ctrl][cont]['max_stable_measurement_delay_samples'] = None if d_max is None else int(d_max)
     linear = {cont: linear_prediction(cont, computation_delays=computation_delays) for cont in contingencies
               if cont in CONTINGENCIES}
     comparison: dict[str, Any] = {}
@@ -382,20 +439,19 @@ def run_study(controllers: Iterable[str] = DEFAULT_CONTROLLERS, contingencies: I
         obs = results.get('lqr', {}).get(cont)
         comparison[cont] = {'predicted': linear[cont]['max_stable_measurement_delay_samples'],
                             'observed': None if obs is None else obs['max_stable_measurement_delay_samples']}
-    if small_signal:
-        for cont in SMALL_SIGNAL:
-            lin = linear_prediction(cont, computation_delays=computation_delays)
-            sweep = {}
-            for c in computation_delays:
-                ok = {d: run_one(RunSpec('lqr', cont, measurement_delay=d, computation_delay=c), duration_s,
-                                 gap_policy)['stabilized'] for d in delays}
-                sweep[str(c)] = _max_contiguous(delays, ok)
-                if progress:
-                    progress(f'lqr          {cont:11s} small-signal c={c}: max stabilized d = {sweep[str(c)]}')
-            comparison[cont] = {'predicted': lin['max_stable_measurement_delay_samples'], 'observed': sweep['0'],
-                                'predicted_by_computation_delay': lin['max_stable_measurement_delay_by_computation_delay'],
-                                'observed_by_computation_delay': sweep}
-            linear[cont] = lin
+    small_values = iter(values[len(specs):])
+    for cont in small:
+        lin = linear_prediction(cont, computation_delays=computation_delays)
+        sweep = {}
+        for c in computation_delays:
+            ok = {d: next(small_values)['stabilized'] for d in delays}
+            sweep[str(c)] = _max_contiguous(delays, ok)
+            if progress:
+                progress(f'lqr          {cont:11s} small-signal c={c}: max stabilized d = {sweep[str(c)]}')
+        comparison[cont] = {'predicted': lin['max_stable_measurement_delay_samples'], 'observed': sweep['0'],
+                            'predicted_by_computation_delay': lin['max_stable_measurement_delay_by_computation_delay'],
+                            'observed_by_computation_delay': sweep}
+        linear[cont] = lin
     return {
         'config': {'case': {c: _case(c) for c in contingencies},
                    'contingencies': {c: _config_entry(contingency_table.get(c)) for c in contingencies},
@@ -572,12 +628,13 @@ def _main(args: argparse.Namespace) -> int:
         print(json.dumps(study) if args.json else format_table(study) + '\n\n' + format_comparison(study))
         return 0
     try:
-        study = run_study(controllers=args.controllers.split(','), contingencies=args.contingencies.split(','),
-                          delays=_ints(args.delays), computation_delays=_ints(args.computation_delays),
-                          losses=_floats(args.losses), seeds=args.seeds, noise_levels=_floats(args.noise_levels),
-                          duration_s=args.duration, gap_policy=args.gap_policy,
-                          small_signal=not args.no_small_signal, progress=progress)
-    except (DelayStudyError, ControllerConfigError) as exc:
+        with engine_from_args(args) as engine:
+            study = run_study(controllers=args.controllers.split(','), contingencies=args.contingencies.split(','),
+                              delays=_ints(args.delays), computation_delays=_ints(args.computation_delays),
+                              losses=_floats(args.losses), seeds=args.seeds, noise_levels=_floats(args.noise_levels),
+                              duration_s=args.duration, gap_policy=args.gap_policy,
+                              small_signal=not args.no_small_signal, progress=progress, engine=engine)
+    except (DelayStudyError, ControllerConfigError, EngineError) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
     if args.ros_check:
@@ -602,10 +659,15 @@ def _main(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ensemble(args: argparse.Namespace) -> dict[str, Any]:
+    with engine_from_args(args) as engine:
+        return ensemble_runs(duration_s=args.duration, engine=engine)
+
+
 def register(subparsers) -> None:
     ap = add_study(subparsers, 'delay', help='controller robustness to measurement/computation delay, loss, noise',
-                   doc=__doc__, run=_main, ensemble=lambda args: ensemble_runs(duration_s=args.duration),
-                   markdown=ensemble_markdown,
+                   doc=__doc__, run=_main, ensemble=_ensemble, markdown=ensemble_markdown,
+                   errors=(EngineError,),
                    ensemble_help='delay margins over the round-off ensemble (markdown; raw runs with --json)')
     ap.add_argument('--controllers', default=','.join(DEFAULT_CONTROLLERS + ('stc',)),
                     help='comma-separated registry names (stc: the Sec 5.9.3 SMIB STC)')
@@ -629,3 +691,4 @@ def register(subparsers) -> None:
     ap.add_argument('--plot', default='', help='write the figure (PNG) here')
     ap.add_argument('--from-json', default='', help='re-render the table/figure of a saved --out JSON (no runs)')
     ap.add_argument('--quiet', action='store_true', help='no progress lines on stderr')
+    add_engine_arguments(ap, default_workers_=0)

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 __all__ = ['Engine', 'EngineError', 'Outcome', 'Progress', 'add_engine_arguments', 'engine_from_args',
-           'default_workers', 'serial']
+           'default_workers', 'resolve', 'serial']
 
 #: how long a connection to a given scheduler may take before EngineError (s)
 CONNECT_TIMEOUT_S = 6.0
@@ -90,6 +90,11 @@ def guarded(fn: Callable[[Any], Any], task: Any) -> Outcome:
 
 def _noop(x: Any) -> Any:
     return x
+
+
+def _call(pair: tuple[Callable[[Any], Any], Any]) -> Any:
+    fn, task = pair
+    return fn(task)
 
 
 class Progress:
@@ -196,8 +201,9 @@ class Engine:
 
         try:
             self._cluster = LocalCluster(n_workers=int(self.workers), threads_per_worker=1,
-                                         processes=True, host='127.0.0.1', dashboard_address=None,
-                                         silence_logs=logging.CRITICAL, scheduler_port=0)
+                                         processes=True, host='127.0.0.1', dashboard_address='127.0.0.1:0',
+                                         silence_logs=logging.CRITICAL, scheduler_port=0,
+                                         scheduler_kwargs={'dashboard': False})
             self._client = Client(self._cluster, set_as_default=False)
         except Exception as exc:         # noqa: BLE001
             self.close()
@@ -299,6 +305,10 @@ class Engine:
             for _, fut in futures.values():
                 fut.release()
 
+    def calls(self, pairs: Sequence[tuple[Callable[[Any], Any], Any]], **kw) -> list:
+        """``map`` over ``(fn, task)`` pairs of different functions (one batch, one result list)."""
+        return self.map(_call, list(pairs), **kw)
+
     def overhead_probe(self, n: int = 200) -> float:
         """Mean round-trip seconds per no-op task through this engine (scheduling overhead)."""
         self.map(_noop, list(range(min(n, 8))))       # warm-up: workers up, functions imported
@@ -310,6 +320,11 @@ class Engine:
 def serial() -> Engine:
     """The serial engine (what the library functions use when given no engine)."""
     return Engine(0)
+
+
+def resolve(engine: Engine | None) -> Engine:
+    """``engine``, or the serial engine for None."""
+    return engine if engine is not None else Engine(0)
 
 
 def add_engine_arguments(parser: argparse.ArgumentParser, *, default_workers_: int | None = None

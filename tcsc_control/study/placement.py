@@ -17,6 +17,7 @@ from typing import Any, Sequence
 
 from tcsc_control.study import chapter4
 from tcsc_control.study.cli import add_study
+from tcsc_control.study.engine import (Engine, EngineError, add_engine_arguments, engine_from_args)
 from tcsc_sim.routines import ensemble
 from tcsc_sim.grid import tcsc_rating
 from tcsc_sim.case import CaseError, load_case
@@ -48,8 +49,12 @@ def rated_placement(case: ClassicalMultimachineCase, line: tuple[int, int],
 def placement_runs(lines: Sequence[tuple[int, int]] | None = None, members=ROUND_OFF, *,
                    case: str = 'four_machine', cct_tolerance_s: float = 1e-3,
                    capacitive_max: float = CAPACITIVE_MAX, inductive_max: float = INDUCTIVE_MAX,
-                   progress=None) -> dict[str, Any]:
-    """Raw ensembles per line (JSON; leaves are lists aligned with the members, as merge_runs wants)."""
+                   progress=None, engine: Engine | None = None) -> dict[str, Any]:
+    """Raw ensembles per line (JSON; leaves are lists aligned with the members, as merge_runs wants).
+
+    ``engine`` runs every simulation (tcsc_control.study.engine; default serial): one batch per
+    line (each task gets the placed case itself).
+    """
     base = load_case(case)
     if not isinstance(base, ClassicalMultimachineCase):
         raise CaseError(f'placement needs a multimachine_classical case, got {base.name}')
@@ -65,7 +70,7 @@ def placement_runs(lines: Sequence[tuple[int, int]] | None = None, members=ROUND
         ratings[key] = placed.tcsc_rating(0).summary()
         raw = chapter4.ensemble_runs(members, controllers=CONTROLLERS, converged=False,
                                      cct_tolerance_s=cct_tolerance_s, case=placed,
-                                     cct_controllers=CCT_CONTROLLERS)
+                                     cct_controllers=CCT_CONTROLLERS, engine=engine)
         runs[key] = raw['runs']
         cct_members = raw['cct_members']
     return {'study': 'placement', 'case': case, 'members': [m.name for m in members],
@@ -134,16 +139,17 @@ def ensemble_markdown(raw: dict[str, Any]) -> str:
 
 def _ensemble(args: argparse.Namespace) -> dict[str, Any]:
     lines = None if args.lines == 'all' else [parse_line(x) for x in args.lines.split(',')]
-    return placement_runs(lines, case=args.case, cct_tolerance_s=args.cct_tolerance,
-                          capacitive_max=args.capacitive_max, inductive_max=args.inductive_max,
-                          progress=None if args.json else
-                          (lambda s: print(s, file=sys.stderr, flush=True)))
+    with engine_from_args(args) as engine:
+        return placement_runs(lines, case=args.case, cct_tolerance_s=args.cct_tolerance,
+                              capacitive_max=args.capacitive_max, inductive_max=args.inductive_max,
+                              progress=None if args.json else
+                              (lambda s: print(s, file=sys.stderr, flush=True)), engine=engine)
 
 
 def register(subparsers) -> None:
     p = add_study(subparsers, 'placement', help='Chapter 4 claims for a rated TCSC on each line',
                   doc=__doc__, ensemble=_ensemble, markdown=ensemble_markdown,
-                  errors=(CaseError, ValueError),
+                  errors=(CaseError, ValueError, EngineError),
                   case=('four_machine', 'multimachine case (default four_machine)'),
                   json_help='print the raw ensembles as one JSON object',
                   ensemble_help='accepted for tcsc_study results (the study always runs the ensemble)')
@@ -155,3 +161,4 @@ def register(subparsers) -> None:
                    help=f'rating: inductive limit, fraction of X (default {INDUCTIVE_MAX})')
     p.add_argument('--cct-tolerance', type=float, default=1e-3, metavar='S',
                    help='CCT bisection tolerance in s (default 1e-3)')
+    add_engine_arguments(p, default_workers_=0)
