@@ -62,6 +62,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help='a shipped or own parameter file (sections tcsc_simulator, tcsc_coordinated_controller '
                          'or tcsc_stc_controller, tcsc_recorder); its values win over the options above')
     ap.add_argument('--json', action='store_true', help='print the summary as one JSON object')
+    ap.add_argument('--auth-key-file', default='',
+                    help='pre-shared key file (owner-only, see msg_defs.auth): every node tags what it '
+                         'publishes and verifies what it consumes, with a fresh nonce for this run')
+    ap.add_argument('--on-intrusion', choices=('alarm', 'nominal', 'hold'), default='nominal',
+                    help='what the simulator and the controller do while an unlisted publisher or a '
+                         'conflict is present (default nominal: u = 0)')
+    ap.add_argument('--keystore', default='',
+                    help='SROS2 keystore (tcsc_keystore create): run every node in its enclave with '
+                         'ROS_SECURITY_ENABLE=true, ROS_SECURITY_STRATEGY=Enforce (needs a ROS 2 '
+                         'installation whose DDS has the security plugins)')
     return ap
 
 
@@ -136,10 +146,29 @@ def _recorder_available() -> bool:
     return True
 
 
-def _spawn(module: str, params_file: Path, env: dict, log: Path) -> subprocess.Popen:
+def _security_params(args: argparse.Namespace, ctrl_name: str) -> tuple[dict, dict]:
+    """The allow-lists (the nodes this run starts), the policy and the authentication settings."""
+    sim = {'allowed_publishers': [ctrl_name], 'on_intrusion': args.on_intrusion}
+    ctrl = {'allowed_publishers': ['tcsc_simulator'], 'on_intrusion': args.on_intrusion}
+    if args.auth_key_file:
+        from msg_defs.auth import KeyFileError, load_key_file, new_nonce
+
+        path = str(Path(args.auth_key_file).resolve())
+        try:
+            load_key_file(path)
+        except KeyFileError as exc:
+            raise ScenarioRunError(str(exc)) from exc
+        nonce = new_nonce()
+        for p in (sim, ctrl):
+            p.update(auth_key_file=path, auth_nonce=nonce)
+    return sim, ctrl
+
+
+def _spawn(module: str, params_file: Path, env: dict, log: Path, enclave: str = '') -> subprocess.Popen:
     fh = open(log, 'w')
-    return subprocess.Popen([sys.executable, '-m', module, '--ros-args', '--params-file', str(params_file)],
-                            env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+    extra = ['--enclave', enclave] if enclave else []
+    return subprocess.Popen([sys.executable, '-m', module, '--ros-args', '--params-file', str(params_file),
+                             *extra], env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
 
 
 def _stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> int | None:
@@ -182,6 +211,15 @@ def summarize(trajectory: dict, controller_stats: dict | None, bag: str | None,
         'step_time_ms': step,
         'rejected': int(counters.get('rejected', 0)) + int(ctrl_counters.get('rejected', 0)),
         'missed': int(counters.get('missed', 0)),
+        'intrusions': int(counters.get('intrusions', 0)) + int(ctrl_counters.get('intrusions', 0)),
+        'conflicts': int(counters.get('conflicts', 0)) + int(ctrl_counters.get('conflicts', 0)),
+        'on_intrusion': counters.get('on_intrusion', 'nominal'),
+        'authenticated': bool(counters.get('authenticated', False)),
+        'auth_rejected': int(counters.get('auth_rejected', 0)) + int(ctrl_counters.get('auth_rejected', 0)),
+        'overridden': int(counters.get('overridden', 0)) + int(ctrl_counters.get('overridden', 0)),
+        'first_alarm_wall_time': min([x for x in (counters.get('first_alarm_wall_time'),
+                                                  ctrl_counters.get('first_alarm_wall_time'))
+                                      if isinstance(x, (int, float))], default=None),
         'fallbacks': int(ctrl_counters.get('fallbacks', 0)),
         'clamped': int(counters.get('clamped', 0)),
         'watchdog_trips': int(counters.get('watchdog_trips', 0)),
@@ -244,6 +282,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     ctrl_module = ('tcsc_control.nodes.stc_node' if args.controller in STC_POLICIES
                    else 'tcsc_control.nodes.coordinated_node')
     ctrl_name = 'tcsc_stc_controller' if args.controller in STC_POLICIES else 'tcsc_coordinated_controller'
+    sec_sim, sec_ctrl = _security_params(args, ctrl_name)
+    sim_p.update(sec_sim)
+    ctrl_p.update(sec_ctrl)
+    enclaves = {'recorder': '', 'controller': '', 'simulator': ''}
+    if args.keystore:
+        from tcsc_ros.keystore import ENCLAVE_ROOT
+        env.update(ROS_SECURITY_KEYSTORE=str(Path(args.keystore).resolve()), ROS_SECURITY_ENABLE='true',
+                   ROS_SECURITY_STRATEGY='Enforce')
+        enclaves = {'recorder': f'{ENCLAVE_ROOT}/tcsc_recorder', 'controller': f'{ENCLAVE_ROOT}/{ctrl_name}',
+                    'simulator': f'{ENCLAVE_ROOT}/tcsc_simulator'}
     procs: dict[str, subprocess.Popen] = {}
     record = not args.no_record and _recorder_available()
     # The simulator publishes sample 0 only when the controller and the recorder have matched.
@@ -254,12 +302,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         if record:
             procs['recorder'] = _spawn('tcsc_control.bag.recorder_node',
                                        _write_params(out / 'recorder.yaml', 'tcsc_recorder', rec_p),
-                                       env, out / 'recorder.log')
+                                       env, out / 'recorder.log', enclaves['recorder'])
         procs['controller'] = _spawn(ctrl_module, _write_params(out / 'controller.yaml', ctrl_name, ctrl_p),
-                                     env, out / 'controller.log')
+                                     env, out / 'controller.log', enclaves['controller'])
         procs['simulator'] = _spawn('tcsc_sim.nodes.simulator_node',
                                     _write_params(out / 'simulator.yaml', 'tcsc_simulator', sim_p),
-                                    env, out / 'simulator.log')
+                                    env, out / 'simulator.log', enclaves['simulator'])
         deadline = t0 + args.timeout
         while procs['simulator'].poll() is None:
             for name in ('controller', 'recorder'):
@@ -325,6 +373,9 @@ def format_summary(s: dict[str, Any]) -> str:
         f"  controller step time: median {fmt(step['median'])} ms, p99 {fmt(step['p99'])} ms",
         f"  messages rejected {s['rejected']}, commands missed {s['missed']}, fallbacks {s['fallbacks']}, "
         f"watchdog trips {s['watchdog_trips']}",
+        f"  security: intrusions {s['intrusions']}, conflicts {s['conflicts']}, on_intrusion {s['on_intrusion']}"
+        f" (commands overridden {s['overridden']}), authenticated {s['authenticated']}"
+        f" (unauthenticated/replayed rejected {s['auth_rejected']})",
         f"  {s['samples']} samples, {s['sim_time_s']:.2f} s simulated: closed loop {s['loop_wall_time_s']:.2f} s wall "
         f"({s['sim_time_s'] / max(s['loop_wall_time_s'], 1e-9):.1f}× real time), "
         f"{s['wall_time_s']:.2f} s with process start-up",

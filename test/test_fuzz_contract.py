@@ -284,3 +284,57 @@ def test_stc_node_measurement_callback_fuzzed(ros_context):
                                  near_valid(), random_msg()))
     finally:
         node.destroy_node()
+
+
+def test_authenticated_callbacks_fuzzed(ros_context, tmp_path):
+    """With auth_key_file set, the simulator's command callback and a controller's measurement
+    callback count exactly one rejection per message that msg_defs.auth.Verifier refuses (tagged
+    near-valid messages, their mutations, untagged and random ones)."""
+    import copy
+
+    from msg_defs.auth import Tagger, Verifier, load_key_file, write_key_file
+    from tcsc_control.nodes.coordinated_node import CoordinatedControllerNode
+    from tcsc_sim.nodes.simulator_node import SimulatorNode
+
+    key_file = str(write_key_file(tmp_path / 'key'))
+    key = load_key_file(key_file)
+    auth = {'auth_key_file': key_file, 'auth_nonce': 4242}
+
+    @st.composite
+    def tagged(draw, spec, ids, k_max):
+        msg = draw(near_valid(spec, ids=ids, k_max=k_max, p_clean=1.0))
+        msg = Tagger(key, draw(st.sampled_from([4242, 4242, 4242, 17]))).tag(spec, msg)
+        if draw(st.booleans()):
+            data = list(msg.data)
+            data[draw(st.integers(0, len(data) - 1))] = draw(NICE_FLOAT)
+            msg.data = data
+        return msg
+
+    def expected_rejection(spec, shadow, ids, max_sample=None):
+        def rejects(m):
+            try:
+                arr = shadow.verify(spec, copy.deepcopy(m), expected_ids=ids)
+            except MalformedMessage:
+                return True
+            return max_sample is not None and arr.sample > max_sample()
+        return rejects
+
+    sim = SimulatorNode(context=ros_context, parameter_overrides=_params(dict(SCEN, start_timeout_s=600.0, **auth)))
+    spec = msg_defs.SUSCEPTANCE_CMD
+    try:
+        _fuzz_callback(sim._on_command, lambda: sim.rejected,
+                       expected_rejection(spec, Verifier(key, 4242), sim.tcsc_ids, lambda: sim.sample.k),
+                       st.one_of(tagged(spec, (1,), 0), near_valid(spec, ids=(1,), k_max=0, p_clean=0.5), random_msg()))
+        assert not sim.started and sim.auth_rejected > 0
+    finally:
+        sim.destroy_node()
+    ctrl = CoordinatedControllerNode(context=ros_context, parameter_overrides=_params(dict(SCEN, policy='lqr', **auth)))
+    spec = msg_defs.ROTOR_ANGLES
+    try:
+        _fuzz_callback(lambda m: ctrl._on_part('angles', spec, m), lambda: ctrl.rejected,
+                       expected_rejection(spec, Verifier(key, 4242), (2, 3, 4)),
+                       st.one_of(tagged(spec, (2, 3, 4), 10**6), near_valid(spec, ids=(2, 3, 4), p_clean=0.5),
+                                 random_msg()))
+        assert ctrl.auth_rejected > 0
+    finally:
+        ctrl.destroy_node()
