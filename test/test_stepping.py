@@ -186,3 +186,43 @@ def test_counters_report_limits():
     c = s.counters()
     assert c['mode'] == 'lockstep' and c['u_min_pu'] == [float(x) for x in np.asarray(s.sim.u_min)]
     assert 'period_count' not in c
+
+
+# -- threats (issue 17) ----------------------------------------------------------------------
+def test_two_different_commands_for_one_sample_are_a_conflict_and_engage_nominal():
+    s, clock, samples, events, logs = _session(duration_s=1.0, conflict_hold_samples=5)
+    s.start()
+    assert s.receive_command(0, [0.3]) == 'accepted'
+    assert s.receive_command(0, [0.3]) == 'stale' and s.conflicts == 0      # an identical copy
+    assert s.receive_command(0, [-0.5]) == 'stale' and s.conflicts == 1     # another commander
+    assert [e.name for e in events if e.name == 'command_conflict'] == ['command_conflict']
+    assert s.threat_engaged and float(s.held_u[0]) == 0.0                   # nominal at once
+    for _ in range(3):
+        s.receive_command(s.sample.k, [0.2])
+    assert s.overridden == 3 and all(float(x.u_pu[0]) == 0.0 for x in samples[-3:])
+    for _ in range(5):
+        s.receive_command(s.sample.k, [0.2])
+    assert not s.threat_engaged and float(samples[-1].u_pu[0]) == 0.2       # released after the hold
+    c = s.counters()
+    assert c['conflicts'] == 1 and c['on_intrusion'] == 'nominal' and c['overridden'] == 6   # samples 1..1+5
+
+
+@pytest.mark.parametrize('policy,expected', [('nominal', 0.0), ('hold', 0.3), ('alarm', 0.1)])
+def test_external_threat_applies_the_policy(policy, expected):
+    s, clock, samples, events, _ = _session(duration_s=1.0, on_intrusion=policy)
+    s.start()
+    s.receive_command(0, [0.3])
+    s.set_threat(True)                       # the node's watch: an unlisted publisher
+    s.receive_command(1, [0.1])
+    s.receive_command(2, [0.1])
+    assert float(samples[-1].u_pu[0]) == pytest.approx(expected)
+    assert s.sample.k == 3                   # commands still advance the lockstep run
+    s.set_threat(False)
+    s.receive_command(3, [0.1])
+    assert float(samples[-1].u_pu[0]) == 0.1
+    assert s.overridden == (0 if policy == 'alarm' else 2) and s.threat_engagements == 1
+
+
+def test_bad_on_intrusion_refused():
+    with pytest.raises(ValueError, match='on_intrusion'):
+        _session(on_intrusion='ignore')
