@@ -4,7 +4,9 @@
 # Fields (model: multimachine_classical, loaded by tcsc_sim.case.ClassicalMultimachineCase):
 #   buses:       list of bus numbers (or {bus, name}).
 #   lines:       {from, to, r_pu (>= 0, default 0), x_pu (> 0), b_pu (total charging, default 0)};
-#                one entry per bus pair (merge parallel circuits). The printed data are the network as
+#                one entry per circuit (ckt, default '1'; parallel circuits are separate entries;
+#                transformers, end shunts, bus shunts and the other real-grid fields: docs/grid-models.md).
+#                The printed data are the network as
 #                operated, i.e. with the TCSC at its nominal compensation (nominal_compensation_pu: 0).
 #   loads:       {bus, p_pu, q_pu} consumed power (the power-flow schedule). The dynamics use constant
 #                admittances y = -conj(S)/|V|^2 with S the injection the network gives at the
