@@ -20,24 +20,32 @@ from tcsc_control.bag.run_metrics import compute_metrics
 PROG = 'tcsc_analyze'
 
 
-def load_runs(paths: Sequence[str], *, strict: bool = True) -> list[RunData]:
-    """Read every bag (raises the first BagError)."""
-    return [read_run(p, strict=strict) for p in paths]
+def load_runs(paths: Sequence[str], *, strict: bool = True, auth_key: bytes | None = None) -> list[RunData]:
+    """Read every bag (raises the first BagError); with ``auth_key`` every message is verified."""
+    return [read_run(p, strict=strict, auth_key=auth_key) for p in paths]
 
 
 def analyze_runs(runs: Sequence[RunData], **metric_options: Any) -> dict[str, Any]:
-    """The ``--json`` object ``{"runs": [...]}`` of already-read runs (JSON-safe: NaN -> null)."""
-    return _jsonable({'runs': [compute_metrics(r, **metric_options) for r in runs]})
+    """The ``--json`` object ``{"runs": [...]}`` of already-read runs (JSON-safe: NaN -> null).
+    A run read with a key carries ``auth``: messages verified, the run's nonce and the rejected
+    ones per reason and topic (left out of every metric)."""
+    out = []
+    for r in runs:
+        m = compute_metrics(r, **metric_options)
+        if r.auth is not None:
+            m['auth'] = r.auth
+        out.append(m)
+    return _jsonable({'runs': out})
 
 
 def analyze_bags(paths: Sequence[str], *, plot_dir: str | None = None, csv_dir: str | None = None,
-                 strict: bool = True, **metric_options: Any) -> dict[str, Any]:
+                 strict: bool = True, auth_key: bytes | None = None, **metric_options: Any) -> dict[str, Any]:
     """Read and analyse ``paths`` (optionally writing figures / CSV); returns ``{"runs": [...]}``.
 
     ``metric_options``: ``settle_band_deg``, ``mode_window_s``, ``speed_window_s``, ``u_limits``
     (see run_metrics.compute_metrics). Raises BagError subclasses with a specific message.
     """
-    runs = load_runs(paths, strict=strict)
+    runs = load_runs(paths, strict=strict, auth_key=auth_key)
     result = analyze_runs(runs, **metric_options)
     if csv_dir:
         for r in runs:
@@ -127,7 +135,10 @@ def _rows(m: dict[str, Any]) -> list[tuple[str, str]]:
         ('rejected / missed messages', f'{m["rejected"]} / {m["missed"]}'),
         ('recorder dropped / missing samples', f'{m["dropped"]} / {_fmt(m["missing_samples"])}'),
         ('messages', _fmt(m['messages'])),
-    ]
+    ] + ([('authentication (verified / rejected)',
+           f"{m['auth']['verified']} / " + (', '.join(f'{reason}: {_fmt(t)}' for reason, t in
+                                                      m['auth']['rejected'].items()) or 'none'))]
+         if m.get('auth') else [])
 
 
 def format_table(m: dict[str, Any]) -> str:
@@ -172,6 +183,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='settling band around the final relative angles (deg, default 1)')
     p.add_argument('--mode-window-s', type=float, default=10.0,
                    help='post-fault window of the mode fit (s, default 10)')
+    p.add_argument('--auth-key-file', metavar='FILE',
+                   help='verify every message with this pre-shared key (msg_defs.auth); failing ones '
+                        'are counted per reason and left out of the metrics')
     return p
 
 
@@ -180,8 +194,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.settle_band_deg > 0 or not args.mode_window_s > 0:
         print(f'{PROG}: error: --settle-band-deg and --mode-window-s must be > 0', file=sys.stderr)
         return 1
+    key = None
+    if args.auth_key_file:
+        from msg_defs.auth import KeyFileError, load_key_file
+        try:
+            key = load_key_file(args.auth_key_file)
+        except KeyFileError as exc:
+            print(f'{PROG}: error: {exc}', file=sys.stderr)
+            return 2
     try:
-        runs = load_runs(args.bags, strict=not args.lenient)
+        runs = load_runs(args.bags, strict=not args.lenient, auth_key=key)
         result = analyze_runs(runs, settle_band_deg=args.settle_band_deg,
                               mode_window_s=args.mode_window_s,
                               u_limits=tuple(args.u_limits) if args.u_limits else None)

@@ -3,6 +3,12 @@
 Every array of a contract topic is deserialized from CDR (rosbags) and validated by
 ``msg_defs.decode``; a foreign message type or a malformed array is a BagContentError naming the
 topic and the message index (or, with ``strict=False``, a counted rejection).
+
+Authenticated runs (msg_defs.auth): the recorder stores the tags as they came. Without a key the
+trailer is simply skipped; with ``auth_key`` every contract message is verified (tag, the run's
+nonce — adopted from the first valid message — and freshness), messages that fail are left out of
+the series and counted in :attr:`RunData.auth` per reason and topic (never an error, even when
+``strict``: a bag of an attacked run is expected to hold the attacker's messages).
 """
 from __future__ import annotations
 
@@ -15,6 +21,7 @@ from rosbags.rosbag2 import Reader, ReaderError
 
 from msg_defs.contract import (DIAGNOSTICS_TOPIC, EVENT_NAMES, GRID_EVENTS, TOPICS,
                                MalformedMessage, TopicSpec, decode)
+from msg_defs.auth import AuthenticationError
 from tcsc_control.bag.errors import BagContentError, BagReadError
 from tcsc_control.bag.writer import typestore
 
@@ -85,6 +92,7 @@ class RunData:
     custom_data: dict[str, str] = field(default_factory=dict)
     start_ns: int = 0
     duration_ns: int = 0
+    auth: dict | None = None     # with a key: {'verified', 'nonce', 'rejected': {reason: {topic: n}}}
 
     def require(self, topic: str) -> TopicSeries:
         try:
@@ -117,7 +125,7 @@ def _open_reader(path: Path) -> Reader:
 
 
 def read_run(path: str | os.PathLike, *, strict: bool = True,
-             required: tuple[str, ...] = REQUIRED_TOPICS) -> RunData:
+             required: tuple[str, ...] = REQUIRED_TOPICS, auth_key: bytes | None = None) -> RunData:
     """Read the bag at ``path`` (rosbag2 folder or .mcap file) into a RunData.
 
     Raises BagReadError (missing, truncated, corrupted), BagContentError (required topics absent,
@@ -126,7 +134,7 @@ def read_run(path: str | os.PathLike, *, strict: bool = True,
     p = Path(path)
     reader = _open_reader(p)
     try:
-        return _read(reader, str(p), strict, required)
+        return _read(reader, str(p), strict, required, auth_key)
     finally:
         try:
             reader.close()
@@ -134,8 +142,13 @@ def read_run(path: str | os.PathLike, *, strict: bool = True,
             pass
 
 
-def _read(reader: Reader, name: str, strict: bool, required: tuple[str, ...]) -> RunData:
+def _read(reader: Reader, name: str, strict: bool, required: tuple[str, ...],
+          auth_key: bytes | None = None) -> RunData:
     store = typestore()
+    verifier = None
+    if auth_key is not None:
+        from msg_defs.auth import Verifier
+        verifier = Verifier(auth_key)
     conns = reader.connections
     types = {c.topic: c.msgtype for c in conns}
     run = RunData(path=name, messages={c.topic: 0 for c in conns}, types=types)
@@ -190,6 +203,13 @@ def _read(reader: Reader, name: str, strict: bool, required: tuple[str, ...]) ->
                             from None
                     _reject(run, strict, name, cname, i, stamp, f'undecodable CDR ({exc})')
                     continue
+                if verifier is not None:
+                    try:
+                        verifier.check(spec, arr, msg.data)
+                    except AuthenticationError as exc:
+                        per = _auth(run)['rejected'].setdefault(exc.reason, {})
+                        per[cname] = per.get(cname, 0) + 1
+                        continue
                 key = arr.item_ids
                 if topic not in layout:
                     layout[topic] = key
@@ -219,6 +239,8 @@ def _read(reader: Reader, name: str, strict: bool, required: tuple[str, ...]) ->
         raise BagReadError(f'{name}: the bag is truncated or corrupted ({type(exc).__name__}: '
                            f'{exc})') from None
 
+    if verifier is not None:
+        _auth(run).update(verified=verifier.verified, nonce=verifier.nonce)
     for topic, (cname, spec) in contract.items():
         r = rows[topic]
         if not r:
@@ -234,6 +256,12 @@ def _read(reader: Reader, name: str, strict: bool, required: tuple[str, ...]) ->
     if missing:
         raise BagContentError(f'{name}: no valid messages on {missing}')
     return run
+
+
+def _auth(run: RunData) -> dict:
+    if run.auth is None:
+        run.auth = {'verified': 0, 'nonce': None, 'rejected': {}}
+    return run.auth
 
 
 def _reject(run: RunData, strict: bool, name: str, topic: str, index: int, stamp: int,
