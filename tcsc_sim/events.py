@@ -458,11 +458,14 @@ class Scenario:
         i = bisect.bisect_right([te for te, _ in timeline], t_s) - 1
         return timeline[max(i, 0)][1]
 
-    def lines_out_at_end(self) -> tuple[tuple[int, int], ...]:
-        """Lines out of service once every event has happened (fault trip_line, LineTrip), as
-        (from, to) in event order: the post-fault topology a controller is designed for (the same
-        lines as the last entry of ``topology_timeline``)."""
-        return tuple((a, b) for _, name, a, b in self.switching_events() if name == 'line_tripped')
+    def lines_out_at_end(self) -> tuple[tuple, ...]:
+        """Lines out of service once every event has happened (fault trip_line, LineTrip), in
+        event order: the post-fault topology a controller is designed for (the same lines as the
+        last entry of ``topology_timeline``). Each is (from, to) — every circuit between the two
+        buses — or (from, to, circuit) when the event named a circuit (the form
+        ``build_psp_network(out_of_service=...)`` takes)."""
+        return tuple((a, b) if ckt is None else (a, b, ckt)
+                     for _, name, a, b, ckt in self._switchings() if name == 'line_tripped')
 
     def switching_times(self) -> list[float]:
         """Sorted times at which the network topology changes (``topology_timeline``)."""

@@ -265,6 +265,12 @@ def test_kundur_one_circuit_trip_is_not_the_double_circuit_trip():
         make_simulator(case, Scenario((Fault.cycles(8, 6, trip_line=(8, 9)),), 1.0))
     with pytest.raises(ScenarioError, match="no circuit '3'"):
         make_simulator(case, Scenario((Fault.cycles(8, 6, trip_line=(8, 9, '3')),), 1.0))
+    # the post-fault network a controller is designed for keeps the circuit
+    from tcsc_sim.grid.network import build_psp_network
+    sc = Scenario((Fault.cycles(8, 6, trip_line=(8, 9, '2')),), 1.0)
+    assert sc.lines_out_at_end() == ((8, 9, '2'),)
+    post = build_psp_network(case, out_of_service=sc.lines_out_at_end())
+    assert not np.allclose(post.Yr1, build_psp_network(case).Yr1)
 
 
 # ----------------------------------------------------------------------------- modes
