@@ -270,7 +270,7 @@ def test_kundur_one_circuit_trip_is_not_the_double_circuit_trip():
     sc = Scenario((Fault.cycles(8, 6, trip_line=(8, 9, '2')),), 1.0)
     assert sc.lines_out_at_end() == ((8, 9, '2'),)
     post = build_psp_network(case, out_of_service=sc.lines_out_at_end())
-    assert not np.allclose(post.Yr1, build_psp_network(case).Yr1)
+    assert not np.allclose(post.Yr4_0, build_psp_network(case).Yr4_0)      # 8-9 joins TCSC buses
 
 
 # ----------------------------------------------------------------------------- modes
