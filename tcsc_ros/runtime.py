@@ -59,8 +59,14 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
 
     # Our own SIGINT/SIGTERM handling: a flag the spin loop checks, so that the context is never
     # shut down under a spinning executor (that crashed the EventsExecutor here).
-    rclpy.init(args=list(args) if args is not None else sys.argv,
-               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=list(args) if args is not None else sys.argv,
+                   signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001 — e.g. an --enclave the keystore does not have
+        if not is_security_error(exc):
+            raise
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda signum, frame: stop.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -83,6 +89,12 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception as exc:  # noqa: BLE001
+        if not is_security_error(exc):
+            raise
+        # SROS2: ROS_SECURITY_ENABLE with a DDS without the security plugins, a bad keystore ...
+        print(f'error: {exc}', file=sys.stderr)
+        code = 2
     finally:
         if node is not None:
             close = getattr(node, 'close', None)
@@ -98,6 +110,12 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return code
+
+
+def is_security_error(exc: BaseException) -> bool:
+    """An rcl/rmw error about DDS-Security (keystore, enclave, missing security plugins)."""
+    text = str(exc).lower()
+    return 'security' in text or 'enclave' in text
 
 
 class Throttle:
