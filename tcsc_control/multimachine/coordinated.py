@@ -42,6 +42,66 @@ class Chapter4Setup:
     h_s: float
 
 
+#: span u_max - u_min (p.u.) of the dissertation's four-machine TCSC, [-0.5, 1/3]: the range its
+#: ρ = 0.025 was chosen for (Sec 4.9)
+DISSERTATION_U_SPAN = 0.5 + 1.0 / 3.0
+#: the general defaults: the dissertation's common per-machine weights (v = 1, w = 100)
+DEFAULT_V, DEFAULT_W = 1.0, 100.0
+
+
+def default_weights(n: int, u_min, u_max, reference: int = 0) -> Weights:
+    """The weights a Chapter 4 controller uses unless given (docs/real-grids.md, "Weights").
+
+    * The dissertation's setting — three controlled machines relative to machine 1 and one
+      TCSC — keeps its weights exactly: ``DISSERTATION_WEIGHTS`` (v = (1, 1, 10), w = 100, ρ = 0.025).
+    * Any other case (n controlled machines, m TCSCs, any reference): v_i = 1 and w_i = 100 for
+      every controlled machine — the dissertation's common per-machine values; its extra weight
+      10 on machine 4 singles out the machine *its* study found critical, which has no
+      counterpart on another grid — and a per-TCSC ρ_l = 0.025 (s_4m / s_l)², s_l = u_max,l -
+      u_min,l the TCSC's range (p.u. susceptance on the system base) and s_4m = 5/6 the
+      dissertation TCSC's: the same penalty on a command *as a fraction of its range*
+      (Bryson's scaling), so a TCSC with a 70 times wider range (the ieee39 ones) is not
+      effectively 5000 times more expensive to move. On the four-machine TCSC it gives ρ = 0.025.
+    """
+    u_min = np.asarray(u_min, float).reshape(-1)
+    u_max = np.asarray(u_max, float).reshape(-1)
+    m = u_min.size
+    if n == len(DISSERTATION_WEIGHTS.v) and m == 1 and int(reference) == 0:
+        return DISSERTATION_WEIGHTS
+    span = u_max - u_min
+    rho = tuple(float(DISSERTATION_WEIGHTS.rho * (DISSERTATION_U_SPAN / s) ** 2) for s in span)
+    return Weights(v=(DEFAULT_V,) * n, w=(DEFAULT_W,) * n, rho=rho)
+
+
+def resolve_weights(n: int, u_min, u_max, reference: int = 0, *, v=None, w=None,
+                    rho=None) -> Weights:
+    """``default_weights`` with the given entries replaced. ``v``/``w``: n numbers or one (the same
+    for every controlled machine); ``rho``: one number (R = ρI) or one per TCSC."""
+    base = default_weights(n, u_min, u_max, reference)
+
+    def per_machine(x, default, name):
+        if x is None:
+            return tuple(float(e) for e in default)
+        vals = np.atleast_1d(np.asarray(x, float)).reshape(-1)
+        if vals.size == 1 and n != 1:
+            vals = np.full(n, vals[0])
+        if vals.size != n:
+            raise ControllerConfigError(f'{name} must have {n} entries (one per controlled '
+                                        f'machine) or one, got {vals.size}')
+        return tuple(float(e) for e in vals)
+
+    if rho is None:
+        rho_w = base.rho
+    elif np.ndim(rho) == 0:
+        rho_w = float(rho)
+    else:
+        rho_w = tuple(float(e) for e in np.asarray(rho, float).reshape(-1))
+        m = np.asarray(u_min).size
+        if len(rho_w) != m:
+            raise ControllerConfigError(f'rho must be one number or {m} (one per TCSC), got {len(rho_w)}')
+    return Weights(v=per_machine(v, base.v, 'v'), w=per_machine(w, base.w, 'w'), rho=rho_w)
+
+
 def build_setup(sim: Any, *, v=None, w=None, rho: float | None = None,
                 transconductances: bool = True, yr1_coupling: bool = True,
                 pm: str = 'balanced', out_of_service=None) -> Chapter4Setup:
@@ -64,35 +124,33 @@ def build_setup(sim: Any, *, v=None, w=None, rho: float | None = None,
         scenario = getattr(sim, 'scenario', None)
         out_of_service = scenario.lines_out_at_end() if scenario is not None else ()
     n = case.n_gen - 1
-    base = DISSERTATION_WEIGHTS
-    if n != len(base.v) and (v is None or w is None):
-        raise ControllerConfigError(f'the case has {n} controlled machines: give v and w '
-                                    '(the dissertation weights are for three)')
-    weights = Weights(v=tuple(float(x) for x in (base.v if v is None else v)),
-                      w=tuple(float(x) for x in (base.w if w is None else w)),
-                      rho=float(base.rho if rho is None else rho))
-    if len(weights.v) != n:
-        raise ControllerConfigError(f'v and w must have {n} entries (one per controlled machine)')
-    ref = getattr(case, 'reference', 0)
-    if ref != 0:
-        raise ControllerConfigError('the Chapter 4 design model needs machine 1 as the reference')
+    ref = int(getattr(case, 'reference', 0))
+    u_min = np.asarray(sim.u_min, float).reshape(-1)
+    u_max = np.asarray(sim.u_max, float).reshape(-1)
+    weights = resolve_weights(n, u_min, u_max, ref, v=v, w=w, rho=rho)
     E, delta0_abs, Pm = initial_conditions(case)
     net = build_psp_network(case, transconductances=True, out_of_service=out_of_service)
     M = np.array([g.M for g in case.generators], float)
     D = np.array([g.D for g in case.generators], float)
-    delta0 = (np.asarray(delta0_abs) - delta0_abs[0])[1:]
+    if ref == 0:
+        delta0 = (np.asarray(delta0_abs) - delta0_abs[0])[1:]
+    else:   # δi - δref of the non-reference machines in case order (the plant's rel_angles_rad)
+        others = [i for i in range(case.n_gen) if i != ref]
+        delta0 = (np.asarray(delta0_abs) - delta0_abs[ref])[others]
     h_s = float(sim.h_s)
     omega_b = float(getattr(case, 'omega_b', 377.0))
     if out_of_service:
         # post-fault equilibrium of the plant's own network (G and full Yr1), plant Pm
         exact = DesignModel.from_network(net, M, D, Pm, delta0, h_s=h_s, transconductances=True,
-                                         yr1_coupling=True, pm='plant', omega_b=omega_b)
+                                         yr1_coupling=True, pm='plant', omega_b=omega_b,
+                                         reference=ref)
         delta_s = exact.equilibrium(delta0)
     else:
         delta_s = delta0
     model = DesignModel.from_network(net, M, D, Pm, delta_s, h_s=h_s,
                                      transconductances=transconductances,
-                                     yr1_coupling=yr1_coupling, pm=pm, omega_b=omega_b)
+                                     yr1_coupling=yr1_coupling, pm=pm, omega_b=omega_b,
+                                     reference=ref)
     if pm == 'plant':
         delta_s_model = model.equilibrium(delta_s)
     else:

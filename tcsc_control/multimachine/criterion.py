@@ -17,24 +17,42 @@ from dataclasses import dataclass
 import numpy as np
 
 from tcsc_control.interface import ControllerConfigError
-from tcsc_control.multimachine.design_model import AbsorbedLQR, DesignModel
+from tcsc_control.multimachine.design_model import AbsorbedLQR, DesignModel, DesignModelError
 
 
 @dataclass(frozen=True)
 class Weights:
-    """V = diag(v), W = diag(w) over the controlled machines, control penalty ρ."""
+    """V = diag(v), W = diag(w) over the controlled machines, control penalty ρ: one number
+    (R = ρ I, the text's) or one per TCSC (R = diag(ρ_l), for TCSCs of different ranges)."""
 
     v: tuple[float, ...]
     w: tuple[float, ...]
-    rho: float
+    rho: float | tuple[float, ...]
 
     def __post_init__(self) -> None:
         if len(self.v) != len(self.w):
             raise ControllerConfigError(f'v and w must have equal length, got {len(self.v)} and {len(self.w)}')
         if any(not (x > 0 and math.isfinite(x)) for x in (*self.v, *self.w)):
             raise ControllerConfigError('weights v, w must be finite and > 0 (V, W positive definite)')
-        if not (self.rho > 0 and math.isfinite(self.rho)):
+        rhos = self.rho if isinstance(self.rho, tuple) else (self.rho,)
+        if not rhos or any(not (r > 0 and math.isfinite(r)) for r in rhos):
             raise ControllerConfigError(f'rho must be finite and > 0, got {self.rho}')
+
+    def rho_vector(self, m: int) -> np.ndarray:
+        """ρ_l of each of the m TCSCs (the diagonal of R)."""
+        if isinstance(self.rho, tuple):
+            if len(self.rho) != m:
+                raise ControllerConfigError(f'rho has {len(self.rho)} entries, the model has {m} TCSCs')
+            return np.asarray(self.rho, float)
+        return np.full(m, float(self.rho))
+
+    def rho_scalar(self) -> float:
+        """ρ as one number (a per-TCSC ρ of length one, or the scalar)."""
+        if isinstance(self.rho, tuple):
+            if len(self.rho) != 1:
+                raise ControllerConfigError(f'rho has {len(self.rho)} entries, expected one')
+            return float(self.rho[0])
+        return float(self.rho)
 
 
 #: The dissertation's settings (Sec 4.9): v = (1, 1, 10), w = (100, 100, 100), ρ = 0.025.
@@ -79,6 +97,8 @@ class Criterion:
         self.weights = weights
         self._v = np.asarray(weights.v)
         self._w = np.asarray(weights.w)
+        # per-TCSC rho (None: the scalar rho, used as the text writes it)
+        self._rho = weights.rho_vector(model.m) if isinstance(weights.rho, tuple) else None
 
     def cost(self, delta_k, delta_km1, u_seq, reference, lqr: AbsorbedLQR | None = None) -> float:
         U = np.asarray(u_seq, float).reshape(-1, self.model.m)
@@ -88,8 +108,11 @@ class Criterion:
     def _cost(self, delta: np.ndarray, U: np.ndarray, ref: np.ndarray) -> float:
         e = delta[1:] - ref
         de = delta[1:] - delta[:-1]
+        if self._rho is None:
+            return float(0.5 * np.sum(self._v * e * e) + 0.5 * np.sum(self._w * de * de)
+                         + 0.5 * self.weights.rho * np.sum(U * U))
         return float(0.5 * np.sum(self._v * e * e) + 0.5 * np.sum(self._w * de * de)
-                     + 0.5 * self.weights.rho * np.sum(U * U))
+                     + 0.5 * np.sum(self._rho * U * U))
 
     def cost_and_gradient(self, delta_k, delta_km1, u_seq, reference,
                           lqr: AbsorbedLQR | None = None) -> tuple[float, np.ndarray]:
@@ -103,7 +126,8 @@ class Criterion:
         de = pred.delta[1:] - pred.delta[:-1]
         g = (np.einsum('jn,jnc->c', self._v * e, L[1:])
              + np.einsum('jn,jnc->c', self._w * de, L[1:] - L[:-1])
-             + self.weights.rho * U.reshape(-1))
+             + (self.weights.rho * U.reshape(-1) if self._rho is None
+                else (self._rho * U).reshape(-1)))
         return self._cost(pred.delta, U, ref), g
 
 
@@ -143,7 +167,7 @@ class FastObjective:
         nG = n + 1
         self.v = [float(x) for x in weights.v]
         self.w = [float(x) for x in weights.w]
-        self.rho = float(weights.rho)
+        self.rho = weights.rho_scalar()
         self.a1 = [float(x) for x in model.a1]
         self.a2 = [float(x) for x in model.a2]
         self.kap = [float(x) for x in model.kappa]
@@ -363,3 +387,161 @@ class FastObjective:
                         row[j - 1] = dd
             rows.append((s0 + hr * s1 + hi * s2, hpr * s1 + hpi * s2, diag, row))
         return rows
+
+
+def _rank_one_columns(F: np.ndarray) -> np.ndarray | None:
+    """A (nT × m) with F_l = a_l a_lᵀ (entries ±1, or one entry for a grounded end), else None."""
+    m, nT, _ = F.shape
+    A = np.zeros((nT, m))
+    for l in range(m):
+        nz = np.nonzero(np.diag(F[l]))[0]
+        if nz.size:
+            A[nz[0], l] = 1.0
+            if nz.size > 1:
+                A[nz[1], l] = F[l][nz[0], nz[1]]
+    if not np.array_equal(np.einsum('il,jl->lij', A, A), F):
+        return None
+    return A
+
+
+class FastObjectiveM:
+    """J(u) and ∇J for one sample with m TCSCs (any m, any number of machines): numpy, forward
+    sensitivities, the TCSC bus phasors eliminated in closed form (Woodbury).
+
+    Same model as ``DesignModel``: with F_l = a_l a_lᵀ and A = [a_1 … a_m],
+    Yr4(u) = Yr4(0) + A diag(ju) Aᵀ, so the effective internal-node admittance is
+    Yeff(u) = Y1 - Y2 Yr4(u)⁻¹ Yr3 = Y0 + P S(u) Q with S(u) = T(u) diag(ju),
+    T(u) = (I + diag(ju) C)⁻¹, P = Y2 Yr4(0)⁻¹ A, Q = Aᵀ Yr4(0)⁻¹ Yr3, C = Aᵀ Yr4(0)⁻¹ A —
+    exact (the direct solve of (4.21)-(4.22)), one m × m solve per predicted step instead of an
+    nT × nT one, and ∂Yeff/∂u_l = j (P T)_{:,l} ((I - C S) Q)_{l,:} (rank one). With
+    K = z ⊙ conj(Yeff ⊙ zᵀ) (z = E e^{jδ}): Pe = Re Σ_q K_iq, ∂Pe_i/∂δ_q = Im K_iq - [q = i] Im Σ_r K_ir.
+
+    The gradient is (4.23)-(4.28) in forward mode (Λ over the horizon, n × Mm), with the absorbed
+    LQR and the saturations exactly as ``DesignModel.sensitivities`` (``AbsorbedLQR.command``).
+    Per-TCSC ρ (``Weights.rho`` a tuple) supported. Call ``set_state`` once per sample, then
+    ``__call__(u)``. Tested equal to ``Criterion`` to round-off (test_real_grid_control.py).
+    """
+
+    def __init__(self, model: DesignModel, weights: Weights, lqr: AbsorbedLQR | None = None) -> None:
+        if len(weights.v) != model.n:
+            raise ControllerConfigError(f'weights cover {len(weights.v)} machines, model has {model.n}')
+        A = _rank_one_columns(np.asarray(model.F, float))
+        if A is None:
+            raise ControllerConfigError('FastObjectiveM needs rank-one TCSC incidences F_l = a aᵀ')
+        Y4i = np.linalg.inv(model.Y4_0)
+        self.Y0 = model.Y1 - model.Y2 @ Y4i @ model.Y3
+        self.P = model.Y2 @ Y4i @ A
+        self.Q = A.T @ Y4i @ model.Y3
+        self.C = A.T @ Y4i @ A
+        self.model = model
+        self.n, self.m = model.n, model.m
+        self.E = np.asarray(model.E, float)
+        self.v = np.asarray(weights.v, float)
+        self.w = np.asarray(weights.w, float)
+        self.rho = weights.rho_vector(model.m)
+        self.a1, self.a2 = np.asarray(model.a1), np.asarray(model.a2)
+        self.kap, self.cc = np.asarray(model.kappa), np.asarray(model.c)
+        self.lqr = lqr
+        self._eye = np.eye(self.m)
+        self._C_list = self.C.tolist()
+        self.P1 = self.P[1:]
+        self._zfull = np.zeros(self.n + 1)
+        self._diag_idx = (np.arange(self.n), np.arange(self.n))
+        self._diag_a1 = np.diag(self.a1)
+        self._kap_col = self.kap[:, None]
+        self.evaluations = 0
+        self.dk = np.zeros(self.n)
+        self.dkm1 = np.zeros(self.n)
+        self.ref = np.zeros((1, self.n))
+
+    def set_state(self, delta_k, delta_km1, reference: np.ndarray) -> None:
+        """Measured δ_k, δ_{k-1} and the (M, n) reference for this sample."""
+        self.dk = np.asarray(delta_k, float).reshape(-1)
+        self.dkm1 = np.asarray(delta_km1, float).reshape(-1)
+        self.ref = np.asarray(reference, float)
+
+    def _inverse(self, ju: np.ndarray) -> np.ndarray:
+        """T = (I + diag(ju) C)⁻¹ by Gauss-Jordan on Python complex scalars (m is small; a
+        LAPACK call costs more than the arithmetic)."""
+        m = self.m
+        Cl = self._C_list
+        jl = ju.tolist()
+        a = [[(1.0 if i == j else 0.0) + jl[i] * Cl[i][j] for j in range(m)]
+             + [1.0 if i == j else 0.0 for j in range(m)] for i in range(m)]
+        for c in range(m):
+            piv = max(range(c, m), key=lambda r: abs(a[r][c]))
+            if a[piv][c] == 0:
+                raise DesignModelError(f'I + diag(ju) C singular at u = {(-1j * ju).real.tolist()}')
+            a[c], a[piv] = a[piv], a[c]
+            rc = a[c]
+            inv = 1.0 / rc[c]
+            rc = a[c] = [x * inv for x in rc]
+            for r in range(m):
+                if r != c:
+                    f = a[r][c]
+                    if f:
+                        ar = a[r]
+                        a[r] = [x - f * y for x, y in zip(ar, rc)]
+        return np.array([row[m:] for row in a])
+
+    def _step(self, d: np.ndarray, u: np.ndarray):
+        """(κ Pe, Φ, Ψ) at δ_t = d, u_t = u."""
+        z = self._zfull
+        z[1:] = d
+        z = self.E * np.exp(1j * z)
+        if u.any():
+            ju = 1j * u
+            T = self._inverse(ju)
+            S = T * ju
+            PT = self.P1 @ T
+            SQ = S @ self.Q
+            Y = self.Y0 + self.P @ SQ
+            beta = (self.Q - self.C @ SQ) @ z
+        else:
+            PT = self.P1
+            Y = self.Y0
+            beta = self.Q @ z
+        Kc = z[1:, None] * np.conj(Y[1:] * z)
+        rows = Kc.sum(axis=1)
+        dPe = Kc[:, 1:].imag
+        dPe[self._diag_idx] -= rows.imag
+        dPu = (z[1:, None] * np.conj(PT * (1j * beta))).real
+        kap = self._kap_col
+        return self.kap * rows.real, self._diag_a1 - kap * dPe, -kap * dPu
+
+    def __call__(self, u_seq) -> tuple[float, np.ndarray]:
+        self.evaluations += 1
+        n, m = self.n, self.m
+        U = np.asarray(u_seq, float).reshape(-1, m)
+        Mh = U.shape[0]
+        if Mh != self.ref.shape[0]:
+            raise ValueError(f'control sequence has {Mh} steps, horizon is {self.ref.shape[0]}')
+        lqr = self.lqr
+        nc = Mh * m
+        Lam_prev = np.zeros((n, nc))
+        Lam = np.zeros((n, nc))
+        prev, d = self.dkm1, self.dk
+        a1, a2, cc = self.a1, self.a2, self.cc
+        a2c = a2[:, None]
+        v, w = self.v, self.w
+        J = 0.5 * float(np.sum(self.rho * U * U))
+        g = (self.rho * U).reshape(-1)
+        for t in range(Mh):
+            du = np.zeros((m, nc))
+            du[:, t * m:(t + 1) * m] = self._eye
+            uN = U[t]
+            if lqr is not None:
+                u, fb, through = lqr.command(uN, d, prev)
+                du = du * through[:, None] - (lqr.Fa @ Lam + lqr.Fb @ Lam_prev) * fb[:, None]
+            else:
+                u = uN
+            kpe, Phi, Psi = self._step(d, u)
+            nxt = a1 * d + a2 * prev + cc - kpe
+            Lam_next = Phi @ Lam + a2c * Lam_prev + Psi @ du
+            e = nxt - self.ref[t]
+            de = nxt - d
+            J += 0.5 * float(v @ (e * e) + w @ (de * de))
+            g += (v * e) @ Lam_next + (w * de) @ (Lam_next - Lam)
+            prev, d = d, nxt
+            Lam_prev, Lam = Lam, Lam_next
+        return J, g

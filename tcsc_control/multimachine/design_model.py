@@ -49,7 +49,7 @@ class Prediction:
 
     delta: np.ndarray       # (M+1, n)
     delta_prev: np.ndarray  # (n,)
-    v_bar: np.ndarray       # (M, 2m) complex
+    v_bar: np.ndarray       # (M, nT) complex, nT = 2m TCSC buses (fewer if TCSCs share a bus)
     u: np.ndarray           # (M, m)
 
 
@@ -103,8 +103,20 @@ class AbsorbedLQR:
         return uc, fb & through, through
 
 
+def reference_first(n_gen: int, reference: int) -> np.ndarray:
+    """Machine order with the reference first, the others in case order (0-based indices)."""
+    return np.array([reference] + [i for i in range(n_gen) if i != reference], dtype=int)
+
+
 class DesignModel:
-    """Discrete PSP design model of the controlled machines 2..nG (machine 1 is the reference)."""
+    """Discrete PSP design model of the controlled machines 2..nG (machine 1 is the reference).
+
+    The constructor takes the machines reference-first; ``from_network(..., reference=r)``
+    permutes a case-order network so (``reference``, ``machine_order`` record it)."""
+
+    #: 0-based index of the reference machine in the case order (set by ``from_network``)
+    reference = 0
+    machine_order: np.ndarray | None = None
 
     def __init__(self, Y1: np.ndarray, Y2: np.ndarray, Y3: np.ndarray, Y4_0: np.ndarray,
                  F: np.ndarray, E: np.ndarray, M: np.ndarray, D: np.ndarray, Pm: np.ndarray, *,
@@ -121,9 +133,11 @@ class DesignModel:
         if F.ndim == 2:
             F = F[None]
         m = F.shape[0]
-        shapes = {'Y1': (Y1.shape, (nG, nG)), 'Y2': (Y2.shape, (nG, 2 * m)),
-                  'Y3': (Y3.shape, (2 * m, nG)), 'Y4_0': (Y4_0.shape, (2 * m, 2 * m)),
-                  'F': (F.shape, (m, 2 * m, 2 * m))}
+        # nT TCSC buses: 2m, fewer when TCSCs share a bus (Kundur's 7-8 and 8-9 share bus 8)
+        nT = Y4_0.shape[0] if Y4_0.ndim == 2 and Y4_0.shape[0] != 2 * m else 2 * m
+        shapes = {'Y1': (Y1.shape, (nG, nG)), 'Y2': (Y2.shape, (nG, nT)),
+                  'Y3': (Y3.shape, (nT, nG)), 'Y4_0': (Y4_0.shape, (nT, nT)),
+                  'F': (F.shape, (m, nT, nT))}
         for name, (got, want) in shapes.items():
             if got != want:
                 raise DesignModelError(f'{name} has shape {got}, expected {want} for nG={nG}, m={m}')
@@ -151,6 +165,7 @@ class DesignModel:
         self.omega_b = float(omega_b)
         self.n = nG - 1
         self.m = m
+        self.nT = nT
         Mi, Di = M[1:], D[1:]
         a0 = 1.0 / h_s ** 2 + Di / (Mi * h_s)
         self.a1 = (2.0 / h_s ** 2 + Di / (Mi * h_s)) / a0
@@ -169,10 +184,30 @@ class DesignModel:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_network(cls, net: Any, M: np.ndarray, D: np.ndarray, Pm: np.ndarray,
-                     delta_eq_rel: np.ndarray, **kwargs: Any) -> 'DesignModel':
-        """From a ``tcsc_sim.grid.network.PSPNetwork``-like object (Yr1..Yr4_0, F, E attributes)."""
-        return cls(net.Yr1, net.Yr2, net.Yr3, net.Yr4_0, net.F, net.E, M, D, Pm,
-                   delta_eq=delta_eq_rel, **kwargs)
+                     delta_eq_rel: np.ndarray, *, reference: int = 0, **kwargs: Any) -> 'DesignModel':
+        """From a ``tcsc_sim.grid.network.PSPNetwork``-like object (Yr1..Yr4_0, F, E attributes).
+
+        ``reference``: the 0-based index of the reference machine in the network's (case) order;
+        M, D, Pm are in case order too. The model works reference-first: the machines are
+        permuted to (reference, the others in case order), so the controlled outputs are
+        δ_i - δ_ref of the non-reference machines in case order — the plant's
+        ``Sample.rel_angles_rad``. ``delta_eq_rel`` is in that order. With ``reference=0`` the
+        permutation is the identity (the arrays are used as given, bit for bit)."""
+        nG = np.asarray(net.E).size
+        ref = int(reference)
+        if not 0 <= ref < nG:
+            raise DesignModelError(f'reference machine index {ref} not in 0..{nG - 1}')
+        if ref == 0:
+            return cls(net.Yr1, net.Yr2, net.Yr3, net.Yr4_0, net.F, net.E, M, D, Pm,
+                       delta_eq=delta_eq_rel, **kwargs)
+        p = reference_first(nG, ref)
+        model = cls(np.asarray(net.Yr1)[np.ix_(p, p)], np.asarray(net.Yr2)[p],
+                    np.asarray(net.Yr3)[:, p], net.Yr4_0, net.F, np.asarray(net.E)[p],
+                    np.asarray(M)[p], np.asarray(D)[p], np.asarray(Pm)[p],
+                    delta_eq=delta_eq_rel, **kwargs)
+        model.reference = ref
+        model.machine_order = p
+        return model
 
     # ------------------------------------------------------------------ algebraic part
     def _e_bar(self, delta: np.ndarray) -> np.ndarray:
@@ -214,7 +249,7 @@ class DesignModel:
         V = -np.linalg.solve(Y4, self.Y3 @ Eb)
         I = self.Y1 @ Eb + self.Y2 @ V
         dE = 1j * Eb[1:]                                  # ∂Ē_n/∂δ_n, n = controlled machines
-        rhs = np.empty((2 * m, n + m), complex)
+        rhs = np.empty((self.nT, n + m), complex)
         rhs[:, :n] = self.Y3[:, 1:] * dE
         for l in range(m):
             rhs[:, n + l] = 1j * (self.F[l] @ V)
@@ -249,7 +284,7 @@ class DesignModel:
         Mh = U.shape[0]
         delta = np.empty((Mh + 1, self.n))
         delta[0] = dk
-        V = np.empty((Mh, 2 * self.m), complex)
+        V = np.empty((Mh, self.nT), complex)
         Uapp = np.empty_like(U)
         prev = dkm1
         for t in range(Mh):
@@ -272,7 +307,7 @@ class DesignModel:
         Mh, n, m = U.shape[0], self.n, self.m
         delta = np.empty((Mh + 1, n))
         delta[0] = dk
-        V = np.empty((Mh, 2 * m), complex)
+        V = np.empty((Mh, self.nT), complex)
         Uapp = np.empty_like(U)
         Lam = np.zeros((Mh + 1, n, Mh * m))
         lam_prev = np.zeros((n, Mh * m))                  # Λ_{k-1} = 0

@@ -66,7 +66,10 @@ def design_lqr(model: DesignModel, delta_s: np.ndarray, weights: Weights = DISSE
     delta_s = np.asarray(delta_s, float)
     A, B = model.linearize(delta_s)
     Q = state_weight(weights) if Q is None else np.asarray(Q, float)
-    R = np.atleast_2d(weights.rho if R is None else R).astype(float) * np.eye(model.m)
+    if R is None and isinstance(weights.rho, tuple):
+        R = np.diag(weights.rho_vector(model.m))          # per-TCSC ρ: R = diag(ρ_l)
+    else:
+        R = np.atleast_2d(weights.rho if R is None else R).astype(float) * np.eye(model.m)
     if Q.shape != A.shape:
         raise ControllerConfigError(f'Q must be {A.shape}, got {Q.shape}')
     P = solve_dare(A, B, Q, R)

@@ -36,8 +36,8 @@ import numpy as np
 
 from tcsc_control.interface import ControllerConfigError
 from tcsc_control.minimizer import minimize_cdfp
-from tcsc_control.multimachine.criterion import (Criterion, FastObjective, Weights,
-                                                 check_reference)
+from tcsc_control.multimachine.criterion import (Criterion, FastObjective, FastObjectiveM,
+                                                 Weights, check_reference)
 from tcsc_control.multimachine.design_model import DesignModel
 from tcsc_control.multimachine.lqr import LQRDesign, check_bounds
 from tcsc_control.multimachine.measurement import MeasurementBuffer
@@ -127,11 +127,16 @@ class PredictiveController:
             tot = (self.u_min, self.u_max) if mode == 'constrained' else (None, None)
             absorbed = lqr.absorbed(*lim, total_min=tot[0], total_max=tot[1])
         self._absorbed = absorbed
+        self._criterion = Criterion(model, weights)
         if self.m == 1:
-            self._fast: FastObjective | None = FastObjective(model, weights, absorbed)
+            self._fast: FastObjective | FastObjectiveM | None = FastObjective(model, weights, absorbed)
         else:
-            self._fast = None
-            self._criterion = Criterion(model, weights)
+            # m TCSCs: the numpy Woodbury objective (equal to Criterion to round-off); the
+            # reference Criterion if an incidence is not rank one
+            try:
+                self._fast = FastObjectiveM(model, weights, absorbed)
+            except ControllerConfigError:
+                self._fast = None
         self.buffer = MeasurementBuffer(self.n)
         self.reset()
 
