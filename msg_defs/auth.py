@@ -32,6 +32,7 @@ import hmac
 import os
 import secrets
 import stat
+import struct
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -111,18 +112,38 @@ _LITTLE = sys.byteorder == 'little'
 def _body_bytes(data: Any, n: int) -> bytes:
     if _LITTLE and isinstance(data, array.array) and data.typecode == 'd':
         return data[:n].tobytes()
+    if isinstance(data, list):
+        return struct.pack(f'<{n}d', *data[:n])
     return np.asarray(data[:n], dtype='<f8').tobytes()
+
+
+def _authenticated_string(topic: str, body_label: str, nonce: int, data: Any, n_body: int) -> bytes:
+    return b''.join((SCHEME, topic.encode(), b'\x00', body_label.encode(), b'\x00',
+                     int(nonce).to_bytes(8, 'big'), _body_bytes(data, n_body)))
 
 
 def compute_tag(key: bytes, topic: str, body_label: str, nonce: int, data: Any, n_body: int) -> bytes:
     """HMAC-SHA256 over the scheme, topic, body label, nonce and the first ``n_body`` doubles."""
-    m = b''.join((SCHEME, topic.encode(), b'\x00', body_label.encode(), b'\x00',
-                  int(nonce).to_bytes(8, 'big'), _body_bytes(data, n_body)))
-    return hmac.digest(key, m, 'sha256')
+    return hmac.digest(key, _authenticated_string(topic, body_label, nonce, data, n_body), 'sha256')
+
+
+class _Mac:
+    """HMAC-SHA256 with the key schedule done once (copying the keyed object is cheaper)."""
+
+    def __init__(self, key: bytes) -> None:
+        self._base = hmac.new(key, digestmod='sha256')
+
+    def __call__(self, topic: str, body_label: str, nonce: int, data: Any, n_body: int) -> bytes:
+        h = self._base.copy()
+        h.update(_authenticated_string(topic, body_label, nonce, data, n_body))
+        return h.digest()
+
+
+_WORDS = struct.Struct('>8I')
 
 
 def _words(tag: bytes) -> list[float]:
-    return [float(int.from_bytes(tag[i:i + 4], 'big')) for i in range(0, 32, 4)]
+    return [float(w) for w in _WORDS.unpack(tag)]
 
 
 class Tagger:
@@ -132,10 +153,16 @@ class Tagger:
         if len(key) < KEY_MIN_BYTES:
             raise ValueError(f'key must have at least {KEY_MIN_BYTES} bytes')
         self.key = bytes(key)
+        self._mac = _Mac(self.key)
         self.nonce = int(nonce)
         if not 0 <= self.nonce < NONCE_LIMIT:
             raise ValueError('nonce must be in [0, 2**53)')
         self.tagged = 0
+
+    def trailer(self, topic: str, body_label: str, data: list[float]) -> list[float]:
+        """The nine trailer elements for the body ``data`` (t_s, sample, values) of ``topic``."""
+        self.tagged += 1
+        return [float(self.nonce)] + _words(self._mac(topic, body_label, self.nonce, data, len(data)))
 
     def tag(self, spec: TopicSpec, msg: Any) -> Any:
         """Tag an untagged, encoded message of ``spec`` in place; returns it."""
@@ -145,7 +172,7 @@ class Tagger:
             raise MalformedMessage(f'{spec.name}: message is already tagged')
         data = msg.data
         n = len(data)
-        tag = compute_tag(self.key, spec.name, label, self.nonce, data, n)
+        tag = self._mac(spec.name, label, self.nonce, data, n)
         trailer = [float(self.nonce)] + _words(tag)
         if isinstance(data, array.array):
             data.extend(trailer)
@@ -169,6 +196,7 @@ class Verifier:
         if len(key) < KEY_MIN_BYTES:
             raise ValueError(f'key must have at least {KEY_MIN_BYTES} bytes')
         self.key = bytes(key)
+        self._mac = _Mac(self.key)
         self.fixed_nonce = nonce is not None
         self.nonce = None if nonce is None else int(nonce)
         self.counts = {r: 0 for r in REASONS}
@@ -195,7 +223,7 @@ class Verifier:
         a = arr.auth
         if a is None:
             self._fail('untagged', f'{spec.name}: sample {arr.sample} carries no authentication tag')
-        expected = compute_tag(self.key, spec.name, a.body_label, a.nonce, data, a.body_size)
+        expected = self._mac(spec.name, a.body_label, a.nonce, data, a.body_size)
         if not hmac.compare_digest(expected, a.tag):
             self._fail('bad_tag', f'{spec.name}: sample {arr.sample}: authentication tag does not verify')
         if self.nonce is None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import re
+import struct
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -108,6 +109,7 @@ AUTH_LABELS: tuple[str, ...] = ('auth_nonce',) + tuple(f'auth_hmac{j}' for j in 
 AUTH_SUFFIX = LABEL_SEPARATOR + LABEL_SEPARATOR.join(AUTH_LABELS)
 AUTH_WIDTH = len(AUTH_LABELS)
 NONCE_LIMIT = 2 ** 53
+_WORDS = struct.Struct('>8I')
 
 
 @dataclass(frozen=True)
@@ -169,13 +171,15 @@ def encode(spec: TopicSpec, t_s: float, sample: int, values: Sequence[float] | n
         label = LABEL_SEPARATOR.join(list(HEADER_LABELS) + spec.labels(ids))
         if len(_ENCODED_LABELS) < 1024:
             _ENCODED_LABELS[key] = label
-    n = flat.size + 2
+    data = [float(t_s), float(sample)] + flat.tolist()
+    if auth is not None:  # msg_defs.auth.Tagger: the trailer goes in before the message is built
+        data += auth.trailer(spec.name, label, data)
+        label = label + AUTH_SUFFIX
+    n = len(data)
     msg = Float64MultiArray()
     msg.layout.dim = [MultiArrayDimension(label=label, size=n, stride=n)]
     msg.layout.data_offset = 0
-    msg.data = [float(t_s), float(sample)] + flat.tolist()
-    if auth is not None:
-        auth.tag(spec, msg)
+    msg.data = data
     return msg
 
 
@@ -265,20 +269,22 @@ def decode(spec: TopicSpec, msg: Float64MultiArray, expected_items: int | None =
     sample = arr[1]
     if sample < 0 or sample != math.floor(sample):
         raise MalformedMessage(f'{spec.name}: sample index must be a non-negative integer, got {sample}')
-    trailer = _trailer(spec, label, full[n:], n) if tagged else None
+    trailer = _trailer(spec, label, data[n:], n) if tagged else None
     return LabelledArray(spec.name, float(arr[0]), int(sample), tuple(ids),
                          arr[2:].reshape(n_items, spec.width), trailer)
 
 
-def _trailer(spec: TopicSpec, body_label: str, elements: np.ndarray, body_size: int) -> AuthTrailer:
-    """The authentication trailer's elements as integers (MalformedMessage when out of range)."""
-    nonce, words = elements[0], elements[1:]
-    if not (0 <= nonce < NONCE_LIMIT and nonce == math.floor(nonce)):
+def _trailer(spec: TopicSpec, body_label: str, elements: Any, body_size: int) -> AuthTrailer:
+    """The authentication trailer's elements as integers (MalformedMessage when out of range).
+    Plain Python on the (already finite) values: numpy's per-call overhead dominates nine elements."""
+    nonce = float(elements[0])
+    if not (0.0 <= nonce < NONCE_LIMIT and nonce == math.floor(nonce)):
         raise MalformedMessage(f'{spec.name}: auth_nonce must be an integer in [0, 2**53), got {nonce}')
-    if not (np.all(words >= 0) and np.all(words < 2 ** 32) and np.all(words == np.floor(words))):
-        raise MalformedMessage(f'{spec.name}: auth_hmac words must be integers in [0, 2**32)')
-    tag = b''.join(int(w).to_bytes(4, 'big') for w in words)
-    return AuthTrailer(int(nonce), tag, body_label, body_size)
+    words = [float(w) for w in elements[1:]]
+    for w in words:
+        if not (0.0 <= w < 4294967296.0 and w == math.floor(w)):
+            raise MalformedMessage(f'{spec.name}: auth_hmac words must be integers in [0, 2**32)')
+    return AuthTrailer(int(nonce), _WORDS.pack(*[int(w) for w in words]), body_label, body_size)
 
 
 def decode_any(msg: Float64MultiArray, topic: str, expected_items: int | None = None) -> LabelledArray:
