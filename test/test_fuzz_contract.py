@@ -303,8 +303,8 @@ def test_authenticated_callbacks_fuzzed(ros_context, tmp_path):
     @st.composite
     def tagged(draw, spec, ids, k_max):
         msg = draw(near_valid(spec, ids=ids, k_max=k_max, p_clean=1.0))
-        msg = Tagger(key, draw(st.sampled_from([4242, 4242, 4242, 17]))).tag(spec, msg)
-        if draw(st.booleans()):
+        msg = Tagger(key, draw(st.sampled_from([4242] * 7 + [17]))).tag(spec, msg)
+        if draw(st.integers(0, 3)) == 0:
             data = list(msg.data)
             data[draw(st.integers(0, len(data) - 1))] = draw(NICE_FLOAT)
             msg.data = data
@@ -324,7 +324,8 @@ def test_authenticated_callbacks_fuzzed(ros_context, tmp_path):
     try:
         _fuzz_callback(sim._on_command, lambda: sim.rejected,
                        expected_rejection(spec, Verifier(key, 4242), sim.tcsc_ids, lambda: sim.sample.k),
-                       st.one_of(tagged(spec, (1,), 0), near_valid(spec, ids=(1,), k_max=0, p_clean=0.5), random_msg()))
+                       st.one_of(tagged(spec, (1,), 0), tagged(spec, (1,), 0), tagged(spec, (1,), 0),
+                                 near_valid(spec, ids=(1,), k_max=0, p_clean=0.5), random_msg()))
         assert not sim.started and sim.auth_rejected > 0
     finally:
         sim.destroy_node()
@@ -333,7 +334,8 @@ def test_authenticated_callbacks_fuzzed(ros_context, tmp_path):
     try:
         _fuzz_callback(lambda m: ctrl._on_part('angles', spec, m), lambda: ctrl.rejected,
                        expected_rejection(spec, Verifier(key, 4242), (2, 3, 4)),
-                       st.one_of(tagged(spec, (2, 3, 4), 10**6), near_valid(spec, ids=(2, 3, 4), p_clean=0.5),
+                       st.one_of(tagged(spec, (2, 3, 4), 10**6), tagged(spec, (2, 3, 4), 10**6),
+                                 tagged(spec, (2, 3, 4), 10**6), near_valid(spec, ids=(2, 3, 4), p_clean=0.5),
                                  random_msg()))
         assert ctrl.auth_rejected > 0
     finally:
