@@ -190,7 +190,7 @@ def test_closed_loop_survives_missing_pmus():
     # the NaN sample and the loop holds nominal compensation (the controller node's fallback)
     assert fb.fallbacks == 30 - 3
     assert np.all(traj.u_pu[33:60] == 0.0) and np.any(traj.u_pu[30:33] != 0.0)
-    assert c['degraded_estimates'] == 30 + 6
+    assert c['degraded_estimates'] == 30            # the garbage of pmu4 falls inside the gap
     assert traj.samples == 181
 
 
