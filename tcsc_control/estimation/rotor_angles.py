@@ -209,7 +209,7 @@ class _NetworkPath:
             Jr = np.vstack([Jc.real, Jc.imag])
             rr = np.concatenate([r.real, r.imag])
             rms = float(np.sqrt(np.mean(rr ** 2))) if rr.size else 0.0
-            U, s, Vt = np.linalg.svd(Jr, full_matrices=True)
+            U, s, Vt = np.linalg.svd(Jr, full_matrices=Jr.shape[0] < Jr.shape[1])
             tol = 1e-9 * (s[0] if s.size else 1.0)
             rank = int(np.count_nonzero(s > tol))
             null = Vt[rank:]
