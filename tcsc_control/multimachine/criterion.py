@@ -461,28 +461,35 @@ class FastObjectiveM:
         self.ref = np.asarray(reference, float)
 
     def _inverse(self, ju: np.ndarray) -> np.ndarray:
-        """T = (I + diag(ju) C)⁻¹ by Gauss-Jordan on Python complex scalars (m is small; a
-        LAPACK call costs more than the arithmetic)."""
+        """T = (I + diag(ju) C)⁻¹: closed form (adjugate, Python complex scalars) for m ≤ 3 — a
+        LAPACK call costs more than the arithmetic —, numpy beyond."""
         m = self.m
         Cl = self._C_list
         jl = ju.tolist()
-        a = [[(1.0 if i == j else 0.0) + jl[i] * Cl[i][j] for j in range(m)]
-             + [1.0 if i == j else 0.0 for j in range(m)] for i in range(m)]
-        for c in range(m):
-            piv = max(range(c, m), key=lambda r: abs(a[r][c]))
-            if a[piv][c] == 0:
-                raise DesignModelError(f'I + diag(ju) C singular at u = {(-1j * ju).real.tolist()}')
-            a[c], a[piv] = a[piv], a[c]
-            rc = a[c]
-            inv = 1.0 / rc[c]
-            rc = a[c] = [x * inv for x in rc]
-            for r in range(m):
-                if r != c:
-                    f = a[r][c]
-                    if f:
-                        ar = a[r]
-                        a[r] = [x - f * y for x, y in zip(ar, rc)]
-        return np.array([row[m:] for row in a])
+        if m > 3:
+            try:
+                return np.linalg.inv(self._eye + ju[:, None] * self.C)
+            except np.linalg.LinAlgError as exc:
+                raise DesignModelError(f'I + diag(ju) C singular: {exc}') from exc
+        a = [[(1.0 if i == j else 0.0) + jl[i] * Cl[i][j] for j in range(m)] for i in range(m)]
+        if m == 1:
+            det = a[0][0]
+            adj = [[1.0]]
+        elif m == 2:
+            (p, q), (r, t) = a
+            det = p * t - q * r
+            adj = [[t, -q], [-r, p]]
+        else:
+            (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = a
+            k00, k01, k02 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
+            det = a0 * k00 + a1 * k01 + a2 * k02
+            adj = [[k00, a2 * c1 - a1 * c2, a1 * b2 - a2 * b1],
+                   [k01, a0 * c2 - a2 * c0, a2 * b0 - a0 * b2],
+                   [k02, a1 * c0 - a0 * c1, a0 * b1 - a1 * b0]]
+        if det == 0:
+            raise DesignModelError(f'I + diag(ju) C singular at u = {(-1j * ju).real.tolist()}')
+        inv = 1.0 / det
+        return np.array([[x * inv for x in row] for row in adj])
 
     def _step(self, d: np.ndarray, u: np.ndarray):
         """(κ Pe, Φ, Ψ) at δ_t = d, u_t = u."""

@@ -23,6 +23,12 @@ Tolerance: ``tol`` = 1e-5 p.u. on the CDFP step/direction (Algorithm 4.2 step 7;
 no value) — far below any TCSC's resolution; 1e-8 roughly doubles the iterations
 for no visible change in the closed loop.
 
+Several TCSCs (m > 1, the real grids): the minimizer works on x_l = u_l / (u_max,l - u_min,l),
+each command as a fraction of its TCSC's range (same optimum; ``tol`` then applies to x). The
+ranges of real TCSCs in p.u. susceptance on the system base differ by large factors from the
+four-machine TCSC's (ieee39: 27-57 p.u. against 0.83), and an absolute 1e-5 p.u. tolerance on
+tens of p.u. never stops within 10 iterations. One TCSC (m = 1): in p.u., as the text (unchanged).
+
 Fallback: if the minimizer raises or returns a non-finite control, the sample's command is the
 LQR command (or nominal u = 0 when no LQR is available) and diagnostics say so.
 """
@@ -61,6 +67,14 @@ class ExponentialReference:
     def __call__(self, k: int, horizon: int, delta_k: np.ndarray) -> np.ndarray:
         decay = self.alpha ** np.arange(1, horizon + 1)
         return self.delta_s + decay[:, None] * (delta_k - self.delta_s)
+
+
+def _scaled(fun, scale: np.ndarray):
+    """The objective of x = u / scale: (J(x scale), scale ⊙ ∇J)."""
+    def f(x):
+        J, g = fun(x * scale)
+        return J, g * scale
+    return f
 
 
 class PredictiveController:
@@ -128,6 +142,8 @@ class PredictiveController:
             absorbed = lqr.absorbed(*lim, total_min=tot[0], total_max=tot[1])
         self._absorbed = absorbed
         self._criterion = Criterion(model, weights)
+        # m > 1: decision variables scaled by each TCSC's range (None: in p.u., the text's)
+        self._scale = None if self.m == 1 else (self.u_max - self.u_min)
         if self.m == 1:
             self._fast: FastObjective | FastObjectiveM | None = FastObjective(model, weights, absorbed)
         else:
@@ -221,6 +237,14 @@ class PredictiveController:
             u0 = np.clip(u0, lower, upper)
         H0 = self._H if (self.reuse_hessian and self._H is not None
                          and self._H.shape == (u0.size, u0.size)) else None
+        scale = None
+        if self._scale is not None:
+            # m TCSCs: the minimizer works on x = u / (u_max - u_min) per TCSC (module doc)
+            scale = np.tile(self._scale, Mk)
+            fun = _scaled(fun, scale)
+            u0 = u0 / scale
+            if lower is not None:
+                lower, upper = lower / scale, upper / scale
         fallback_reason = ''
         res = None
         try:
@@ -228,6 +252,8 @@ class PredictiveController:
             kw = {'expand': True} if self.mode == 'constrained' and self.solver is None else {}
             res = solve(fun, u0, lower=lower, upper=upper, max_iter=self.max_iter,
                         tol=self.tol, H0=H0, **kw)
+            if scale is not None:
+                res.u = res.u * scale
             if not (np.all(np.isfinite(res.u)) and math.isfinite(res.f)):
                 fallback_reason = 'minimizer returned a non-finite control'
         except Exception as exc:  # noqa: BLE001 - any solver failure must not stop the loop

@@ -45,6 +45,9 @@ if TYPE_CHECKING:
 PARAMETER_NAMES = ('D', 'M', 'Pm', 'E')
 _TIME_TOL = 1e-9
 _PY_BACKEND_MAX_GEN = 12
+#: below this many machines the per-sample outputs (Pe, TCSC bus phasors) are summed in plain
+#: complex arithmetic (the four-machine outputs, bit for bit as before); from it on numpy is cheaper
+_LIST_OUTPUT_MAX_GEN = 8
 
 
 def _wrap(a: float) -> float:
@@ -352,6 +355,26 @@ class ClassicalMultimachineSimulator:
         return bad
 
 
+def _small_inverse(a: list[list[complex]]) -> np.ndarray:
+    """Inverse of a 2 x 2 or 3 x 3 complex matrix by its adjugate (Python scalars: a LAPACK call
+    costs more than the arithmetic at this size)."""
+    if len(a) == 2:
+        (p, q), (r, t) = a
+        det = p * t - q * r
+        adj = [[t, -q], [-r, p]]
+    else:
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = a
+        k00, k01, k02 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
+        det = a0 * k00 + a1 * k01 + a2 * k02
+        adj = [[k00, a2 * c1 - a1 * c2, a1 * b2 - a2 * b1],
+               [k01, a0 * c2 - a2 * c0, a2 * b0 - a0 * b2],
+               [k02, a1 * c0 - a0 * c1, a0 * b1 - a1 * b0]]
+    if det == 0:
+        raise NetworkError('I + diag(ju) C is singular (TCSC command at a series resonance)')
+    inv = 1.0 / det
+    return np.array([[x * inv for x in row] for row in adj])
+
+
 class _TopologyModel:
     """Yred(u) and W(u) of one topology as low-rank updates in u (Woodbury).
 
@@ -416,6 +439,8 @@ class _TopologyModel:
             ju = 1j * u
             if self.m == 1:
                 S = np.array([[ju[0] / (1.0 + ju[0] * self.C[0, 0])]])
+            elif self.m <= 3:
+                S = _small_inverse((np.eye(self.m) + ju[:, None] * self.C).tolist()) * ju
             else:
                 S = np.linalg.solve(np.eye(self.m) + ju[:, None] * self.C, np.diag(ju))
             SQ = S @ self.Q
@@ -424,5 +449,7 @@ class _TopologyModel:
         else:
             Y, W = self.Y0, self.W0
         if self.pack:      # plain-Python copies for the per-sample outputs of small systems
-            return self._pack(Y), Y, W, Y.tolist(), W.tolist()
+            if self.nG < _LIST_OUTPUT_MAX_GEN:
+                return self._pack(Y), Y, W, Y.tolist(), W.tolist()
+            return self._pack(Y), Y, W, None, None
         return Y, Y, W, None, None
