@@ -295,8 +295,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     procs: dict[str, subprocess.Popen] = {}
     record = not args.no_record and _recorder_available()
     # The simulator publishes sample 0 only when the controller and the recorder have matched.
-    if record:
-        sim_p['wait_for_nodes'] = ['tcsc_recorder']
+    if record:  # (with any nodes a --params-file names)
+        sim_p['wait_for_nodes'] = sorted({n for n in sim_p.get('wait_for_nodes', []) if n} | {'tcsc_recorder'})
     t0 = time.monotonic()
     try:
         if record:
