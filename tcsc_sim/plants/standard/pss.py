@@ -84,7 +84,9 @@ class Ieeest(StandardModel):
         check_limits(rec, 'LSMIN', self.lsmin, 'LSMAX', self.lsmax)
         check_nonnegative(rec, 'VCU', self.vcu, '0 disables the upper cut-out')
         check_nonnegative(rec, 'VCL', self.vcl, '0 disables the lower cut-out')
-        den = np.polymul([self.a2, self.a1, 1.0], [self.a4, self.a3, 1.0])[::-1]  # 1, a1..a4
+        # (1 + A1 s + A2 s^2)(1 + A3 s + A4 s^2) = 1 + a1 s + a2 s^2 + a3 s^3 + a4 s^4
+        den = (1.0, self.a1 + self.a3, self.a2 + self.a4 + self.a1 * self.a3,
+               self.a1 * self.a4 + self.a2 * self.a3, self.a2 * self.a4)
         n = max((k for k in range(5) if den[k] != 0.0), default=0)
         m = 2 if self.a6 != 0.0 else (1 if self.a5 != 0.0 else 0)
         if m > n:
