@@ -23,7 +23,7 @@ import numpy as np
 
 from tcsc_control.interface import ControllerConfigError
 from tcsc_control.multimachine.criterion import DISSERTATION_WEIGHTS, Weights
-from tcsc_control.multimachine.design_model import DesignModel
+from tcsc_control.multimachine.design_model import DesignModel, DesignModelError
 from tcsc_control.multimachine.lqr import LQRController, LQRDesign, design_lqr
 from tcsc_control.multimachine.measurement import MeasurementBuffer
 from tcsc_control.multimachine.nmpc import ExponentialReference, PredictiveController
@@ -144,7 +144,13 @@ def build_setup(sim: Any, *, v=None, w=None, rho: float | None = None,
         exact = DesignModel.from_network(net, M, D, Pm, delta0, h_s=h_s, transconductances=True,
                                          yr1_coupling=True, pm='plant', omega_b=omega_b,
                                          reference=ref)
-        delta_s = exact.equilibrium(delta0)
+        try:
+            delta_s = exact.equilibrium(delta0)
+        except DesignModelError:
+            # no equilibrium with the reference machine held (the real grids: D = 0, the
+            # reference cannot absorb the post-fault change of the losses): the plant's relative
+            # equilibrium, all machines accelerating together
+            delta_s = relative_equilibrium(net, E, M, Pm, ref, delta0)
     else:
         delta_s = delta0
     model = DesignModel.from_network(net, M, D, Pm, delta_s, h_s=h_s,
@@ -158,6 +164,37 @@ def build_setup(sim: Any, *, v=None, w=None, rho: float | None = None,
     lqr = design_lqr(model, delta_s_model, weights)
     return Chapter4Setup(model, weights, np.asarray(delta_s_model), lqr,
                          np.asarray(sim.u_min, float), np.asarray(sim.u_max, float), h_s)
+
+
+def relative_equilibrium(net: Any, E: np.ndarray, M: np.ndarray, Pm: np.ndarray, ref: int,
+                         guess: np.ndarray) -> np.ndarray:
+    """Relative angles (non-reference machines, case order) at which every machine has the same
+    acceleration: Pm_i - Pe_i(δ) = M_i a, a = Σ(Pm - Pe)/ΣM (the swing equations' synchronous
+    motion without damping; with the reference's Pm = its Pe it is the usual equilibrium).
+    ControllerConfigError if there is none near ``guess``."""
+    from scipy.optimize import root
+
+    nG = E.size
+    others = [i for i in range(nG) if i != ref]
+    E_net = net.E
+    net.E = np.asarray(E, float)
+    MT = float(np.sum(M))
+
+    def resid(x):
+        full = np.zeros(nG)
+        full[others] = x
+        pe = net.electrical_power(full, np.zeros(net.F.shape[0]))
+        acc = (np.asarray(Pm) - pe)
+        return (acc - M * np.sum(acc) / MT)[others]
+
+    try:
+        sol = root(resid, np.asarray(guess, float), method='hybr', tol=1e-13)
+    finally:
+        net.E = E_net
+    if not sol.success or np.max(np.abs(resid(sol.x))) > 1e-9:
+        raise ControllerConfigError('the post-fault network has no equilibrium near the pre-fault '
+                                    f'angles (residual {np.max(np.abs(sol.fun)):.3g} p.u.)')
+    return sol.x
 
 
 _DESIGN_KEYS = ('v', 'w', 'rho', 'transconductances', 'yr1_coupling', 'pm')
