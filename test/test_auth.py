@@ -202,3 +202,58 @@ def test_tagged_messages_fuzzed(case):
         return
     assert how == 'none', f'mutation {how!r} was accepted'
     assert np.all(np.isfinite(arr.values)) and arr.auth.nonce == 123
+
+
+# -- bags: the recorder stores tags as they came; the reader verifies with the key ---------------
+def _cdr(msg) -> bytes:
+    from tcsc_control.bag.writer import typestore
+
+    store = typestore()
+    d = msg.layout.dim[0]
+    rmsg = store.types['std_msgs/msg/Float64MultiArray'](
+        layout=store.types['std_msgs/msg/MultiArrayLayout'](
+            dim=[store.types['std_msgs/msg/MultiArrayDimension'](label=d.label, size=d.size, stride=d.stride)],
+            data_offset=0),
+        data=np.asarray(msg.data, dtype=np.float64))
+    return bytes(store.serialize_cdr(rmsg, 'std_msgs/msg/Float64MultiArray'))
+
+
+def test_bag_with_tags_reads_without_key_and_verifies_with_it(tmp_path):
+    from tcsc_control.bag.analyze import main as analyze_main
+    from tcsc_control.bag.reader import read_run
+    from tcsc_control.bag.writer import BagWriter, make_qos
+
+    qos = [make_qos(history=1, depth=10, reliability=1, durability=2)]
+    w = BagWriter(tmp_path / 'bag')
+    for spec in (ANGLES, msg_defs.ROTOR_SPEEDS, CMD):
+        w.add_topic('/' + spec.name, 'std_msgs/msg/Float64MultiArray', qos)
+    t = Tagger(KEY, 99)
+    n = 50
+    for k in range(n):
+        stamp = k * 16_666_667
+        w.write('/grid/rotor_angles', stamp, _cdr(encode(ANGLES, k / 60, k, [0.1, 0.2, 0.3], (2, 3, 4), auth=t)))
+        w.write('/grid/rotor_speeds', stamp, _cdr(encode(msg_defs.ROTOR_SPEEDS, k / 60, k, [1.0] * 4, auth=t)))
+        w.write('/tcsc/susceptance_cmd', stamp + 1, _cdr(encode(CMD, k / 60, k, [0.01 * k], auth=t)))
+        if k % 5 == 0:   # an intruder without the key
+            w.write('/tcsc/susceptance_cmd', stamp + 2, _cdr(encode(CMD, k / 60, k, [0.5])))
+    w.write('/tcsc/susceptance_cmd', n * 16_666_667, _cdr(encode(CMD, 3 / 60, 3, [0.03], auth=t)))  # a replay
+    w.write('/tcsc/susceptance_cmd', n * 16_666_668, _cdr(encode(CMD, 9.0, n, [0.5], auth=Tagger(OTHER_KEY, 99))))
+    w.close()
+    plain = read_run(tmp_path / 'bag')
+    assert plain.require('tcsc/susceptance_cmd').count == n + n // 5 + 2 and plain.auth is None
+    v = read_run(tmp_path / 'bag', auth_key=KEY)
+    assert v.auth == {'verified': 3 * n, 'nonce': 99,
+                      'rejected': {'untagged': {'tcsc/susceptance_cmd': n // 5},
+                                   'replayed': {'tcsc/susceptance_cmd': 1},
+                                   'bad_tag': {'tcsc/susceptance_cmd': 1}}}
+    cmd = v.require('tcsc/susceptance_cmd')
+    assert cmd.sample.tolist() == list(range(n))
+    np.testing.assert_array_equal(cmd.values[:, 0], 0.01 * np.arange(n))
+    key_file = tmp_path / 'psk'
+    key_file.write_text(KEY.hex())
+    os.chmod(key_file, 0o600)
+    assert analyze_main([str(tmp_path / 'bag'), '--auth-key-file', str(key_file), '--json']) == 0
+    other = write_key_file(tmp_path / 'other')       # nothing verifies: no valid angles, exit 2
+    assert analyze_main([str(tmp_path / 'bag'), '--auth-key-file', str(other)]) == 2
+    os.chmod(key_file, 0o644)
+    assert analyze_main([str(tmp_path / 'bag'), '--auth-key-file', str(key_file)]) == 2   # key file refused
