@@ -187,3 +187,37 @@ def test_malformed_flood_during_a_realtime_run_completes_and_is_counted(tmp_path
     assert stats['rejected'] <= sent['grid/rotor_angles']
     assert summary['rejected'] == traj['counters']['rejected'] + stats['rejected']
     assert summary['intrusions'] >= 2          # the flooder, seen by the simulator and the controller
+
+
+def test_spoofer_joining_a_running_realtime_loop_is_alarmed_within_a_second(tmp_path):
+    """The intruder joins mid-run (realtime, 10 s): the alarm follows its first command within 1 s
+    and from then on the applied command is nominal (u = 0)."""
+    out = tmp_path / 'late'
+    runner = subprocess.Popen([sys.executable, '-m', 'tcsc_control.scenario_runner', *SCEN, '--mode', 'realtime',
+                               '--out', str(out), '--json', '--domain-id', DOMAIN, '--no-record'],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=ROOT)
+    try:
+        log = out / 'simulator.log'
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not (log.exists() and 'simulation of' in log.read_text()):
+            time.sleep(0.1)
+        time.sleep(2.0)                                   # the loop runs, controlled, for a while
+        with _attacker('spoof_commander.py', tmp_path / 'spoof.json') as rep:
+            stdout, stderr = runner.communicate(timeout=240)
+    finally:
+        if runner.poll() is None:
+            runner.kill()
+    assert runner.returncode == 0, stdout + stderr
+    summary = json.loads(stdout)
+    spoofer = _report(rep)
+    assert spoofer['commands'] > 100 and spoofer['first_sample'] > 60, spoofer   # it joined late
+    assert summary['intrusions'] >= 1
+    delay = summary['first_alarm_wall_time'] - spoofer['first_command_wall_time']
+    assert delay <= 1.0, delay
+    traj = json.loads((out / 'trajectory.json').read_text())
+    u = _u(traj)
+    assert np.any(u[1:spoofer['first_sample']] != 0.0)           # the controller acted before
+    # nominal from the alarm on (allow the samples in flight around it)
+    k_alarm = spoofer['first_sample'] + int(np.ceil(max(delay, 0.0) * 60)) + 2
+    assert np.all(u[k_alarm:] == 0.0)
+    assert summary['stable'] is True
