@@ -215,27 +215,28 @@ def _sexs_closed_form(m: Sexs, efd0, du, t):
     b = efd0 - m.k * u1 - a
     free = lambda tt: m.k * u1 + a * np.exp(-tt / m.tb) + b * np.exp(-tt / m.te)
     out = free(t)
-    if m.k * u1 > m.emax:
-        ts = brentq(lambda tt: free(tt) - m.emax, 0.0, 100.0)
-        out = np.where(t >= ts, m.emax, out)
+    for lim, beyond in ((m.emax, m.k * u1 > m.emax), (m.emin, m.k * u1 < m.emin)):
+        if beyond:     # K y(t) stays beyond the limit once EFD reaches it: held there
+            ts = brentq(lambda tt: free(tt) - lim, 0.0, 100.0)
+            out = np.where(t >= ts, lim, out)
     return out
 
 
-@pytest.mark.parametrize('du', [0.001, 0.01, -0.005])
+@pytest.mark.parametrize('du', [0.001, 0.01, -0.005, 0.03, -0.03])
 def test_sexs_step_closed_form(du):
     m = SEXS
     ini = m.initialize(2.0, 1.02)
     vref = ini.vref + du
-    t = np.linspace(0, 3, 301)
+    t = np.linspace(0, 40, 801)      # TB = 10 s: the lead-lag settles slowly
 
     def rhs(tt, x):
         return m.derivatives(x, ExciterInputs(1.02, vref))
-    sol = solve_ivp(rhs, (0, 3), ini.x, method='DOP853', t_eval=t, **TOL)
+    sol = solve_ivp(rhs, (0, 40), ini.x, method='DOP853', t_eval=t, max_step=0.02, **TOL)
     efd = np.array([m.output(m.project(x), ExciterInputs(1.02, vref)) for x in sol.y.T])
     expect = _sexs_closed_form(m, 2.0, du, t)
     assert np.max(np.abs(efd - expect)) < 1e-7
-    hit = 2.0 + m.k * du > m.emax
-    assert (np.max(efd) >= m.emax - 1e-12) == hit
+    hit = not m.emin < 2.0 + m.k * du < m.emax
+    assert (np.max(efd) >= m.emax - 1e-12 or np.min(efd) <= m.emin + 1e-12) == hit
 
 
 def test_sexs_te_zero_is_static_gain_and_scipy_lti():
