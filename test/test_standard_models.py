@@ -547,3 +547,27 @@ def test_set_point_outside_limits_names_the_limit():
         Tgov1(0.05, 0.5, 1.0, 0.2, 1.0, 3.0, 0.1).initialize(0.1)
     assert exc.value.field == 'VMIN'
     assert 'violates VMIN' in str(exc.value)
+
+
+def test_controllers_batch_equal_columns():
+    rng = np.random.default_rng(5)
+    B = 6
+    cases = [
+        (Sexs(0.1, 10.0, 100.0, 0.1, 0.0, 4.0), lambda k: ExciterInputs(
+            ec[k], vr[k], vs[k]), 2),
+        (Ieeex1(**DC_CONS), lambda k: ExciterInputs(ec[k], vr[k], vs[k]), 5),
+        (Exdc2(**DC_CONS), lambda k: ExciterInputs(ec[k], vr[k], vs[k], ec[k]), 5),
+        (Tgov1(0.05, 0.5, 1.0, 0.2, 1.0, 3.0, 0.1), lambda k: GovernorInputs(vs[k], vr[k]), 2),
+        (Ieeest(1.0, 0.02, 0.5, 0.01, 0.3, 0.005, 0.15, 0.05, 0.3, 0.1, 2.0, 2.0, 5.0, 0.1,
+                -0.1, 0, 0), lambda k: PssInputs(vs[k]), 7),
+    ]
+    for m, inp, n in cases:
+        ec, vr, vs = (rng.normal(1, 0.05, B), rng.normal(1.05, 0.05, B),
+                      rng.normal(0, 0.02, B))
+        x = rng.normal(1.0, 0.8, size=(n, B))
+        x[0] = np.where(np.arange(B) % 2, x[0], 1.6)         # some states at a limit
+        whole = inp(slice(None))
+        batch = m.derivatives(x, whole)
+        for k in range(B):
+            np.testing.assert_allclose(batch[:, k], m.derivatives(x[:, k], inp(k)), atol=1e-13,
+                                       err_msg=m.MODEL)
