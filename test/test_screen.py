@@ -333,3 +333,39 @@ def test_verdict_metric_and_heatmap(tmp_path, capsys):
     assert rows[:len(unstable)] == unstable                       # losses of synchronism first
     assert {r['fault_bus'] for r in unstable} == {3}              # 5 cycles at gen 3 > its CCT
     assert all(r['stable'] for r in rows if r['fault_bus'] == 2)
+
+
+@pytest.mark.timeout(240)
+def test_the_older_sweeps_on_the_cluster_equal_their_serial_runs(cluster):
+    from tcsc_control.study import chapter4, delay
+
+    kw = dict(controllers=['lqr'], contingencies=['gen3_3cyc'], delays=range(2),
+              computation_delays=(0,), losses=(0.0,), seeds=1, noise_levels=(0.0,), duration_s=5.0,
+              small_signal=False)
+
+    def strip(x):
+        if isinstance(x, dict):
+            return {k: strip(v) for k, v in x.items() if k != 'wall_time_s'}
+        return [strip(v) for v in x] if isinstance(x, list) else x
+
+    with Engine(scheduler=cluster.address) as eng:
+        cct = chapter4.cct_table(('none', 'lqr'), (3,), engine=eng)
+        sweep = delay.run_study(**kw, engine=eng)
+    assert cct == chapter4.cct_table(('none', 'lqr'), (3,))
+    assert strip(sweep) == strip(delay.run_study(**kw))
+
+
+def test_progress_bar_only_on_a_terminal():
+    import io
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty, pipe = Tty(), io.StringIO()
+    for stream in (tty, pipe):
+        bar = screen.Progress(3, 'screen', stream=stream)
+        for _ in range(3):
+            bar.update()
+    assert 'screen: 3/3' in tty.getvalue() and tty.getvalue().endswith('\n')
+    assert pipe.getvalue() == ''

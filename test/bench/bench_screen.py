@@ -59,13 +59,14 @@ def main() -> int:
             if 'ieee39' in builtin_cases():
                 t39 = screen.plan('ieee39', 'gen-terminals', 'none', ('none', 'lqr', 'coordinated'),
                                   tolerance_s=1e-3)
-                ieee = (len(t39),) + _timed(lambda: screen.run_screen(t39, eng))[1:2]
+                r39, w39, _ = _timed(lambda: screen.run_screen(t39, eng))
+                ieee = (len(t39), w39, r39['errors'])
             else:
                 ieee = 'not bundled yet'
     finally:
         eng.close()
     load1 = os.getloadavg()
-    same = serial['rows'] == cold['rows'] == warm['rows']
+    same = serial['rows'] == cold['rows'] == warm['rows'] and serial['errors'] == 0
     same_bits = json.dumps(serial['rows']) == json.dumps(cold['rows']) == json.dumps(warm['rows'])
     loss = (args.workers * t_warm - t_serial) / len(tasks)
     rows = [
@@ -81,7 +82,8 @@ def main() -> int:
     ]
     if ieee is not None:
         rows.append(('ieee39 gen-terminal CCT screen (none/lqr/coordinated, 1 ms)',
-                     ieee if isinstance(ieee, str) else f'{ieee[1]:.1f} s ({ieee[0]} tasks)', '', 'report'))
+                     ieee if isinstance(ieee, str) else
+                     f'{ieee[1]:.1f} s ({ieee[0]} tasks, {ieee[2]} errors)', '', 'report'))
     print(f'| measurement | value | speed-up | target |\n|---|---|---|---|')
     for r in rows:
         print('| ' + ' | '.join(r) + ' |')
