@@ -54,17 +54,21 @@ class ScreenError(ValueError):
 
 # ------------------------------------------------------------------------------ the plan
 def _case_label(case_arg: str) -> tuple[str, Any]:
-    """(label used in rows and task ids, what the tasks get: a built-in name or a case object)."""
+    """(label used in rows and task ids, what the tasks get: a built-in name or a case object).
+
+    A case given by path (YAML, or the YAML ``--raw/--dyr`` write) is loaded here, once, and sent
+    to the workers as the case object; its label is its name and a hash of its content, so that a
+    resumed screen recognizes its rows wherever the file lives.
+    """
+    import pickle
+
     from tcsc_sim.case import builtin_cases, load_case
 
     if case_arg in builtin_cases():
         return case_arg, case_arg
     case = load_case(case_arg)          # CaseError for a bad path; validated here, once
-    digest = ''
-    if os.path.isfile(case_arg):
-        with open(case_arg, 'rb') as fh:
-            digest = hashlib.sha1(fh.read()).hexdigest()[:10]
-    return f'{os.path.abspath(case_arg)}@{digest}' if digest else str(case_arg), case
+    digest = hashlib.sha1(pickle.dumps(case, protocol=4)).hexdigest()[:12]
+    return f'{getattr(case, "name", "case")}@{digest}', case
 
 
 def gen_buses(case) -> list[int]:
