@@ -300,9 +300,16 @@ def test_authenticated_callbacks_fuzzed(ros_context, tmp_path):
     key = load_key_file(key_file)
     auth = {'auth_key_file': key_file, 'auth_nonce': 4242}
 
+    counter = [0]
+
     @st.composite
     def tagged(draw, spec, ids, k_max):
-        msg = draw(near_valid(spec, ids=ids, k_max=k_max, p_clean=1.0))
+        msg = draw(near_valid(spec, ids=ids, k_max=0, p_clean=1.0))
+        if k_max > 0:   # increasing samples, so that freshness does not reject nearly everything
+            counter[0] += draw(st.integers(1, 3))
+            data = list(msg.data)
+            data[1] = float(counter[0])
+            msg.data = data
         msg = Tagger(key, draw(st.sampled_from([4242] * 7 + [17]))).tag(spec, msg)
         if draw(st.integers(0, 3)) == 0:
             data = list(msg.data)
