@@ -128,14 +128,23 @@ def compute_tag(key: bytes, topic: str, body_label: str, nonce: int, data: Any, 
 
 
 class _Mac:
-    """HMAC-SHA256 with the key schedule done once (copying the keyed object is cheaper)."""
+    """HMAC-SHA256 with the key schedule done once (copying the keyed object is cheaper) and the
+    constant part of the authenticated string (scheme, topic, label, nonce) cached."""
 
     def __init__(self, key: bytes) -> None:
         self._base = hmac.new(key, digestmod='sha256')
+        self._prefix: dict[tuple[str, str, int], bytes] = {}
 
     def __call__(self, topic: str, body_label: str, nonce: int, data: Any, n_body: int) -> bytes:
+        key = (topic, body_label, nonce)
+        prefix = self._prefix.get(key)
+        if prefix is None:
+            prefix = _authenticated_string(topic, body_label, nonce, (), 0)
+            if len(self._prefix) < 256:
+                self._prefix[key] = prefix
         h = self._base.copy()
-        h.update(_authenticated_string(topic, body_label, nonce, data, n_body))
+        h.update(prefix)
+        h.update(_body_bytes(data, n_body))
         return h.digest()
 
 
