@@ -52,6 +52,7 @@ CONSOLE_SCRIPTS = [
     'tcsc_recorder = tcsc_control.bag.recorder_node:main',
     'tcsc_analyze = tcsc_control.bag.analyze:main',
     'tcsc_channel = tcsc_control.channel.channel_node:main',
+    'tcsc_keystore = tcsc_ros.keystore:main',
 ]
 
 setup(
