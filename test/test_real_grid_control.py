@@ -287,3 +287,59 @@ def test_study_unknown_fault_is_exit_2(capsys):
 
     assert main(['ieee39-cct', '--faults', 'nope', '--no-figures']) == 2
     assert 'unknown fault' in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- ensemble claims
+def _verdicts(case, fault, clearing_s):
+    """Stable? per controller (none, lqr, coordinated) per angle member at one clearing time."""
+    from tcsc_control.study.real_grids import ANGLE_MEMBERS, FAULTS_FOR, _stable
+
+    c = load_case(case)
+    bus, trip = FAULTS_FOR(case)[fault]
+    return {ctrl: [_stable(c, bus, trip, ctrl, {}, m, 3.0, clearing_s) for m in ANGLE_MEMBERS]
+            for ctrl in ('none', 'lqr', 'coordinated')}
+
+
+#: (fault, clearing time s, claim): the study's CCT table (docs/real-grids.md) — the coordinated
+#: controller's CCT (a stable clearing time on the bisection lattice) at which the others lose
+#: synchronism, in every angle member of the round-off ensemble
+CCT_CLAIMS = [
+    ('gen30', 0.494140625, 'coordinated above none and lqr'),
+    ('gen35', 0.2578125, 'coordinated above none and lqr'),
+    ('gen33', 0.234375, 'coordinated and lqr above none'),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.claims
+@pytest.mark.parametrize('fault,clearing_s,what', CCT_CLAIMS)
+def test_ieee39_cct_claims_over_the_ensemble(fault, clearing_s, what):
+    v = _verdicts('ieee39', fault, clearing_s)
+    assert all(v['coordinated']), v
+    assert not any(v['none']), v
+    if 'and lqr' in what and 'lqr above' not in what:
+        assert not any(v['lqr']), v
+    else:
+        assert all(v['lqr']), v
+
+
+@pytest.mark.slow
+@pytest.mark.claims
+def test_ieee39_gen39_control_lowers_the_cct():
+    """At generator 39 (the New England equivalent, M = 1000 s, next to the 1-2 TCSC) the LQR and
+    the coordinated controller *lower* the CCT: stable without control at 28.5 cycles, unstable
+    with either, in every angle member."""
+    v = _verdicts('ieee39', 'gen39', 28.5 / 60.0)
+    assert all(v['none']) and not any(v['lqr']) and not any(v['coordinated']), v
+
+
+@pytest.mark.slow
+@pytest.mark.claims
+def test_kundur_cct_claims_over_the_ensemble():
+    """Kundur's tie corridor (docs/real-grids.md): both controllers raise the CCT far above no
+    control; at bus 9 (8-9:2 opened) the coordinated controller is above the LQR, at bus 7 (7-8:2
+    opened) below it — each in every angle member."""
+    v9 = _verdicts('kundur_two_area', 'bus9_trip8-9:2', 0.3828125)        # 22.97 cycles
+    assert all(v9['coordinated']) and not any(v9['lqr']) and not any(v9['none']), v9
+    v7 = _verdicts('kundur_two_area', 'bus7_trip7-8:2', 0.33203125)       # 19.92 cycles
+    assert all(v7['lqr']) and not any(v7['coordinated']) and not any(v7['none']), v7

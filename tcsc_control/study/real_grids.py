@@ -51,7 +51,7 @@ FAULTS: dict[str, dict[str, tuple[int, tuple | None]]] = {
                'bus29_trip28-29': (29, (28, 29)),
                'bus29_trip26-29': (29, (26, 29))},
     'kundur_two_area': {'bus7_trip7-8:2': (7, (7, 8, '2')),
-                        'bus9_trip8-9:2': (9, (9, 8, '2'))},
+                        'bus9_trip8-9:2': (9, (8, 9, '2'))},
 }
 DEFAULT_FAULTS = {'ieee39': tuple(FAULTS['ieee39']), 'kundur_two_area': tuple(FAULTS['kundur_two_area'])}
 
