@@ -107,3 +107,14 @@ class NodeGuard:
     @property
     def suspicious(self) -> bool:
         return self._suspicious
+
+
+def contract_name(topic: str) -> str:
+    """The contract name (``msg_defs.TOPICS``) of a possibly namespaced or prefixed topic name
+    (``/ns/remote/tcsc/susceptance_cmd`` -> ``tcsc/susceptance_cmd``); the topic itself otherwise."""
+    import msg_defs
+
+    for name in msg_defs.TOPICS:
+        if topic == name or topic.endswith('/' + name):
+            return name
+    return topic

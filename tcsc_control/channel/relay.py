@@ -17,7 +17,18 @@
   (seed derived from the seed and the topic name) and messages leave unchanged (header kept) when
   due.
 
-Input that failed validation upstream is counted (``rejected``) and never forwarded.
+Input that failed validation upstream (decoding, authentication) is counted (``rejected``) and
+never forwarded.
+
+Security (issue 17; the node feeds the watch's verdict in with :meth:`_Relay.set_threat`): two
+*different* copies of one measurement sample, or two different commands for one sample, are a
+``conflict`` (counted, ``on_conflict(topic, k)`` called; the first copy is the one relayed). While
+threatened — an unlisted publisher on a consumed topic (``set_threat(True)``) or within
+``conflict_hold_samples`` samples after a conflict — ``on_intrusion`` decides what the relay sends
+the plant: ``nominal`` (u = 0 in place of the controller's command), ``hold`` (the command sent
+before the threat) or ``alarm`` (the controller's command, unchanged); overridden commands are
+counted (``overridden``). Measurements are relayed unchanged either way: the controller has its
+own watch, and the commands are what moves the TCSC.
 """
 from __future__ import annotations
 
@@ -27,11 +38,14 @@ from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
+from tcsc_ros.intrusion import POLICIES
 from tcsc_control.channel.impairment import ImpairedChannel, ImpairmentConfig
 from tcsc_control.channel.loop import MeasurementNoise, command_seed, measurement_seed
 
 #: Incomplete plant samples kept at most (bounded memory when no controller ever appears).
 INBOX_LIMIT = 64
+#: Samples per topic remembered by the realtime relay's conflict check.
+SEEN_LIMIT = 64
 
 
 class Part(Protocol):
@@ -61,13 +75,33 @@ class _Relay:
         Additive noise on the measured values (never on the t_s/sample header).
     log : callable, optional
         ``log(text)`` for throttled warnings.
+    on_intrusion : str
+        ``nominal`` | ``hold`` | ``alarm``: the command sent to the plant while threatened.
+    conflict_hold_samples : int
+        Samples the policy stays engaged after a conflict.
+    on_conflict : callable, optional
+        ``on_conflict(topic, k)`` at the first conflict of a hold window (an event, a log line).
     """
 
     def __init__(self, topics: Sequence[str], noise: MeasurementNoise,
-                 log: Callable[[str], None] | None = None) -> None:
+                 log: Callable[[str], None] | None = None, *, on_intrusion: str = 'nominal',
+                 conflict_hold_samples: int = 30,
+                 on_conflict: Callable[[str, int], None] | None = None) -> None:
+        if on_intrusion not in POLICIES:
+            raise ValueError(f'on_intrusion must be one of {POLICIES}, got {on_intrusion!r}')
         self.topics = tuple(topics)
         self.noise = noise
         self._log = log or (lambda text: None)
+        self.on_intrusion = on_intrusion
+        self.conflict_hold_samples = int(conflict_hold_samples)
+        self._on_conflict = on_conflict or (lambda topic, k: None)
+        self.conflicts = 0
+        self.overridden = 0
+        self._threat_external = False
+        self._conflict_until = -1
+        self._threat_on = False
+        self._last_sent: np.ndarray | None = None
+        self._u_threat: np.ndarray | None = None
         self.rejected = 0
         self.stale_input = 0
         self.forwarded = 0
@@ -80,6 +114,37 @@ class _Relay:
     def reject(self, what: str, reason: Any) -> None:
         self.rejected += 1
         self._log(f'rejected {what} ({self.rejected} so far): {reason}')
+
+    # -- security ----------------------------------------------------------------------------
+    def set_threat(self, on: bool) -> None:
+        """The node's publisher watch: True while an unlisted publisher engages the policy."""
+        self._threat_external = bool(on)
+
+    def conflict(self, topic: str, k: int) -> None:
+        """Two different messages for sample ``k`` of ``topic``."""
+        self.conflicts += 1
+        first = self._conflict_until < k
+        self._conflict_until = max(self._conflict_until, k + self.conflict_hold_samples)
+        self._log(f'CONFLICT: two different {topic} messages for sample {k} ({self.conflicts} so far); '
+                  f'on_intrusion={self.on_intrusion}')
+        if first:
+            self._on_conflict(topic, k)
+
+    @property
+    def threat_engaged(self) -> bool:
+        return self._threat_on
+
+    def _to_plant(self, k: int, u: np.ndarray) -> np.ndarray:
+        """The command the plant gets for sample ``k`` given the controller's ``u`` and the policy."""
+        on = self.on_intrusion != 'alarm' and (self._threat_external or k <= self._conflict_until)
+        if on and not self._threat_on:
+            self._u_threat = (np.zeros_like(u) if self._last_sent is None else self._last_sent.copy())
+        self._threat_on = on
+        if on:
+            self.overridden += 1
+            u = self._u_threat.copy() if self.on_intrusion == 'hold' else np.zeros_like(u)
+        self._last_sent = np.asarray(u, float).copy()
+        return u
 
     def _command_size_ok(self, u: np.ndarray) -> bool:
         if self.n_tcsc is not None and u.size != self.n_tcsc:
@@ -94,7 +159,9 @@ class _Relay:
         out: dict[str, Any] = {'rejected': self.rejected, 'stale_input': self.stale_input,
                                'forwarded': self.forwarded, 'commands_to_plant': self.commands_to_plant,
                                'held': self.held, 'controller_timeouts': self.controller_timeouts,
-                               'command_age_max_samples': self.command_age_max}
+                               'command_age_max_samples': self.command_age_max,
+                               'conflicts': self.conflicts, 'overridden': self.overridden,
+                               'on_intrusion': self.on_intrusion, 'threat_engaged': self._threat_on}
         for name, link in self.links().items():
             for key, value in link.stats().items():
                 out[f'{name}.{key}'] = value
@@ -130,8 +197,8 @@ class LockstepRelay(_Relay):
                  publish_frame: Callable[[float, int, list], bool],
                  publish_command: Callable[[float, int, np.ndarray], None],
                  downstream_ready: Callable[[], bool], log: Callable[[str], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        super().__init__(topics, noise, log)
+                 clock: Callable[[], float] = time.monotonic, **security: Any) -> None:
+        super().__init__(topics, noise, log, **security)
         self.meas_link = ImpairedChannel(meas_cfg, h_s, measurement_seed(seed), 'measurement')
         self.cmd_link = ImpairedChannel(cmd_cfg, h_s, command_seed(seed), 'command')
         self.answer_timeout_s = float(answer_timeout_s)
@@ -148,6 +215,8 @@ class LockstepRelay(_Relay):
         self._awaiting: set[int] = set()
         self._await_t0 = 0.0
         self._last_cmd_in = -1
+        self._last_cmd_u: np.ndarray | None = None
+        self._released: dict[int, dict[str, Part]] = {}
 
     def links(self) -> dict[str, ImpairedChannel]:
         return {'measurement': self.meas_link, 'command': self.cmd_link}
@@ -156,10 +225,12 @@ class LockstepRelay(_Relay):
         """One decoded measurement message from the plant."""
         k = arr.sample
         if k <= self._last_plant_k:
+            self._check_copy(self._released.get(k, {}), topic, k, arr)
             self.stale_input += 1
             return
         parts = self.inbox.setdefault(k, {})
         if topic in parts:
+            self._check_copy(parts, topic, k, arr)
             self.stale_input += 1
             return
         parts[topic] = arr
@@ -170,14 +241,23 @@ class LockstepRelay(_Relay):
             del self.inbox[min(self.inbox)]
             self.ready_frames = [j for j in self.ready_frames if j in self.inbox]
 
+    def _check_copy(self, parts: dict[str, Part], topic: str, k: int, arr: Part) -> None:
+        old = parts.get(topic)
+        if old is not None and (old.item_ids != arr.item_ids or not np.array_equal(old.flat, arr.flat)):
+            self.conflict(topic, k)
+
     def command(self, t_s: float, k: int, u: np.ndarray) -> None:
         """One decoded command from the controller."""
         if not self._command_size_ok(u):
             return
         if k <= self._last_cmd_in or self._plant is None:
+            if (k == self._last_cmd_in and self._last_cmd_u is not None
+                    and (u.shape != self._last_cmd_u.shape or not np.array_equal(u, self._last_cmd_u))):
+                self.conflict('command', k)
             self.stale_input += 1
             return
         self._last_cmd_in = k
+        self._last_cmd_u = np.array(u, float)
         self.cmd_link.submit((t_s, k), self._plant[0], values=u)
         if self._awaiting:
             self._awaiting = {j for j in self._awaiting if j > k}
@@ -207,6 +287,9 @@ class LockstepRelay(_Relay):
         for old in [j for j in self.inbox if j < k]:
             del self.inbox[old]
         self._last_plant_k = k
+        self._released[k] = parts   # kept a while for the conflict check of late copies
+        if len(self._released) > SEEN_LIMIT:
+            del self._released[min(self._released)]
         a, w, ph = (parts[t] for t in self.topics)
         if self._u_hold is None:
             self.n_tcsc = len(ph.item_ids)
@@ -245,7 +328,7 @@ class LockstepRelay(_Relay):
             self.command_age_max = max(self.command_age_max, k - int(arrived[-1].payload[1]))
         else:
             self.held += 1
-        self._publish_command(t, k, self._u_hold)
+        self._publish_command(t, k, self._to_plant(k, self._u_hold))
         self.commands_to_plant += 1
         self._plant = None
 
@@ -261,16 +344,30 @@ class RealtimeRelay(_Relay):
                  seed: int, noise: MeasurementNoise, *,
                  publish_measurement: Callable[[str, float, int, np.ndarray, tuple], bool],
                  publish_command: Callable[[float, int, np.ndarray], None],
-                 log: Callable[[str], None] | None = None, clock: Callable[[], float] = time.monotonic) -> None:
-        super().__init__(topics, noise, log)
+                 log: Callable[[str], None] | None = None, clock: Callable[[], float] = time.monotonic,
+                 **security: Any) -> None:
+        super().__init__(topics, noise, log, **security)
         self.meas_links = {t: ImpairedChannel(meas_cfg, h_s, topic_seed(seed, t), t) for t in self.topics}
         self.cmd_link = ImpairedChannel(cmd_cfg, h_s, command_seed(seed), 'command')
         self._publish_measurement = publish_measurement
         self._publish_command = publish_command
         self._clock = clock
+        self._seen: dict[str, dict[int, tuple]] = {}
 
     def links(self) -> dict[str, ImpairedChannel]:
         return {**self.meas_links, 'command': self.cmd_link}
+
+    def _check_conflict(self, topic: str, k: int, ids: tuple, values: np.ndarray) -> None:
+        """Remember what sample ``k`` of ``topic`` carried; a different copy is a conflict (both
+        copies are still relayed in realtime: the receivers keep their own checks)."""
+        seen = self._seen.setdefault(topic, {})
+        old = seen.get(k)
+        if old is None:
+            seen[k] = (tuple(ids), np.array(values, float))
+            if len(seen) > SEEN_LIMIT:
+                del seen[min(seen)]
+        elif old[0] != tuple(ids) or not np.array_equal(old[1], values):
+            self.conflict(topic, k)
 
     def _noise_std(self, topic: str, n: int) -> np.ndarray | None:
         if not self.noise.any:
@@ -282,11 +379,13 @@ class RealtimeRelay(_Relay):
         return self.noise.frame_std(0, 0, n)
 
     def measurement(self, topic: str, arr: Part) -> None:
+        self._check_conflict(topic, arr.sample, arr.item_ids, arr.flat)
         self.meas_links[topic].submit((arr.t_s, arr.sample, arr.item_ids), self._clock(),
                                       values=arr.flat, noise_std=self._noise_std(topic, len(arr.item_ids)))
 
     def command(self, t_s: float, k: int, u: np.ndarray) -> None:
         if self._command_size_ok(u):
+            self._check_conflict('command', k, (), u)
             self.cmd_link.submit((t_s, k), self._clock(), values=u)
 
     def tick(self) -> None:
@@ -298,5 +397,5 @@ class RealtimeRelay(_Relay):
                     self.forwarded += 1
         for dlv in self.cmd_link.poll(now):
             t_j, j = dlv.payload
-            self._publish_command(t_j, j, dlv.values)
+            self._publish_command(t_j, j, self._to_plant(j, np.asarray(dlv.values, float)))
             self.commands_to_plant += 1
