@@ -449,6 +449,10 @@ class FastObjectiveM:
         self._diag_idx = (np.arange(self.n), np.arange(self.n))
         self._diag_a1 = np.diag(self.a1)
         self._kap_col = self.kap[:, None]
+        self._a2_col = self.a2[:, None]
+        self.Y0r = self.Y0[1:]
+        self._ones = np.ones(self.m)
+        self._unit_cache: dict[int, list[np.ndarray]] = {}
         self.evaluations = 0
         self.dk = np.zeros(self.n)
         self.dkm1 = np.zeros(self.n)
@@ -492,29 +496,47 @@ class FastObjectiveM:
         return np.array([[x * inv for x in row] for row in adj])
 
     def _step(self, d: np.ndarray, u: np.ndarray):
-        """(κ Pe, Φ, Ψ) at δ_t = d, u_t = u."""
+        """(κ Pe, Φ, Ψ) at δ_t = d, u_t = u (rows: the controlled machines)."""
         z = self._zfull
         z[1:] = d
         z = self.E * np.exp(1j * z)
+        zc = z[1:, None]
         if u.any():
             ju = 1j * u
             T = self._inverse(ju)
-            S = T * ju
+            SQ = (T * ju) @ self.Q
+            Y = self.Y0r + self.P1 @ SQ
             PT = self.P1 @ T
-            SQ = S @ self.Q
-            Y = self.Y0 + self.P @ SQ
             beta = (self.Q - self.C @ SQ) @ z
         else:
             PT = self.P1
-            Y = self.Y0
+            Y = self.Y0r
             beta = self.Q @ z
-        Kc = z[1:, None] * np.conj(Y[1:] * z)
+        Kc = zc * np.conj(Y * z)
         rows = Kc.sum(axis=1)
         dPe = Kc[:, 1:].imag
         dPe[self._diag_idx] -= rows.imag
-        dPu = (z[1:, None] * np.conj(PT * (1j * beta))).real
+        dPu = (zc * np.conj(PT * (1j * beta))).real
         kap = self._kap_col
         return self.kap * rows.real, self._diag_a1 - kap * dPe, -kap * dPu
+
+    def _lqr_command(self, uN: np.ndarray, d: np.ndarray, prev: np.ndarray):
+        """``AbsorbedLQR.command`` (same arithmetic: uL = -Fa(d - ys) - Fb(prev - ys), then the
+        limits) with the masks as float arrays."""
+        lqr = self.lqr
+        uL = -lqr.Fa @ (d - lqr.ys) - lqr.Fb @ (prev - lqr.ys)
+        if lqr.u_min is None:
+            fb = self._ones
+        else:
+            uLc = np.minimum(np.maximum(uL, lqr.u_min), lqr.u_max)
+            fb = (uLc == uL).astype(float)
+            uL = uLc
+        u = uN + uL
+        if lqr.total_min is None:
+            return u, fb, self._ones
+        uc = np.minimum(np.maximum(u, lqr.total_min), lqr.total_max)
+        through = (uc == u).astype(float)
+        return uc, fb * through, through
 
     def __call__(self, u_seq) -> tuple[float, np.ndarray]:
         self.evaluations += 1
@@ -525,20 +547,20 @@ class FastObjectiveM:
             raise ValueError(f'control sequence has {Mh} steps, horizon is {self.ref.shape[0]}')
         lqr = self.lqr
         nc = Mh * m
+        units = self._units(Mh)
         Lam_prev = np.zeros((n, nc))
-        Lam = np.zeros((n, nc))
+        Lam = Lam_prev
         prev, d = self.dkm1, self.dk
         a1, a2, cc = self.a1, self.a2, self.cc
-        a2c = a2[:, None]
+        a2c = self._a2_col
         v, w = self.v, self.w
-        J = 0.5 * float(np.sum(self.rho * U * U))
+        J = 0.5 * float(np.dot(self.rho, (U * U).sum(axis=0)))
         g = (self.rho * U).reshape(-1)
         for t in range(Mh):
-            du = np.zeros((m, nc))
-            du[:, t * m:(t + 1) * m] = self._eye
+            du = units[t]
             uN = U[t]
             if lqr is not None:
-                u, fb, through = lqr.command(uN, d, prev)
+                u, fb, through = self._lqr_command(uN, d, prev)
                 du = du * through[:, None] - (lqr.Fa @ Lam + lqr.Fb @ Lam_prev) * fb[:, None]
             else:
                 u = uN
@@ -547,8 +569,21 @@ class FastObjectiveM:
             Lam_next = Phi @ Lam + a2c * Lam_prev + Psi @ du
             e = nxt - self.ref[t]
             de = nxt - d
-            J += 0.5 * float(v @ (e * e) + w @ (de * de))
-            g += (v * e) @ Lam_next + (w * de) @ (Lam_next - Lam)
+            ve, wde = v * e, w * de
+            J += 0.5 * float(np.dot(ve, e) + np.dot(wde, de))
+            g += (ve + wde) @ Lam_next - wde @ Lam
             prev, d = d, nxt
             Lam_prev, Lam = Lam, Lam_next
         return J, g
+
+    def _units(self, Mh: int) -> list[np.ndarray]:
+        """∂uN_t/∂(uN stacked) = [0 … I … 0] for t < Mh (cached per horizon)."""
+        u = self._unit_cache.get(Mh)
+        if u is None:
+            u = []
+            for t in range(Mh):
+                x = np.zeros((self.m, Mh * self.m))
+                x[:, t * self.m:(t + 1) * self.m] = self._eye
+                u.append(x)
+            self._unit_cache[Mh] = u
+        return u

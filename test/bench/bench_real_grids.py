@@ -17,7 +17,8 @@ Run: .venv/bin/python test/bench/bench_real_grids.py [--quick] [--repeat 5]
    SLSQP (jac from the same objective, the same scaled variables; scipy's stopping rules,
    maxiter 100) and by CDFP with 50 iterations and tol 1e-8 (converged), with the closed-loop cost
    Σ_k ½|Y_k - Ys|²_V + ½|Y_k - Y_{k-1}|²_W + ½ Σ_l ρ_l u_l,k² of each run: the solvers are
-   compared at (close to) equal closed-loop cost. Targets: median ≤ 2 ms, p99 ≤ 5 ms.
+   compared at (close to) equal closed-loop cost; and the four-machine coordinated controller
+   (gen3_3c, one TCSC) as the same-run baseline. Targets: median ≤ 2 ms, p99 ≤ 5 ms.
 
 Timings on a shared 2-core box vary with the load of the other processes by factors of 2-5:
 read the ratios within one run; the thread-CPU columns exclude descheduling.
@@ -126,8 +127,8 @@ def closed_loop_cost(traj, ds, weights) -> float:
     return float(0.5 * np.sum(v * e * e) + 0.5 * np.sum(w * de * de) + 0.5 * np.sum(rho * u * u))
 
 
-def controller_run(absorb: bool, duration: float, solver=None, **kw):
-    sim = make_simulator('ieee39', Scenario(events=(Fault.cycles(33, 10),), duration_s=duration))
+def controller_run(absorb: bool, duration: float, solver=None, case='ieee39', fault=(33, 10), **kw):
+    sim = make_simulator(case, Scenario(events=(Fault.cycles(*fault),), duration_s=duration))
     st = build_setup(sim)
     ctrl = PredictiveController(st.model, st.weights, delta_s=st.delta_s, u_min=st.u_min,
                                 u_max=st.u_max, lqr=st.lqr, absorb_lqr=absorb, horizon=4,
@@ -167,7 +168,13 @@ def controller_table(duration: float) -> None:
             print(f'{name:>12s} {sname:>8s} {r["median"]:10.3f} {r["p99"]:8.3f} {r["cpu_median"]:8.3f} '
                   f'{r["cpu_p99"]:8.3f} {r["it"]:6.1f} {str(r["stable"]):>6s} {r["cost"]:17.6f} '
                   f'{r["cost"] / base["cost"]:10.4f}')
-    print('targets (CDFP rows): median ≤ 2 ms, p99 ≤ 5 ms')
+    # same-run baseline: the four-machine coordinated controller (one TCSC, scalar objective),
+    # gen3_3c as in bench_ch4 (README: median 0.31 ms on a quiet box)
+    r = controller_run(True, duration, case='four_machine', fault=(3, 3))
+    print(f'{"4-machine co":>12s} {"CDFP":>8s} {r["median"]:10.3f} {r["p99"]:8.3f} {r["cpu_median"]:8.3f} '
+          f'{r["cpu_p99"]:8.3f} {r["it"]:6.1f} {str(r["stable"]):>6s} {r["cost"]:17.6f} {"-":>10s}')
+    print('targets (ieee39 CDFP rows): median ≤ 2 ms, p99 ≤ 5 ms; the last row is the four-machine '
+          'baseline of the same run')
 
 
 def main() -> int:
