@@ -24,12 +24,12 @@ class Clock:
         return self.t
 
 
-def _lockstep(cmd_cfg=ImpairmentConfig(), ready=True):
+def _lockstep(cmd_cfg=ImpairmentConfig(), ready=True, **security):
     frames, cmds, clock = [], [], Clock()
     relay = LockstepRelay(TOPICS, ImpairmentConfig(), cmd_cfg, 1 / 60, 0, MeasurementNoise(), answer_timeout_s=1.0,
                           publish_frame=lambda t, k, parts: frames.append((k, parts)) or True,
                           publish_command=lambda t, k, u: cmds.append((k, u.tolist())),
-                          downstream_ready=lambda: ready, clock=clock)
+                          downstream_ready=lambda: ready, clock=clock, **security)
     return relay, frames, cmds, clock
 
 
@@ -93,3 +93,65 @@ def test_realtime_forwards_when_due():
     relay.tick()
     assert out == [(TOPICS[1], 3)] and relay.forwarded == 1
     assert set(relay.counters()) >= {'grid/rotor_speeds.delivered', 'command.delivered', 'rejected'}
+
+
+# -- security: conflicts and the on_intrusion policy (issue 17) ---------------------------------
+def _step(relay, k, u):
+    for p in _parts(k):
+        relay.measurement(p.topic, p)
+    relay.command(k / 60, k, np.array([u]))
+
+
+def test_lockstep_conflicting_copies_are_conflicts_and_engage_the_policy():
+    seen = []
+    relay, frames, cmds, _ = _lockstep(conflict_hold_samples=2, on_conflict=lambda topic, k: seen.append((topic, k)))
+    _step(relay, 0, 0.2)
+    relay.measurement(TOPICS[0], _parts(0)[0])                    # an identical copy: stale, no conflict
+    assert relay.conflicts == 0 and relay.stale_input == 1
+    forged = LabelledArray(TOPICS[0], 0.0, 0, (2, 3, 4), np.full((3, 1), 0.7))
+    relay.measurement(TOPICS[0], forged)                           # a different copy of a relayed sample
+    assert relay.conflicts == 1 and seen == [(TOPICS[0], 0)]
+    relay.command(0.0, 0, np.array([0.2]))                         # the same command again: no conflict
+    relay.command(0.0, 0, np.array([-0.5]))                        # a second, different one
+    assert relay.conflicts == 2 and seen == [(TOPICS[0], 0)]       # one event per hold window
+    for k in range(1, 5):
+        _step(relay, k, 0.3)
+    # nominal (default) for samples 1..2 (conflict at 0 + 2 samples), then the controller again
+    assert cmds == [(0, [0.2]), (1, [0.0]), (2, [0.0]), (3, [0.3]), (4, [0.3])]
+    assert relay.overridden == 2 and not relay.threat_engaged
+    c = relay.counters()
+    assert c['conflicts'] == 2 and c['overridden'] == 2 and c['on_intrusion'] == 'nominal'
+
+
+def test_lockstep_intruder_policy_nominal_hold_alarm():
+    for policy, expected in (('nominal', [0.1, 0.0, 0.0, 0.4]), ('hold', [0.1, 0.1, 0.1, 0.4]),
+                             ('alarm', [0.1, 0.2, 0.3, 0.4])):
+        relay, frames, cmds, _ = _lockstep(on_intrusion=policy)
+        _step(relay, 0, 0.1)
+        relay.set_threat(True)                                     # the watch: an unlisted publisher
+        _step(relay, 1, 0.2)
+        _step(relay, 2, 0.3)
+        relay.set_threat(False)                                    # it left
+        _step(relay, 3, 0.4)
+        assert [u for _, (u,) in cmds] == expected, policy
+        assert relay.overridden == (0 if policy == 'alarm' else 2)
+
+
+def test_realtime_conflicting_command_engages_the_policy():
+    cmds, clock = [], Clock()
+    relay = RealtimeRelay(TOPICS, ImpairmentConfig(), ImpairmentConfig(), 1 / 60, 0, MeasurementNoise(),
+                          publish_measurement=lambda *a: True, publish_command=lambda t, k, u: cmds.append((k, u.tolist())),
+                          clock=clock, conflict_hold_samples=1)
+    relay.command(0.0, 5, np.array([0.2]))
+    relay.command(0.0, 5, np.array([0.2]))    # a duplicate is no conflict
+    relay.tick()
+    relay.command(0.0, 5, np.array([-0.5]))
+    relay.tick()
+    relay.command(0.1, 6, np.array([0.3]))
+    relay.command(0.1, 7, np.array([0.3]))
+    relay.tick()
+    assert relay.conflicts == 1
+    assert cmds == [(5, [0.2]), (5, [0.2]), (5, [0.0]), (6, [0.0]), (7, [0.3])]
+    relay.measurement(TOPICS[1], _parts(3)[1])
+    relay.measurement(TOPICS[1], LabelledArray(TOPICS[1], 3 / 60, 3, (1, 2, 3, 4), np.full((4, 1), 1.01)))
+    assert relay.conflicts == 2
