@@ -43,13 +43,21 @@ class TopicSpec:
     kind: str
     item_labels: tuple[str, ...]
     description: str
+    #: Label templates (``{i}`` item, ``{c}`` channel) of the channels an item may carry after its
+    #: fixed labels (zero or more per item, e.g. the metered currents of a PMU); () = none.
+    channel_labels: tuple[str, ...] = ()
 
     @property
     def width(self) -> int:
+        """Elements of an item's fixed part (``item_labels``)."""
         return len(self.item_labels)
 
     def labels(self, item_ids: Sequence[int]) -> list[str]:
+        """Labels of the fixed parts of ``item_ids`` (an item's channels are not included)."""
         return [t.format(i=i) for i in item_ids for t in self.item_labels]
+
+    def channel_label_list(self, item: int, channels: Sequence[str]) -> list[str]:
+        return [t.format(i=item, c=c) for c in channels for t in self.channel_labels]
 
 
 ROTOR_ANGLES = TopicSpec(
@@ -70,6 +78,16 @@ ARMATURE_CURRENTS = TopicSpec(
     'grid/armature_currents', 'armature_currents', ('it_{i}_pu',),
     'Armature current magnitude of every machine i (p.u.), published only by plants with stator '
     'models (the detailed machine); the Chapter 5 current-feedback controller uses it.')
+PMU_FRAMES = TopicSpec(
+    'grid/pmu_frames', 'pmu_frames',
+    ('pmu{i}_v_pu', 'pmu{i}_v_angle_rad', 'pmu{i}_freq_hz', 'pmu{i}_rocof_hz_s', 'pmu{i}_stat'),
+    'Synchrophasor data (IEEE C37.118.1) of the PMU at bus i at the measurement instant t_s: voltage '
+    'magnitude (p.u.), voltage angle against the synchronously rotating reference (rad, NOT relative '
+    'to a machine), frequency (Hz), ROCOF (Hz/s), STAT (bit 15 data invalid, bit 13 not in sync; 0 = '
+    'valid and in sync), then per metered current channel c (gen<g>: machine g\'s current into the '
+    'bus; line<a>_<b>_<ckt>: the current leaving bus i into circuit a-b:ckt) magnitude (p.u.) and '
+    'angle (rad, same reference).',
+    ('pmu{i}_{c}_i_pu', 'pmu{i}_{c}_i_angle_rad'))
 GRID_EVENTS = TopicSpec(
     'grid/events', 'events', ('event{i}_code', 'event{i}_bus_from', 'event{i}_bus_to'),
     'A discrete event of the scenario: code (see EVENT_CODES) and the bus or line it concerns '
@@ -77,7 +95,7 @@ GRID_EVENTS = TopicSpec(
 
 TOPICS: dict[str, TopicSpec] = {s.name: s for s in
                                 (ROTOR_ANGLES, ROTOR_SPEEDS, TCSC_PHASORS, ARMATURE_CURRENTS,
-                                                    SUSCEPTANCE_CMD, GRID_EVENTS)}
+                                 SUSCEPTANCE_CMD, GRID_EVENTS, PMU_FRAMES)}
 
 CLOCK_TOPIC = '/clock'
 DIAGNOSTICS_TOPIC = '/diagnostics'
@@ -100,7 +118,40 @@ EVENT_CODES: dict[str, int] = {
 EVENT_NAMES: dict[int, str] = {v: k for k, v in EVENT_CODES.items()}
 #: Numbers of the contract topics (the ``bus_from`` of a security event).
 TOPIC_NUMBERS: dict[str, int] = {'grid/rotor_angles': 1, 'grid/rotor_speeds': 2, 'grid/tcsc_phasors': 3,
-                                 'grid/armature_currents': 4, 'tcsc/susceptance_cmd': 5, 'grid/events': 6}
+                                 'grid/armature_currents': 4, 'tcsc/susceptance_cmd': 5, 'grid/events': 6,
+                                 'grid/pmu_frames': 7}
+
+#: PMU STAT bits (C37.118.2): bit 15 data invalid, bit 13 PMU not in sync; the rest are carried as sent.
+PMU_STAT_INVALID = 1 << 15
+PMU_STAT_UNSYNC = 1 << 13
+PMU_STAT_MAX = 0xFFFF
+_CHANNEL = re.compile(r'^(gen[1-9][0-9]*|line[1-9][0-9]*_[1-9][0-9]*_[A-Za-z0-9]+)$')
+
+
+def pmu_channel_name(kind: str, key: Sequence[Any]) -> str:
+    """The label name of a metered current: ('generator', (g,)) -> 'gen<g>', ('branch', (a, b, ckt))
+    -> 'line<a>_<b>_<ckt>' (a < b as the circuit key has them). MalformedMessage if it cannot be
+    written as a label (circuit ids must be alphanumeric)."""
+    if kind == 'generator':
+        name = f'gen{int(key[0])}'
+    elif kind == 'branch':
+        a, b, c = key
+        name = f'line{int(a)}_{int(b)}_{c}'
+    else:
+        raise MalformedMessage(f'unknown current kind {kind!r}')
+    if not _CHANNEL.match(name):
+        raise MalformedMessage(f'current {kind} {tuple(key)} cannot be labelled ({name!r})')
+    return name
+
+
+def parse_pmu_channel(name: str) -> tuple[str, tuple]:
+    """Inverse of :func:`pmu_channel_name`: ('generator', (g,)) or ('branch', (a, b, ckt))."""
+    if not _CHANNEL.match(name):
+        raise MalformedMessage(f'{name!r} is not a PMU current channel')
+    if name.startswith('gen'):
+        return 'generator', (int(name[3:]),)
+    a, b, c = name[4:].split('_', 2)
+    return 'branch', (int(a), int(b), c)
 
 # Authentication trailer (msg_defs.auth): labelled trailing elements of the same one-dimensional
 # layout, after the items. ``auth_nonce`` is the per-run nonce (an integer < 2**53), ``auth_hmac1``
@@ -135,9 +186,13 @@ class LabelledArray:
     item_ids: tuple[int, ...]
     values: np.ndarray
     auth: AuthTrailer | None = None
+    #: Per item, its channels (name, value per ``channel_labels``...) — topics with channels only
+    #: (grid/pmu_frames: (channel, magnitude, angle)); ``values`` / ``flat`` hold the fixed parts.
+    channels: tuple[tuple[tuple[Any, ...], ...], ...] = ()
 
     @property
     def flat(self) -> np.ndarray:
+        """The fixed parts of every item (``spec.labels(item_ids)`` name them)."""
         return self.values.reshape(-1)
 
 
@@ -147,13 +202,15 @@ _DECODED_LABELS: dict[tuple[str, str], tuple[int, ...]] = {}
 
 
 def encode(spec: TopicSpec, t_s: float, sample: int, values: Sequence[float] | np.ndarray,
-           item_ids: Sequence[int] | None = None, auth: Any = None) -> Float64MultiArray:
+           item_ids: Sequence[int] | None = None, auth: Any = None,
+           channels: Sequence[Sequence[Sequence[Any]]] | None = None) -> Float64MultiArray:
     """Build the message of ``spec`` for sample ``sample`` at time ``t_s``.
 
     ``values`` has ``len(item_ids) * spec.width`` elements (flat, item-major) or shape (items, width).
     Default item ids are 1..items. Raises MalformedMessage for wrong sizes or non-finite values:
     a node never publishes what its peers would reject. ``auth`` (a msg_defs.auth.Tagger) appends
-    the authentication trailer.
+    the authentication trailer. ``channels`` (topics with ``channel_labels`` only): per item a
+    sequence of (channel name, value, ...) written after the item's fixed part.
     """
     flat = np.asarray(values, dtype=float).reshape(-1)
     if flat.size == 0 or flat.size % spec.width:
@@ -165,6 +222,9 @@ def encode(spec: TopicSpec, t_s: float, sample: int, values: Sequence[float] | n
         raise MalformedMessage(f'{spec.name}: {len(ids)} item ids for {n_items} items')
     if not (math.isfinite(t_s) and np.all(np.isfinite(flat))):
         raise MalformedMessage(f'{spec.name}: refusing to encode non-finite values')
+    if spec.channel_labels or channels is not None:
+        label, data = _channelled_body(spec, float(t_s), sample, flat, ids, channels)
+        return _message(spec, label, data, auth)
     key = (spec.name, tuple(ids))
     label = _ENCODED_LABELS.get(key)
     if label is None:
@@ -172,6 +232,10 @@ def encode(spec: TopicSpec, t_s: float, sample: int, values: Sequence[float] | n
         if len(_ENCODED_LABELS) < 1024:
             _ENCODED_LABELS[key] = label
     data = [float(t_s), float(sample)] + flat.tolist()
+    return _message(spec, label, data, auth)
+
+
+def _message(spec: TopicSpec, label: str, data: list[float], auth: Any) -> Float64MultiArray:
     if auth is not None:  # msg_defs.auth.Tagger: the trailer goes in before the message is built
         data += auth.trailer(spec.name, label, data)
         label = label + AUTH_SUFFIX
@@ -181,6 +245,169 @@ def encode(spec: TopicSpec, t_s: float, sample: int, values: Sequence[float] | n
     msg.layout.data_offset = 0
     msg.data = data
     return msg
+
+
+def _channelled_body(spec: TopicSpec, t_s: float, sample: int, flat: np.ndarray, ids: list[int],
+                     channels) -> tuple[str, list[float]]:
+    """Label and data of a message of a topic with channels (encode's checks included)."""
+    if not spec.channel_labels:
+        raise MalformedMessage(f'{spec.name}: this topic has no channels')
+    w, cw = spec.width, len(spec.channel_labels)
+    chans = [()] * len(ids) if channels is None else [tuple(c) for c in channels]
+    if len(chans) != len(ids):
+        raise MalformedMessage(f'{spec.name}: channels for {len(chans)} items, {len(ids)} items')
+    if any(b <= a for a, b in zip(ids, ids[1:])) or min(ids) < 1:
+        raise MalformedMessage(f'{spec.name}: item numbers must be >= 1 and increase, got {ids}')
+    labels = list(HEADER_LABELS)
+    data = [t_s, float(sample)]
+    head = flat.reshape(len(ids), w)
+    decoded = []
+    for j, i in enumerate(ids):
+        labels += spec.labels([i])
+        data += head[j].tolist()
+        seen = []
+        row = []
+        for ch in chans[j]:
+            name, vals = str(ch[0]), [float(v) for v in ch[1:]]
+            if len(vals) != cw:
+                raise MalformedMessage(f'{spec.name}: channel {name!r} needs {cw} values, got {len(vals)}')
+            if not _CHANNEL.match(name) or name in seen:
+                raise MalformedMessage(f'{spec.name}: item {i}: channel name {name!r} invalid or repeated')
+            if not all(math.isfinite(v) for v in vals):
+                raise MalformedMessage(f'{spec.name}: refusing to encode non-finite values')
+            seen.append(name)
+            labels += spec.channel_label_list(i, [name])
+            data += vals
+            row.append((name, *vals))
+        decoded.append(tuple(row))
+    _check_values(spec, head, tuple(decoded))
+    return LABEL_SEPARATOR.join(labels), data
+
+
+def encode_pmu_frames(t_s: float, sample: int, blocks: Sequence[tuple[int, Sequence[float], Sequence]],
+                      auth: Any = None) -> Float64MultiArray:
+    """The ``grid/pmu_frames`` message of the PMU ``blocks`` (in any order; sorted by bus here):
+    (bus, [V, angle, f, ROCOF, STAT], [(kind, key, magnitude, angle), ...]) with kind 'generator'
+    (key (g,)) or 'branch' (key (min bus, max bus, ckt))."""
+    rows = sorted(blocks, key=lambda b: int(b[0]))
+    return encode(PMU_FRAMES, t_s, sample, [float(x) for b in rows for x in b[1]], [int(b[0]) for b in rows],
+                  auth=auth, channels=[[(pmu_channel_name(kind, key), m, a) for kind, key, m, a in b[2]]
+                                       for b in rows])
+
+
+def pmu_blocks(arr: LabelledArray) -> list[tuple[int, list[float], list[tuple[str, tuple, float, float]]]]:
+    """The blocks of a decoded ``grid/pmu_frames`` message (the inverse of ``encode_pmu_frames``)."""
+    return [(bus, head.tolist(), [(*parse_pmu_channel(name), m, a) for name, m, a in chans])
+            for bus, head, chans in zip(arr.item_ids, arr.values, arr.channels)]
+
+
+def _check_pmu_values(spec: TopicSpec, head: np.ndarray, channels) -> None:
+    lim = math.pi + 1e-9
+    for row, chans in zip(head, channels):
+        v, ang, f, _, stat = row.tolist()
+        if v < 0 or abs(ang) > lim or f <= 0:
+            raise MalformedMessage(f'{spec.name}: need |V| >= 0, |angle| <= pi and f > 0, got '
+                                   f'{v}, {ang}, {f}')
+        if not (0 <= stat <= PMU_STAT_MAX and stat == math.floor(stat)):
+            raise MalformedMessage(f'{spec.name}: STAT must be an integer in [0, 65535], got {stat}')
+        for name, mag, a in chans:
+            if mag < 0 or abs(a) > lim:
+                raise MalformedMessage(f'{spec.name}: current {name}: need magnitude >= 0 and '
+                                       f'|angle| <= pi, got {mag}, {a}')
+
+
+_VALUE_CHECKS = {'pmu_frames': _check_pmu_values}
+
+
+def _check_values(spec: TopicSpec, head: np.ndarray, channels) -> None:
+    check = _VALUE_CHECKS.get(spec.kind)
+    if check is not None:
+        check(spec, head, channels)
+
+
+@dataclass(frozen=True)
+class _ChannelLayout:
+    ids: tuple[int, ...]
+    n: int                  # data elements the label names
+    head_idx: np.ndarray
+    channels: tuple[tuple[tuple[str, tuple[int, ...]], ...], ...]   # per item: (name, positions)
+
+
+_CHANNEL_LAYOUTS: dict[tuple[str, str], _ChannelLayout] = {}
+
+
+def _parse_channelled(spec: TopicSpec, label: str, n: int, expected_items: int | None) -> _ChannelLayout:
+    labels = label.split(LABEL_SEPARATOR)
+    if len(labels) != n:
+        raise MalformedMessage(f'{spec.name}: {len(labels)} labels for {n} data elements')
+    if tuple(labels[:2]) != HEADER_LABELS:
+        raise MalformedMessage(f'{spec.name}: header labels must be {HEADER_LABELS}, got {tuple(labels[:2])}')
+    w, cw = spec.width, len(spec.channel_labels)
+    pattern = _PATTERNS.get(spec.name) or _item_pattern(spec)
+    c0 = spec.channel_labels[0]
+    pos = 2
+    ids: list[int] = []
+    head_idx: list[int] = []
+    chans: list[tuple] = []
+    while pos < n:
+        m = pattern.match(labels[pos])
+        if not m:
+            raise MalformedMessage(f'{spec.name}: label {labels[pos]!r} does not match {spec.item_labels[0]!r}')
+        item = int(m.group(1))
+        if labels[pos:pos + w] != spec.labels([item]):
+            raise MalformedMessage(f'{spec.name}: labels of item {item} must be {spec.labels([item])}')
+        if ids and item <= ids[-1]:
+            raise MalformedMessage(f'{spec.name}: item numbers must increase, got {ids[-1]} then {item}')
+        ids.append(item)
+        head_idx.extend(range(pos, pos + w))
+        pos += w
+        prefix, suffix = c0.split('{c}')
+        prefix = prefix.format(i=item)
+        suffix = suffix.format(i=item)
+        row: list[tuple[str, tuple[int, ...]]] = []
+        while pos < n and labels[pos].startswith(prefix) and labels[pos].endswith(suffix) \
+                and len(labels[pos]) > len(prefix) + len(suffix):
+            name = labels[pos][len(prefix):len(labels[pos]) - len(suffix)]
+            if not _CHANNEL.match(name) or any(name == r[0] for r in row):
+                raise MalformedMessage(f'{spec.name}: item {item}: channel {name!r} invalid or repeated')
+            if labels[pos:pos + cw] != spec.channel_label_list(item, [name]):
+                raise MalformedMessage(f'{spec.name}: labels of channel {name} of item {item} must be '
+                                       f'{spec.channel_label_list(item, [name])}')
+            row.append((name, tuple(range(pos, pos + cw))))
+            pos += cw
+        chans.append(tuple(row))
+    if not ids:
+        raise MalformedMessage(f'{spec.name}: no items')
+    if expected_items is not None and len(ids) != expected_items:
+        raise MalformedMessage(f'{spec.name}: expected {expected_items} items, got {len(ids)}')
+    return _ChannelLayout(tuple(ids), n, np.array(head_idx, int), tuple(chans))
+
+
+def _decode_channelled(spec: TopicSpec, dim, data, n: int, label: str, tagged: bool,
+                       expected_items: int | None, expected_ids) -> LabelledArray:
+    lay = _CHANNEL_LAYOUTS.get((spec.name, label))
+    if lay is None or lay.n != n:
+        lay = _parse_channelled(spec, label, n, expected_items)
+        if len(_CHANNEL_LAYOUTS) < 1024:
+            _CHANNEL_LAYOUTS[(spec.name, label)] = lay
+    elif expected_items is not None and len(lay.ids) != expected_items:
+        raise MalformedMessage(f'{spec.name}: expected {expected_items} items, got {len(lay.ids)}')
+    if expected_ids is not None and lay.ids != tuple(expected_ids):
+        raise MalformedMessage(f'{spec.name}: items {lay.ids} are not the expected {tuple(expected_ids)}')
+    full = np.asarray(data, dtype=float)
+    if not np.all(np.isfinite(full)):
+        labels = dim.label.split(LABEL_SEPARATOR)
+        bad = [labels[i] for i in np.flatnonzero(~np.isfinite(full))[:3]]
+        raise MalformedMessage(f'{spec.name}: non-finite value(s) in {bad}')
+    sample = full[1]
+    if sample < 0 or sample != math.floor(sample):
+        raise MalformedMessage(f'{spec.name}: sample index must be a non-negative integer, got {sample}')
+    head = full[lay.head_idx].reshape(len(lay.ids), spec.width)
+    vals = full.tolist()
+    chans = tuple(tuple((name, *[vals[p] for p in pos]) for name, pos in row) for row in lay.channels)
+    _check_values(spec, head, chans)
+    trailer = _trailer(spec, label, data[n:], n) if tagged else None
+    return LabelledArray(spec.name, float(full[0]), int(sample), lay.ids, head, trailer, chans)
 
 
 def _item_pattern(spec: TopicSpec) -> re.Pattern[str]:
@@ -247,6 +474,8 @@ def decode(spec: TopicSpec, msg: Float64MultiArray, expected_items: int | None =
     if tagged:
         label = label[:-len(AUTH_SUFFIX)]
         n -= AUTH_WIDTH
+    if spec.channel_labels:
+        return _decode_channelled(spec, dim, data, n, label, tagged, expected_items, expected_ids)
     cached = _DECODED_LABELS.get((spec.name, label))
     if cached is not None and len(cached) * spec.width + 2 == n:
         ids = list(cached)

@@ -418,3 +418,54 @@ class SteppingSession:
                 'angle_ids': list(self.plant.angle_ids),
                 'u_min': np.asarray(self.sim.u_min).tolist(), 'u_max': np.asarray(self.sim.u_max).tolist(),
                 'scenario': self.sim.scenario.to_dict(), 'samples': self.history}
+
+
+def ready_to_start(command_publishers: list[tuple[str, str]], matched_command_publishers: int,
+                   allows: Callable[[str, str], bool], topics: list[tuple[set, int, bool]],
+                   wait_for_nodes: set[str], relays: set[str] = frozenset(),
+                   relay_outputs: set[str] = frozenset(),
+                   commander_inputs: dict[tuple[str, str], set[str]] | None = None) -> bool:
+    """The simulator's start condition from the ROS graph (the node gathers it; no ROS here).
+
+    ``command_publishers``: (namespace, name) of every discovered publisher of the command, of which
+    ``matched_command_publishers`` are matched; ``allows(name, ns)``: the allow-list (an intruder
+    that joined before the start neither holds the start up nor counts as a controller);
+    ``topics``: per measurement/event publisher of the simulator (listeners (ns, name), matched
+    subscriber count, is the event topic). Every discovered listener must be matched, the nodes of
+    ``wait_for_nodes`` must listen to every topic, and every controller (allowed command publisher)
+    must listen to a measurement topic — or, when ``relays`` (node names, e.g. the state estimator)
+    are given, to a topic a relay publishes (``relay_outputs``; ``commander_inputs``: the topics each
+    controller subscribes to), each relay itself listening to a measurement topic.
+    """
+    if matched_command_publishers < len(command_publishers):
+        return False
+    commanders = {c for c in command_publishers if allows(c[1], c[0])}
+    if not commanders:
+        return False
+    listening: set = set()
+    relays_listening: set[str] = set()
+    for listeners, matched, is_event in topics:
+        if matched < len(listeners):
+            return False  # discovered but not matched yet
+        names = {n for _, n in listeners}
+        if not is_event:
+            listening |= commanders & listeners
+            relays_listening |= relays & names
+        if not wait_for_nodes <= names:
+            return False
+    if not relays <= relays_listening:
+        return False
+    inputs = commander_inputs or {}
+    return all(c in listening or (relays and inputs.get(c, set()) & relay_outputs) for c in commanders)
+
+
+def diagnostic_status(c: dict[str, Any]) -> tuple[bool, bool, str]:
+    """(warn, error, message) of the simulator's diagnostics from its counters."""
+    warn = bool(c['missed'] or c['rejected'] or c['watchdog_active'])
+    error = bool(c['intrusion_active'] or c['threat_engaged'] or c['intrusions'] or c['conflicts'])
+    message = 'watchdog: nominal compensation' if c['watchdog_active'] else 'ok'
+    if error:
+        message = (f"INTRUSION/CONFLICT ({c['intrusions']} intruders, {c['conflicts']} conflicts; "
+                   f"on_intrusion={c['on_intrusion']}{', engaged' if c['threat_engaged'] else ''}): "
+                   f"{c['last_alarm']}")
+    return warn, error, message

@@ -59,3 +59,62 @@ def plant_from_parameters(node):
     from tcsc_sim.plant import PlantDescription
 
     return PlantDescription.from_simulator(simulator_from_parameters(node))
+
+
+def declare_pmu_parameters(node) -> None:
+    """pmu_placement, pmu_drop, pmu_rate_fps, pmu_class, pmu_seed (simulator and state estimator
+    declare the same names, so that one parameter file configures both ends of grid/pmu_frames)."""
+    d = ParameterDescriptor
+    node.declare_parameter('pmu_placement', '', d(
+        description="'' or default (generator terminals + TCSC buses) | terminals | tcsc | a YAML/JSON "
+                    "file or text {'pmus': [{bus, branches: ['F-T[:CKT]'], generators: [i]}]}"))
+    node.declare_parameter('pmu_drop', [''], d(description='names of PMUs left out of the placement'))
+    node.declare_parameter('pmu_rate_fps', 0.0, float_param(
+        'PMU reporting rate (frames/s; a divisor of the control rate); 0 = one frame per control sample',
+        0.0, 1e4))
+    node.declare_parameter('pmu_class', 'none', d(description='PMU errors: none | P | M (C37.118.1 limits)'))
+    node.declare_parameter('pmu_seed', 0, int_param('seed of the PMU error draws', 0, 2**31 - 1))
+
+
+def pmu_options_from_parameters(node, case) -> dict:
+    """{placement, rate_fps, pmu_class, seed} from the node's PMU parameters (NodeConfigError)."""
+    from tcsc_sim.measurement.pmu import PMU_CLASSES
+    from tcsc_sim.measurement.stream import placement_from_options
+
+    p = node.get_parameter
+    cls = p('pmu_class').value
+    if cls not in PMU_CLASSES:
+        raise NodeConfigError(f'pmu_class must be one of {PMU_CLASSES}, got {cls!r}')
+    try:
+        placement = placement_from_options(case, p('pmu_placement').value, list(p('pmu_drop').value))
+    except ValueError as exc:
+        raise NodeConfigError(str(exc)) from exc
+    rate = float(p('pmu_rate_fps').value)
+    return {'placement': placement, 'rate_fps': rate or None, 'pmu_class': cls,
+            'seed': int(p('pmu_seed').value)}
+
+
+def declare_simulator_parameters(node) -> None:
+    """The simulator node's parameters (grid, protocol, outputs, PMU frames; security separately)."""
+    d = ParameterDescriptor
+    declare_grid_parameters(node)
+    node.declare_parameter('mode', 'lockstep', d(description='lockstep | realtime'))
+    node.declare_parameter('command_timeout_s', 2.0,
+                           float_param('lockstep: wall time to wait for a command', 0.001, 60.0))
+    node.declare_parameter('watchdog_samples', 30,
+                           int_param('samples without a valid command before nominal compensation', 1, 10**9))
+    node.declare_parameter('realtime_factor', 1.0, float_param('realtime: simulated/wall speed', 0.01, 100.0))
+    node.declare_parameter('start_timeout_s', 10.0,
+                           float_param('wait this long (wall) for a command publisher before starting', 0.0, 600.0))
+    node.declare_parameter('trajectory_out', '', d(description='write the run (JSON) here at the end'))
+    node.declare_parameter('wait_for_nodes', [''], d(
+        description='names of nodes (e.g. the recorder) that must subscribe to every measurement '
+                    'and event topic before sample 0 is published'))
+    node.declare_parameter('conflict_hold_samples', 30, int_param(
+        'samples the on_intrusion policy stays engaged after a command conflict', 1, 10**9))
+    node.declare_parameter('pmu_frames', 'auto', d(
+        description='publish grid/pmu_frames: auto (when the plant supports PMUs) | on | off'))
+    node.declare_parameter('relay_nodes', [''], d(
+        description='nodes between the simulator and the controllers (e.g. tcsc_state_estimator): '
+                    'the start waits for them to listen, and for the controllers to listen to them'))
+    declare_pmu_parameters(node)

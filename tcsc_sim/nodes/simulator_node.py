@@ -2,7 +2,8 @@
 
 The physics is tcsc_sim's Simulator and the command protocol (lockstep / realtime, deadline,
 watchdog, command acceptance) is :class:`tcsc_sim.stepping.SteppingSession`; this node translates:
-every emitted sample goes out on the msg_defs measurement topics and ``/clock``, events on
+every emitted sample goes out on the msg_defs measurement topics and ``/clock``, the PMU frames of
+its reporting instants (``tcsc_sim.measurement.stream.PmuStream``) on ``grid/pmu_frames``, events on
 ``grid/events``, ``tcsc/susceptance_cmd`` messages come in. It starts the run once its
 controllers are connected, and its console script exits when the scenario has ended.
 """
@@ -15,21 +16,24 @@ from typing import Any
 
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 from diagnostic_msgs.msg import DiagnosticArray
 
 import msg_defs
-from msg_defs import MalformedMessage, decode, encode
+from msg_defs import MalformedMessage, decode, encode, encode_pmu_frames
 from msg_defs.auth import AuthenticationError
 from tcsc_ros.qos import CLOCK_PUB_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENT_QOS, MEASUREMENT_PUB_QOS
 from tcsc_ros.guard import NodeGuard, declare_security_parameters, load_auth
 from tcsc_ros.intrusion import Alarm
-from tcsc_ros.runtime import Throttle, check_choice, diagnostic_array, run_node
+from tcsc_ros.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array, run_node
+from tcsc_sim.measurement.stream import PmuStream, frame_fields, pmu_unsupported
 from tcsc_sim.sample import Sample
-from tcsc_sim.stepping import MODES, GridEvent, SteppingSession
-from tcsc_sim.nodes.grid_params import declare_grid_parameters, float_param, int_param, simulator_from_parameters
+from tcsc_sim.stepping import MODES, GridEvent, SteppingSession, diagnostic_status
+from tcsc_sim.nodes.graph import start_condition
+from tcsc_sim.nodes.grid_params import (declare_simulator_parameters, pmu_options_from_parameters,
+                                        simulator_from_parameters)
 
 _RUNTIME_PARAMETERS = ('command_timeout_s', 'watchdog_samples')
 #: The nodes of the package that publish the command (the default allow-list).
@@ -41,22 +45,7 @@ class SimulatorNode(Node):
 
     def __init__(self, node_name: str = 'tcsc_simulator', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        d = ParameterDescriptor
-        declare_grid_parameters(self)
-        self.declare_parameter('mode', 'lockstep', d(description='lockstep | realtime'))
-        self.declare_parameter('command_timeout_s', 2.0,
-                               float_param('lockstep: wall time to wait for a command', 0.001, 60.0))
-        self.declare_parameter('watchdog_samples', 30,
-                               int_param('samples without a valid command before nominal compensation', 1, 10**9))
-        self.declare_parameter('realtime_factor', 1.0, float_param('realtime: simulated/wall speed', 0.01, 100.0))
-        self.declare_parameter('start_timeout_s', 10.0,
-                               float_param('wait this long (wall) for a command publisher before starting', 0.0, 600.0))
-        self.declare_parameter('trajectory_out', '', d(description='write the run (JSON) here at the end'))
-        self.declare_parameter('wait_for_nodes', [''], d(
-            description='names of nodes (e.g. the recorder) that must subscribe to every measurement '
-                        'and event topic before sample 0 is published'))
-        self.declare_parameter('conflict_hold_samples', 30, int_param(
-            'samples the on_intrusion policy stays engaged after a command conflict', 1, 10**9))
+        declare_simulator_parameters(self)
         declare_security_parameters(self, DEFAULT_COMMANDERS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -70,6 +59,7 @@ class SimulatorNode(Node):
         self.on_intrusion = check_choice('on_intrusion', p('on_intrusion'), ('alarm', 'nominal', 'hold'))
         self.trajectory_out = p('trajectory_out')
         self.wait_for_nodes = {n.strip().lstrip('/') for n in p('wait_for_nodes') if n.strip()}
+        self.relay_nodes = {n.strip().lstrip('/') for n in p('relay_nodes') if n.strip()}
         self._log_throttle = Throttle(2.0)
         self.session = SteppingSession(
             simulator_from_parameters(self), mode, command_timeout_s=p('command_timeout_s'),
@@ -85,6 +75,9 @@ class SimulatorNode(Node):
         self.pub_phasors = self.create_publisher(Float64MultiArray, msg_defs.TCSC_PHASORS.name, MEASUREMENT_PUB_QOS)
         self.pub_currents = (self.create_publisher(Float64MultiArray, msg_defs.ARMATURE_CURRENTS.name,
                                                    MEASUREMENT_PUB_QOS) if plant.armature_current_keys else None)
+        self.pmu = self._pmu_stream(check_choice('pmu_frames', p('pmu_frames'), ('auto', 'on', 'off')))
+        self.pub_pmu = (self.create_publisher(Float64MultiArray, msg_defs.PMU_FRAMES.name, MEASUREMENT_PUB_QOS)
+                        if self.pmu is not None else None)
         self.pub_events = self.create_publisher(Float64MultiArray, msg_defs.GRID_EVENTS.name, EVENT_QOS)
         self.pub_clock = self.create_publisher(Clock, msg_defs.CLOCK_TOPIC, CLOCK_PUB_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, msg_defs.DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
@@ -107,6 +100,18 @@ class SimulatorNode(Node):
     missed = property(lambda self: self.session.missed)
     rejected = property(lambda self: self.session.rejected)
     watchdog_trips = property(lambda self: self.session.watchdog_trips)
+
+    def _pmu_stream(self, want: str) -> PmuStream | None:
+        """The PMU frames of the plant (None: off, or auto on a plant without a full network)."""
+        why = pmu_unsupported(self.session.sim) if want != 'off' else 'pmu_frames=off'
+        if why and want == 'on':
+            raise NodeConfigError(f'pmu_frames=on: {why}')
+        if why:
+            return None
+        try:
+            return PmuStream(self.session.sim, **pmu_options_from_parameters(self, self.session.sim.case))
+        except ValueError as exc:  # a reporting rate the control rate does not allow
+            raise NodeConfigError(str(exc)) from exc
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         running = hasattr(self, 'session')
@@ -179,6 +184,10 @@ class SimulatorNode(Node):
         if self.pub_currents is not None:
             self.pub_currents.publish(encode(msg_defs.ARMATURE_CURRENTS, t, k, [
                 s.extra[key] for key in self.session.plant.armature_current_keys], self.machine_ids, auth=a))
+        if self.pmu is not None:
+            frames = self.pmu.frames(s)
+            if frames:  # t_s = the measurement instant
+                self.pub_pmu.publish(encode_pmu_frames(frames[0].t_s, k, [frame_fields(f) for f in frames], auth=a))
 
     def _publish_event(self, ev: GridEvent) -> None:
         # Events are tagged like the measurements but repeat a sample index, so a verifier of
@@ -190,36 +199,13 @@ class SimulatorNode(Node):
             self.write_trajectory()
 
     def _ready_to_start(self) -> bool:
-        """Start when every node publishing the command listens to (some of) the measurements.
-
-        Checking the graph (not just "some subscriber") avoids publishing sample 0 before the
-        controller has matched, e.g. when the recorder was discovered first; nodes named in
-        ``wait_for_nodes`` (the scenario runner names the recorder) must listen to every
-        measurement and event topic. Every discovered listener must be matched. (After
-        ``start_timeout_s`` the session starts anyway; its watchdog handles a missing controller.)
-        """
-        infos = self.get_publishers_info_by_topic(self.sub_cmd.topic_name)
-        if self.sub_cmd.get_publisher_count() < len(infos):
-            return False
-        allow = self.guard.watch.allow
-        # an intruder that joined before the start does not hold it up (nor count as a controller)
-        commanders = {(i.node_namespace, i.node_name) for i in infos
-                      if allow.everything or allow.allows(i.node_name, i.node_namespace)}
-        if not commanders:
-            return False
-        listening_commanders: set = set()
-        for pub in (self.pub_angles, self.pub_speeds, self.pub_phasors, self.pub_currents, self.pub_events):
-            if pub is None:
-                continue
-            listeners = {(i.node_namespace, i.node_name)
-                         for i in self.get_subscriptions_info_by_topic(pub.topic_name)}
-            if pub.get_subscription_count() < len(listeners):
-                return False  # discovered but not matched yet
-            if pub is not self.pub_events:
-                listening_commanders |= commanders & listeners
-            if not self.wait_for_nodes <= {n for _, n in listeners}:
-                return False
-        return listening_commanders == commanders
+        """Start when every controller listens to (some of) the measurements, or to a relay node
+        that does, and the ``wait_for_nodes`` (the recorder) listen to every topic
+        (``tcsc_sim.stepping.ready_to_start``); after ``start_timeout_s`` the session starts anyway."""
+        pubs = [p for p in (self.pub_angles, self.pub_speeds, self.pub_phasors, self.pub_currents, self.pub_pmu)
+                if p is not None]
+        return start_condition(self, self.sub_cmd, pubs, self.pub_events, self.guard.watch.allow,
+                               self.wait_for_nodes, self.relay_nodes)
 
     # -- reporting ---------------------------------------------------------------------------
     def counters(self) -> dict[str, Any]:
@@ -227,6 +213,8 @@ class SimulatorNode(Node):
         c.update(self.guard.watch.counters())
         c['authenticated'] = self.verifier is not None
         c['auth_rejected'] = self.auth_rejected
+        if self.pmu is not None:
+            c.update(self.pmu.counters())
         if self.verifier is not None:
             c.update(self.verifier.counters())
         return c
@@ -247,13 +235,7 @@ class SimulatorNode(Node):
 
     def _publish_diagnostics(self) -> None:
         c = self.counters()
-        warn = bool(c['missed'] or c['rejected'] or c['watchdog_active'])
-        error = bool(c['intrusion_active'] or c['threat_engaged'] or c['intrusions'] or c['conflicts'])
-        message = ('watchdog: nominal compensation' if c['watchdog_active'] else 'ok')
-        if error:
-            message = (f"INTRUSION/CONFLICT ({c['intrusions']} intruders, {c['conflicts']} conflicts; "
-                       f"on_intrusion={c['on_intrusion']}{', engaged' if c['threat_engaged'] else ''}): "
-                       f"{c['last_alarm']}")
+        warn, error, message = diagnostic_status(c)
         self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(), 'tcsc_simulator',
                                                self.get_fully_qualified_name(), c, level_warn=warn,
                                                message=message, level_error=error))
