@@ -571,3 +571,16 @@ def test_controllers_batch_equal_columns():
         for k in range(B):
             np.testing.assert_allclose(batch[:, k], m.derivatives(x[:, k], inp(k)), atol=1e-13,
                                        err_msg=m.MODEL)
+
+
+def test_errors_pickle_and_are_psse_errors():
+    import pickle
+
+    from tcsc_sim.psse.errors import PsseFormatError
+    with pytest.raises(ModelDataError) as exc:
+        Tgov1.from_cons([0.05, 0.5, 0.2, 1.0, 1.0, 3.0, 0.0], bus=2, id='1', file='g.dyr', line=4)
+    e = exc.value
+    assert isinstance(e, PsseFormatError) and isinstance(e, ValueError)
+    assert (e.file, e.line, e.field) == ('g.dyr', 4, 'VMIN')
+    e2 = pickle.loads(pickle.dumps(e))
+    assert str(e2) == str(e) and e2.field == 'VMIN'

@@ -63,11 +63,11 @@ class ExciterInit(NamedTuple):
     model: 'StandardModel'
 
 
-def _limit_error(rec, name, limit, value, what):
+def _limit_error(rec, name, limit, value, what, label=None):
     side = 'above' if name.endswith('MAX') else 'below'
     return ModelInitError(rec, name, f'the power-flow operating point needs {what} = {value:.6g} '
-                                     f'at equilibrium, {side} the limit {name} -> {limit:.6g}; '
-                                     f'the set point violates {name}')
+                                     f'at equilibrium, {side} the limit {label or name} = '
+                                     f'{limit:.6g}; the set point violates {name}')
 
 
 @dataclass(frozen=True)
@@ -265,13 +265,11 @@ class _DcExciter(StandardModel):
         vr0 = (model.ke_used + se0) * efd0
         inputs = ExciterInputs(ecomp0, 0.0, 0.0, ecomp0 if vt0 is None else vt0)
         lo, hi = self.vr_limits(inputs)
-        tag = ' ETERM' if self.LIMITS_TIMES_VT else ''
+        tag = '*ETERM' if self.LIMITS_TIMES_VT else ''
         if vr0 > hi:
-            raise _limit_error(rec, 'VRMAX', hi, vr0, 'VR' + (' (limit VRMAX' + tag + ')'
-                                                              if tag else ''))
+            raise _limit_error(rec, 'VRMAX', hi, vr0, 'VR = (KE + SE(EFD)) EFD', 'VRMAX' + tag)
         if vr0 < lo:
-            raise _limit_error(rec, 'VRMIN', lo, vr0, 'VR' + (' (limit VRMIN' + tag + ')'
-                                                              if tag else ''))
+            raise _limit_error(rec, 'VRMIN', lo, vr0, 'VR = (KE + SE(EFD)) EFD', 'VRMIN' + tag)
         y0 = vr0 / self.ka
         x = np.array([ecomp0, y0, vr0, efd0, efd0])
         return ExciterInit(x, ecomp0 + y0, model)
