@@ -143,33 +143,31 @@ def test_relay_rejects_unauthenticated_input_and_alarms(ros_context, executor, s
 
 
 class _Spoofer:
-    """A foreign node injecting into both sides of the channel once the run is going: forged tags
-    (another key) and untagged messages for the next sample, every 5 ms."""
+    """A foreign node answering every plant sample it sees (as issue 17's spoofer does) with forged
+    messages for that sample and the next on ``topics``: tagged with ``auth`` (another key) or
+    untagged (``auth`` None). One burst per sample: a flood would be denial of service, which
+    authentication does not claim to stop (the subscriptions keep 10 messages)."""
 
-    def __init__(self, ros_context, namespace: str, auth: Tagger | None, u: float = 0.5) -> None:
+    ALL = ('grid/rotor_angles', 'remote/tcsc/susceptance_cmd', 'remote/grid/rotor_angles', 'tcsc/susceptance_cmd')
+
+    def __init__(self, ros_context, namespace: str, auth: Tagger | None, u: float = 0.5, topics=ALL) -> None:
         import rclpy
 
         self.node = rclpy.create_node('spoofer', context=ros_context, namespace=namespace)
-        self.auth, self.u, self.k, self.sent = auth, u, -1, 0
+        self.auth, self.u, self.sent = auth, u, 0
         self.node.create_subscription(Float64MultiArray, 'grid/rotor_speeds', self._seen, MEASUREMENT_QOS)
         self.pubs = {t: self.node.create_publisher(Float64MultiArray, t, COMMAND_QOS if 'cmd' in t else MEASUREMENT_QOS)
-                     for t in ('grid/rotor_angles', 'remote/tcsc/susceptance_cmd', 'remote/grid/rotor_angles',
-                               'tcsc/susceptance_cmd')}
-        self.node.create_timer(0.005, self._inject)
+                     for t in topics}
 
     def _seen(self, m) -> None:
-        self.k = max(self.k, msg_defs.decode(msg_defs.ROTOR_SPEEDS, m).sample)
-
-    def _inject(self) -> None:
-        if self.k < 0:
-            return
-        for k in (self.k, self.k + 1):
+        k0 = msg_defs.decode(msg_defs.ROTOR_SPEEDS, m).sample
+        for k in (k0, k0 + 1):
             for topic, pub in self.pubs.items():
                 if 'cmd' in topic:
-                    m = msg_defs.encode(msg_defs.SUSCEPTANCE_CMD, k / 60, k, [self.u], auth=self.auth)
+                    msg = msg_defs.encode(msg_defs.SUSCEPTANCE_CMD, k / 60, k, [self.u], auth=self.auth)
                 else:
-                    m = msg_defs.encode(msg_defs.ROTOR_ANGLES, k / 60, k, [0.9, -0.9, 0.9], (2, 3, 4), auth=self.auth)
-                pub.publish(m)
+                    msg = msg_defs.encode(msg_defs.ROTOR_ANGLES, k / 60, k, [0.9, -0.9, 0.9], (2, 3, 4), auth=self.auth)
+                pub.publish(msg)
                 self.sent += 1
 
 
@@ -216,29 +214,19 @@ def test_spoofer_on_both_sides_of_an_authenticated_channel_is_rejected(ros_conte
 def test_unauthenticated_spoofer_on_the_controller_side_gets_the_plant_nominal(ros_context, executor, spin, tmp_path):
     """No key: the relay cannot tell the spoofer's commands from the controller's, but its watch
     sees the unlisted publisher; the default policy (nominal) sends u = 0 to the plant."""
-    import rclpy
-
     ns = NS + 'plain'
-    sim, relay, ctrl = _chain(ros_context, ns, tmp_path, {})
-    spoofer = rclpy.create_node('spoofer', context=ros_context, namespace=ns)
-    pub = spoofer.create_publisher(Float64MultiArray, 'remote/tcsc/susceptance_cmd', COMMAND_QOS)
-    nodes = (spoofer, sim, relay, ctrl)
-    executor.add_node(spoofer)
     # the spoofer is on the graph before the chain starts (it does not hold the start up)
-    for n in nodes[1:]:
+    spoofer = _Spoofer(ros_context, ns, None, topics=('remote/tcsc/susceptance_cmd',))
+    sim, relay, ctrl = _chain(ros_context, ns, tmp_path, {})
+    nodes = (spoofer.node, sim, relay, ctrl)
+    for n in nodes:
         executor.add_node(n)
     sent = [0]
-
-    def inject():
-        k = max(sim.session.sample, 0)
-        pub.publish(msg_defs.encode(msg_defs.SUSCEPTANCE_CMD, k / 60, k, [0.5]))
-        sent[0] += 1
-
-    spoofer.create_timer(0.003, inject)
     try:
         t0 = time.monotonic()
         assert spin(executor, lambda: sim.done, timeout=120.0), 'the attacked run did not finish'
         wall = time.monotonic() - t0
+        sent[0] = spoofer.sent
     finally:
         for n in nodes:
             executor.remove_node(n)
