@@ -52,7 +52,7 @@ from tcsc_sim.sample import Sample
 from tcsc_sim.nodes.grid_params import declare_grid_parameters, float_param, plant_from_parameters
 
 #: The nodes of the package that publish measurements (the default allow-list).
-DEFAULT_MEASUREMENT_PUBLISHERS = ('tcsc_simulator', 'tcsc_channel')
+DEFAULT_MEASUREMENT_PUBLISHERS = ('tcsc_simulator', 'tcsc_channel', 'tcsc_state_estimator')
 _PART_SPECS = {'angles': msg_defs.ROTOR_ANGLES, 'speeds': msg_defs.ROTOR_SPEEDS,
                'phasors': msg_defs.TCSC_PHASORS, 'currents': msg_defs.ARMATURE_CURRENTS}
 
