@@ -49,7 +49,8 @@ from typing import NamedTuple
 import numpy as np
 
 from tcsc_sim.plants.standard.base import (ModelDataError, QuadraticSaturation, RecordInfo,
-                                           StandardModel, check_nonnegative, check_positive)
+                                           StandardModel, check_finite, check_nonnegative,
+                                           check_positive)
 
 __all__ = ['Genrou', 'GenrouInputs', 'GenrouInit']
 
@@ -137,6 +138,8 @@ class Genrou(StandardModel):
                           ("X'q", self.xq_p), ("X''d", self.xd_pp)):
             check_positive(rec, name, val)
         check_nonnegative(rec, 'Xl', self.xl)
+        object.__setattr__(self, 'ra', check_finite(rec, 'ZR', self.ra))
+        object.__setattr__(self, 'omega_b', check_finite(rec, 'omega_b', self.omega_b))
         check_nonnegative(rec, 'ZR', self.ra, 'armature resistance')
         if not self.xl <= self.xd_pp:
             raise ModelDataError(rec, 'Xl', f"Xl = {self.xl} exceeds X''d = {self.xd_pp}; "
