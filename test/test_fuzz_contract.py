@@ -41,10 +41,32 @@ def _valid_parts(draw, spec, ids=None, k_max=10**9):
         n_items = draw(st.integers(1, 5))
         ids = sorted(draw(st.sets(st.integers(1, 40), min_size=n_items, max_size=n_items)))
     n_items = len(ids)
-    values = draw(st.lists(st.floats(-1e6, 1e6), min_size=n_items * spec.width, max_size=n_items * spec.width))
+    if spec is msg_defs.PMU_FRAMES:   # a PMU block: V >= 0, |angle| <= pi, f > 0, STAT an integer
+        values = []
+        for _ in ids:
+            values += [draw(st.floats(0, 2)), draw(st.floats(-math.pi, math.pi)), draw(st.floats(1, 100)),
+                       draw(st.floats(-1e3, 1e3)),
+                       float(draw(st.sampled_from([0, msg_defs.PMU_STAT_INVALID, msg_defs.PMU_STAT_UNSYNC, 65535])))]
+    else:
+        values = draw(st.lists(st.floats(-1e6, 1e6), min_size=n_items * spec.width, max_size=n_items * spec.width))
     t_s = draw(st.floats(0, 1e5))
     k = draw(st.integers(0, k_max))
     return list(ids), values, t_s, k
+
+
+PMU_CHANNEL_NAMES = st.sampled_from(['gen1', 'gen3', 'gen12', 'line3_7_1', 'line1_5_1', 'line7_8_A2'])
+
+
+def _channels(draw, spec, ids):
+    """Metered currents per item of a topic with channels (None for the others)."""
+    if not spec.channel_labels:
+        return None
+    return [[(name, draw(st.floats(0, 50)), draw(st.floats(-math.pi, math.pi)))
+             for name in draw(st.lists(PMU_CHANNEL_NAMES, max_size=3, unique=True))] for _ in ids]
+
+
+def _n_channel_values(arr) -> int:
+    return sum(len(ch) - 1 for row in arr.channels for ch in row)
 
 
 @st.composite
@@ -53,7 +75,7 @@ def near_valid(draw, spec=None, ids=None, k_max=10**9, p_clean=0.0):
     with one random mutation, or none with probability ``p_clean``."""
     spec = spec or draw(st.sampled_from(SPECS))
     ids, values, t_s, k = _valid_parts(draw, spec, ids, k_max)
-    msg = encode(spec, t_s, k, values, ids)
+    msg = encode(spec, t_s, k, values, ids, channels=_channels(draw, spec, ids))
     data = list(msg.data)
     dim = msg.layout.dim[0]
     labels = dim.label.split(',')
@@ -145,12 +167,12 @@ def test_decode_raises_only_malformed_and_accepts_only_consistent_messages(spec,
         return
     assert np.all(np.isfinite(arr.values)) and math.isfinite(arr.t_s)
     assert arr.values.shape == (len(arr.item_ids), spec.width)
-    assert len(msg.data) == 2 + arr.values.size and arr.sample >= 0
+    assert len(msg.data) == 2 + arr.values.size + _n_channel_values(arr) and arr.sample >= 0
     assert list(arr.item_ids) == sorted(set(arr.item_ids)) and min(arr.item_ids) >= 1
     if expected is not None:
         assert len(arr.item_ids) == expected
     # what decodes re-encodes to the same message
-    again = encode(spec, arr.t_s, arr.sample, arr.values, arr.item_ids)
+    again = encode(spec, arr.t_s, arr.sample, arr.values, arr.item_ids, channels=arr.channels or None)
     assert list(again.data) == list(msg.data) and again.layout.dim[0].label == msg.layout.dim[0].label
 
 
@@ -265,6 +287,23 @@ def test_channel_relay_callbacks_fuzzed(ros_context, mode):
         if mode == 'lockstep':
             assert len(node.relay.inbox) <= INBOX_LIMIT + 1 and len(node.relay.ready_frames) <= INBOX_LIMIT + 1
             assert node.forwarded == 0   # no controller side: nothing may leave in lockstep
+    finally:
+        node.destroy_node()
+
+
+def test_estimator_pmu_callback_fuzzed(ros_context):
+    """The state estimator's PMU-frame callback (issue 18): one rejection per message decode
+    refuses; valid ones (any buses, STAT bits, currents) go to the estimator, never fatal."""
+    from tcsc_control.nodes.estimator_node import StateEstimatorNode
+
+    spec = msg_defs.PMU_FRAMES
+    node = StateEstimatorNode(context=ros_context, parameter_overrides=_params(SCEN))
+    try:
+        _fuzz_callback(node._on_frames, lambda: node.session.counters['rejected'],
+                       lambda m: not _decodes(spec, m),
+                       st.one_of(near_valid(spec, ids=(1, 2, 3, 4, 7), p_clean=0.5), near_valid(spec, p_clean=0.5),
+                                 near_valid(), random_msg()))
+        assert node.session.counters['messages'] >= 10
     finally:
         node.destroy_node()
 

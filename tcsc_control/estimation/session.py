@@ -68,10 +68,11 @@ class EstimatorSession:
         self.reset()
 
     def reset(self) -> None:
+        """A new run: estimator state, schedule and errors start over; the counters go on (they
+        count since the node started)."""
         self.estimator.reset()
-        keep = self.counters.get('restarts', 0)
-        self.counters = {k: 0 for k in _COUNTERS}
-        self.counters['restarts'] = keep
+        for k in _COUNTERS:
+            self.counters.setdefault(k, 0)
         self.last_k = -1
         self._pending: int | None = None
         self._commands: dict[int, np.ndarray] = {}
@@ -83,8 +84,7 @@ class EstimatorSession:
     # ------------------------------------------------------------------ inputs
     def _new_run(self, k: int) -> None:
         if k == 0 and self.last_k > 0:
-            restarts = self.counters['restarts'] + 1
-            self.counters['restarts'] = restarts
+            self.counters['restarts'] += 1
             self.reset()
             self._log('info', 'sample 0 after a later sample: new run, estimator reset', False)
 

@@ -121,7 +121,10 @@ class StateEstimatorNode(Node):
     def _log(self, level: str, text: str, throttled: bool) -> None:
         if throttled and not self._log_throttle():
             return
-        (self.get_logger().warning if level == 'warning' else self.get_logger().info)(text)
+        if level == 'warning':  # one call site per severity (rclpy refuses a change of severity)
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().info(text)
 
     def _decode(self, spec, msg, sub, **kw):
         self.guard.poke(sub)
@@ -181,7 +184,10 @@ class StateEstimatorNode(Node):
     def _on_alarm(self, alarm: Alarm) -> None:
         name = next((n for n in msg_defs.TOPICS if alarm.topic == n or alarm.topic.endswith('/' + n)), '')
         kind = 'intrusion_cleared' if alarm.kind == 'cleared' else 'intrusion_alarm'
-        (self.get_logger().warning if alarm.kind == 'cleared' else self.get_logger().error)(alarm.text)
+        if alarm.kind == 'cleared':
+            self.get_logger().warning(alarm.text)
+        else:
+            self.get_logger().error(alarm.text)
         k = max(self.session.last_k, 0)
         self.pub_events.publish(encode(msg_defs.GRID_EVENTS, k * self.session.h_s, k, [
             msg_defs.EVENT_CODES[kind], msg_defs.TOPIC_NUMBERS.get(name, 0), self.guard.watch.offenders()],
