@@ -4,6 +4,10 @@ Starts the recorder (rosbag2), the controller node and the simulator node as sep
 their parameter files, waits for the scenario to end, stops the others with SIGINT, and writes into
 ``--out DIR``: the parameter files, the bag, the simulator's trajectory (JSON), the controller's
 step-time statistics, a figure and ``summary.json``; prints the summary (``--json``: one object).
+``--measurement pmu`` closes the loop on PMU estimates (issue 18): the simulator publishes
+``grid/pmu_frames`` (``--pmu-rate``, ``--pmu-class``), the ``tcsc_state_estimator`` node turns them into
+``est/grid/rotor_angles`` / ``est/grid/rotor_speeds``, and the controller's measurement topics are
+remapped to those (the controller itself runs unchanged).
 Network defaults: localhost discovery and a private domain id unless the user has set them.
 """
 from __future__ import annotations
@@ -62,6 +66,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help='a shipped or own parameter file (sections tcsc_simulator, tcsc_coordinated_controller '
                          'or tcsc_stc_controller, tcsc_recorder); its values win over the options above')
     ap.add_argument('--json', action='store_true', help='print the summary as one JSON object')
+    ap.add_argument('--measurement', choices=('ideal', 'pmu'), default='ideal',
+                    help='ideal: the controller reads the simulated rotor angles; pmu: it reads the '
+                         'estimates of tcsc_state_estimator from the PMU frames')
+    ap.add_argument('--pmu-rate', type=float, default=0.0, metavar='FPS',
+                    help='PMU reporting rate (a divisor of the control rate; 0 = one frame per control sample)')
+    ap.add_argument('--pmu-class', choices=('none', 'P', 'M'), default='none',
+                    help='PMU errors within the C37.118.1 class limits (seeded, --pmu-seed)')
+    ap.add_argument('--pmu-seed', type=int, default=0, help='seed of the PMU error draws')
     ap.add_argument('--auth-key-file', default='',
                     help='pre-shared key file (owner-only, see msg_defs.auth): every node tags what it '
                          'publishes and verifies what it consumes, with a fresh nonce for this run')
@@ -164,9 +176,36 @@ def _security_params(args: argparse.Namespace, ctrl_name: str) -> tuple[dict, di
     return sim, ctrl
 
 
-def _spawn(module: str, params_file: Path, env: dict, log: Path, enclave: str = '') -> subprocess.Popen:
+ESTIMATOR = 'tcsc_state_estimator'
+#: The controller's remapping in a PMU run: its measurement topics are the estimator's.
+ESTIMATE_REMAP = ('grid/rotor_angles:=est/grid/rotor_angles', 'grid/rotor_speeds:=est/grid/rotor_speeds')
+
+
+def _pmu_params(args: argparse.Namespace, out: Path, common: dict, sec_ctrl: dict,
+                ctrl_name: str) -> tuple[dict, dict]:
+    """(simulator additions, estimator parameters) of a --measurement pmu run."""
+    if args.controller in STC_POLICIES:
+        raise ScenarioRunError('--measurement pmu: the STC controller reads speeds and armature currents '
+                               'of the detailed plant, which the PMU estimator does not provide')
+    if args.keystore:
+        raise ScenarioRunError('--measurement pmu with --keystore: the keystore (tcsc_ros.keystore) has no '
+                               f'enclave for {ESTIMATOR} and no grid/pmu_frames permissions yet')
+    pmu = {'pmu_rate_fps': float(args.pmu_rate), 'pmu_class': args.pmu_class, 'pmu_seed': int(args.pmu_seed)}
+    sim = dict(pmu, pmu_frames='on', relay_nodes=[ESTIMATOR])
+    est = dict(common, **pmu, use_sim_time=True, stats_out=str(out / 'estimator_stats.json'),
+               allowed_publishers=['tcsc_simulator', ctrl_name], on_intrusion=args.on_intrusion)
+    for key in ('auth_key_file', 'auth_nonce'):
+        if key in sec_ctrl:
+            est[key] = sec_ctrl[key]
+    return sim, est
+
+
+def _spawn(module: str, params_file: Path, env: dict, log: Path, enclave: str = '',
+           remap: tuple[str, ...] = ()) -> subprocess.Popen:
     fh = open(log, 'w')
     extra = ['--enclave', enclave] if enclave else []
+    for r in remap:
+        extra += ['-r', r]
     return subprocess.Popen([sys.executable, '-m', module, '--ros-args', '--params-file', str(params_file),
                              *extra], env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
 
@@ -267,7 +306,7 @@ def plot_run(trajectory: dict, path: Path, title: str) -> None:
 def run(args: argparse.Namespace) -> dict[str, Any]:
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    for stale in ('trajectory.json', 'controller_stats.json', 'summary.json'):
+    for stale in ('trajectory.json', 'controller_stats.json', 'estimator_stats.json', 'summary.json'):
         (out / stale).unlink(missing_ok=True)
     env = dict(os.environ)
     if args.domain_id is not None:
@@ -285,6 +324,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     sec_sim, sec_ctrl = _security_params(args, ctrl_name)
     sim_p.update(sec_sim)
     ctrl_p.update(sec_ctrl)
+    pmu = args.measurement == 'pmu'
+    est_p: dict = {}
+    if pmu:
+        common = {k: v for k, v in ctrl_p.items() if k in _SIM_OPTIONS and k != 'mode'}
+        sim_pmu, est_p = _pmu_params(args, out, common, sec_ctrl, ctrl_name)
+        sim_p.update(sim_pmu)
+        est_p.update(extra.get(ESTIMATOR, {}))
+        ctrl_p['allowed_publishers'] = sorted(set(ctrl_p['allowed_publishers']) | {ESTIMATOR})
+    elif args.keystore:
+        sim_p.setdefault('pmu_frames', 'off')  # the keystore's simulator permissions predate the topic
     enclaves = {'recorder': '', 'controller': '', 'simulator': ''}
     if args.keystore:
         from tcsc_ros.keystore import ENCLAVE_ROOT
@@ -303,14 +352,19 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             procs['recorder'] = _spawn('tcsc_control.bag.recorder_node',
                                        _write_params(out / 'recorder.yaml', 'tcsc_recorder', rec_p),
                                        env, out / 'recorder.log', enclaves['recorder'])
+        if pmu:
+            procs['estimator'] = _spawn('tcsc_control.nodes.estimator_node',
+                                        _write_params(out / 'estimator.yaml', ESTIMATOR, est_p),
+                                        env, out / 'estimator.log')
         procs['controller'] = _spawn(ctrl_module, _write_params(out / 'controller.yaml', ctrl_name, ctrl_p),
-                                     env, out / 'controller.log', enclaves['controller'])
+                                     env, out / 'controller.log', enclaves['controller'],
+                                     remap=ESTIMATE_REMAP if pmu else ())
         procs['simulator'] = _spawn('tcsc_sim.nodes.simulator_node',
                                     _write_params(out / 'simulator.yaml', 'tcsc_simulator', sim_p),
                                     env, out / 'simulator.log', enclaves['simulator'])
         deadline = t0 + args.timeout
         while procs['simulator'].poll() is None:
-            for name in ('controller', 'recorder'):
+            for name in ('estimator', 'controller', 'recorder'):
                 if name in procs and procs[name].poll() is not None:
                     raise ScenarioRunError(f'{name} exited early with code {procs[name].returncode}; '
                                            f'see {out / (name + ".log")}')
@@ -322,7 +376,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                                    f'see {out / "simulator.log"}')
         time.sleep(0.3)  # let the last command/diagnostics reach the recorder
     finally:
-        for name in ('controller', 'recorder', 'simulator'):
+        for name in ('controller', 'estimator', 'recorder', 'simulator'):
             if name in procs:
                 _stop(procs[name])
     wall = time.monotonic() - t0
@@ -336,13 +390,36 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     summary = summarize(trajectory, stats, bag, wall)
     summary.update({'case': args.case, 'controller': args.controller, 'mode': args.mode,
                     'fault_bus': args.fault_bus, 'fault_cycles': args.fault_cycles,
-                    'out': str(out), 'figure': str(out / 'run.png')})
+                    'out': str(out), 'figure': str(out / 'run.png'), 'measurement': args.measurement})
+    if pmu:
+        summary['estimator'] = estimator_summary(out / 'estimator_stats.json', trajectory)
     plot_run(trajectory, out / 'run.png',
              f'{args.case}: {args.fault_cycles:g}-cycle fault at bus {args.fault_bus}, {args.controller}, {args.mode}')
     if bag:
         summary['bag_analysis'] = _analyze_bag(bag, out)
     (out / 'summary.json').write_text(json.dumps(summary, indent=2))
     return summary
+
+
+#: The estimator counters the summary reports (tcsc_control.estimation.session, RotorAngleEstimator).
+ESTIMATOR_KEYS = ('messages', 'published', 'rejected', 'no_estimate', 'duplicates', 'out_of_order',
+                  'missed_instants', 'restarts', 'withheld', 'auth_rejected', 'intrusions', 'rate_fps', 'pmus',
+                  'est_frames', 'est_accepted', 'est_invalid', 'est_non_finite', 'est_missing', 'est_unknown',
+                  'est_degraded_estimates', 'est_residual', 'est_methods',
+                  'est_error_samples', 'est_error_rms_deg', 'est_error_max_deg')
+
+
+def estimator_summary(path: Path, trajectory: dict) -> dict[str, Any]:
+    """The estimator's counters and its error against the simulator's truth (the estimator's own
+    figures, from the rotor angles it heard; ``error_*_deg`` recomputed here from nothing else)."""
+    if not path.exists():
+        return {'error': f'the estimator wrote no statistics ({path.name}); see estimator.log'}
+    c = json.loads(path.read_text()).get('counters', {})
+    out = {k: c.get(k) for k in ESTIMATOR_KEYS if k in c}
+    counters = trajectory.get('counters', {})
+    out['pmu_class'] = counters.get('pmu_class')
+    out['pmu_frame_sets'] = counters.get('pmu_frame_sets')
+    return out
 
 
 def _analyze_bag(bag: str, out: Path) -> dict[str, Any] | str:
@@ -381,6 +458,15 @@ def format_summary(s: dict[str, Any]) -> str:
         f"{s['wall_time_s']:.2f} s with process start-up",
         f"  outputs: {s['out']} (figure run.png, summary.json" + (', bag' if s['bag'] else '') + ')',
     ]
+    est = s.get('estimator')
+    if isinstance(est, dict) and 'published' in est:
+        lines.insert(-1, f"  PMU estimates ({est.get('pmus')}, {est.get('rate_fps', 0):g} fps, class "
+                     f"{est.get('pmu_class')}): {est['published']} published, {est.get('rejected', 0)} messages "
+                     f"rejected, {est.get('no_estimate', 0)} without an estimate, "
+                     f"{est.get('est_degraded_estimates', 0)} degraded; error against the simulator: RMS "
+                     f"{est.get('est_error_rms_deg', float('nan')):.3g}°, max {est.get('est_error_max_deg', float('nan')):.3g}°")
+    elif est:
+        lines.insert(-1, f"  estimator: {est}")
     bag = s.get('bag_analysis')
     if isinstance(bag, dict) and bag.get('runs'):
         modes = bag['runs'][0].get('modes') or []

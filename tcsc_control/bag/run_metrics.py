@@ -176,7 +176,7 @@ def compute_metrics(run: RunData, *, settle_band_deg: float = 1.0, mode_window_s
     custom = run.custom_data.get('tcsc_wac.messages_dropped')
     out['dropped'] = (int(custom) if custom is not None else int(sum(dropped.values()))) + int(
         sum(lost_dds.values()))
-    out['missing_samples'] = {s.topic: s.missing_samples() for s in run.series.values()
+    out['missing_samples'] = {s.topic: _missing_samples(s) for s in run.series.values()
                               if s.topic != 'grid/events'}
     out['events'] = [{'t_s': e.t_s, 'event': e.name, 'bus_from': e.bus_from, 'bus_to': e.bus_to}
                      for e in run.events]
@@ -189,3 +189,15 @@ def compute_metrics(run: RunData, *, settle_band_deg: float = 1.0, mode_window_s
             ph.t_s[po], ph.values[po], t_clear,
             t_end_s=_first_event_time(run, 'lost_synchronism'))
     return out
+
+
+def _missing_samples(series) -> int:
+    """Gaps in the sample index; PMU frames (grid/pmu_frames) come at their reporting rate, one
+    per ``stride`` control samples (the gcd of the index steps), so gaps count in frames."""
+    if series.topic != 'grid/pmu_frames':
+        return series.missing_samples()
+    u = np.unique(series.sample)
+    if u.size < 2:
+        return 0
+    stride = int(np.gcd.reduce(np.diff(u)))
+    return int((u[-1] - u[0]) // stride + 1 - u.size)
