@@ -14,7 +14,10 @@ Run: .venv/bin/python test/bench/bench_screen.py [--workers 2] [--ieee39]
    (10 faults × none / lqr / coordinated, 1 ms bisection) on the local workers.
 
 Targets: 2 workers ≥ 1.7× faster than serial; overhead ≤ 20 ms per task. The table shows both side
-by side with the load average (other processes on the box slow the parallel run first).
+by side with the load average: other processes on the box take cores from the parallel run first,
+so the wall-clock speed-up is only meaningful on an idle box. The CPU-bound speed-up (serial CPU
+time over the busiest worker's CPU time in the same screen) is what the wall-clock one becomes
+when both workers get a whole core; it does not depend on the load.
 """
 from __future__ import annotations
 
@@ -50,7 +53,10 @@ def main() -> int:
     eng = Engine(args.workers)
     try:
         cold, t_cold, _ = _timed(lambda: screen.run_screen(tasks, eng))
+        cpu0 = eng.client().run(time.process_time)
         warm, t_warm, _ = _timed(lambda: screen.run_screen(tasks, eng))
+        cpu1 = eng.client().run(time.process_time)
+        worker_cpu = {w: cpu1[w] - cpu0[w] for w in cpu1}
         overhead = eng.overhead_probe(200)
         ieee = None
         if args.ieee39:
@@ -69,12 +75,18 @@ def main() -> int:
     same = serial['rows'] == cold['rows'] == warm['rows'] and serial['errors'] == 0
     same_bits = json.dumps(serial['rows']) == json.dumps(cold['rows']) == json.dumps(warm['rows'])
     loss = (args.workers * t_warm - t_serial) / len(tasks)
+    busiest = max(worker_cpu.values())
+    spent = sum(worker_cpu.values())
     rows = [
         ('40-task four-machine screen, --workers 0 (serial)', f'{t_serial:.1f} s', '1.00×', '—'),
         (f'same, {args.workers} local workers, cold (cluster start included)', f'{t_cold:.1f} s',
          f'{t_serial / t_cold:.2f}×', '≥ 1.7×'),
         (f'same, {args.workers} local workers, warm cluster', f'{t_warm:.1f} s',
          f'{t_serial / t_warm:.2f}×', '≥ 1.7×'),
+        ('CPU-bound speed-up: serial CPU / busiest worker\'s CPU in the warm run (load-independent)',
+         f'{cpu_serial:.1f} / {busiest:.1f} s', f'{cpu_serial / busiest:.2f}×', '≥ 1.7×'),
+        ('CPU per task, workers vs serial ((Σ worker CPU − serial CPU) / tasks)',
+         f'{(spent - cpu_serial) / len(tasks) * 1e3:+.0f} ms', '', 'report'),
         ('scheduling overhead per task (200 no-op round trips, one batch)',
          f'{overhead * 1e3:.2f} ms', '', '≤ 20 ms'),
         ('parallel loss per task ((workers × warm − serial) / tasks)', f'{loss * 1e3:.0f} ms', '', 'report'),
