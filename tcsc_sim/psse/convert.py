@@ -180,7 +180,7 @@ def classical_case(case: PsseCase) -> PsseCase:
         gens.append(replace(g, zx=r.xd_p) if isinstance(r, Genrou) else g)
     dyn = tuple(Gencls(r.bus, r.id, r.h, r.d, file=r.file, line=r.line)
                 if isinstance(r, Genrou) else r for r in case.dynamics)
-    return replace(case, generators=tuple(gens), dynamics=dyn)
+    return replace(case, generators=tuple(gens), dynamics=dyn, controls=())
 
 
 # ------------------------------------------------------------------ loads, shunts, branches

@@ -1,4 +1,5 @@
-"""Strict reader of PSS/E dynamics data (DYR) files: the GENCLS and GENROU machine models.
+"""Strict reader of PSS/E dynamics data (DYR) files: machine models GENCLS, GENROU; exciters
+SEXS, IEEEX1, EXDC2; governor TGOV1; stabilizer IEEEST.
 
 PSS/E *Program Operation Manual*, "Dynamic Simulation Setup" / activity DYRE, and the *Model
 Library* (sections "GENCLS" and "GENROU"): a DYR file is a sequence of records
@@ -11,6 +12,13 @@ the ``/``; text after the ``/`` on that line is a comment. Supported models:
 * ``GENCLS``: H, D (machine base MBASE).
 * ``GENROU``: T'do, T''do, T'qo, T''qo, H, D, Xd, Xq, X'd, X'q, X''d, Xl, S(1.0), S(1.2)
   (machine base MBASE; X''q = X''d).
+* exciters ``SEXS`` (TA/TB, TB, K, TE, EMIN, EMAX), ``IEEEX1`` and ``EXDC2`` (TR, KA, TA, TB,
+  TC, VRMAX, VRMIN, KE, TE, KF, TF1, SWITCH, E1, SE(E1), E2, SE(E2)); governor ``TGOV1`` (R, T1,
+  VMAX, VMIN, T2, T3, Dt); stabilizer ``IEEEST`` (ICONs ICS, IB, then A1..A6, T1..T6, KS, LSMAX,
+  LSMIN, VCU, VCL). Each is checked by its model class (``tcsc_sim.plants.standard.MODELS[name]
+  .from_cons``: :class:`~tcsc_sim.plants.standard.base.ModelDataError` naming file, line, record
+  and field) and kept as a :class:`~tcsc_sim.psse.model.ControlRecord`. At most one exciter, one
+  governor and one stabilizer per machine (bus, ID), besides its one machine model.
 
 Any other model raises :class:`PsseUnsupportedError` (file, line, model name) or, with
 ``allow_omissions=True``, is listed in the result's omissions. A record that is not of this
@@ -25,8 +33,8 @@ from dataclasses import dataclass, replace
 
 from tcsc_sim.psse.errors import (PsseConsistencyError, PsseFormatError, PsseUnsupportedError,
                                   Token, parse_float, parse_int, tokenize)
-from tcsc_sim.psse.model import (GENROU_PARAMS, DynamicRecord, Gencls, Genrou, Omission,
-                                 PsseCase, normalize_id)
+from tcsc_sim.psse.model import (GENROU_PARAMS, ControlRecord, DynamicRecord, Gencls, Genrou,
+                                 Omission, PsseCase, normalize_id)
 
 __all__ = ['DyrData', 'parse_dyr', 'read_dyr', 'combine', 'MODEL_PARAMS']
 
@@ -35,7 +43,21 @@ MODEL_PARAMS: dict[str, tuple[str, ...]] = {
     'GENCLS': ('H', 'D'),
     'GENROU': ("T'do", "T''do", "T'qo", "T''qo", 'H', 'D', 'Xd', 'Xq', "X'd", "X'q", "X''d",
                'Xl', 'S(1.0)', 'S(1.2)'),
+    'SEXS': ('TA/TB', 'TB', 'K', 'TE', 'EMIN', 'EMAX'),
+    'IEEEX1': ('TR', 'KA', 'TA', 'TB', 'TC', 'VRMAX', 'VRMIN', 'KE', 'TE', 'KF', 'TF1', 'SWITCH',
+               'E1', 'SE(E1)', 'E2', 'SE(E2)'),
+    'EXDC2': ('TR', 'KA', 'TA', 'TB', 'TC', 'VRMAX', 'VRMIN', 'KE', 'TE', 'KF', 'TF1', 'SWITCH',
+              'E1', 'SE(E1)', 'E2', 'SE(E2)'),
+    'TGOV1': ('R', 'T1', 'VMAX', 'VMIN', 'T2', 'T3', 'Dt'),
+    'IEEEST': ('ICS', 'IB', 'A1', 'A2', 'A3', 'A4', 'A5', 'A6', 'T1', 'T2', 'T3', 'T4', 'T5',
+               'T6', 'KS', 'LSMAX', 'LSMIN', 'VCU', 'VCL'),
 }
+#: integer CONs (ICONs) at the start of a record's parameters
+MODEL_ICONS: dict[str, int] = {'IEEEST': 2}
+#: machine models; every other supported model is a control of a machine (CONTROL_KIND)
+MACHINE_MODELS = ('GENCLS', 'GENROU')
+CONTROL_KIND: dict[str, str] = {'SEXS': 'exciter', 'IEEEX1': 'exciter', 'EXDC2': 'exciter',
+                                'TGOV1': 'governor', 'IEEEST': 'stabilizer'}
 
 
 @dataclass(frozen=True)
@@ -47,6 +69,8 @@ class DyrData:
     file: str = ''
     #: (bus, normalized id) of the machines whose (unsupported) model was omitted
     omitted_machines: frozenset = frozenset()
+    #: exciter / governor / stabilizer records, in file order
+    controls: tuple[ControlRecord, ...] = ()
 
 
 def _records(text: str, file: str):
@@ -92,6 +116,8 @@ def parse_dyr(text: str, file: str = '<string>', *, allow_omissions: bool = Fals
         parameter, too many parameters, a machine with two machine models.
     """
     records: list[DynamicRecord] = []
+    controls: list[ControlRecord] = []
+    seen_ctrl: dict[tuple[int, str, str], ControlRecord] = {}
     omissions: list[Omission] = []
     omitted: set = set()
     seen: dict[tuple[int, str], DynamicRecord] = {}
@@ -134,11 +160,25 @@ def parse_dyr(text: str, file: str = '<string>', *, allow_omissions: bool = Fals
                                   f'{len(params) + 1} of {len(names)}) is missing; DYR parameters '
                                   f'have no defaults')
         values = []
-        for name, tok in zip(names, params):
+        n_icons = MODEL_ICONS.get(model, 0)
+        for k, (name, tok) in enumerate(zip(names, params)):
             if tok is None:
                 raise PsseFormatError(file, line, name, f'{model} {name} is empty; DYR '
                                                         f'parameters have no defaults')
-            values.append(parse_float(tok, file, name))
+            values.append(parse_int(tok, file, name, 'an integer (ICON)') if k < n_icons
+                          else parse_float(tok, file, name))
+        if model in CONTROL_KIND:
+            ctrl = _make_control(model, bus, gid, values, n_icons, file, line)
+            ckey = (bus, normalize_id(gid), ctrl.kind)
+            if ckey in seen_ctrl:
+                first = seen_ctrl[ckey]
+                raise PsseFormatError(file, line, 'ID',
+                                      f'machine at bus {bus} ID {gid!r} has a second {ctrl.kind} '
+                                      f'({model}; first {first.model} at line {first.line}); one '
+                                      f'{ctrl.kind} per machine is allowed')
+            seen_ctrl[ckey] = ctrl
+            controls.append(ctrl)
+            continue
         rec = _make(model, bus, gid, values, file, line)
         key = (bus, normalize_id(gid))
         if key in seen:
@@ -148,7 +188,25 @@ def parse_dyr(text: str, file: str = '<string>', *, allow_omissions: bool = Fals
                                   f'one machine model per generator is allowed')
         seen[key] = rec
         records.append(rec)
-    return DyrData(tuple(records), tuple(omissions), file, frozenset(omitted))
+    return DyrData(tuple(records), tuple(omissions), file, frozenset(omitted), tuple(controls))
+
+
+def _make_control(model: str, bus: int, gid: str, values: list, n_icons: int, file: str,
+                  line: int) -> ControlRecord:
+    """A control record, its CONs checked by the standard model class (ModelDataError)."""
+    from tcsc_sim.plants.standard import MODELS
+
+    icons, cons = tuple(values[:n_icons]), tuple(float(v) for v in values[n_icons:])
+    if model == 'IEEEST':
+        ics, ib = icons
+        if not 1 <= ics <= 6:
+            raise PsseFormatError(file, line, 'ICS', f'IEEEST ICS = {ics}; an input signal code '
+                                                     f'1..6 is allowed')
+        if ib < 0:
+            raise PsseFormatError(file, line, 'IB', f'IEEEST IB = {ib}; 0 (own bus) or a bus '
+                                                    f'number is allowed')
+    MODELS[model].from_cons(cons, bus=bus, id=gid, file=file, line=line)
+    return ControlRecord(bus, gid, model, cons, icons, CONTROL_KIND[model], file=file, line=line)
 
 
 def _make(model: str, bus: int, gid: str, values: list[float], file: str, line: int
@@ -207,8 +265,23 @@ def combine(case: PsseCase, dyr: DyrData) -> PsseCase:
                                        f'generator at bus {g.i} ID {g.id!r} is in service but '
                                        f'{dyr.file or "the DYR data"} has no machine model for '
                                        f'it; a GENCLS or GENROU record is required')
+    controls, dropped = [], []
+    for c in dyr.controls:
+        key = (c.bus, normalize_id(c.id))
+        if key in have:
+            controls.append(c)
+        elif key in dyr.omitted_machines:
+            dropped.append(Omission(c.model, c.file or dyr.file, c.line, 1,
+                                    f'bus {c.bus} ID {c.id!r}: its machine model was omitted'))
+        else:
+            raise PsseConsistencyError(c.file or dyr.file, c.line, 'ID',
+                                       f'{c.model} ({c.kind}) record for machine {c.bus} ID '
+                                       f'{c.id!r}, which has no machine model (GENCLS or GENROU) '
+                                       f'in {dyr.file or "the DYR data"}; a {c.kind} needs its '
+                                       f'machine')
     # machine records in RAW generator order
     order = {key: k for k, key in enumerate(gens)}
     records = tuple(sorted(dyr.records, key=lambda r: order[(r.bus, normalize_id(r.id))]))
-    return replace(case, dynamics=records, omissions=case.omissions + dyr.omissions,
-                   dyr_file=dyr.file)
+    controls.sort(key=lambda c: order[(c.bus, normalize_id(c.id))])
+    return replace(case, dynamics=records, controls=tuple(controls),
+                   omissions=case.omissions + dyr.omissions + tuple(dropped), dyr_file=dyr.file)

@@ -10,8 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 __all__ = ['CaseIdentification', 'Bus', 'Load', 'FixedShunt', 'Generator', 'Branch',
-           'Transformer', 'Gencls', 'Genrou', 'DynamicRecord', 'Omission', 'PsseCase',
-           'normalize_id']
+           'Transformer', 'Gencls', 'Genrou', 'DynamicRecord', 'ControlRecord', 'Omission',
+           'PsseCase', 'normalize_id']
 
 
 def normalize_id(value: str) -> str:
@@ -270,6 +270,32 @@ DynamicRecord = Gencls | Genrou
 
 
 @dataclass(frozen=True)
+class ControlRecord:
+    """A DYR record of an exciter, governor or stabilizer at a machine (bus, ID).
+
+    ``model`` is the PSS/E name (``'SEXS'``, ``'IEEEX1'``, ``'EXDC2'``, ``'TGOV1'``,
+    ``'IEEEST'``), ``icons`` its integer CONs (IEEEST: ICS, IB), ``cons`` its real CONs in PSS/E
+    order (``tcsc_sim.plants.standard.MODELS[model].CON_NAMES``); ``kind`` is ``'exciter'``,
+    ``'governor'`` or ``'stabilizer'``. Checked on reading by the model class
+    (``MODELS[model].from_cons``).
+    """
+
+    bus: int
+    id: str
+    model: str
+    cons: tuple[float, ...]
+    icons: tuple[int, ...] = ()
+    kind: str = ''
+    file: str = field(default='', compare=False)
+    line: int = field(default=0, compare=False)
+
+    @property
+    def params(self) -> tuple:
+        """The record's items after BUS 'MODEL' ID: ICONs then CONs."""
+        return tuple(self.icons) + tuple(self.cons)
+
+
+@dataclass(frozen=True)
 class Omission:
     """A record (or a section's records) skipped under ``allow_omissions=True``.
 
@@ -301,6 +327,8 @@ class PsseCase:
     branches: tuple[Branch, ...] = ()
     transformers: tuple[Transformer, ...] = ()
     dynamics: tuple[DynamicRecord, ...] = ()
+    #: exciter / governor / stabilizer records (RAW generator order, then DYR order)
+    controls: tuple[ControlRecord, ...] = ()
     omissions: tuple[Omission, ...] = field(default=(), compare=False)
     notes: tuple[str, ...] = field(default=(), compare=False)
     raw_file: str = field(default='', compare=False)
@@ -332,3 +360,8 @@ class PsseCase:
             if d.bus == bus and normalize_id(d.id) == key:
                 return d
         raise KeyError((bus, gid))
+
+    def controls_of(self, bus: int, gid: str) -> dict[str, ControlRecord]:
+        """The exciter / governor / stabilizer records of machine (``bus``, ``gid``), by kind."""
+        key = normalize_id(gid)
+        return {c.kind: c for c in self.controls if c.bus == bus and normalize_id(c.id) == key}

@@ -118,13 +118,17 @@ def raw_text(case: PsseCase) -> str:
 
 
 def dyr_text(case: PsseCase) -> str:
-    """The DYR text of the machine records of ``case`` (GENCLS and GENROU)."""
+    """The DYR text of the machine records of ``case`` (GENCLS and GENROU), then its exciter,
+    governor and stabilizer records."""
     out = []
     for r in case.dynamics:
         if not isinstance(r, (Gencls, Genrou)):  # pragma: no cover - only two models exist
             raise PsseError(f'cannot write dynamic record {r!r}')
         params = ' '.join(_f(p) for p in r.params)
         out.append(f"{r.bus} '{r.model}' {_q(r.id, 'machine ID', 2)} {params} /")
+    for c in case.controls:
+        params = ' '.join([str(int(i)) for i in c.icons] + [_f(p) for p in c.cons])
+        out.append(f"{c.bus} '{c.model}' {_q(c.id, 'machine ID', 2)} {params} /")
     return '\n'.join(out) + ('\n' if out else '')
 
 
