@@ -56,3 +56,38 @@ def test_scenario_across_processes_matches_in_process(tmp_path):
     events = [(e.name, e.bus_from) for e in run.events]
     assert events[:2] == [('fault_applied', 3), ('fault_cleared', 3)], events
     assert events[-1][0] == 'scenario_end'
+
+
+def test_scenario_on_pmu_estimates_stays_stable(tmp_path):
+    """``--measurement pmu`` (issue 18): simulator -> grid/pmu_frames -> tcsc_state_estimator ->
+    est/grid/rotor_angles -> the coordinated controller (remapped), class-M PMUs at 60 fps, the gen-3
+    3-cycle fault. Asserted only what holds in every member of the round-off ensemble
+    (docs/pmu.md, the study table: stable with class-M errors at 60 fps in all five members) and
+    what does not depend on the trajectory (every sample estimated, class-M error within 1 deg RMS)."""
+    out = tmp_path / 'pmu'
+    domain = str((int(os.environ['ROS_DOMAIN_ID']) + 2) % 100 + 1)
+    proc = subprocess.run([sys.executable, '-m', 'tcsc_control.scenario_runner', '--case', 'four_machine',
+                           '--fault-bus', '3', '--fault-cycles', '3', '--controller', 'coordinated',
+                           '--measurement', 'pmu', '--pmu-rate', '60', '--pmu-class', 'M',
+                           '--duration', '10', '--out', str(out), '--json', '--domain-id', domain],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    s = json.loads(proc.stdout)
+    assert s['measurement'] == 'pmu' and s['stable'] is True
+    assert s['missed'] == 0 and s['rejected'] == 0 and s['fallbacks'] == 0 and s['intrusions'] == 0
+    est = s['estimator']
+    assert est['published'] == s['samples'] == 601 and est['no_estimate'] == 0 and est['rejected'] == 0
+    assert est['pmu_class'] == 'M' and est['rate_fps'] == 60.0
+    assert est['est_error_samples'] == 601 and 0.01 < est['est_error_rms_deg'] < 1.0
+    from tcsc_control.bag.reader import read_run
+    run = read_run(str(out / 'bag'))
+    frames = run.require('grid/pmu_frames')
+    assert frames.sample.tolist() == list(range(601)) and frames.item_ids == (1, 2, 3, 4, 7)
+    assert s['bag_analysis']['runs'][0]['missing_samples']['grid/pmu_frames'] == 0
+
+
+def test_scenario_refuses_pmu_measurement_for_the_stc(tmp_path):
+    proc = subprocess.run([sys.executable, '-m', 'tcsc_control.scenario_runner', '--case', 'smib_detailed',
+                           '--controller', 'stc', '--measurement', 'pmu', '--out', str(tmp_path / 'x')],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and 'pmu' in proc.stderr
