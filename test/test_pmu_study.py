@@ -57,3 +57,31 @@ def test_coordinated_gen3_cct_on_60fps_estimates_within_10_percent_of_ideal():
             for m in pmu_study.ANGLE_MEMBERS]}
     assert pmu_study.cct_within(cct, 'coordinated', 'pmu60') is True
     assert pmu_study.cct_within(cct, 'coordinated', 'pmu60-M') is True
+
+
+def test_kundur_contingency_on_exact_estimates_is_the_ideal_run():
+    """The Kundur contingency of the study: terminal PMUs at all four machines make the estimate
+    exact, so the coordinated loop on 60 fps estimates is the ideal one (nominal member)."""
+    from tcsc_sim.routines.ensemble import NOMINAL
+
+    cells = {f: pmu_study.run_cell({'key': 'kundur_bus7_12c', 'controller': 'coordinated', 'feedback': f,
+                                    'member': NOMINAL, 'duration_s': 3.0}) for f in ('ideal', 'pmu60')}
+    assert cells['ideal']['stable'] and cells['pmu60']['stable']
+    assert cells['pmu60']['est_rms_deg'] < 1e-9 and cells['pmu60']['fallbacks'] == 0
+    assert abs(cells['pmu60']['control_energy'] - cells['ideal']['control_energy']) < 1e-9
+
+
+def test_tcsc_study_pmu_cli(tmp_path, capsys):
+    import json
+
+    from tcsc_control.study import cli
+
+    png = tmp_path / 'pmu.png'
+    code = cli.main(['pmu', '--quick', '--contingencies', 'gen3_3c', '--controllers', 'coordinated',
+                     '--feedbacks', 'ideal,pmu60', '--no-cct', '--duration', '2', '--json', '--plot', str(png)])
+    assert code == 0
+    res = json.loads(capsys.readouterr().out)
+    assert [r['feedback'] for r in res['table']] == ['ideal', 'pmu60']
+    assert png.stat().st_size > 10_000
+    assert cli.main(['pmu', '--contingencies', 'nowhere']) == 2
+    assert 'kundur_bus7_12c' in capsys.readouterr().err
