@@ -153,6 +153,7 @@ class ChannelNode(Node):
                                                 self.on_command, COMMAND_QOS)
 
         self._log_throttle = Throttle(2.0)
+        self._ready_counts: tuple | None = None
         topics = tuple(spec.name for spec in MEAS_SPECS)
         if self.mode == 'lockstep':
             self.relay = LockstepRelay(topics, self.meas_cfg, self.cmd_cfg, self.h_s, self.seed, self.noise,
@@ -260,9 +261,16 @@ class ChannelNode(Node):
         of) the measurements, every discovered endpoint matched. An unlisted publisher does not
         count (a spoofer must not make the relay release frames before the controller listens).
         A controller subscribes only to the measurements it feeds back (e.g. the rotor angles)."""
-        if not (self.sub_cmd.get_publisher_count() > 0
-                and any(p.get_subscription_count() > 0 for p in self.pub_meas.values())):
+        counts = (self.sub_cmd.get_publisher_count(), *(p.get_subscription_count() for p in self.pub_meas.values()))
+        if not (counts[0] > 0 and any(counts[1:])):
             return False
+        if counts == self._ready_counts:   # the graph has not changed since it was ready (one query per change)
+            return True
+        ready = self._graph_ready()
+        self._ready_counts = counts if ready else None
+        return ready
+
+    def _graph_ready(self) -> bool:
         allow = self.guard.watch.allow
         infos = self.get_publishers_info_by_topic(self.sub_cmd.topic_name)
         if self.sub_cmd.get_publisher_count() < len(infos):
