@@ -69,8 +69,10 @@ MEAS_SPECS = (msg_defs.ROTOR_ANGLES, msg_defs.ROTOR_SPEEDS, msg_defs.TCSC_PHASOR
 _SPEC = {s.name: s for s in MEAS_SPECS}
 _CFG_FIELDS = [f for f in fields(ImpairmentConfig) if f.name != 'noise_std']
 #: Who may publish on the topics the relay consumes (the default allow-list): the simulator on
-#: grid/*, the package's controllers on <remote>/tcsc/susceptance_cmd.
-DEFAULT_CHANNEL_PUBLISHERS = ('tcsc_simulator', 'tcsc_coordinated_controller', 'tcsc_stc_controller')
+#: grid/* (or the state estimator, when the relay sits behind it), the package's controllers on
+#: <remote>/tcsc/susceptance_cmd.
+DEFAULT_CHANNEL_PUBLISHERS = ('tcsc_simulator', 'tcsc_state_estimator', 'tcsc_coordinated_controller',
+                              'tcsc_stc_controller')
 
 
 def _join(prefix: str, name: str) -> str:
