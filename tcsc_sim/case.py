@@ -34,12 +34,14 @@ MODEL_TYPES: dict[str, str] = {
     'smib_classical': 'tcsc_sim.plants.classical_smib:ClassicalSmibCase',
     'smib_detailed': 'tcsc_sim.plants.detailed_smib:DetailedSmibCase',
     'multimachine_detailed': 'tcsc_sim.plants.detailed_multimachine:DetailedMultimachineCase',
+    'multimachine_standard': 'tcsc_sim.plants.standard_multimachine:StandardMultimachineCase',
 }
 
 #: plants of case data that does not define its own (the multimachine schema is shared by the
 #: classical and the detailed plant; naming the plant here keeps the schema free of plant imports)
 PLANT_TYPES: dict[str, str] = {
     'multimachine_classical': 'tcsc_sim.plants.classical_multimachine:ClassicalMultimachineSimulator',
+    'multimachine_standard': 'tcsc_sim.plants.standard_multimachine:StandardMultimachineSimulator',
 }
 
 def builtin_cases() -> list[str]:
@@ -100,18 +102,32 @@ def _psse_paths(spec: Any, source: str, here: str) -> dict:
 
 
 def _from_psse(data: dict, source: str) -> object:
-    """The ``multimachine_classical`` case of a ``psse:`` mapping plus its overlay keys."""
+    """The case of a ``psse:`` mapping plus its overlay keys: ``multimachine_classical``, or with
+    ``dynamics: full`` the standard-model case (``multimachine_standard``) on the same network.
+
+    ``dynamics`` default: ``full`` when the DYR data hold more than GENCLS
+    (``tcsc_sim.psse.convert.default_dynamics``); a bundled case (``builtin:NAME``) without the
+    key is ``classical``, the model its TCSC ratings and studies were written for.
+    """
     from tcsc_sim.psse import read_case
-    from tcsc_sim.psse.convert import classical_multimachine_case
+    from tcsc_sim.psse.convert import (DYNAMICS, classical_multimachine_case, default_dynamics,
+                                       standard_multimachine_case)
 
     spec = data['psse']
-    overlay = {k: v for k, v in data.items() if k != 'psse'}
+    overlay = {k: v for k, v in data.items() if k not in ('psse', 'dynamics')}
+    dynamics = data.get('dynamics')
+    if dynamics is not None and dynamics not in DYNAMICS:
+        raise CaseError(f'{source}: dynamics must be one of {list(DYNAMICS)}, got {dynamics!r}')
     model = overlay.get('model', 'multimachine_classical')
     if model != 'multimachine_classical':
-        raise CaseError(f'{source}: model: a psse: case is multimachine_classical, got {model!r}')
+        raise CaseError(f'{source}: model: a psse: case is multimachine_classical (dynamics: '
+                        f'full for the standard models), got {model!r}')
     overlay['model'] = model
     pcase = read_case(spec['raw'], spec['dyr'], allow_omissions=spec.get('allow_omissions', False))
-    return classical_multimachine_case(pcase, overlay, name=overlay.get('name'), source=source)
+    if dynamics is None:
+        dynamics = 'classical' if source.startswith('builtin:') else default_dynamics(pcase)
+    build = standard_multimachine_case if dynamics == 'full' else classical_multimachine_case
+    return build(pcase, overlay, name=overlay.get('name'), source=source)
 
 
 def psse_case_file(raw: str, dyr: str, directory: str | None = None) -> str:
@@ -189,6 +205,10 @@ def _registered(registry: dict[str, str], model: str, source: str) -> type:
 def case_from_dict(data: dict, source: str = '<dict>') -> object:
     if isinstance(data, dict) and 'psse' in data:
         return _from_psse(data, source)
+    if isinstance(data, dict) and 'dynamics' in data:
+        raise CaseError(f'{source}: dynamics: chooses the models of a psse: case (full: the DYR '
+                        f'standard models, classical: the classical reduction); this case has no '
+                        f'psse: data')
     if not isinstance(data, dict) or 'model' not in data:
         raise CaseError(f'{source}: model: missing top-level "model" key; known models: '
                         f'{sorted(MODEL_TYPES)}')

@@ -59,7 +59,8 @@ from tcsc_sim.psse.model import (Branch, FixedShunt, Gencls, Generator, Genrou, 
 __all__ = ['h_system', 'inertia_m', 'damping_system', 'impedance_system', 'ClassicalMachine',
            'machines', 'reference_machine', 'classical_machine', 'LoadPu', 'load_pu', 'shunt_pu',
            'BranchPu', 'branch_pu', 'TransformerPu', 'winding_ratio', 'transformer_pu',
-           'classical_case', 'case_data', 'classical_multimachine_case', 'psse_from_case']
+           'classical_case', 'case_data', 'classical_multimachine_case', 'psse_from_case',
+           'DYNAMICS', 'default_dynamics', 'standard_multimachine_case']
 
 
 # ------------------------------------------------------------------ machine base -> system base
@@ -517,6 +518,38 @@ def classical_multimachine_case(case: PsseCase, overlay: dict | None = None, *,
                               f'converge ({str(exc).split(": ", 1)[-1]}); a schedule with a '
                               f'power-flow solution near the RAW voltages is allowed') from None
     return mm
+
+
+#: the ``dynamics`` a ``psse:`` case may ask for (case key ``dynamics``, CLI ``--dynamics``)
+DYNAMICS = ('full', 'classical')
+
+
+def default_dynamics(case: PsseCase) -> str:
+    """``'full'`` when the DYR data hold more than GENCLS (a GENROU, an exciter, a governor or a
+    stabilizer record), else ``'classical'`` (issue 22)."""
+    if case.controls or any(not isinstance(r, Gencls) for r in case.dynamics):
+        return 'full'
+    return 'classical'
+
+
+def standard_multimachine_case(case: PsseCase, overlay: dict | None = None, *,
+                               name: str | None = None, source: str | None = None):
+    """The ``dynamics: full`` case of a PSS/E case: the classical case of
+    :func:`classical_multimachine_case` (network, power flow, TCSCs; the controllers' design model)
+    whose plant runs the DYR standard models (``tcsc_sim.plants.standard_multimachine``; the case
+    class is found through ``tcsc_sim.case.MODEL_TYPES['multimachine_standard']``).
+
+    Raises
+    ------
+    PsseFormatError
+        As :func:`classical_multimachine_case`, and the models' ``ModelDataError`` /
+        ``ModelInitError`` (file, line, record, field) for data the standard models cannot run
+        with or a power flow that puts a set point beyond a limit.
+    """
+    from tcsc_sim.case import case_class
+
+    mm = classical_multimachine_case(case, overlay, name=name, source=source)
+    return case_class('multimachine_standard', source or '<psse>').from_classical(mm, case)
 
 
 # ------------------------------------------------------------------ out of the case schema
