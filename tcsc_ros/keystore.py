@@ -67,6 +67,9 @@ POLICIES: dict[str, NodePolicy] = {p.name: p for p in (
     NodePolicy('tcsc_coordinated_controller', (COMMAND, EVENTS), MEASUREMENTS + (CLOCK,)),
     NodePolicy('tcsc_stc_controller', (COMMAND, EVENTS), MEASUREMENTS + (CLOCK,)),
     NodePolicy('tcsc_recorder', (), MEASUREMENTS + (COMMAND, EVENTS, CLOCK, DIAGNOSTICS)),
+    # the wide-area relay: plant-side measurements out to remote/, the remote command back in
+    NodePolicy('tcsc_channel', tuple('remote/' + t for t in MEASUREMENTS[:3]) + (COMMAND, EVENTS),
+               MEASUREMENTS[:3] + ('remote/' + COMMAND,)),
 )}
 
 
