@@ -94,8 +94,9 @@ def _resolve_case(name: str, args: argparse.Namespace) -> int | None:
     from tcsc_sim.case import CaseError, load_case
 
     try:
+        dynamics = getattr(args, 'dynamics', None)
         args.case = case_argument(args)
-        if getattr(args, 'raw', None) is not None:
+        if getattr(args, 'raw', None) is not None or dynamics is not None:
             load_case(args.case)
     except (UsageError, CaseError, ValueError) as exc:
         print(f'tcsc_study {name}: error: {exc}', file=sys.stderr)

@@ -59,12 +59,38 @@ def case_argument(args) -> str:
 
     raw, dyr = getattr(args, 'raw', None), getattr(args, 'dyr', None)
     if raw is None and dyr is None:
-        return args.case if args.case is not None else getattr(args, '_default_case', DEFAULT_CASE)
-    if raw is None or dyr is None:
+        case = args.case if args.case is not None else getattr(args, '_default_case', DEFAULT_CASE)
+    elif raw is None or dyr is None:
         raise UsageError('--raw and --dyr go together: the RAW file and its DYR file')
-    if args.case is not None:
+    elif args.case is not None:
         raise UsageError('give either --case or --raw/--dyr, not both')
-    return psse_case_file(raw, dyr)
+    else:
+        case = psse_case_file(raw, dyr)
+    return _with_dynamics(args, case)
+
+
+def _with_dynamics(args, case: str) -> str:
+    """``--dynamics full|classical``: a case YAML ``{base_case: CASE, dynamics: ...}`` (in a
+    temporary folder), so that the choice travels with the case path (to workers and nodes)."""
+    dynamics = getattr(args, 'dynamics', None)
+    if dynamics is None:
+        return case
+    import atexit
+    import os
+    import shutil
+    import tempfile
+
+    import yaml
+
+    folder = tempfile.mkdtemp(prefix='tcsc_dynamics_')
+    atexit.register(shutil.rmtree, folder, True)
+    base = os.path.abspath(case) if os.path.isfile(case) else case
+    name = os.path.splitext(os.path.basename(case))[0]
+    out = os.path.join(folder, f'{name}.yaml')
+    with open(out, 'w', encoding='utf-8') as fh:
+        yaml.safe_dump({'base_case': base, 'name': name, 'dynamics': dynamics}, fh)
+    args.case, args.dynamics = out, None    # applied once
+    return out
 
 
 def _need_multimachine(case, command: str):
@@ -354,7 +380,13 @@ def add_case_arguments(p: argparse.ArgumentParser, default: str = DEFAULT_CASE,
                    help='PSS/E v32/v33 RAW file instead of --case (with --dyr; machines 1..n in '
                         'RAW generator order, the swing-bus generator the reference)')
     p.add_argument('--dyr', default=None, metavar='FILE',
-                   help='PSS/E DYR file (GENCLS or GENROU, reduced to the classical model) for --raw')
+                   help='PSS/E DYR file for --raw (GENCLS, GENROU, SEXS, IEEEX1, EXDC2, TGOV1, '
+                        'IEEEST)')
+    p.add_argument('--dynamics', default=None, choices=('full', 'classical'),
+                   help='models of a PSS/E case: full = the DYR standard models (GENROU, '
+                        'exciters, governors, stabilizers), classical = the classical reduction; '
+                        'default full when the DYR has more than GENCLS, classical for the '
+                        'bundled cases (docs/standard-models.md)')
 
 
 def _common(p: argparse.ArgumentParser) -> None:
