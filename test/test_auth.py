@@ -156,6 +156,9 @@ def tagged_and_mutated(draw):
     n_items = draw(st.integers(1, 4))
     ids = sorted(draw(st.sets(st.integers(1, 30), min_size=n_items, max_size=n_items)))
     values = draw(st.lists(st.floats(-1e6, 1e6), min_size=n_items * spec.width, max_size=n_items * spec.width))
+    if spec is msg_defs.PMU_FRAMES:   # its values are range-checked: |V|, f > 0, angles, an integral STAT
+        values = [abs(x) % math.pi + (1.0 if j % 5 == 2 else 0.0) if j % 5 != 4 else 0.0
+                  for j, x in enumerate(values)]
     k = draw(st.integers(0, 10**6))
     msg = encode(spec, draw(st.floats(0, 1e5)), k, values, ids, auth=Tagger(KEY, 123))
     data = list(msg.data)
