@@ -406,7 +406,7 @@ ESTIMATOR_KEYS = ('messages', 'published', 'rejected', 'no_estimate', 'duplicate
                   'missed_instants', 'restarts', 'withheld', 'auth_rejected', 'intrusions', 'rate_fps', 'pmus',
                   'est_frames', 'est_accepted', 'est_invalid', 'est_non_finite', 'est_missing', 'est_unknown',
                   'est_degraded_estimates', 'est_residual', 'est_methods',
-                  'est_error_samples', 'est_error_rms_deg', 'est_error_max_deg')
+                  'est_error_samples', 'est_error_rms_deg', 'est_error_max_deg', 'step_median_ms', 'step_p99_ms')
 
 
 def estimator_summary(path: Path, trajectory: dict) -> dict[str, Any]:

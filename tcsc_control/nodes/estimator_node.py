@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +42,7 @@ from tcsc_ros.qos import COMMAND_QOS, DIAGNOSTICS_QOS, EVENT_QOS, MEASUREMENT_PU
 from tcsc_ros.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array, run_node
 from tcsc_sim.nodes.grid_params import (declare_grid_parameters, declare_pmu_parameters, float_param,
                                         plant_from_parameters, pmu_options_from_parameters)
+from tcsc_sim.routines.latency import StepTimer
 from tcsc_sim.sample import Sample
 
 #: The nodes of the package that publish what the estimator consumes (the default allow-list).
@@ -94,6 +96,7 @@ class StateEstimatorNode(Node):
             raise NodeConfigError(str(exc)) from exc
         self.angle_ids, self.machine_ids = self.plant.angle_ids, self.plant.machine_ids
         self._log_throttle = Throttle(2.0)
+        self.timer = StepTimer()   # frames message -> estimate (ms): decode excluded
 
         self.pub_angles = self.create_publisher(Float64MultiArray, p('angles_topic'), MEASUREMENT_PUB_QOS)
         self.pub_speeds = (self.create_publisher(Float64MultiArray, p('speeds_topic'), MEASUREMENT_PUB_QOS)
@@ -145,7 +148,10 @@ class StateEstimatorNode(Node):
             except MalformedMessage as exc:
                 self.session.reject(str(exc))
                 return
-            self._publish(self.session.frames(arr.sample, arr.t_s, blocks))
+            t0 = time.perf_counter()
+            out = self.session.frames(arr.sample, arr.t_s, blocks)
+            self.timer.add((time.perf_counter() - t0) * 1e3)
+            self._publish(out)
 
     def _on_clock(self, msg: Clock) -> None:
         t = msg.clock.sec + msg.clock.nanosec * 1e-9
@@ -201,6 +207,7 @@ class StateEstimatorNode(Node):
                  pmus=','.join(self.session.placement.names))
         if self.verifier is not None:
             c.update(self.verifier.counters())
+        c.update({f'step_{k}': v for k, v in self.timer.stats().items()})
         return c
 
     def _publish_diagnostics(self) -> None:
