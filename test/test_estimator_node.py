@@ -157,3 +157,32 @@ def test_estimator_rejects_and_counts_malformed_pmu_frames(ros_context, executor
     assert len(got) == 3
     est.destroy_node()
     tester.destroy_node()
+
+
+def test_authenticated_estimator_rejects_untagged_frames_and_tags_its_estimates(ros_context, executor, spin,
+                                                                               tmp_path):
+    import rclpy
+    from msg_defs.auth import Tagger, Verifier, load_key_file, write_key_file
+    from tcsc_control.nodes.estimator_node import StateEstimatorNode
+
+    key_file = str(write_key_file(tmp_path / 'key'))
+    key = load_key_file(key_file)
+    est = StateEstimatorNode(context=ros_context, parameter_overrides=_params(dict(
+        SCENARIO, auth_key_file=key_file, auth_nonce=77, allowed_publishers=['*'])))
+    tester = rclpy.create_node('pmu_injector', context=ros_context)
+    executor.add_node(est)
+    executor.add_node(tester)
+    got: list = []
+    tester.create_subscription(Float64MultiArray, 'est/grid/rotor_angles', got.append, MEASUREMENT_QOS)
+    pub = tester.create_publisher(Float64MultiArray, msg_defs.PMU_FRAMES.name, MEASUREMENT_QOS)
+    assert spin(executor, lambda: pub.get_subscription_count() > 0 and est.pub_angles.get_subscription_count() > 0, 5.0)
+    pub.publish(_frames_msg(0))                                            # untagged
+    pub.publish(Tagger(key, 78).tag(msg_defs.PMU_FRAMES, _frames_msg(0)))  # another run's nonce
+    assert spin(executor, lambda: est.auth_rejected >= 2, 5.0)
+    assert not got and est.session.counters['rejected'] == 2
+    pub.publish(Tagger(key, 77).tag(msg_defs.PMU_FRAMES, _frames_msg(0)))
+    assert spin(executor, lambda: len(got) == 1, 5.0)
+    arr = Verifier(key, 77).verify(msg_defs.ROTOR_ANGLES, got[0], expected_ids=(2, 3, 4))
+    assert arr.sample == 0 and arr.auth is not None
+    est.destroy_node()
+    tester.destroy_node()
