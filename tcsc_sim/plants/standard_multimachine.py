@@ -194,6 +194,72 @@ def _group_key(model) -> tuple:
     return (type(model).__name__, zeros, nones, model.__dict__.get('_order'))
 
 
+class _SexsBank:
+    """SEXS (TE > 0) fused over machines: the library's equations (tcsc_sim.plants.standard.
+    exciters.Sexs) with one pass for output and derivatives; same call signature."""
+
+    LIMITS_TIMES_VT = False
+
+    def __init__(self, models) -> None:
+        a = lambda n: np.array([getattr(m, n) for m in models], dtype=float)    # noqa: E731
+        self.ta_tb, self.tb, self.k, self.te = a('ta_tb'), a('tb'), a('k'), a('te')
+        self.emin, self.emax = a('emin'), a('emax')
+
+    def output(self, x, inputs):
+        return np.minimum(np.maximum(x[1], self.emin), self.emax)
+
+    def derivatives(self, x, inputs):
+        u = inputs.vref - inputs.ecomp + inputs.vs
+        e = u - x[0]
+        f = (self.k * (x[0] + self.ta_tb * e) - x[1]) / self.te
+        hold = ((x[1] >= self.emax) & (f > 0.0)) | ((x[1] <= self.emin) & (f < 0.0))
+        return np.stack([e / self.tb, np.where(hold, 0.0, f)])
+
+    def project(self, x):
+        x = np.array(x, dtype=float, copy=True)
+        x[1] = np.minimum(np.maximum(x[1], self.emin), self.emax)
+        return x
+
+
+class _Tgov1Bank:
+    """TGOV1 fused over machines: the library's equations (tcsc_sim.plants.standard.governors.
+    Tgov1); same call signature."""
+
+    LIMITS_TIMES_VT = False
+
+    def __init__(self, models) -> None:
+        a = lambda n: np.array([getattr(m, n) for m in models], dtype=float)    # noqa: E731
+        self.r, self.t1, self.t2, self.t3, self.dt = a('r'), a('t1'), a('t2'), a('t3'), a('dt')
+        self.vmin, self.vmax = a('vmin'), a('vmax')
+        self.t2_t3 = self.t2 / self.t3
+
+    def output(self, x, inputs):
+        valve = np.minimum(np.maximum(x[0], self.vmin), self.vmax)
+        return x[1] + self.t2_t3 * (valve - x[1]) - self.dt * inputs.speed
+
+    def derivatives(self, x, inputs):
+        f = ((inputs.pref - inputs.speed) / self.r - x[0]) / self.t1
+        hold = ((x[0] >= self.vmax) & (f > 0.0)) | ((x[0] <= self.vmin) & (f < 0.0))
+        valve = np.minimum(np.maximum(x[0], self.vmin), self.vmax)
+        return np.stack([np.where(hold, 0.0, f), (valve - x[1]) / self.t3])
+
+    def project(self, x):
+        x = np.array(x, dtype=float, copy=True)
+        x[0] = np.minimum(np.maximum(x[0], self.vmin), self.vmax)
+        return x
+
+
+def batch_model(models: list):
+    """The batched model of a group: a fused bank for SEXS (TE > 0) and TGOV1, else the
+    library's model with stacked parameters (``stack_models``)."""
+    name = type(models[0]).__name__
+    if name == 'Sexs' and all(m.te > 0.0 for m in models):
+        return _SexsBank(models)
+    if name == 'Tgov1':
+        return _Tgov1Bank(models)
+    return stack_models(models)
+
+
 @dataclass
 class _Group:
     """Machines (indices into the GENROU list) sharing one stacked control model."""
@@ -338,7 +404,7 @@ class _Machines:
             out = []
             for items in groups.values():
                 models = [it[0] for it in items]
-                g = _Group(kind, stack_models(models), np.array([it[1] for it in items]),
+                g = _Group(kind, batch_model(models), np.array([it[1] for it in items]),
                            np.array([it[2] for it in items]),
                            np.array([it[3] for it in items]).T,
                            np.array([it[4] for it in items], dtype=float),
