@@ -257,7 +257,6 @@ def test_closed_form_woodbury_equals_solve(case):
     import tcsc_sim.plants.classical_multimachine as cm
 
     sim = _sim(case)
-    model = sim._topo_models.get(sim._topo) or None
     sim._reduced(sim._topo, np.zeros(sim.n_tcsc))
     model = sim._topo_models[sim._topo]
     u = 0.3 * sim.u_max + 0.2 * sim.u_min

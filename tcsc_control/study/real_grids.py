@@ -21,7 +21,6 @@ fragile (or false) with the spreads. docs/real-grids.md has the table, the figur
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
