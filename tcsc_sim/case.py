@@ -12,7 +12,9 @@ top-level keys, e.g. ``tcscs``, ``stability_region``, ``reference_machine``, ove
 ``multimachine_classical`` case, ``tcsc_sim.psse.convert``). ``psse_case_file(raw, dyr)`` writes
 such a YAML for a RAW/DYR pair given on a command line.
 The models: ``multimachine_classical`` (``tcsc_sim.grid.multimachine_case``, Sec. 2.5 and Appendix B),
-``smib_classical`` (Sec. 2.4), ``smib_detailed`` (Sec. 2.2), ``multimachine_detailed`` (Sec. 2.3).
+``smib_classical`` (Sec. 2.4), ``smib_detailed`` (Sec. 2.2), ``multimachine_detailed`` (Sec. 2.3),
+``multimachine_standard`` (a ``psse:`` case with ``dynamics: full``: the DYR standard models,
+``tcsc_sim.plants.standard_multimachine``).
 This module imports none of them: they import its error type and field parsers.
 """
 from __future__ import annotations
@@ -110,8 +112,7 @@ def _from_psse(data: dict, source: str) -> object:
     key is ``classical``, the model its TCSC ratings and studies were written for.
     """
     from tcsc_sim.psse import read_case
-    from tcsc_sim.psse.convert import (DYNAMICS, classical_multimachine_case, default_dynamics,
-                                       standard_multimachine_case)
+    from tcsc_sim.psse.convert import DYNAMICS, classical_multimachine_case, default_dynamics
 
     spec = data['psse']
     overlay = {k: v for k, v in data.items() if k not in ('psse', 'dynamics')}
@@ -126,8 +127,13 @@ def _from_psse(data: dict, source: str) -> object:
     pcase = read_case(spec['raw'], spec['dyr'], allow_omissions=spec.get('allow_omissions', False))
     if dynamics is None:
         dynamics = 'classical' if source.startswith('builtin:') else default_dynamics(pcase)
-    build = standard_multimachine_case if dynamics == 'full' else classical_multimachine_case
-    return build(pcase, overlay, name=overlay.get('name'), source=source)
+    mm = classical_multimachine_case(pcase, overlay, name=overlay.get('name'), source=source)
+    if dynamics == 'classical':
+        return mm
+    # the standard-model case: the classical case (network, flow, TCSCs: the controllers'
+    # design model) whose plant runs the DYR models; bad model data or a set point beyond a
+    # limit raise the models' ModelDataError / ModelInitError (file, line, record, field) here
+    return case_class('multimachine_standard', source).from_classical(mm, pcase)
 
 
 def psse_case_file(raw: str, dyr: str, directory: str | None = None) -> str:

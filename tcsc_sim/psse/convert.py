@@ -60,7 +60,7 @@ __all__ = ['h_system', 'inertia_m', 'damping_system', 'impedance_system', 'Class
            'machines', 'reference_machine', 'classical_machine', 'LoadPu', 'load_pu', 'shunt_pu',
            'BranchPu', 'branch_pu', 'TransformerPu', 'winding_ratio', 'transformer_pu',
            'classical_case', 'case_data', 'classical_multimachine_case', 'psse_from_case',
-           'DYNAMICS', 'default_dynamics', 'standard_multimachine_case']
+           'DYNAMICS', 'default_dynamics']
 
 
 # ------------------------------------------------------------------ machine base -> system base
@@ -530,26 +530,6 @@ def default_dynamics(case: PsseCase) -> str:
     if case.controls or any(not isinstance(r, Gencls) for r in case.dynamics):
         return 'full'
     return 'classical'
-
-
-def standard_multimachine_case(case: PsseCase, overlay: dict | None = None, *,
-                               name: str | None = None, source: str | None = None):
-    """The ``dynamics: full`` case of a PSS/E case: the classical case of
-    :func:`classical_multimachine_case` (network, power flow, TCSCs; the controllers' design model)
-    whose plant runs the DYR standard models (``tcsc_sim.plants.standard_multimachine``; the case
-    class is found through ``tcsc_sim.case.MODEL_TYPES['multimachine_standard']``).
-
-    Raises
-    ------
-    PsseFormatError
-        As :func:`classical_multimachine_case`, and the models' ``ModelDataError`` /
-        ``ModelInitError`` (file, line, record, field) for data the standard models cannot run
-        with or a power flow that puts a set point beyond a limit.
-    """
-    from tcsc_sim.case import case_class
-
-    mm = classical_multimachine_case(case, overlay, name=name, source=source)
-    return case_class('multimachine_standard', source or '<psse>').from_classical(mm, case)
 
 
 # ------------------------------------------------------------------ out of the case schema
