@@ -129,3 +129,22 @@ def test_dyr_text_parses_alone():
     d = parse_dyr(dyr_text(read_case(builtin_path('ieee39', 'raw'),
                                      builtin_path('ieee39', 'dyr'))), 'w.dyr')
     assert len(d.records) == 10
+
+
+def test_control_records_round_trip():
+    """Exciter, governor and stabilizer records (issue 22) are written back and re-read equal."""
+    from tcsc_sim.psse import builtin_path, parse_case
+    from tcsc_sim.psse.writer import dyr_text
+
+    raw = open(builtin_path('kundur_two_area', 'raw'), encoding='utf-8').read()
+    dyr = open(builtin_path('kundur_two_area', 'dyr'), encoding='utf-8').read()
+    dyr += ("1 'SEXS' 1 0.1 10 100 0.05 0 5 /\n2 'TGOV1' 1 0.05 0.5 1 0 2.1 7 0 /\n"
+            "3 'IEEEX1' 1 0.02 400 0.02 0 0 7.3 -7.3 1 0.8 0.03 1 0 2.47 0.035 4.5 0.47 /\n"
+            "1 'IEEEST' 1 1 0 0 0 0 0 0 0 0.15 0.05 0.15 0.05 1 1 5 0.1 -0.1 0 0 /\n")
+    case = parse_case(raw, dyr)
+    assert [(c.bus, c.model, c.kind) for c in case.controls] == [
+        (1, 'SEXS', 'exciter'), (1, 'IEEEST', 'stabilizer'), (2, 'TGOV1', 'governor'),
+        (3, 'IEEEX1', 'exciter')]
+    assert case.controls_of(1, '1')['stabilizer'].icons == (1, 0)
+    again = parse_case(raw, dyr_text(case))
+    assert again == case and again.controls == case.controls
