@@ -16,7 +16,6 @@
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 import pytest
@@ -155,6 +154,35 @@ def test_batched_models_equal_the_library(tmp_path):
             assert np.allclose(d[:, j], single.derivatives(x[:, j], one(j)), rtol=1e-14,
                                atol=1e-14)
     assert stack_models(m.genrou[:1]) is m.genrou[0]
+
+
+def test_stacked_parameters_differing_between_machines():
+    """stack_models with parameters that differ per machine (the _Param arrays) equals the
+    column-wise library evaluation, limits active in some columns."""
+    from tcsc_sim.plants.standard import MODELS
+
+    rng = np.random.default_rng(5)
+    dc = [MODELS['IEEEX1'].from_cons([0.02, ka, ta, 0, 0, 7.3, -7.3, 1, 0.8, 0.03, 1, 0, 2.47,
+                                      0.035, 4.5, 0.47]) for ka, ta in ((400, 0.02), (50, 0.05),
+                                                                          (200, 0.03))]
+    pss = [MODELS['IEEEST'].from_cons([a1, 0, 0, 0, 0, 0, 0.15, 0.05, 0.15, 0.05, 1, 1, ks, 0.1,
+                                       -0.1, 0, 0]) for a1, ks in ((0.1, 5), (0.2, 2))]
+    for models, n_x in ((dc, 5), (pss, 7)):
+        st = stack_models(models)
+        x = rng.standard_normal((n_x, len(models)))
+        if n_x == 5:
+            x[2] = [7.3, -7.3, 1.0]         # VR on its limits in two columns
+            inp = ExciterInputs(np.full(3, 1.0), np.array([1.2, 0.9, 1.0]), 0.0, np.full(3, 1.0))
+            cols = [ExciterInputs(1.0, v, 0.0, 1.0) for v in (1.2, 0.9, 1.0)]
+        else:
+            inp = PssInputs(np.array([0.01, -0.02]), np.full(2, 1.0))
+            cols = [PssInputs(0.01, 1.0), PssInputs(-0.02, 1.0)]
+        d = st.derivatives(x, inp)
+        for j, mdl in enumerate(models):
+            assert np.allclose(d[:, j], mdl.derivatives(x[:, j], cols[j]), rtol=1e-14, atol=1e-14)
+        if n_x == 7:
+            y = st.output(x, inp)
+            assert np.allclose(y, [mdl.output(x[:, j], cols[j]) for j, mdl in enumerate(models)])
 
 
 # ------------------------------------------------------------------------------ a Kundur fault

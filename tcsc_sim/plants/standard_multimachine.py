@@ -57,8 +57,8 @@ from tcsc_sim.events import (Fault, MechanicalPowerModulation, ParameterOverride
 from tcsc_sim.grid.multimachine_case import ClassicalMultimachineCase
 from tcsc_sim.grid.network import line_admittance_of, operating_conditions
 from tcsc_sim.grid.powerflow import build_ybus
-from tcsc_sim.plants.standard import (MODELS, ExciterInputs, Genrou, GenrouInputs, GovernorInputs,
-                                      ModelDataError, PssInputs, RecordInfo)
+from tcsc_sim.plants.standard import (MODELS, ExciterInputs, Genrou, GovernorInputs,
+                                      ModelDataError, PssInputs)
 from tcsc_sim.plants.standard.base import QuadraticSaturation
 from tcsc_sim.psse.errors import PsseFormatError
 from tcsc_sim.psse.model import Gencls as GenclsRecord
@@ -342,7 +342,6 @@ class _Machines:
         self.y_sys = (1.0 / zs) * self.mbase / sb
         self.ir_a, self.ic_a = np.array(self.ir, dtype=int), np.array(self.ic, dtype=int)
         self.nr, self.nc = len(self.ir), len(self.ic)
-        self.gen_model = stack_models(self.genrou) if self.genrou else None
         self.gr = _GenrouBank(self.genrou) if self.genrou else None
         self.x_r0 = np.array(x_r).T if x_r else np.zeros((6, 0))
         self.efd0 = np.array(efd0)
