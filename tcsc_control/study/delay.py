@@ -468,7 +468,8 @@ def run_study(controllers: Iterable[str] = DEFAULT_CONTROLLERS, contingencies: I
 
 def ros_check(controllers: Iterable[str], contingencies: Iterable[str], delays: Iterable[int] = (0, 2, 4),
               computation_delay: int = 0, loss: float = 0.0, duration_s: float = 10.0, seed: int = 0,
-              timeout_s: float = 300.0, progress=None) -> list[dict[str, Any]]:
+              timeout_s: float = 300.0, progress=None,
+              auth_key_file: str | None = None) -> list[dict[str, Any]]:
     """The scenario variant over ROS 2: simulator node (lockstep) → tcsc_channel (lockstep) → the
     controller node (in a ``/remote`` namespace), one process, localhost DDS. Each run is compared
     with the offline loop under the same seed; the controller node uses frames as they come, so the
@@ -490,7 +491,7 @@ def ros_check(controllers: Iterable[str], contingencies: Iterable[str], delays: 
                                         trajectory_out=os.path.join(tmp, f'run{len(rows)}.json'),
                                         meas_delay_samples=int(d), meas_loss=float(loss),
                                         cmd_delay_samples=int(computation_delay), seed=int(seed),
-                                        timeout_s=timeout_s)
+                                        timeout_s=timeout_s, auth_key_file=auth_key_file)
                 hist, counters, timeouts = out['history'], out['counters'], out['controller_timeouts']
                 wall = time.perf_counter() - t0
                 off = run_one(RunSpec(ctrl, cont, measurement_delay=int(d), computation_delay=int(computation_delay),
