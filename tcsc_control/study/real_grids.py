@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from typing import Any, Sequence
 
 from tcsc_control.study.cli import add_study, print_result
@@ -107,8 +106,10 @@ def cct_runs(case: str = 'ieee39', faults: Sequence[str] | None = None,
     tasks = [(case, f, c, dict(params.get(c, {})), m.name, tolerance_s, duration_s, t_max_s)
              for f in faults for c in controllers for m in members]
     if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            outs = list(pool.map(cct_one, tasks))
+        from tcsc_control.study.engine import Engine
+
+        with Engine(workers=workers) as engine:
+            outs = engine.map(cct_one, tasks, name=f'{case}-cct')
     else:
         outs = []
         for t in tasks:
