@@ -108,8 +108,7 @@ def _from_psse(data: dict, source: str) -> object:
     ``dynamics: full`` the standard-model case (``multimachine_standard``) on the same network.
 
     ``dynamics`` default: ``full`` when the DYR data hold more than GENCLS
-    (``tcsc_sim.psse.convert.default_dynamics``); a bundled case (``builtin:NAME``) without the
-    key is ``classical``, the model its TCSC ratings and studies were written for.
+    (``tcsc_sim.psse.convert.default_dynamics``), else ``classical``.
     """
     from tcsc_sim.psse import read_case
     from tcsc_sim.psse.convert import DYNAMICS, classical_multimachine_case, default_dynamics
@@ -126,7 +125,7 @@ def _from_psse(data: dict, source: str) -> object:
     overlay['model'] = model
     pcase = read_case(spec['raw'], spec['dyr'], allow_omissions=spec.get('allow_omissions', False))
     if dynamics is None:
-        dynamics = 'classical' if source.startswith('builtin:') else default_dynamics(pcase)
+        dynamics = default_dynamics(pcase)
     mm = classical_multimachine_case(pcase, overlay, name=overlay.get('name'), source=source)
     if dynamics == 'classical':
         return mm

@@ -21,6 +21,9 @@
 #     in three different corridors, are used: 16-19 (gens 33/34 into bus 16), 1-2 (the tie of the
 #     New York equivalent, gen 39, to the system) and 23-24 (gens 35/36 into bus 16).
 #     Nominal compensation 0 (the published network is the operating point).
+# The DYR holds GENROU records; the bundled case runs the classical reduction (H, D, X'd), the
+# model its TCSC ratings and studies were written for (`--dynamics full`: the standard models).
+dynamics: classical
 psse:
   raw: psse/ieee39.raw
   dyr: psse/ieee39.dyr

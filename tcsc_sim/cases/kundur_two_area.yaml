@@ -17,6 +17,9 @@
 #     inductive (vernier), at nominal compensation 0 so that the network as published is the
 #     operating point; tcsc_sim.grid.tcsc_rating converts this to u in [-8.48, 1.48] p.u.
 #     (100 MVA base) per TCSC.
+# The DYR holds GENROU records; the bundled case runs the classical reduction (H, D, X'd), the
+# model its TCSC ratings and studies were written for (`--dynamics full`: the standard models).
+dynamics: classical
 psse:
   raw: psse/kundur_two_area.raw
   dyr: psse/kundur_two_area.dyr
