@@ -8,6 +8,12 @@ ensemble with the text's controllers and weights (none, LQR, NMPC, coordinated) 
 predictive controller must beat, the package's Lyapunov damping law; plus the CCT at the three
 generator terminals. The result is one claims table per line, the CCTs and the TCSC-bus voltage
 range after clearing (tcsc_sim.routines.metrics.tcsc_bus_voltages).
+
+``--study rank`` (the default for every case but four_machine) ranks the candidate branches of any
+multimachine case — circuits (from, to, ckt), transformers and (unless ``--include-case-tcscs``)
+branches carrying one of the case's TCSCs skipped — by the sensitivity probe and the Lyapunov
+damping law's CCT gain over the contingencies (default: every generator terminal); see rank_runs
+and docs/tcsc-placement.md.
 """
 from __future__ import annotations
 
