@@ -10,10 +10,12 @@ from __future__ import annotations
 from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.parameter import Parameter
 
 from tcsc_ros.runtime import NodeConfigError, check_choice, run_node
 from tcsc_control.nodes.controller_node import ControllerNode
-from tcsc_sim.nodes.grid_params import float_param, int_param
+from tcsc_sim.nodes.grid_params import int_param
 
 # Which node parameters each policy's factory takes.
 POLICY_PARAMS: dict[str, tuple[str, ...]] = {
@@ -42,11 +44,16 @@ class CoordinatedControllerNode(ControllerNode):
     def declare_controller_parameters(self) -> None:
         self.declare_parameter('horizon', 4, int_param('prediction horizon (samples)', 1, 64))
         self.declare_parameter('max_iter', 10, int_param('complementary-DFP iterations per sample', 1, 1000))
-        self.declare_parameter('rho', 0.025, float_param('control weight ρ (> 0)', 1e-9, 1e9))
-        self.declare_parameter('v', [1.0, 1.0, 10.0],
-                               ParameterDescriptor(description='angle weights v_i (> 0), one per non-reference machine'))
-        self.declare_parameter('w', [100.0, 100.0, 100.0],
-                               ParameterDescriptor(description='angle-rate weights w_i (> 0), one per non-reference machine'))
+        # rho, v, w: unset = the controller's default for the case (the dissertation's weights on
+        # the four-machine case, per-machine / per-TCSC defaults on other grids)
+        self.declare_parameter('rho', Parameter.Type.DOUBLE,
+                               ParameterDescriptor(description='control weight ρ (> 0); unset: the case default'))
+        self.declare_parameter('v', Parameter.Type.DOUBLE_ARRAY,
+                               ParameterDescriptor(description='angle weights v_i (> 0), one per non-reference '
+                                                               'machine; unset: the case default'))
+        self.declare_parameter('w', Parameter.Type.DOUBLE_ARRAY,
+                               ParameterDescriptor(description='angle-rate weights w_i (> 0), one per non-reference '
+                                                               'machine; unset: the case default'))
         self.declare_parameter('minimizer_mode', 'clip',
                                ParameterDescriptor(description='clip | constrained'))
         self.declare_parameter('horizon_policy', 'fixed',
@@ -57,7 +64,12 @@ class CoordinatedControllerNode(ControllerNode):
             self.get_parameter('policy').value in POLICY_PARAMS else ()
         out: dict[str, Any] = {}
         for name in names:
-            value = self.get_parameter(name).value
+            try:
+                value = self.get_parameter(name).value
+            except ParameterUninitializedException:
+                continue
+            if name == 'rho' and not (isinstance(value, float) and 1e-9 <= value <= 1e9):
+                raise NodeConfigError(f'parameter rho must be a number in [1e-09, 1e+09], got {value!r}')
             if name in ('v', 'w'):
                 value = [float(x) for x in value]
                 if not value or min(value) <= 0:
