@@ -53,6 +53,7 @@ CONSOLE_SCRIPTS = [
     'tcsc_analyze = tcsc_control.bag.analyze:main',
     'tcsc_channel = tcsc_control.channel.channel_node:main',
     'tcsc_keystore = tcsc_ros.keystore:main',
+    'tcsc_state_estimator = tcsc_control.nodes.estimator_node:main',
 ]
 
 setup(

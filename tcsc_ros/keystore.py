@@ -44,6 +44,7 @@ from xml.sax.saxutils import escape
 ENCLAVE_ROOT = '/tcsc_wac'
 MEASUREMENTS = ('grid/rotor_angles', 'grid/rotor_speeds', 'grid/tcsc_phasors', 'grid/armature_currents')
 COMMAND = 'tcsc/susceptance_cmd'
+PMU_FRAMES = 'grid/pmu_frames'
 EVENTS = 'grid/events'
 CLOCK = '/clock'
 DIAGNOSTICS = '/diagnostics'
@@ -63,10 +64,12 @@ class NodePolicy:
 
 
 POLICIES: dict[str, NodePolicy] = {p.name: p for p in (
-    NodePolicy('tcsc_simulator', MEASUREMENTS + (EVENTS, CLOCK), (COMMAND,)),
+    NodePolicy('tcsc_simulator', MEASUREMENTS + (PMU_FRAMES, EVENTS, CLOCK), (COMMAND,)),
     NodePolicy('tcsc_coordinated_controller', (COMMAND, EVENTS), MEASUREMENTS + (CLOCK,)),
     NodePolicy('tcsc_stc_controller', (COMMAND, EVENTS), MEASUREMENTS + (CLOCK,)),
-    NodePolicy('tcsc_recorder', (), MEASUREMENTS + (COMMAND, EVENTS, CLOCK, DIAGNOSTICS)),
+    NodePolicy('tcsc_recorder', (), MEASUREMENTS + (PMU_FRAMES, COMMAND, EVENTS, CLOCK, DIAGNOSTICS)),
+    NodePolicy('tcsc_state_estimator', ('est/grid/rotor_angles', 'est/grid/rotor_speeds', EVENTS),
+               (PMU_FRAMES, COMMAND, CLOCK)),
     # the wide-area relay: plant-side measurements out to remote/, the remote command back in
     NodePolicy('tcsc_channel', tuple('remote/' + t for t in MEASUREMENTS[:3]) + (COMMAND, EVENTS),
                MEASUREMENTS[:3] + ('remote/' + COMMAND,)),

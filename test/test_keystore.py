@@ -85,13 +85,14 @@ def test_governance_encrypts_and_admits_no_unauthenticated_participant(keystore)
 def test_permissions_are_least_privilege(keystore):
     meas = {'rt/grid/rotor_angles', 'rt/grid/rotor_speeds', 'rt/grid/tcsc_phasors', 'rt/grid/armature_currents'}
     cmd, events, clock = 'rt/tcsc/susceptance_cmd', 'rt/grid/events', 'rt/clock'
+    pmu = 'rt/grid/pmu_frames'
 
     def data(topics: set[str]) -> set[str]:   # what is not node infrastructure
         return {t for t in topics if t.startswith('rt/') and t not in ('rt/rosout', 'rt/parameter_events',
                                                                          'rt/diagnostics')}
 
     sim = _enclave(keystore, 'tcsc_simulator') / 'permissions.xml'
-    assert data(_topics(sim, 'publish')) == meas | {events, clock}
+    assert data(_topics(sim, 'publish')) == meas | {pmu, events, clock}
     assert data(_topics(sim, 'subscribe')) == {cmd}
     for ctrl in ('tcsc_coordinated_controller', 'tcsc_stc_controller'):
         p = _enclave(keystore, ctrl) / 'permissions.xml'
@@ -99,7 +100,14 @@ def test_permissions_are_least_privilege(keystore):
         assert data(_topics(p, 'subscribe')) == meas | {clock}
     rec = _enclave(keystore, 'tcsc_recorder') / 'permissions.xml'
     assert data(_topics(rec, 'publish')) == set()                      # the recorder only subscribes
-    assert data(_topics(rec, 'subscribe')) == meas | {cmd, events, clock}
+    assert data(_topics(rec, 'subscribe')) == meas | {pmu, cmd, events, clock}
+    est = _enclave(keystore, 'tcsc_state_estimator') / 'permissions.xml'
+    assert data(_topics(est, 'publish')) == {'rt/est/grid/rotor_angles', 'rt/est/grid/rotor_speeds', events}
+    assert data(_topics(est, 'subscribe')) == {pmu, cmd, clock}
+    chan = _enclave(keystore, 'tcsc_channel') / 'permissions.xml'
+    assert data(_topics(chan, 'publish')) == {'rt/remote/grid/rotor_angles', 'rt/remote/grid/rotor_speeds',
+                                              'rt/remote/grid/tcsc_phasors', cmd, events}
+    assert data(_topics(chan, 'subscribe')) == (meas - {'rt/grid/armature_currents'}) | {'rt/remote/tcsc/susceptance_cmd'}
     assert 'rt/diagnostics' in _topics(rec, 'subscribe')
     # services: only the node's own parameter services, answered, never called
     assert all(t.startswith('rr/tcsc_simulator/') for t in _topics(sim, 'publish') if t.startswith('rr'))
