@@ -2,7 +2,6 @@
 estimates; bad PMU frames are counted, never fatal."""
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest

@@ -3,7 +3,6 @@ input, new runs, truth), the PMU stream and its wire fields, the placement optio
 simulator's relay-aware start condition."""
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
@@ -121,7 +120,7 @@ def test_placement_options_and_rates():
 
 
 def test_start_condition_with_a_relay():
-    sim, est, ctrl, rec = ('', 'tcsc_simulator'), ('', 'tcsc_state_estimator'), ('', 'ctrl'), ('', 'tcsc_recorder')
+    est, ctrl, rec = ('', 'tcsc_state_estimator'), ('', 'ctrl'), ('', 'tcsc_recorder')
     allow = lambda n, ns: n == 'ctrl'  # noqa: E731
     pmu_topic = ({est, rec}, 2, False)
     angles = ({est, rec}, 2, False)

@@ -168,7 +168,6 @@ def test_fast_objective_m_equals_criterion(case, variant):
 def test_fast_objective_m_gradient_by_differences(case, setups):
     st = setups[case]
     fast = FastObjectiveM(st.model, st.weights)
-    n, m = st.model.n, st.model.m
     dk = st.delta_s + 0.03
     fast.set_state(dk, dk - 0.002, np.tile(st.delta_s, (3, 1)))
     U = np.tile(0.3 * st.u_max + 0.1 * st.u_min, 3)

@@ -41,13 +41,12 @@ or unobservable.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from tcsc_sim.measurement.pmu import (PmuFrame, PmuPlacement, default_placement,
-                                      left_limit_topology)
+from tcsc_sim.measurement.pmu import (PmuFrame, PmuPlacement, default_placement)
 from tcsc_sim.sample import Sample
 
 METHODS = ('terminal', 'terminal-kcl', 'network', 'predicted', 'none')

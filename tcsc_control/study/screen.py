@@ -26,7 +26,6 @@ import csv
 import hashlib
 import io
 import json
-import math
 import os
 import sys
 import time
@@ -547,7 +546,7 @@ def _run(args: argparse.Namespace) -> int:
         res = run_screen(tasks, engine, files=files, progress=not args.json)
     except KeyboardInterrupt:
         where = ', '.join(f.path for f in files)
-        print(f'tcsc_study screen: interrupted' + (f'; finished rows are in {where} (rerun to resume)'
+        print('tcsc_study screen: interrupted' + (f'; finished rows are in {where} (rerun to resume)'
                                                    if where else ''), file=sys.stderr)
         return 130
     finally:

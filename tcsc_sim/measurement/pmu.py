@@ -38,8 +38,8 @@ Error model (seeded, off by default): ``PmuErrorModel`` per C37.118.1 class P or
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
-from typing import Any, Iterable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -327,7 +327,6 @@ class FullNetwork:
         if base is None:
             faulted, out = topo
             Y = self._aug(self.case, self.op, out_of_service=out)
-            nG = self.nG
             grounded = {self.idx[b] for b in faulted}
             passive = [i for i in range(self.N) if i not in grounded]
             base = (Y, passive, out)

@@ -96,7 +96,7 @@ def main() -> int:
         rows.append(('ieee39 gen-terminal CCT screen (none/lqr/coordinated, 1 ms)',
                      ieee if isinstance(ieee, str) else
                      f'{ieee[1]:.1f} s ({ieee[0]} tasks, {ieee[2]} errors)', '', 'report'))
-    print(f'| measurement | value | speed-up | target |\n|---|---|---|---|')
+    print('| measurement | value | speed-up | target |\n|---|---|---|---|')
     for r in rows:
         print('| ' + ' | '.join(r) + ' |')
     print(f'\nserial CPU time {cpu_serial:.1f} s of {t_serial:.1f} s wall; load average '
