@@ -17,7 +17,9 @@ from __future__ import annotations
 import math
 import re
 import struct
+from array import array
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any, Sequence
 
 import numpy as np
@@ -132,6 +134,14 @@ def pmu_channel_name(kind: str, key: Sequence[Any]) -> str:
     """The label name of a metered current: ('generator', (g,)) -> 'gen<g>', ('branch', (a, b, ckt))
     -> 'line<a>_<b>_<ckt>' (a < b as the circuit key has them). MalformedMessage if it cannot be
     written as a label (circuit ids must be alphanumeric)."""
+    try:
+        return _channel_name(kind, tuple(key))
+    except TypeError:   # an unhashable key: no cache
+        return _channel_name.__wrapped__(kind, tuple(key))
+
+
+@lru_cache(maxsize=1024)
+def _channel_name(kind: str, key: tuple) -> str:
     if kind == 'generator':
         name = f'gen{int(key[0])}'
     elif kind == 'branch':
@@ -211,28 +221,39 @@ def encode(spec: TopicSpec, t_s: float, sample: int, values: Sequence[float] | n
     a node never publishes what its peers would reject. ``auth`` (a msg_defs.auth.Tagger) appends
     the authentication trailer. ``channels`` (topics with ``channel_labels`` only): per item a
     sequence of (channel name, value, ...) written after the item's fixed part.
+
+    Hot path (every sample of every topic, issue 21): one numpy conversion, the finiteness check
+    on the Python floats the message needs anyway, and the layout label from a cache.
     """
     flat = np.asarray(values, dtype=float).reshape(-1)
-    if flat.size == 0 or flat.size % spec.width:
+    size = flat.size
+    if size == 0 or size % spec.width:
         raise MalformedMessage(
-            f'{spec.name}: {flat.size} values is not a positive multiple of {spec.width} per item')
-    n_items = flat.size // spec.width
-    ids = list(range(1, n_items + 1)) if item_ids is None else [int(i) for i in item_ids]
+            f'{spec.name}: {size} values is not a positive multiple of {spec.width} per item')
+    n_items = size // spec.width
+    ids = tuple(range(1, n_items + 1)) if item_ids is None else tuple([int(i) for i in item_ids])
     if len(ids) != n_items:
         raise MalformedMessage(f'{spec.name}: {len(ids)} item ids for {n_items} items')
-    if not (math.isfinite(t_s) and np.all(np.isfinite(flat))):
+    body = flat.tolist()
+    if not (math.isfinite(t_s) and _all_finite(body)):
         raise MalformedMessage(f'{spec.name}: refusing to encode non-finite values')
     if spec.channel_labels or channels is not None:
         label, data = _channelled_body(spec, float(t_s), sample, flat, ids, channels)
         return _message(spec, label, data, auth)
-    key = (spec.name, tuple(ids))
+    key = (spec.name, ids)
     label = _ENCODED_LABELS.get(key)
     if label is None:
         label = LABEL_SEPARATOR.join(list(HEADER_LABELS) + spec.labels(ids))
         if len(_ENCODED_LABELS) < 1024:
             _ENCODED_LABELS[key] = label
-    data = [float(t_s), float(sample)] + flat.tolist()
+    data = [float(t_s), float(sample)]
+    data += body
     return _message(spec, label, data, auth)
+
+
+def _all_finite(values: list[float]) -> bool:
+    """All elements finite (plain Python: numpy's per-call cost dominates short messages)."""
+    return all(map(math.isfinite, values)) if len(values) < 256 else bool(np.all(np.isfinite(values)))
 
 
 def _message(spec: TopicSpec, label: str, data: list[float], auth: Any) -> Float64MultiArray:
@@ -243,11 +264,16 @@ def _message(spec: TopicSpec, label: str, data: list[float], auth: Any) -> Float
     msg = Float64MultiArray()
     msg.layout.dim = [MultiArrayDimension(label=label, size=n, stride=n)]
     msg.layout.data_offset = 0
-    msg.data = data
+    msg.data = array('d', data)
     return msg
 
 
-def _channelled_body(spec: TopicSpec, t_s: float, sample: int, flat: np.ndarray, ids: list[int],
+#: Layout labels of channelled messages already built (and checked) by encode, keyed by the
+#: topic, the item numbers and each item's channel names (a hot-path cache; bounded).
+_CHANNELLED_LABELS: dict[tuple[str, tuple[int, ...], tuple[tuple[str, ...], ...]], str] = {}
+
+
+def _channelled_body(spec: TopicSpec, t_s: float, sample: int, flat: np.ndarray, ids: Sequence[int],
                      channels) -> tuple[str, list[float]]:
     """Label and data of a message of a topic with channels (encode's checks included)."""
     if not spec.channel_labels:
@@ -256,6 +282,36 @@ def _channelled_body(spec: TopicSpec, t_s: float, sample: int, flat: np.ndarray,
     chans = [()] * len(ids) if channels is None else [tuple(c) for c in channels]
     if len(chans) != len(ids):
         raise MalformedMessage(f'{spec.name}: channels for {len(chans)} items, {len(ids)} items')
+    key = (spec.name, tuple(ids), tuple(tuple(str(ch[0]) for ch in row) for row in chans))
+    label = _CHANNELLED_LABELS.get(key)
+    if label is None:   # first message of this layout: every check, in order, and the label
+        label, data = _channelled_body_checked(spec, t_s, sample, flat, list(ids), chans)
+        if len(_CHANNELLED_LABELS) < 1024:
+            _CHANNELLED_LABELS[key] = label
+        return label, data
+    # a known layout: ids and channel names were valid; the counts and the values are checked
+    head = flat.reshape(len(ids), w)
+    data = [t_s, float(sample)]
+    decoded = []
+    for j, head_row in enumerate(head.tolist()):
+        data += head_row
+        row = []
+        for ch in chans[j]:
+            vals = [float(v) for v in ch[1:]]
+            if len(vals) != cw:
+                raise MalformedMessage(f'{spec.name}: channel {str(ch[0])!r} needs {cw} values, got {len(vals)}')
+            if not _all_finite(vals):
+                raise MalformedMessage(f'{spec.name}: refusing to encode non-finite values')
+            data += vals
+            row.append((str(ch[0]), *vals))
+        decoded.append(tuple(row))
+    _check_values(spec, head, tuple(decoded))
+    return label, data
+
+
+def _channelled_body_checked(spec: TopicSpec, t_s: float, sample: int, flat: np.ndarray, ids: list[int],
+                             chans: list[tuple]) -> tuple[str, list[float]]:
+    w, cw = spec.width, len(spec.channel_labels)
     if any(b <= a for a, b in zip(ids, ids[1:])) or min(ids) < 1:
         raise MalformedMessage(f'{spec.name}: item numbers must be >= 1 and increase, got {ids}')
     labels = list(HEADER_LABELS)

@@ -107,6 +107,46 @@ def test_encode_refuses_bad_values():
         encode(msg_defs.TCSC_PHASORS, 0.0, 0, [1.0, 2.0, 3.0])
 
 
+def _plain_message(label: str, data: list[float]) -> Float64MultiArray:
+    """The message built the obvious way (the reference for encode's fast path)."""
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=label, size=len(data), stride=len(data))]
+    msg.layout.data_offset = 0
+    msg.data = [float(x) for x in data]
+    return msg
+
+
+def test_encode_fast_path_gives_the_plain_wire_bytes():
+    """encode (cached labels, no per-element numpy) serializes to exactly the bytes of a message
+    built element by element, on the first (uncached) and later (cached) calls, plain and
+    channelled; the cached channelled path still refuses bad channels (issue 21)."""
+    from rclpy.serialization import serialize_message
+
+    angles = np.array([0.25, -1.5, 3.0])
+    for _ in range(2):
+        got = encode(msg_defs.ROTOR_ANGLES, 0.05, 3, angles, (2, 3, 4))
+        ref = _plain_message('t_s,sample,delta_2_rad,delta_3_rad,delta_4_rad', [0.05, 3, *angles])
+        assert serialize_message(got) == serialize_message(ref)
+    blocks = [(7, [1.01, 0.2, 60.0, 0.0, 0.0], [('generator', (2,), 3.5, -0.1)]),
+              (3, [0.98, -0.3, 59.9, 0.1, 0.0], [])]
+    label = ('t_s,sample,pmu3_v_pu,pmu3_v_angle_rad,pmu3_freq_hz,pmu3_rocof_hz_s,pmu3_stat,'
+             'pmu7_v_pu,pmu7_v_angle_rad,pmu7_freq_hz,pmu7_rocof_hz_s,pmu7_stat,pmu7_gen2_i_pu,pmu7_gen2_i_angle_rad')
+    data = [1.0, 60, 0.98, -0.3, 59.9, 0.1, 0.0, 1.01, 0.2, 60.0, 0.0, 0.0, 3.5, -0.1]
+    for _ in range(2):
+        got = msg_defs.encode_pmu_frames(1.0, 60, blocks)
+        assert serialize_message(got) == serialize_message(_plain_message(label, data))
+    bad = [(7, [1.01, 0.2, 60.0, 0.0, 0.0], [('generator', (2,), math.inf, -0.1)]), blocks[1]]
+    with pytest.raises(MalformedMessage, match='non-finite'):
+        msg_defs.encode_pmu_frames(1.0, 60, bad)
+    short = [(7, [1.01, 0.2, 60.0, 0.0, 0.0], [('gen2', 3.5)]), (3, blocks[1][1], [])]
+    with pytest.raises(MalformedMessage, match='needs 2 values'):
+        encode(msg_defs.PMU_FRAMES, 1.0, 60, [x for b in sorted(short) for x in b[1]], (3, 7),
+               channels=[[], [('gen2', 3.5)]])
+    with pytest.raises(MalformedMessage, match='angle'):
+        msg_defs.encode_pmu_frames(1.0, 60, [(7, [1.01, 4.0, 60.0, 0.0, 0.0], [('generator', (2,), 3.5, -0.1)]),
+                                             blocks[1]])
+
+
 def test_topic_names_are_relative():
     for name in msg_defs.TOPICS:
         assert not name.startswith('/'), name

@@ -67,7 +67,7 @@ def across_processes(duration: float, record: bool, mode: str = 'lockstep', poli
 
     with tempfile.TemporaryDirectory() as tmp:
         argv = ['--duration', str(duration), '--mode', mode, '--controller', policy, '--out', tmp,
-                '--domain-id', '91', '--timeout', str(duration * 3 + 120)]
+                '--domain-id', os.environ.get('ROS_DOMAIN_ID', '91'), '--timeout', str(duration * 3 + 120)]
         if not record:
             argv.append('--no-record')
         summary = run(build_parser().parse_args(argv))
