@@ -34,7 +34,7 @@ import numpy as np
 
 from tcsc_sim.events import (Fault, MechanicalPowerModulation, ParameterOverride, Scenario,
                              ScenarioError, Topology, VoltageModulation)
-from tcsc_sim.plants.integrators import classical_advance, classical_advance_numpy, get_tableau
+from tcsc_sim.plants.integrators import FusedClassicalRK, classical_advance, get_tableau
 from tcsc_sim.grid.network import (NetworkError, PSPNetwork, build_psp_network, line_admittance_of,
                               operating_conditions)
 from tcsc_sim.sample import Sample
@@ -44,7 +44,9 @@ if TYPE_CHECKING:
 
 PARAMETER_NAMES = ('D', 'M', 'Pm', 'E')
 _TIME_TOL = 1e-9
-_PY_BACKEND_MAX_GEN = 12
+#: up to this many machines the generated plain-Python integrator is faster than the numpy one
+#: (bench_real_grids: 4 machines 11 ms against 22 ms per 600 RK6 steps, 10 machines 45 against 23)
+_PY_BACKEND_MAX_GEN = 7
 #: below this many machines the per-sample outputs (Pe, TCSC bus phasors) are summed in plain
 #: complex arithmetic (the four-machine outputs, bit for bit as before); from it on numpy is cheaper
 _LIST_OUTPUT_MAX_GEN = 8
@@ -61,7 +63,7 @@ class ClassicalMultimachineSimulator:
     * ``substeps``: integration steps per control interval (default 1; an interval split by an
       event gets proportionally many per segment, at least one);
     * ``method``: 'rk6' (default, Butcher's 7-stage 6th order) or 'rk4';
-    * ``backend``: 'auto' (plain Python up to 12 machines, else numpy), 'python' or 'numpy';
+    * ``backend``: 'auto' (plain Python up to 7 machines, else numpy), 'python' or 'numpy';
     * ``transconductances``: True; False zeroes every G of the plant network (design-model
       studies) and takes Pm from that network so that the start is still an equilibrium.
     """
@@ -114,6 +116,9 @@ class ClassicalMultimachineSimulator:
         self.backend = backend
         if backend == 'python':
             self._advance = classical_advance(n, self.tableau.name)
+        else:
+            self._stepper = FusedClassicalRK(self.tableau, self.omega_b, self.E, self.Pm0, self.D,
+                                             self.M)
         timeline = self.scenario.topology_timeline()
         self._switch = [t for t, _ in timeline[1:]]
         self._epochs = [self._topo_key(topo) for _, topo in timeline[1:]]
@@ -211,8 +216,11 @@ class ClassicalMultimachineSimulator:
                 self._yred.clear()
             model = self._topo_models.get(topo)
             if model is None:
-                model = _TopologyModel(self.network(topo), self.E, self.Pm0, self.D, self.M,
-                                       self.omega_b, self.n_tcsc, self.backend == 'python')
+                if self.backend == 'python':
+                    params = _python_parameters(self.E, self.Pm0, self.D, self.M, self.omega_b)
+                else:
+                    params = self._stepper.network
+                model = _TopologyModel(self.network(topo), self.n_tcsc, params)
                 self._topo_models[topo] = model
             val = model.at(u)
             self._yred[key] = val
@@ -236,11 +244,8 @@ class ClassicalMultimachineSimulator:
         if self.backend == 'python':
             self._d, self._s = self._advance(self._d, self._s, n, h, Y)
         else:
-            d, s = classical_advance_numpy(np.asarray(self._d), np.asarray(self._s), n, h, Y,
-                                           self.E, self.Pm0, self.D, self.M, self.omega_b,
-                                           self.tableau,
-                                           self._pm_of_t if self._pm_mods else None, t0)
-            self._d, self._s = d.tolist(), s.tolist()
+            self._d, self._s = self._stepper.advance(self._d, self._s, n, h, Y,
+                                                     self._pm_of_t if self._pm_mods else None, t0)
 
     # ------------------------------------------------------------------ API
     def reset(self) -> Sample:
@@ -290,7 +295,7 @@ class ClassicalMultimachineSimulator:
         d = self._d
         dref = d[self.ref]
         rel_l = [d[i] - dref for i in self.others]
-        _, Y, W, Yl, Wl = self._reduced(self._topo, self._u)
+        _, _, _, Yl, Wl, YW = self._reduced(self._topo, self._u)
         if Yl is not None:          # small systems: plain complex arithmetic beats numpy calls
             rect = cmath.rect
             e = [rect(Ei, di) for Ei, di in zip(self._E_list, d)]
@@ -309,8 +314,10 @@ class ClassicalMultimachineSimulator:
                 V.append(acc)
         else:
             ea = self.E * np.exp(1j * np.array(d))
-            pe = (np.conj(ea) * (Y @ ea)).real
-            V = (W @ ea).tolist()
+            yw = YW @ ea
+            nG = len(d)
+            pe = (np.conj(ea) * yw[:nG]).real
+            V = yw[nG:].tolist()
         extra: dict[str, float] = {}
         rows = []
         u = self._u.tolist()
@@ -385,11 +392,11 @@ class _TopologyModel:
     exact for any u (no iteration); only an m x m solve per new command.
     """
 
-    def __init__(self, net: PSPNetwork, E, Pm, D, M, omega_b: float, n_tcsc: int,
-                 pack: bool) -> None:
+    def __init__(self, net: PSPNetwork, n_tcsc: int, params) -> None:
+        """``params(Yred)``: the integrator's parameters of a reduced admittance."""
         nG = net.Yr1.shape[0]
         self.m = n_tcsc
-        self.pack = pack
+        self.params = params
         self.nG = nG
         nT = net.Yr4_0.shape[0]
         self.W0 = np.zeros((2 * n_tcsc, nG), dtype=complex)
@@ -417,39 +424,52 @@ class _TopologyModel:
         else:
             self.Y0 = net.Yr1.copy()
             self.active = False
-        self.E = np.asarray(E, dtype=float)
-        self.EE = np.outer(self.E, self.E)
-        self.iu = np.triu_indices(nG, 1)
-        self.Pm = np.asarray(Pm, dtype=float)
-        self.head = np.concatenate([np.zeros(nG), np.asarray(D, float), 1.0 / np.asarray(M, float),
-                                    [float(omega_b)]])
+        self._C_list = self.C.tolist() if self.active else []
+        # Yred and W stacked: one product per new command
+        self.YW0 = np.vstack([self.Y0, self.W0])
+        self.PR = np.vstack([self.P, self.R]) if self.active else None
 
-    def _pack(self, Y: np.ndarray) -> tuple:
-        K = self.EE * Y
-        out = np.empty(self.head.size + 2 * len(self.iu[0]))
-        out[:self.head.size] = self.head
-        out[:self.nG] = self.Pm - np.diag(K).real
-        pairs = K[self.iu]
-        out[self.head.size::2] = pairs.real
-        out[self.head.size + 1::2] = pairs.imag
-        return tuple(out.tolist())
+    def _woodbury_factor(self, u: list[float]) -> np.ndarray:
+        """S(u) = (I + diag(ju) C)^-1 diag(ju)."""
+        m = self.m
+        ju = [1j * x for x in u]
+        C = self._C_list
+        if m == 1:
+            return np.array([[ju[0] / (1.0 + ju[0] * C[0][0])]])
+        a = [[(1.0 if i == j else 0.0) + ju[i] * C[i][j] for j in range(m)] for i in range(m)]
+        if m <= 3:
+            return _small_inverse(a) * np.array(ju)
+        return np.linalg.solve(np.array(a), np.diag(ju))
 
     def at(self, u: np.ndarray) -> tuple:
-        if self.active and np.any(u):
-            ju = 1j * u
-            if self.m == 1:
-                S = np.array([[ju[0] / (1.0 + ju[0] * self.C[0, 0])]])
-            elif self.m <= 3:
-                S = _small_inverse((np.eye(self.m) + ju[:, None] * self.C).tolist()) * ju
-            else:
-                S = np.linalg.solve(np.eye(self.m) + ju[:, None] * self.C, np.diag(ju))
-            SQ = S @ self.Q
-            Y = self.Y0 + self.P @ SQ
-            W = self.W0 + self.R @ SQ
+        """(integrator parameters, Yred, W, Yred and W as lists (small systems) or None, [Yred; W])."""
+        ul = u.tolist()
+        if self.active and any(ul):
+            YW = self.YW0 + self.PR @ (self._woodbury_factor(ul) @ self.Q)
+            Y, W = YW[:self.nG], YW[self.nG:]
         else:
-            Y, W = self.Y0, self.W0
-        if self.pack:      # plain-Python copies for the per-sample outputs of small systems
-            if self.nG < _LIST_OUTPUT_MAX_GEN:
-                return self._pack(Y), Y, W, Y.tolist(), W.tolist()
-            return self._pack(Y), Y, W, None, None
-        return Y, Y, W, None, None
+            YW, Y, W = self.YW0, self.Y0, self.W0
+        if self.nG < _LIST_OUTPUT_MAX_GEN:     # plain-Python copies for the per-sample outputs
+            return self.params(Y), Y, W, Y.tolist(), W.tolist(), YW
+        return self.params(Y), Y, W, None, None, YW
+
+
+def _python_parameters(E, Pm, D, M, omega_b: float):
+    """Yred -> the flat parameter tuple of ``integrators.classical_advance``."""
+    E = np.asarray(E, dtype=float)
+    EE = np.outer(E, E)
+    iu = np.triu_indices(len(E), 1)
+    Pm = np.asarray(Pm, dtype=float)
+    head = np.concatenate([np.zeros(len(E)), np.asarray(D, float), 1.0 / np.asarray(M, float),
+                           [float(omega_b)]])
+
+    def pack(Y: np.ndarray) -> tuple:
+        K = EE * Y
+        out = np.empty(head.size + 2 * len(iu[0]))
+        out[:head.size] = head
+        out[:len(E)] = Pm - np.diag(K).real
+        pairs = K[iu]
+        out[head.size::2] = pairs.real
+        out[head.size + 1::2] = pairs.imag
+        return tuple(out.tolist())
+    return pack

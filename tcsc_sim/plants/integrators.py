@@ -6,6 +6,7 @@
   swing equations with a fixed reduced admittance (u held constant over a control interval, fixed
   topology). For 4-machine-sized systems plain floats beat numpy calls by a large factor; the
   generated function is cached per (number of machines, tableau).
+* ``FusedClassicalRK``: the same integration in numpy, six array calls per stage, for larger systems.
 
 Swing equations integrated (every machine, the reference included; s = omega - 1):
     d delta_i/dt = omega_b s_i
@@ -154,21 +155,102 @@ def classical_advance(n_gen: int, tableau_name: str = 'rk4') -> Callable:
     return ns['advance']
 
 
-def classical_advance_numpy(d: np.ndarray, s: np.ndarray, nsteps: int, h: float, Yred: np.ndarray,
-                            E: np.ndarray, Pm: np.ndarray, D: np.ndarray, M: np.ndarray,
-                            omega_b: float, tableau: Tableau = RK4,
-                            pm_of_t: Callable[[float], np.ndarray] | None = None,
-                            t0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Vectorized version for large systems (Pe = Re{conj(z) (Y z)}, z = E e^{j delta})."""
-    n = len(E)
-    invM = 1.0 / M
+class FusedClassicalRK:
+    """Explicit RK integration of the swing equations with six numpy calls per stage (the numpy
+    backend: from about eight machines on it beats the generated Python integrator, and its cost
+    grows with the matrix products only).
 
-    def f(t: float, x: np.ndarray) -> np.ndarray:
-        dd, ss = x[:n], x[n:]
-        z = E * np.exp(1j * dd)
-        pe = (np.conj(z) * (Yred @ z)).real
-        pm = Pm if pm_of_t is None else pm_of_t(t)
-        return np.concatenate([omega_b * ss, (pm - pe - D * ss) * invM])
+    Work vector w = [delta; s; g; p] (delta, s, p: n entries, g: 2n). One stage is
+        w[:2n] = [1, h a_s1, ..] . [X; k_1; ..]             (the stage state, one product)
+        b      = [cos delta; sin delta]
+        g      = (Mb b) * b,   Mb = diag(1/M, 1/M) [[G', -B'], [B', G']]
+        k_s    = L w,          L = [[0, wb I, 0, 0, 0], [0, -D/M, -I, -I, I]]
+    with G' + jB' = E_i E_j Yred_ij off the diagonal and p = (Pm - E_i^2 G_ii)/M, so that
+    k_s = [wb s; (Pm - Pe - D s)/M] with Pe of (2.56):
+    c_i sum_j (G'c_j - B's_j) + s_i sum_j (G's_j + B'c_j) = sum_j G' cos d_ij + B' sin d_ij.
+    Not re-entrant (one work space per instance).
+    """
 
-    x = integrate_fixed(f, t0, np.concatenate([d, s]), t0 + nsteps * h, nsteps, tableau)
-    return x[:n], x[n:]
+    def __init__(self, tableau: Tableau, omega_b: float, E: np.ndarray, Pm: np.ndarray,
+                 D: np.ndarray, M: np.ndarray) -> None:
+        n = len(M)
+        self.n = n
+        self.tableau = tableau
+        self.iM = 1.0 / np.asarray(M, float)
+        n2 = 2 * n
+        L = np.zeros((n2, 5 * n))
+        L[:n, n:n2] = float(omega_b) * np.eye(n)
+        L[n:, n:n2] = -np.diag(np.asarray(D, float) * self.iM)
+        L[n:, n2:n2 + n] = -np.eye(n)
+        L[n:, n2 + n:2 * n2] = -np.eye(n)
+        L[n:, 2 * n2:] = np.eye(n)
+        self.L = L
+        S = tableau.stages
+        K = self._K = np.zeros((S + 1, n2))              # rows: X, k_1 .. k_S
+        w = self._w = np.zeros(5 * n)
+        b = self._b = np.empty(n2)
+        self._tmp = np.empty(n2)
+        self._rows: dict[float, tuple[list[np.ndarray], np.ndarray]] = {}
+        # views made once (a slice costs as much as a small array operation)
+        self._stage_views = [(K[:st + 1], K[st + 1]) for st in range(S)]
+        self._wx, self._wd, self._wg, self._wp = w[:n2], w[:n], w[n2:2 * n2], w[2 * n2:]
+        self._bc, self._bs = b[:n], b[n:]
+        self._Xd, self._Xs = K[0, :n], K[0, n:]
+        # Mb from the interleaved (Re, Im) view of E_iE_j Yred_ij / M_i: [[G, -B], [B, G]]
+        E = np.asarray(E, float)
+        self._EEoff = np.outer(E, E) * ~np.eye(n, dtype=bool) * self.iM[:, None]
+        self._E2iM = E * E * self.iM
+        self._PmiM = np.asarray(Pm, float) * self.iM
+        i, j = np.meshgrid(np.arange(n), np.arange(n), indexing='ij')
+        re, im = 2 * (i * n + j), 2 * (i * n + j) + 1
+        self._mb_index = np.block([[re, im], [im, re]])
+        one = np.ones((n, n))
+        self._mb_sign = np.block([[one, -one], [one, one]])
+
+    def network(self, Yred: np.ndarray) -> tuple:
+        """The per-network data (Mb, p, E_i^2 G_ii / M_i) of a reduced admittance."""
+        Kv = (self._EEoff * Yred).view(float).reshape(-1)
+        gd = Yred.diagonal().real * self._E2iM
+        return Kv[self._mb_index] * self._mb_sign, self._PmiM - gd, gd
+
+    def _coefficients(self, h: float) -> tuple[list[np.ndarray], np.ndarray]:
+        rows = self._rows.get(h)
+        if rows is None:
+            if len(self._rows) > 64:
+                self._rows.clear()
+            tab = self.tableau
+            st_rows = [np.concatenate([[1.0], np.asarray(a, float) * h]) for a in tab.a]
+            rows = (st_rows, np.concatenate([[1.0], np.asarray(tab.b) * h]))
+            self._rows[h] = rows
+        return rows
+
+    def advance(self, d, s, nsteps: int, h: float, net: tuple,
+                pm_of_t: Callable[[float], np.ndarray] | None = None,
+                t0: float = 0.0) -> tuple[list[float], list[float]]:
+        """(delta, s) after nsteps steps of h from (d, s) on the network ``net`` (``network``);
+        ``pm_of_t``: time-varying mechanical power (then the p block is set at every stage)."""
+        Mb, p, gd = net
+        K, w, b, X = self._K, self._w, self._b, self._K[0]
+        self._Xd[:] = d
+        self._Xs[:] = s
+        wx, wd, wg, wp = self._wx, self._wd, self._wg, self._wp
+        wp[:] = p
+        bc, bs = self._bc, self._bs
+        st_rows, brow = self._coefficients(h)
+        stages = list(zip(st_rows, self._stage_views))
+        L, tmp = self.L, self._tmp
+        mm, cos, sin, mul = np.matmul, np.cos, np.sin, np.multiply
+        c, iM = self.tableau.c, self.iM
+        for k in range(nsteps):
+            for st, (row, (prefix, out)) in enumerate(stages):
+                if pm_of_t is not None:
+                    wp[:] = pm_of_t(t0 + k * h + c[st] * h) * iM - gd
+                mm(row, prefix, out=wx)
+                cos(wd, out=bc)
+                sin(wd, out=bs)
+                mm(Mb, b, out=wg)
+                mul(wg, b, out=wg)
+                mm(L, w, out=out)
+            mm(brow, K, out=tmp)
+            X[:] = tmp
+        return self._Xd.tolist(), self._Xs.tolist()
