@@ -54,6 +54,8 @@ CONSOLE_SCRIPTS = [
     'tcsc_channel = tcsc_control.channel.channel_node:main',
     'tcsc_keystore = tcsc_ros.keystore:main',
     'tcsc_state_estimator = tcsc_control.nodes.estimator_node:main',
+    'tcsc_pmu_server = tcsc_control.nodes.pmu_server_node:main',
+    'tcsc_pdc_client = tcsc_control.nodes.pdc_client_node:main',
 ]
 
 setup(

@@ -211,6 +211,8 @@ class PdcClient:
                 self._end('receive_errors', 'warning', f'receive failed: {exc}')
             now = time.monotonic()
             if chunk == b'':
+                if self._stop.is_set():
+                    return delivered
                 if buf:
                     self._bad(Reason.TRUNCATED, f'peer closed mid-frame ({len(buf)} bytes of a '
                                                 'frame received)')
