@@ -212,3 +212,78 @@ def test_against_an_independent_reference_solution(case):
         d, _ = sim.state
         assert np.max(np.abs((d[1:] - d[0]) - (ref[1:] - ref[0]))) < tol
         assert np.max(np.abs(tr.rel_angles_rad[-1] - (ref[1:] - ref[0]))) < tol
+
+
+# ----------------------------------------------------------------------------- ieee39 (numpy backend)
+class _Dither:
+    """u_k = 0.1 u_max sin(0.7 k + l): a new command at every sample (as bench_real_grids)."""
+
+    def __init__(self, sim):
+        self.sim, self.k = sim, 0
+
+    def reset(self):
+        self.k = 0
+
+    def compute(self, sample):
+        self.k += 1
+        return 0.1 * self.sim.u_max * np.sin(0.7 * self.k + np.arange(self.sim.n_tcsc))
+
+    def diagnostics(self):
+        return {}
+
+
+def test_ieee39_default_backend_converged_with_u_changing_every_sample():
+    """The benchmark's setting (ieee39, 10 s at 1-cycle sampling, default RK6 x1, the numpy backend):
+    halving the step changes the angles by < 1e-6 rad, with u fixed and with u changing."""
+    scen = Scenario((Fault.cycles(16, 4),), 10.0)
+    for ctrl in (None, _Dither):
+        runs = []
+        for substeps in (1, 2):
+            sim = make_simulator('ieee39', scen, substeps=substeps)
+            assert sim.backend == 'numpy'
+            runs.append(run_closed_loop(sim, ctrl(sim) if ctrl else None))
+        assert runs[0].stable
+        assert np.max(np.abs(runs[0].rel_angles_rad - runs[1].rel_angles_rad)) < 1e-6
+
+
+def test_ieee39_with_u_changing_against_an_independent_integration():
+    """Full augmented network solved at every RHS call (u held per interval) + scipy DOP853 vs the
+    default simulator (PSP / Woodbury per command / fused numpy RK6), a fault and a new u per sample;
+    and the numpy and Python backends agree to round-off."""
+    from scipy.integrate import solve_ivp
+
+    from tcsc_sim.grid.network import full_bus_voltages, operating_conditions
+
+    c = load_case('ieee39')
+    op = operating_conditions(c)
+    E, Pm = np.abs(op.E), op.Pm
+    M = np.array([g.M for g in c.generators])
+    D = np.array([g.D for g in c.generators])
+    n = c.n_gen
+    scen = Scenario((Fault.cycles(16, 4),), 1.0)
+    sim = make_simulator(c, scen)
+    tr = run_closed_loop(sim, _Dither(sim))
+    h = sim.h_s
+    x = np.concatenate([np.angle(op.E), np.zeros(n)])
+    ref = [x[:n]]
+    for k in range(len(tr.t_s) - 1):
+        u = tr.u_pu[k]
+        faulted = 16 if k < 4 else None
+
+        def f(t, x, u=u, faulted=faulted):
+            d, s = x[:n], x[n:]
+            _, I = full_bus_voltages(c, d, u, faulted_bus=faulted, op=op)
+            pe = (E * np.exp(1j * d) * np.conj(I)).real
+            return np.concatenate([c.omega_b * s, (Pm - pe - D * s) / M])
+        x = solve_ivp(f, (k * h, (k + 1) * h), x, method='DOP853', rtol=1e-12, atol=1e-13).y[:, -1]
+        ref.append(x[:n])
+    ref = np.array(ref)
+    others = [i for i in range(n) if i != c.reference]
+    rel = ref[:, others] - ref[:, [c.reference]]
+    assert np.max(np.abs(tr.u_pu[1:-1] - tr.u_pu[:-2])) > 0.1          # u does change
+    assert np.max(np.abs(tr.rel_angles_rad - tr.rel_angles_rad[0])) > 0.05
+    err = np.max(np.abs(tr.rel_angles_rad - rel))
+    print(f"ieee39, u changing: max |simulator - DOP853| = {err:.1e} rad")
+    assert err < 1e-7
+    py = make_simulator(c, scen, backend='python')
+    assert np.max(np.abs(run_closed_loop(py, _Dither(py)).rel_angles_rad - tr.rel_angles_rad)) < 1e-12

@@ -52,10 +52,6 @@ _PY_BACKEND_MAX_GEN = 7
 _LIST_OUTPUT_MAX_GEN = 8
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 class ClassicalMultimachineSimulator:
     """Step API (tcsc_sim.simulator.Simulator) for a classical multimachine case.
 
@@ -255,20 +251,22 @@ class ClassicalMultimachineSimulator:
         self._d = (self.delta0 + self.angle_offset_rad).tolist()
         self._s = [0.0] * self.case.n_gen
         self._u = np.zeros(self.n_tcsc)
+        self._cmd_in: list[float] | None = None    # the last command given, clamped, as an array
         self._topo = self._topo_initial
         self.lost_synchronism_at_s: float | None = None
         self._rel0 = [self._d[i] - self._d[self.ref] for i in self.others]
         return self._sample()
 
     def step(self, u) -> Sample:
-        u = np.asarray(u, dtype=float).reshape(self.n_tcsc)
-        ul = u.tolist()
-        if not all(math.isfinite(x) for x in ul):
-            raise ValueError(f'TCSC command must be finite, got {ul}')
-        cl = [min(max(x, lo), hi) for x, lo, hi in zip(ul, self._umin_l, self._umax_l)]
-        if cl != ul:
+        ul = np.asarray(u, dtype=float).reshape(self.n_tcsc).tolist()
+        if ul != self._cmd_in:                 # a new command (NaN never equals: always checked)
+            if not all(math.isfinite(x) for x in ul):
+                raise ValueError(f'TCSC command must be finite, got {ul}')
+            cl = [min(max(x, lo), hi) for x, lo, hi in zip(ul, self._umin_l, self._umax_l)]
+            self._cmd_in, self._cmd_clamped, self._cmd = ul, cl != ul, np.array(cl)
+        if self._cmd_clamped:
             self.clamped_commands += 1
-        uc = np.array(cl)
+        uc = self._cmd
         t_a = self.k * self.h_s
         t_b = (self.k + 1) * self.h_s
         cuts = [t_a] + [t for t in self._switch if t_a + _TIME_TOL < t < t_b - _TIME_TOL] + [t_b]
@@ -314,7 +312,7 @@ class ClassicalMultimachineSimulator:
                 V.append(acc)
         else:
             ea = self.E * np.exp(1j * np.array(d))
-            yw = YW @ ea
+            yw = np.dot(YW, ea)
             nG = len(d)
             pe = (np.conj(ea) * yw[:nG]).real
             V = yw[nG:].tolist()
@@ -322,18 +320,22 @@ class ClassicalMultimachineSimulator:
         rows = []
         u = self._u.tolist()
         phase = cmath.phase
+        pi, tau = math.pi, 2.0 * math.pi
         for k, (kp, kq) in enumerate(self._flow_keys):
             vf, vt = V[2 * k], V[2 * k + 1]
             af, at = abs(vf), abs(vt)
-            rows.append((af, _wrap(phase(vf) - dref) if af > 0 else 0.0,
-                         at, _wrap(phase(vt) - dref) if at > 0 else 0.0))
+            # angles relative to the reference machine, wrapped to [-pi, pi)
+            rows.append((af, (phase(vf) - dref + pi) % tau - pi if af > 0 else 0.0,
+                         at, (phase(vt) - dref + pi) % tau - pi if at > 0 else 0.0))
             sflow = vf * ((vf - vt) * (self._tcsc_y[k] + 1j * u[k])).conjugate()
             extra[kp] = sflow.real
             extra[kq] = sflow.imag
         ph = np.array(rows, dtype=float).reshape(self.n_tcsc, 4)
         lost = self._check_region(rel_l)
+        speeds = np.array(self._s)
+        speeds += 1.0
         return Sample(k=self.k, t_s=self.t_s, rel_angles_rad=np.array(rel_l),
-                      speeds_pu=np.array(self._s) + 1.0, tcsc_phasors=ph, u_pu=self._u.copy(),
+                      speeds_pu=speeds, tcsc_phasors=ph, u_pu=self._u.copy(),
                       electrical_power_pu=pe, lost_synchronism=lost, fault_on=bool(self._topo[0]),
                       extra=extra)
 

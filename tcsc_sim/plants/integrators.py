@@ -156,17 +156,17 @@ def classical_advance(n_gen: int, tableau_name: str = 'rk4') -> Callable:
 
 
 class FusedClassicalRK:
-    """Explicit RK integration of the swing equations with six numpy calls per stage (the numpy
+    """Explicit RK integration of the swing equations with five numpy calls per stage (the numpy
     backend: from about eight machines on it beats the generated Python integrator, and its cost
     grows with the matrix products only).
 
-    Work vector w = [delta; s; g; p] (delta, s, p: n entries, g: 2n). One stage is
-        w[:2n] = [1, h a_s1, ..] . [X; k_1; ..]             (the stage state, one product)
-        b      = [cos delta; sin delta]
-        g      = (Mb b) * b,   Mb = diag(1/M, 1/M) [[G', -B'], [B', G']]
-        k_s    = L w,          L = [[0, wb I, 0, 0, 0], [0, -D/M, -I, -I, I]]
-    with G' + jB' = E_i E_j Yred_ij off the diagonal and p = (Pm - E_i^2 G_ii)/M, so that
-    k_s = [wb s; (Pm - Pe - D s)/M] with Pe of (2.56):
+    State row X = [s; delta + pi/2; delta] (the shifted copy gives cos and sin in one call; it is
+    re-made from delta at every call). With the work vector w = [x; g; p] one stage is
+        x = [1, h a_s1, ..] . [X; k_1; ..]          (the stage state, one product)
+        b = sin(x[n:3n]) = [cos delta; sin delta]
+        g = (Mb b) * b,   Mb = diag(1/M, 1/M) [[G', -B'], [B', G']]
+        k = L w = [(Pm - Pe - D s)/M; wb s; wb s]
+    with G' + jB' = E_i E_j Yred_ij off the diagonal and p = (Pm - E_i^2 G_ii)/M; Pe is (2.56):
     c_i sum_j (G'c_j - B's_j) + s_i sum_j (G's_j + B'c_j) = sum_j G' cos d_ij + B' sin d_ij.
     Not re-entrant (one work space per instance).
     """
@@ -176,31 +176,31 @@ class FusedClassicalRK:
         n = len(M)
         self.n = n
         self.tableau = tableau
-        self.iM = 1.0 / np.asarray(M, float)
-        n2 = 2 * n
-        L = np.zeros((n2, 5 * n))
-        L[:n, n:n2] = float(omega_b) * np.eye(n)
-        L[n:, n:n2] = -np.diag(np.asarray(D, float) * self.iM)
-        L[n:, n2:n2 + n] = -np.eye(n)
-        L[n:, n2 + n:2 * n2] = -np.eye(n)
-        L[n:, 2 * n2:] = np.eye(n)
+        self.iM = iM = 1.0 / np.asarray(M, float)
+        eye = np.eye(n)
+        L = np.zeros((3 * n, 6 * n))                 # w columns: s, delta + pi/2, delta, g (2n), p
+        L[:n, :n] = -np.diag(np.asarray(D, float) * iM)
+        L[:n, 3 * n:4 * n] = -eye
+        L[:n, 4 * n:5 * n] = -eye
+        L[:n, 5 * n:] = eye
+        L[n:2 * n, :n] = float(omega_b) * eye
+        L[2 * n:, :n] = float(omega_b) * eye
         self.L = L
         S = tableau.stages
-        K = self._K = np.zeros((S + 1, n2))              # rows: X, k_1 .. k_S
-        w = self._w = np.zeros(5 * n)
-        b = self._b = np.empty(n2)
-        self._tmp = np.empty(n2)
+        K = self._K = np.zeros((S + 1, 3 * n))          # rows: X, k_1 .. k_S
+        w = self._w = np.zeros(6 * n)
+        self._b = np.empty(2 * n)
+        self._tmp = np.empty(3 * n)
         self._rows: dict[float, tuple[list[np.ndarray], np.ndarray]] = {}
-        # views made once (a slice costs as much as a small array operation)
+        # views made once (a slice costs about as much as a small array operation)
         self._stage_views = [(K[:st + 1], K[st + 1]) for st in range(S)]
-        self._wx, self._wd, self._wg, self._wp = w[:n2], w[:n], w[n2:2 * n2], w[2 * n2:]
-        self._bc, self._bs = b[:n], b[n:]
-        self._Xd, self._Xs = K[0, :n], K[0, n:]
+        self._wx, self._wt, self._wg, self._wp = w[:3 * n], w[n:3 * n], w[3 * n:5 * n], w[5 * n:]
+        self._Xs, self._Xc, self._Xd = K[0, :n], K[0, n:2 * n], K[0, 2 * n:]
         # Mb from the interleaved (Re, Im) view of E_iE_j Yred_ij / M_i: [[G, -B], [B, G]]
         E = np.asarray(E, float)
-        self._EEoff = np.outer(E, E) * ~np.eye(n, dtype=bool) * self.iM[:, None]
-        self._E2iM = E * E * self.iM
-        self._PmiM = np.asarray(Pm, float) * self.iM
+        self._EEoff = np.outer(E, E) * ~np.eye(n, dtype=bool) * iM[:, None]
+        self._E2iM = E * E * iM
+        self._PmiM = np.asarray(Pm, float) * iM
         i, j = np.meshgrid(np.arange(n), np.arange(n), indexing='ij')
         re, im = 2 * (i * n + j), 2 * (i * n + j) + 1
         self._mb_index = np.block([[re, im], [im, re]])
@@ -233,24 +233,23 @@ class FusedClassicalRK:
         K, w, b, X = self._K, self._w, self._b, self._K[0]
         self._Xd[:] = d
         self._Xs[:] = s
-        wx, wd, wg, wp = self._wx, self._wd, self._wg, self._wp
+        np.add(self._Xd, 0.5 * np.pi, out=self._Xc)
+        wx, wt, wg, wp = self._wx, self._wt, self._wg, self._wp
         wp[:] = p
-        bc, bs = self._bc, self._bs
         st_rows, brow = self._coefficients(h)
         stages = list(zip(st_rows, self._stage_views))
         L, tmp = self.L, self._tmp
-        mm, cos, sin, mul = np.matmul, np.cos, np.sin, np.multiply
+        dot, sin, mul = np.dot, np.sin, np.multiply
         c, iM = self.tableau.c, self.iM
         for k in range(nsteps):
             for st, (row, (prefix, out)) in enumerate(stages):
                 if pm_of_t is not None:
                     wp[:] = pm_of_t(t0 + k * h + c[st] * h) * iM - gd
-                mm(row, prefix, out=wx)
-                cos(wd, out=bc)
-                sin(wd, out=bs)
-                mm(Mb, b, out=wg)
+                dot(row, prefix, out=wx)
+                sin(wt, out=b)
+                dot(Mb, b, out=wg)
                 mul(wg, b, out=wg)
-                mm(L, w, out=out)
-            mm(brow, K, out=tmp)
+                dot(L, w, out=out)
+            dot(brow, K, out=tmp)
             X[:] = tmp
         return self._Xd.tolist(), self._Xs.tolist()
