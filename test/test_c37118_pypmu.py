@@ -204,3 +204,182 @@ def test_pypmu_ieee_example_decoded_by_us(pypmu):
         digitals=(0x3C12,)),), version=1)
     assert encode_data(mine, cfg) == db
     assert struct.unpack_from('>H', db, 0)[0] == 0xAA01
+
+
+# ------------------------------------------------------------------------------------------------
+# the protocol, both directions: pyPMU's Pmu feeding our PdcClient, pyPMU's Pdc reading our server
+
+def _pypmu_dir() -> str:
+    """The directory holding the ``synchrophasor`` package (found, not imported)."""
+    import importlib.util
+
+    where = os.environ.get('TCSC_WAC_PYPMU_DIR', '/tmp/pypmu')
+    if os.path.isdir(os.path.join(where, 'synchrophasor')):
+        return where
+    spec = importlib.util.find_spec('synchrophasor')
+    if spec is None or not spec.origin:
+        pytest.skip('pyPMU unavailable: pip install --no-deps --target /tmp/pypmu '
+                    'synchrophasor==1.0.0a0 (or set TCSC_WAC_PYPMU_DIR)')
+    return os.path.dirname(os.path.dirname(spec.origin))
+
+
+#: pyPMU's Pmu in its own process (it forks a handler per client): serves one PMU block, 'pmu3'
+#: of the four-machine case (bus voltage, circuit 3-7 and generator 3 currents), float polar
+#: phasors, integer FREQ/DFREQ (pyPMU writes a float FREQ as the deviation from nominal, not the
+#: frequency C37.118.2-2011 asks for), float analogs (none: pyPMU's send_data breaks on an empty
+#: integer analog list), time stamps on the 60 fps grid after SOC0.
+PYPMU_SERVER = r'''
+import collections, collections.abc, sys, time
+collections.Sequence = collections.abc.Sequence
+from synchrophasor.pmu import Pmu
+from synchrophasor.frame import ConfigFrame2, DataFrame
+SOC0, N, VB, IB = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+pmu = Pmu(pmu_id=60000, data_rate=60, port=0, ip="127.0.0.1", set_timestamp=False)
+pmu.logger.setLevel("WARNING")
+cfg = ConfigFrame2(60000, 1000000, 1, "pmu3", 3, (True, True, True, False), 3, 0, 0,
+                   ["V BUS3", "I 3-7:1", "I GEN3"], [(0, "v"), (0, "i"), (0, "i")], [], [],
+                   60, 1, 60, soc=SOC0, frasec=0)
+pmu.set_configuration(cfg)
+pmu.set_header("pyPMU serving pmu3")
+pmu.run()
+print(pmu.socket.getsockname()[1], flush=True)
+while not pmu.client_buffers:
+    time.sleep(0.01)
+for k in range(N):
+    v, th = (1.0 + 0.001 * k) * VB, -0.5 + 0.01 * k
+    i1, i2 = (0.7 + 0.002 * k) * IB, (0.6 - 0.001 * k) * IB
+    # (Pmu.send_data drops its soc/frasec arguments and stamps the wall clock: build the frame)
+    pmu.send(DataFrame(60000, ("ok", True, "timestamp", False, False, False, 0, "<10", 0),
+                       [(v, th), (i1, th - 0.2), (i2, th + 0.1)], 12 - k, -25 + k, [], [], cfg,
+                       soc=SOC0 + k // 60, frasec=(round((k % 60) * 1e6 / 60), "+", False, False, 0)))
+    # (the tuple form: pyPMU takes an integer FRACSEC of 0 for "none" and stamps the wall clock)
+time.sleep(30)
+'''
+
+
+def _pmu3_layout():
+    from tcsc_control.c37118.mapping import StreamLayout
+    from tcsc_sim.case import load_case
+    from tcsc_sim.measurement.pmu import PmuPlacement
+
+    case = load_case('four_machine')
+    pl = PmuPlacement.from_dict({'pmus': [{'bus': 3, 'name': 'pmu3', 'branches': ['3-7'],
+                                           'generators': [3]}]}, case)
+    return StreamLayout.from_case(case, pl, rate_fps=60, h_s=1 / 60)
+
+
+def test_pypmu_pmu_feeds_our_pdc_client(tmp_path):
+    import subprocess
+    import time
+
+    from tcsc_control.c37118.client import ClientOptions, PdcClient
+
+    where = _pypmu_dir()
+    lay = _pmu3_layout()
+    st = lay.stations[0]
+    n = 30
+    env = dict(os.environ)
+    env['PYTHONPATH'] = where + os.pathsep + env.get('PYTHONPATH', '')
+    proc = subprocess.Popen([sys.executable, '-c', PYPMU_SERVER, str(lay.soc_epoch), str(n),
+                             repr(st.v_base), repr(st.i_base)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+    got, bound = [], {}
+    cl = None
+    try:
+        port = int(proc.stdout.readline())
+
+        def on_config(cfg):
+            bound['b'] = lay.bind(cfg)
+
+        cl = PdcClient(ClientOptions(port=port, idcode=60000, data_timeout_s=30.0),
+                       lambda f, c: got.append(bound['b'].blocks(f)), on_config)
+        cl.start()
+        end = time.monotonic() + 30
+        while len(got) < n and time.monotonic() < end:
+            time.sleep(0.02)
+    finally:
+        if cl is not None:
+            cl.stop()
+        os.killpg(proc.pid, 9)                   # pyPMU forks one process per client
+        proc.wait(10)
+    assert len(got) == n, (cl.stats(), proc.stderr.read()[-2000:])
+    assert cl.header.text == 'pyPMU serving pmu3'
+    assert cl.stats()['malformed'] == 0
+    for k, (kk, t_s, blocks, absent) in enumerate(got):
+        assert (kk, absent) == (k, []) and t_s == k * lay.h_s
+        (bus, head, cur), = blocks
+        th = -0.5 + 0.01 * k
+        assert bus == 3
+        assert head[0] == pytest.approx(1.0 + 0.001 * k, rel=1e-6)
+        assert head[1] == pytest.approx(th, abs=1e-6)
+        assert head[2] == pytest.approx(60 + (12 - k) / 1000, abs=1e-9)       # mHz from FNOM
+        assert head[3] == pytest.approx((-25 + k) / 100, abs=1e-9)
+        assert head[4] == 0
+        assert cur == [('branch', (3, 7, '1'), pytest.approx(0.7 + 0.002 * k, rel=1e-6),
+                        pytest.approx(th - 0.2, abs=1e-6)),
+                       ('generator', (3,), pytest.approx(0.6 - 0.001 * k, rel=1e-6),
+                        pytest.approx(th + 0.1, abs=1e-6))]
+
+
+def test_pypmu_pdc_reads_our_server(pypmu):
+    import importlib
+    import time
+
+    import numpy as np
+
+    from tcsc_control.c37118.mapping import StreamLayout, data_format
+    from tcsc_control.c37118.server import PmuServer, ServerOptions
+    from tcsc_sim.events import Scenario
+    from tcsc_sim.measurement.stream import PmuStream, frame_fields
+    from tcsc_sim.simulator import make_simulator
+
+    Pdc = importlib.import_module('synchrophasor.pdc').Pdc
+    Pdc.logger.setLevel('WARNING')
+    sim = make_simulator('four_machine', Scenario.from_options(fault_bus=3, fault_cycles=3.0, duration_s=1.0))
+    s = sim.reset()
+    stream = PmuStream(sim)
+    # integer FREQ/DFREQ: pyPMU's decoder reads a float FREQ as a deviation from nominal
+    lay = StreamLayout.from_case(sim.case, stream.placement, rate_fps=60, h_s=sim.h_s,
+                                 fmt=data_format('float', 'polar', 'int'))
+    cfg = lay.config()
+    srv = PmuServer(cfg, ServerOptions(port=0), header='tcsc_wac for pyPMU')
+    port = srv.start()[1]
+    pdc = Pdc(pdc_id=1, pmu_ip='127.0.0.1', pmu_port=port)
+    try:
+        pdc.run()
+        pdc.pmu_socket.settimeout(5.0)
+        # (pyPMU 1.0.0a0 decodes the header text as str(bytes): "b'...'")
+        assert pdc.get_header().get_header() in ('tcsc_wac for pyPMU', "b'tcsc_wac for pyPMU'")
+        theirs = pdc.get_config()
+        assert theirs.get_station_name() == ['pmu1', 'pmu2', 'pmu3', 'pmu4', 'pmu7'] or [
+            x.rstrip() for x in theirs.get_station_name()] == ['pmu1', 'pmu2', 'pmu3', 'pmu4', 'pmu7']
+        assert theirs.get_stream_id_code() == [1, 2, 3, 4, 7]
+        assert theirs.get_data_rate() == 60
+        pdc.start()
+        end = time.monotonic() + 5
+        while srv.streaming_clients() < 1 and time.monotonic() < end:
+            time.sleep(0.01)
+        sent, received = [], []
+        for _ in range(20):
+            frame, _ = lay.data_frame(s.t_s, [frame_fields(f) for f in stream.frames(s)], cfg)
+            srv.publish(frame)
+            sent.append(frame)
+            # one frame in flight at a time: pyPMU's Pdc.get() assumes one frame per recv()
+            received.append(pdc.get())
+            s = sim.step(np.full(sim.n_tcsc, -0.05))
+    finally:
+        pdc.quit()
+        srv.stop()
+    assert srv.stats()['foreign_idcode'] >= 3             # pyPMU addresses commands to its own id
+    for ours, theirs in zip(sent, received):
+        assert isinstance(theirs, pypmu.DataFrame)
+        m = theirs.get_measurements()
+        assert m['pmu_id'] == 60000
+        assert theirs.get_soc() == ours.time.soc and theirs.get_frasec()[0] == ours.time.fracsec
+        for block, meas, p in zip(ours.pmus, m['measurements'], cfg.pmus):
+            assert meas['stream_id'] == p.idcode and meas['stat'] == 'ok'
+            for (mag, ang), ph in zip(meas['phasors'], block.phasors):
+                assert mag == pytest.approx(ph.magnitude, rel=1e-6)
+                assert ang == pytest.approx(ph.angle, abs=1e-6)
+            assert meas['frequency'] == pytest.approx(block.frequency, abs=5e-4)     # 1 mHz steps
+            assert meas['rocof'] == round(block.rocof * 100)                        # raw, x 100

@@ -189,9 +189,9 @@ def check_data_values(f, frame: DataFrame, cfg: ConfigFrame):
             assert int(next(ints).get('show')) == round((d.frequency - p.nominal_frequency) * 1e3)
         assert rocofs[i] == pytest.approx(d.rocof, abs=1e-3)
     analogs = [float(ANALOG_RE.search(x.get('showname'))['value'])
-               for x in f['synphasor.analog_value']]
+               for x in f.get('synphasor.analog_value', [])]
     assert analogs == pytest.approx([a for d in frame.pmus for a in d.analogs], abs=1e-3)
-    digitals = [int(x.get('show'), 16) for x in f['synphasor.digital_status_word']]
+    digitals = [int(x.get('show'), 16) for x in f.get('synphasor.digital_status_word', [])]
     assert digitals == [w for d in frame.pmus for w in d.digitals]
     assert int(show(f, 'synphasor.data.conf_frame')) > 0        # matched our CFG-2
 
@@ -208,3 +208,121 @@ def test_tshark_flags_a_bad_checksum(tmp_path):
     assert len(protos) == 1
     assert show(fields_of(protos[0]), 'synphasor.checksum.status') == '0'    # bad
     assert any(e.get('name') == '_ws.expert' for e in protos[0].iter('field'))
+
+
+# ------------------------------------------------------------------------------------------------
+# live capture: a real server session on the loopback interface
+
+
+def _live_capture(port: int, path, ready_timeout: float = 20.0):
+    """Start ``tshark -i lo -f 'tcp port P' -w path``; returns the process once it captures, or
+    skips when capturing needs privileges this user lacks."""
+    import time
+
+    proc = subprocess.Popen([TSHARK, '-i', 'lo', '-f', f'tcp port {port}', '-w', str(path)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + ready_timeout
+    err = ''
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        err += line
+        if 'Capturing on' in line:
+            time.sleep(1.0)        # dumpcap reports before its filter is live: give it a moment
+            return proc
+        if proc.poll() is not None:
+            break
+    proc.kill()
+    proc.wait()
+    pytest.skip(f'live capture on lo unavailable (needs CAP_NET_RAW): {err.strip()[-300:]}')
+
+
+def test_live_loopback_capture_of_a_server_session_decodes_every_frame(tmp_path):
+    """tcsc_pmu_server's protocol class serving the four-machine case's PMU stream (real
+    simulator frames) to a PdcClient and a raw PDC over 127.0.0.1, captured live on lo: tshark
+    dissects every frame as synphasor, CRC correct, no expert info, values equal to what was sent."""
+    import signal
+    import socket
+    import time
+
+    import numpy as np
+
+    from tcsc_control.c37118 import Command, FrameReader, encode_command, encode_data
+    from tcsc_control.c37118.client import ClientOptions, PdcClient
+    from tcsc_control.c37118.mapping import StreamLayout
+    from tcsc_control.c37118.server import PmuServer, ServerOptions
+    from tcsc_sim.events import Scenario as Scen
+    from tcsc_sim.measurement.stream import PmuStream, frame_fields
+    from tcsc_sim.simulator import make_simulator
+
+    sim = make_simulator('four_machine', Scen.from_options(fault_bus=3, fault_cycles=3.0, duration_s=1.0))
+    s = sim.reset()
+    stream = PmuStream(sim)
+    lay = StreamLayout.from_case(sim.case, stream.placement, rate_fps=60, h_s=sim.h_s)
+    cfg = lay.config()
+    srv = PmuServer(cfg, ServerOptions(port=0), header='tcsc_wac live capture')
+    port = srv.start()[1]
+    pcap = tmp_path / 'live.pcapng'
+    cap = _live_capture(port, pcap)
+    got: list = []
+    cl = PdcClient(ClientOptions(port=port, idcode=cfg.idcode), lambda f, c: got.append(f))
+    raw = socket.create_connection(('127.0.0.1', port))
+    raw.settimeout(3.0)
+    published = []
+    try:
+        cl.start()
+        raw.sendall(encode_command(CommandFrame(cfg.idcode, Timestamp(EXAMPLE_SOC), Command.SEND_CFG2)))
+        raw.sendall(encode_command(CommandFrame(cfg.idcode, Timestamp(EXAMPLE_SOC), Command.TURN_ON)))
+        end = time.monotonic() + 10
+        while srv.streaming_clients() < 2 and time.monotonic() < end:
+            time.sleep(0.01)
+        assert srv.streaming_clients() == 2
+        for _ in range(60):                        # one second of frames at 60 fps
+            frame, _ = lay.data_frame(s.t_s, [frame_fields(f) for f in stream.frames(s)], cfg)
+            srv.publish(frame)
+            published.append(frame)
+            s = sim.step(np.full(sim.n_tcsc, -0.05))
+            time.sleep(1 / 60)
+        end = time.monotonic() + 10
+        while len(got) < 60 and time.monotonic() < end:
+            time.sleep(0.01)
+        reader, raw_frames = FrameReader(), []
+        while len(raw_frames) < 61:
+            raw_frames += reader.feed(raw.recv(65536))
+    finally:
+        raw.close()
+        cl.stop()
+        srv.stop()
+        time.sleep(0.5)                            # let the FINs reach the capture
+        cap.send_signal(signal.SIGINT)
+        cap.wait(20)
+    assert len(got) == 60
+    assert raw_frames[1:] == [encode_data(f, cfg) for f in published]
+
+    out = subprocess.run([TSHARK, '-n', '-r', str(pcap), '-d', f'tcp.port=={port},synphasor',
+                          '-T', 'pdml'], capture_output=True, timeout=120, check=True)
+    root = ET.fromstring(out.stdout)
+    protos = []
+    for pkt in root.iter('packet'):
+        names = [p.get('name') for p in pkt.findall('proto')]
+        assert '_ws.malformed' not in names, names
+        protos += [p for p in pkt.findall('proto') if p.get('name') == 'synphasor']
+    kinds: dict[str, int] = {}
+    data_by_time = {(f.time.soc, f.time.fracsec): f for f in published}
+    checked = 0
+    for proto in protos:
+        f = fields_of(proto)
+        experts = [e.get('showname') for e in proto.iter('field') if e.get('name') == '_ws.expert']
+        assert not experts, experts
+        assert show(f, 'synphasor.checksum.status') == '1'
+        ftype = int(show(f, 'synphasor.frtype'), 0) if 'synphasor.frtype' in f else None
+        kinds[ftype] = kinds.get(ftype, 0) + 1
+        if 'synphasor.phasor' in f:                # a data frame: values as published
+            key = (int(f['synphasor.soc'][0].get('value'), 16), int(show(f, 'synphasor.fracsec_raw')))
+            check_data_values(f, decode(encode_data(data_by_time[key], cfg), cfg), cfg)
+            checked += 1
+    # both clients' data frames (120), two CFG-2, one header, and every command the server got
+    st = srv.stats()
+    assert checked == 120, kinds
+    assert (st['configs_sent'], st['headers_sent'], st['commands']) == (2, 1, 5)
+    assert len(protos) == 120 + 3 + st['commands'], kinds
+    print(f'live capture: {len(protos)} synphasor frames dissected, {checked} data frames checked')

@@ -6,12 +6,14 @@ its deadlines between reads).  A session:
 1. connect (``connect_timeout_s``); on failure wait the back-off and try again: the delay starts
    at ``backoff_initial_s``, is multiplied by ``backoff_factor`` after every failed or refused
    session up to ``backoff_max_s``, and is reset once a session has delivered data;
-2. send SEND_CFG2 (and SEND_HEADER with ``request_header``) to the stream ``idcode``;
+2. send SEND_CFG2 to the stream ``idcode`` (commands go one at a time, each after the answer to
+   the previous one: simple PMUs, pyPMU's among them, read one frame per ``recv``);
 3. wait for the CFG-2 (``handshake_timeout_s``) and hand it to ``on_config``, which may refuse it
    by raising (e.g. :class:`~tcsc_control.c37118.mapping.ConfigMismatch`): the message is logged,
    ``config_refused`` counted, the session closed and retried after the back-off;
 4. send TURN_ON, decode every data frame with the accepted CFG-2 and hand it to ``on_data``;
-   a new CFG-2 mid-stream goes through ``on_config`` again.
+   after the first data frame, SEND_HEADER (``request_header``); a new CFG-2 mid-stream goes
+   through ``on_config`` again.
 
 Anything malformed (bad SYNC, FRAMESIZE out of range, bad CRC, a frame that does not decode with
 the configuration, data before any configuration, a peer closing mid-frame) is counted by reason,
@@ -194,8 +196,6 @@ class PdcClient:
         self.counters['connects'] += 1
         self.state = 'configuring'
         self._send(Command.SEND_CFG2)
-        if o.request_header:
-            self._send(Command.SEND_HEADER)
         cfg: Optional[ConfigFrame] = None
         buf = bytearray()
         started = last_data = time.monotonic()
@@ -263,6 +263,8 @@ class PdcClient:
                         delivered = True                 # the back-off starts again
                         self.backoff_s = o.backoff_initial_s
                         self.connected.set()
+                        if o.request_header:             # one command at a time (see above)
+                            self._send(Command.SEND_HEADER)
                     self.on_data(frame, cfg)
                 elif isinstance(frame, HeaderFrame):
                     self.header = frame
