@@ -168,8 +168,8 @@ def test_slow_reader_is_dropped_from_not_the_others(server):
     assert info[f'127.0.0.1:{fast.sock.getsockname()[1]}']['drops'] == 0
     assert srv.stats()['dropped'] == slow_info['drops']
     # what the slow client does read is whole, valid, in order (drops remove whole frames)
-    slow.sock.settimeout(0.5)
-    got = slow.read_until(n, timeout=2.0)
+    slow.sock.settimeout(0.2)
+    got = slow.read_until(n, timeout=0.6)
     ks = [decode(f, CFG).pmus[0].analogs[0] - 1234 for f in got]
     assert ks == sorted(ks) and len(got) < n
     for p in (slow, fast):
