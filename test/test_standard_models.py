@@ -530,6 +530,26 @@ def test_wrong_number_of_cons():
         Genrou.from_cons(KUNDUR_CONS[:-1], file='a.dyr', line=3)
 
 
+def test_saturation_off_when_the_first_point_is_zero():
+    """SE(E1) = 0 (S(1.0) = 0) means no saturation, whatever the second point: PSS/E's convention
+    as OpenIPSL's PSS/E SE function and ANDES's ExcQuadSat read it. ANDES's own Kundur data write
+    an unsaturated DC exciter as E1 = 0, SE(E1) = 0, E2 = 1, SE(E2) = 1; read literally that curve
+    would be SE(x) = x (VR0 = (KE + EFD0) EFD0, beyond VRMAX)."""
+    andes_kundur = (0.02, 20.0, 0.02, 1.0, 1.0, 5.2, -4.16, 1.0, 0.83, 0.0754, 1.246, 0.0,
+                    0.0, 0.0, 1.0, 1.0)
+    m = Exdc2.from_cons(andes_kundur, bus=1, id='1', file='kundur_full.dyr', line=4)
+    assert not m.saturation.active
+    assert m.saturation(np.array([0.5, 2.0, 5.0])).tolist() == [0.0, 0.0, 0.0]
+    init = m.initialize(2.0, 1.0)
+    assert init.x[2] == pytest.approx(m.ke * 2.0)          # VR0 = KE EFD0, no SE term
+    g = Genrou.from_cons(KUNDUR_CONS[:12] + (0.0, 0.3))
+    assert not g.saturation.active
+    # a positive first point still saturates, and a second point below it is still refused
+    assert Genrou.from_cons(KUNDUR_CONS).saturation.active
+    with pytest.raises(ModelDataError, match='SE\\(E2\\)'):
+        Exdc2.from_cons(andes_kundur[:12] + (1.0, 0.2, 2.0, 0.1), file='a.dyr', line=1)
+
+
 def test_set_point_outside_limits_names_the_limit():
     with pytest.raises(ModelInitError) as exc:
         SEXS.initialize(4.5, 1.0)

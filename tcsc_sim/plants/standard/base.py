@@ -27,11 +27,25 @@ import numpy as np
 
 from tcsc_sim.psse.errors import PsseFormatError
 
-__all__ = ['ModelDataError', 'ModelInitError', 'RecordInfo', 'QuadraticSaturation',
-           'check_finite', 'check_positive', 'check_nonnegative', 'check_limits',
-           'check_lead_lag', 'lag_rhs', 'nonwindup_lag_rhs', 'nonwindup_output',
-           'windup_lag_output', 'lead_lag_rhs', 'lead_lag_output', 'washout_rhs',
-           'washout_output']
+__all__ = [
+    'ModelDataError',
+    'ModelInitError',
+    'QuadraticSaturation',
+    'RecordInfo',
+    'check_finite',
+    'check_lead_lag',
+    'check_limits',
+    'check_nonnegative',
+    'check_positive',
+    'lag_rhs',
+    'lead_lag_output',
+    'lead_lag_rhs',
+    'nonwindup_lag_rhs',
+    'nonwindup_output',
+    'washout_output',
+    'washout_rhs',
+    'windup_lag_output',
+]
 
 
 class ModelDataError(PsseFormatError):
@@ -50,7 +64,7 @@ class ModelDataError(PsseFormatError):
         What is wrong and what is allowed.
     """
 
-    def __init__(self, record: 'RecordInfo', field: str, message: str) -> None:
+    def __init__(self, record: RecordInfo, field: str, message: str) -> None:
         self.record = record
         super().__init__(record.file or f'<{record.model}>', record.line, field,
                          f'{record.label}: {message}')
@@ -126,7 +140,9 @@ class QuadraticSaturation:
 
     Through the two points ``S(e1) = s1`` and ``S(e2) = s2`` (GENROU: e1 = 1.0, e2 = 1.2, S(1.0),
     S(1.2); exciters: E1, SE(E1), E2, SE(E2)), i.e. ``B (e1 - A)^2 = s1 e1`` and
-    ``B (e2 - A)^2 = s2 e2``. ``s1 = s2 = 0``: no saturation.
+    ``B (e2 - A)^2 = s2 e2``. ``s1 = 0``: no saturation, whatever the second point (PSS/E's
+    convention, as OpenIPSL's PSS/E ``SE`` function and ANDES's ``ExcQuadSat`` read it: a DYR
+    with ``E1 = 0, SE(E1) = 0, E2 = 1, SE(E2) = 1`` means an unsaturated exciter).
 
     Raises
     ------
@@ -140,7 +156,7 @@ class QuadraticSaturation:
         check_nonnegative(rec, n_s1, s1, 'a saturation factor')
         check_nonnegative(rec, n_s2, s2, 'a saturation factor')
         self.e1, self.s1, self.e2, self.s2 = e1, s1, e2, s2
-        if s1 == 0.0 and s2 == 0.0:
+        if s1 == 0.0:
             self.a, self.b, self.active = 0.0, 0.0, False
             return
         if s2 < s1:
