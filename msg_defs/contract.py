@@ -451,7 +451,7 @@ def _decode_channelled(spec: TopicSpec, dim, data, n: int, label: str, tagged: b
     if expected_ids is not None and lay.ids != tuple(expected_ids):
         raise MalformedMessage(f'{spec.name}: items {lay.ids} are not the expected {tuple(expected_ids)}')
     full = np.asarray(data, dtype=float)
-    if not np.all(np.isfinite(full)):
+    if not (_all_finite(data) if type(data) is array else np.all(np.isfinite(full))):
         labels = dim.label.split(LABEL_SEPARATOR)
         bad = [labels[i] for i in np.flatnonzero(~np.isfinite(full))[:3]]
         raise MalformedMessage(f'{spec.name}: non-finite value(s) in {bad}')
@@ -546,16 +546,16 @@ def decode(spec: TopicSpec, msg: Float64MultiArray, expected_items: int | None =
     if expected_ids is not None and tuple(ids) != tuple(expected_ids):
         raise MalformedMessage(f'{spec.name}: items {tuple(ids)} are not the expected {tuple(expected_ids)}')
     full = np.asarray(data, dtype=float)
-    if not np.all(np.isfinite(full)):
+    if not (_all_finite(data) if type(data) is array else np.all(np.isfinite(full))):
         labels = dim.label.split(LABEL_SEPARATOR)
         bad = [labels[i] for i in np.flatnonzero(~np.isfinite(full))[:3]]
         raise MalformedMessage(f'{spec.name}: non-finite value(s) in {bad}')
     arr = full[:n]
-    sample = arr[1]
+    sample = float(data[1])   # a Python float: numpy scalar arithmetic costs more on the hot path
     if sample < 0 or sample != math.floor(sample):
         raise MalformedMessage(f'{spec.name}: sample index must be a non-negative integer, got {sample}')
     trailer = _trailer(spec, label, data[n:], n) if tagged else None
-    return LabelledArray(spec.name, float(arr[0]), int(sample), tuple(ids),
+    return LabelledArray(spec.name, float(data[0]), int(sample), tuple(ids),
                          arr[2:].reshape(n_items, spec.width), trailer)
 
 

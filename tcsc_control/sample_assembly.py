@@ -81,6 +81,11 @@ class SampleAssembler:
         self.out_of_order = 0
         self.duplicates = 0
         self.restarts = 0
+        # the NaN fields of the parts not fed back, built once (each sample gets a copy)
+        nan = math.nan
+        self._nan = {'angles': np.full(len(self.expected_ids['angles']), nan),
+                     'speeds': np.full(len(plant.machine_ids), nan),
+                     'phasors': np.full((plant.n_tcsc, 4), nan)}
 
     @property
     def buffered(self) -> int:
@@ -138,14 +143,11 @@ class SampleAssembler:
                 self._on_conflict(part, again.sample)
 
     def _sample(self, k: int, got: dict[str, Part]) -> Sample:
-        nan = math.nan
+        nan = self._nan
         sample = Sample(k=k, t_s=next(iter(got.values())).t_s,
-                        rel_angles_rad=(got['angles'].flat.copy() if 'angles' in got
-                                        else np.full(len(self.expected_ids['angles']), nan)),
-                        speeds_pu=(got['speeds'].flat.copy() if 'speeds' in got
-                                   else np.full(len(self.plant.machine_ids), nan)),
-                        tcsc_phasors=(got['phasors'].values.copy() if 'phasors' in got
-                                      else np.full((self.plant.n_tcsc, 4), nan)),
+                        rel_angles_rad=(got['angles'].flat if 'angles' in got else nan['angles']).copy(),
+                        speeds_pu=(got['speeds'].flat if 'speeds' in got else nan['speeds']).copy(),
+                        tcsc_phasors=(got['phasors'].values if 'phasors' in got else nan['phasors']).copy(),
                         u_pu=self.last_u.copy())
         if 'currents' in got:
             it = got['currents'].flat

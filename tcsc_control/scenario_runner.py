@@ -7,7 +7,9 @@ step-time statistics, a figure and ``summary.json``; prints the summary (``--jso
 ``--measurement pmu`` closes the loop on PMU estimates (issue 18): the simulator publishes
 ``grid/pmu_frames`` (``--pmu-rate``, ``--pmu-class``), the ``tcsc_state_estimator`` node turns them into
 ``est/grid/rotor_angles`` / ``est/grid/rotor_speeds``, and the controller's measurement topics are
-remapped to those (the controller itself runs unchanged).
+remapped to those (the controller itself runs unchanged). Otherwise no PMU frames are published
+(``--pmu-frames on`` records them anyway). The controller runs on the wall clock (no /clock
+subscription); the simulator and the recorder stamp with simulation time.
 Network defaults: localhost discovery and a private domain id unless the user has set them.
 """
 from __future__ import annotations
@@ -74,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--pmu-class', choices=('none', 'P', 'M'), default='none',
                     help='PMU errors within the C37.118.1 class limits (seeded, --pmu-seed)')
     ap.add_argument('--pmu-seed', type=int, default=0, help='seed of the PMU error draws')
+    ap.add_argument('--pmu-frames', choices=('auto', 'on', 'off'), default='auto',
+                    help='publish grid/pmu_frames: auto (default) = only when the run consumes them '
+                         '(--measurement pmu); on = also in an ideal-measurement run (recorded in the bag)')
     ap.add_argument('--auth-key-file', default='',
                     help='pre-shared key file (owner-only, see msg_defs.auth): every node tags what it '
                          'publishes and verifies what it consumes, with a fresh nonce for this run')
@@ -138,9 +143,16 @@ def _node_params(args: argparse.Namespace, out: Path) -> tuple[dict, dict, dict]
     common = {'case': args.case, 'fault_bus': args.fault_bus, 'fault_cycles': float(args.fault_cycles),
               'fault_at_s': float(args.fault_at), 'trip_line': args.trip_line,
               'duration_s': float(args.duration), 'h_s': float(args.h)}
-    sim = dict(common, mode=args.mode, trajectory_out=str(out / 'trajectory.json'))
-    ctrl = dict(common, policy=args.controller, use_sim_time=True,
-                stats_out=str(out / 'controller_stats.json'))
+    # Only what the run consumes goes on the wire (issue 21): PMU frames cost the simulator about
+    # a third of its time per sample and the recorder one more message, so an ideal-measurement run
+    # publishes none unless asked (--pmu-frames on).
+    pmu = getattr(args, 'pmu_frames', 'auto')
+    frames = pmu if pmu != 'auto' else ('on' if getattr(args, 'measurement', 'ideal') == 'pmu' else 'off')
+    sim = dict(common, mode=args.mode, trajectory_out=str(out / 'trajectory.json'), pmu_frames=frames)
+    # The controller runs on the wall clock: its node clock only stamps /diagnostics (the bag
+    # stamps them with simulation time anyway), and a /clock subscription would wake it twice per
+    # sample, the first time on the critical path just before the measurement it waits for.
+    ctrl = dict(common, policy=args.controller, stats_out=str(out / 'controller_stats.json'))
     rec = {'output': str(out / 'bag'), 'overwrite': True, 'use_sim_time': True}
     return sim, ctrl, rec
 
@@ -184,6 +196,8 @@ ESTIMATE_REMAP = ('grid/rotor_angles:=est/grid/rotor_angles', 'grid/rotor_speeds
 def _pmu_params(args: argparse.Namespace, out: Path, common: dict, sec_ctrl: dict,
                 ctrl_name: str) -> tuple[dict, dict]:
     """(simulator additions, estimator parameters) of a --measurement pmu run."""
+    if getattr(args, 'pmu_frames', 'auto') == 'off':
+        raise ScenarioRunError('--measurement pmu needs the PMU frames: not with --pmu-frames off')
     if args.controller in STC_POLICIES:
         raise ScenarioRunError('--measurement pmu: the STC controller reads speeds and armature currents '
                                'of the detailed plant, which the PMU estimator does not provide')
@@ -332,8 +346,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         sim_p.update(sim_pmu)
         est_p.update(extra.get(ESTIMATOR, {}))
         ctrl_p['allowed_publishers'] = sorted(set(ctrl_p['allowed_publishers']) | {ESTIMATOR})
-    elif args.keystore:
-        sim_p.setdefault('pmu_frames', 'off')  # the keystore's simulator permissions predate the topic
     enclaves = {'recorder': '', 'controller': '', 'simulator': ''}
     if args.keystore:
         from tcsc_ros.keystore import ENCLAVE_ROOT

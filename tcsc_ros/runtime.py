@@ -77,6 +77,7 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
         executor = make_executor()
         node = make_node()
         executor.add_node(node)
+        freeze_startup_heap()
         while rclpy.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=spin_timeout_s)
             if done is not None and done(node):
@@ -110,6 +111,19 @@ def run_node(make_node: Callable[[], Any], args: Sequence[str] | None = None,
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return code
+
+
+def freeze_startup_heap() -> None:
+    """Collect once, then move every object alive now (imports, the node) out of the collector's
+    reach (``gc.freeze``), so that the loop's collections only traverse what the loop allocates.
+
+    Measured (test/bench/bench_ros_breakdown.py): without it a full collection of the simulator
+    process stalled one lockstep sample by ~100 ms in the middle of a 10 s run.
+    """
+    import gc
+
+    gc.collect()
+    gc.freeze()
 
 
 def is_security_error(exc: BaseException) -> bool:

@@ -91,3 +91,24 @@ def test_scenario_refuses_pmu_measurement_for_the_stc(tmp_path):
                            '--controller', 'stc', '--measurement', 'pmu', '--out', str(tmp_path / 'x')],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1 and 'pmu' in proc.stderr
+
+
+def test_scenario_publishes_what_the_run_consumes(tmp_path):
+    """Issue 21: an ideal-measurement run publishes no PMU frames unless asked, a PMU run does (and
+    refuses --pmu-frames off); the controller gets no /clock subscription unless a parameter file
+    asks for it. (No processes: the generated node parameters.)"""
+    from tcsc_control.scenario_runner import ScenarioRunError, _node_params, _pmu_params, build_parser
+
+    def params(*argv):
+        args = build_parser().parse_args(['--out', str(tmp_path), *argv])
+        return args, _node_params(args, tmp_path)
+
+    _, (sim, ctrl, rec) = params()
+    assert sim['pmu_frames'] == 'off' and 'use_sim_time' not in ctrl and rec['use_sim_time'] is True
+    assert params('--pmu-frames', 'on')[1][0]['pmu_frames'] == 'on'
+    args, (sim, ctrl, _) = params('--measurement', 'pmu')
+    assert sim['pmu_frames'] == 'on'
+    assert _pmu_params(args, tmp_path, {}, {}, 'tcsc_coordinated_controller')[0]['pmu_frames'] == 'on'
+    args, _ = params('--measurement', 'pmu', '--pmu-frames', 'off')
+    with pytest.raises(ScenarioRunError, match='pmu-frames off'):
+        _pmu_params(args, tmp_path, {}, {}, 'tcsc_coordinated_controller')

@@ -121,6 +121,7 @@ class ControllerNode(Node):
         self.timer = StepTimer()
         self._log_throttle = Throttle(2.0)
         self._last_diag: dict[str, Any] = {}
+        self._diag_stale = False
         self.create_timer(1.0, self._publish_diagnostics)
         self.get_logger().info(f'policy {self.policy!r} on case {p("case").value!r}')
 
@@ -280,10 +281,17 @@ class ControllerNode(Node):
             u = self._hold_u.copy() if self.on_intrusion == 'hold' else np.zeros(self.n_tcsc)
         self.assembler.last_u = u
         self.pub_cmd.publish(encode(msg_defs.SUSCEPTANCE_CMD, t_s, k, u, auth=self._tagger()))
-        try:
-            self._last_diag = dict(self.controller.diagnostics())
-        except Exception:  # noqa: BLE001
-            self._last_diag = {}
+        self._diag_stale = True   # read when reported (1 Hz), not copied every sample (issue 21)
+
+    def _controller_diagnostics(self) -> dict[str, Any]:
+        """The controller's diagnostics of its last step."""
+        if self._diag_stale:
+            self._diag_stale = False
+            try:
+                self._last_diag = dict(self.controller.diagnostics())
+            except Exception:  # noqa: BLE001
+                self._last_diag = {}
+        return self._last_diag
 
     # -- reporting ---------------------------------------------------------------------------
     def counters(self) -> dict[str, Any]:
@@ -299,7 +307,7 @@ class ControllerNode(Node):
         if self.verifier is not None:
             out.update(self.verifier.counters())
         out.update({f'step_{k}': v for k, v in self.timer.stats().items()})
-        for key, value in self._last_diag.items():
+        for key, value in self._controller_diagnostics().items():
             if isinstance(value, (int, float, str, bool)) and not (isinstance(value, float) and not math.isfinite(value)):
                 out[f'ctrl_{key}'] = value
         return out

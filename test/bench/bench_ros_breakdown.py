@@ -65,6 +65,15 @@ class Probe:
         Path(path).write_text(json.dumps(self.marks))
 
 
+def _watch_gc(probe: Probe, prefix: str) -> None:
+    """Stamp every garbage collection (``<prefix>_gc<generation>0`` / ``...1``)."""
+    import gc
+
+    def on_gc(phase: str, info: dict) -> None:
+        probe.mark(f'{prefix}_gc{info["generation"]}{0 if phase == "start" else 1}', 0)
+    gc.callbacks.append(on_gc)
+
+
 def _timed(probe: Probe, name: str, fn, k_of, suffix=None):
     """``fn`` stamped ``name[suffix(args)]0`` / ``...1`` with the sample ``k_of(args, kwargs, out)``."""
     def wrapper(*a, **kw):
@@ -92,6 +101,7 @@ def role_sim(probe_out: str, ros_args: list[str]) -> int:
     from tcsc_ros.runtime import run_node
 
     probe = Probe()
+    _watch_gc(probe, 'sim')
     sn.encode = _timed(probe, 'sim_encode_', sn.encode, lambda a, kw, out: int(a[2]), lambda a: a[0].kind)
     sn.encode_pmu_frames = _timed(probe, 'sim_encode_pmu_frames', sn.encode_pmu_frames,
                                   lambda a, kw, out: int(a[1]))
@@ -114,6 +124,7 @@ def role_sim(probe_out: str, ros_args: list[str]) -> int:
             super()._on_command(msg)
 
         def _publish_sample(self, s) -> None:
+            probe.mark('sim_cpu', s.k, time.process_time_ns())
             probe.mark('sim_sample0', s.k)
             super()._publish_sample(s)
             probe.mark('sim_sample1', s.k)
@@ -133,6 +144,7 @@ def role_ctrl(probe_out: str, ros_args: list[str]) -> int:
     from tcsc_ros.runtime import run_node
 
     probe = Probe()
+    _watch_gc(probe, 'ctrl')
     cn.decode = _timed(probe, 'ctrl_decode', cn.decode, lambda a, kw, out: out.sample)
     cn.encode = _timed(probe, 'ctrl_encode', cn.encode, lambda a, kw, out: int(a[2]))
     clock_cb = TimeSource.clock_callback
@@ -163,6 +175,7 @@ def role_ctrl(probe_out: str, ros_args: list[str]) -> int:
 
         def _on_part(self, part, spec, msg) -> None:
             k = _msg_k(msg)
+            probe.mark('ctrl_cpu', k, time.process_time_ns())
             probe.mark('ctrl_cb0', k)
             super()._on_part(part, spec, msg)
             probe.mark('ctrl_cb1', k)
@@ -172,6 +185,17 @@ def role_ctrl(probe_out: str, ros_args: list[str]) -> int:
             probe.dump(probe_out)
 
     return run_node(lambda: ProbedController(), ['bench'] + ros_args)
+
+
+def _spin_for(ex, seconds: float) -> None:
+    """Run callbacks for ``seconds``: one spin_once per event (``TCSC_WAC_BENCH_SPIN=once``, how
+    run_node spins) or one spin_until_future_complete on a future nobody completes (``future``)."""
+    if os.environ.get('TCSC_WAC_BENCH_SPIN', 'once') == 'future':
+        from rclpy.task import Future
+
+        ex.spin_until_future_complete(Future(), timeout_sec=seconds)
+    else:
+        ex.spin_once(timeout_sec=seconds)
 
 
 def _pingpong_messages():
@@ -214,7 +238,7 @@ def role_pong(probe_out: str, n: int) -> int:
     ex.add_node(node)
     deadline = time.monotonic() + 120
     while seen[0] < n - 1 and time.monotonic() < deadline:
-        ex.spin_once(timeout_sec=0.05)
+        _spin_for(ex, 0.05)
     t_end = time.monotonic() + 0.5
     while time.monotonic() < t_end:
         ex.spin_once(timeout_sec=0.05)
@@ -271,7 +295,7 @@ def role_ping(probe_out: str, n: int) -> int:
     send(0)
     deadline = time.monotonic() + 120
     while state['next'] < n and time.monotonic() < deadline:
-        ex.spin_once(timeout_sec=0.05)
+        _spin_for(ex, 0.05)
         if state['next'] == 0 and time.monotonic() - state['sent_at'] > 1.0:
             send(0)   # discovery race: the first ping may precede the match
     probe.dump(probe_out)
@@ -283,9 +307,26 @@ def role_ping(probe_out: str, n: int) -> int:
 
 
 # -- parent -----------------------------------------------------------------------------------
+PIN: dict[str, set[int]] = {}   # process -> CPUs (--pin)
+
+
+def _placement(who: str, nice: int = 0):
+    cpus = PIN.get(who)
+    if not cpus and not nice:
+        return None
+
+    def apply() -> None:
+        if cpus:
+            os.sched_setaffinity(0, cpus)
+        if nice:
+            os.nice(nice)
+    return apply
+
+
 def _child(role: str, probe_out: Path, env: dict, log: Path, extra: list[str]) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, __file__, '--role', role, '--probe-out', str(probe_out), *extra],
-                            env=env, stdout=open(log, 'w'), stderr=subprocess.STDOUT, start_new_session=True)
+                            env=env, stdout=open(log, 'w'), stderr=subprocess.STDOUT, start_new_session=True,
+                            preexec_fn=_placement(role))
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -353,6 +394,10 @@ def closed_loop(args: argparse.Namespace, env: dict, tmp: Path) -> dict[str, Any
     ctrl_p.update(sec_ctrl)
     if args.record:
         sim_p['wait_for_nodes'] = ['tcsc_recorder']
+    for target, items in ((sim_p, args.sim_param), (ctrl_p, args.ctrl_param), (rec_p, args.rec_param)):
+        for item in items:   # a variant: name=value (YAML scalar)
+            name, _, value = item.partition('=')
+            target[name] = yaml.safe_load(value)
 
     def params(name: str, node: str, p: dict) -> list[str]:
         f = tmp / f'{name}.yaml'
@@ -365,12 +410,24 @@ def closed_loop(args: argparse.Namespace, env: dict, tmp: Path) -> dict[str, Any
             procs['recorder'] = subprocess.Popen(
                 [sys.executable, '-m', 'tcsc_control.bag.recorder_node',
                  *params('recorder', 'tcsc_recorder', rec_p)], env=env,
-                stdout=open(tmp / 'recorder.log', 'w'), stderr=subprocess.STDOUT, start_new_session=True)
+                stdout=open(tmp / 'recorder.log', 'w'), stderr=subprocess.STDOUT, start_new_session=True,
+                preexec_fn=_placement('rec', args.rec_nice))
         procs['ctrl'] = _child('ctrl', tmp / 'ctrl.json', env, tmp / 'ctrl.log',
                                params('ctrl', 'tcsc_coordinated_controller', ctrl_p))
         procs['sim'] = _child('sim', tmp / 'sim.json', env, tmp / 'sim.log',
                               params('sim', 'tcsc_simulator', sim_p))
-        procs['sim'].wait(timeout=args.duration * 20 + 120)
+        rec_cpu = []   # (monotonic ns, recorder CPU ns) from /proc, every 5 ms
+        tick_ns = 1e9 / os.sysconf('SC_CLK_TCK')
+        stat = Path(f'/proc/{procs["recorder"].pid}/stat') if 'recorder' in procs else None
+        deadline = time.monotonic() + args.duration * 20 + 120
+        while procs['sim'].poll() is None and time.monotonic() < deadline:
+            if stat is not None:
+                try:
+                    f = stat.read_text().rsplit(')', 1)[1].split()
+                    rec_cpu.append((time.monotonic_ns(), (int(f[11]) + int(f[12])) * tick_ns))
+                except (OSError, IndexError, ValueError):
+                    pass
+            time.sleep(0.005)
         time.sleep(0.3)
     finally:
         for name in ('ctrl', 'recorder', 'sim'):
@@ -418,10 +475,30 @@ def closed_loop(args: argparse.Namespace, env: dict, tmp: Path) -> dict[str, Any
             rows[f'p sim span: {name[4:-1]}'] = [(b[j] - a[j]) * NS for j in ks if j in a and j in b]
     cpu = dict(c.get('ctrl_compute_cpu', []))
     rows['7a compute() thread CPU time'] = [cpu[j] * NS for j in ks if j in cpu]
+    # CPU time per sample of each process over the samples ks (first to last)
+    j0, j1 = ks[0], ks[-1]
+    cpu_per = {}
+    for who, marks in (('simulator', S.get('sim_cpu', {})), ('controller', C.get('ctrl_cpu', {}))):
+        if j0 in marks and j1 in marks:
+            cpu_per[who] = (marks[j1] - marks[j0]) * NS / (j1 - j0)
+    if rec_cpu:
+        t_a, t_b = S['sim_sample0'][j0], S['sim_sample0'][j1]
+        ts, vs = np.array([t for t, _ in rec_cpu], float), np.array([v for _, v in rec_cpu], float)
+        cpu_per['recorder'] = float(np.interp(t_b, ts, vs) - np.interp(t_a, ts, vs)) * NS / (j1 - j0)
+    gc_pauses = {}
+    t_a, t_b = S['sim_sample0'][ks[0]], S['sim_sample0'][ks[-1]]
+    for who, marks in (('simulator', s), ('controller', c)):
+        for g in range(3):
+            a, b = marks.get(f'{who[:3] if who == "simulator" else "ctrl"}_gc{g}0', []), \
+                marks.get(f'{who[:3] if who == "simulator" else "ctrl"}_gc{g}1', [])
+            d = [(t1 - t0) * NS for (_, t0), (_, t1) in zip(a, b) if t_a <= t0 <= t_b]
+            if d:
+                gc_pauses[f'{who} gen{g}'] = (len(d), float(np.sum(d)), float(np.max(d)))
     n_clock = len(c.get('ctrl_clock_cb', []))
     n_cb = len(c.get('ctrl_cb0', []))
     return {'rows': rows, 'n': len(ks), 'wall_s': traj['counters']['wall_time_s'], 'samples': n_samples,
-            'clock_callbacks': n_clock, 'measurement_callbacks': n_cb,
+            'clock_callbacks': n_clock, 'measurement_callbacks': n_cb, 'cpu_per_sample': cpu_per,
+            'gc': gc_pauses,
             'x_realtime': float(traj['counters']['sim_time_s']) / traj['counters']['wall_time_s']}
 
 
@@ -488,6 +565,12 @@ def main() -> int:
     ap.add_argument('--no-record', dest='record', action='store_false', help='no recorder process')
     ap.add_argument('--pingpong', type=int, default=3000, help='round trips of the floor')
     ap.add_argument('--keep', default='', help='keep the probes, logs and trajectory in this folder')
+    ap.add_argument('--rec-nice', type=int, default=0, help='start the recorder with this nice increment')
+    ap.add_argument('--pin', default='', metavar='sim=0,ctrl=1,rec=0',
+                    help='CPU placement of the loop processes (sched_setaffinity)')
+    for who in ('sim', 'ctrl', 'rec'):
+        ap.add_argument(f'--{who}-param', action='append', default=[], metavar='NAME=VALUE',
+                        help=f'a {who} node parameter over the tcsc_scenario ones (a variant to measure)')
     args, ros_args = ap.parse_known_args()
     if args.role == 'sim':
         return role_sim(args.probe_out, ros_args)
@@ -498,6 +581,9 @@ def main() -> int:
     if args.role == 'pong':
         return role_pong(args.probe_out, args.n)
 
+    for item in filter(None, args.pin.split(',')):
+        who, _, cpus = item.partition('=')
+        PIN[who] = {int(c) for c in cpus.split('+')}
     env = dict(os.environ)
     env['PYTHONPATH'] = os.pathsep.join([str(REPO), env.get('PYTHONPATH', '')]).rstrip(os.pathsep)
     with tempfile.TemporaryDirectory() as tmpdir:
@@ -529,6 +615,11 @@ def main() -> int:
         share = f'{a / period_mean * 100:5.1f}%' if key[0].isdigit() and key.split()[0].isdigit() else ''
         print(f'{key:52s} {m:10.3f} {p:8.3f} {a:8.3f} {share:>6s}')
     print(f'controller callbacks: {loop["measurement_callbacks"]} measurement, {loop["clock_callbacks"]} /clock')
+    print('garbage collections during the loop (count, total ms, max ms): '
+          + (', '.join(f'{k} {n} / {t:.2f} / {m:.2f}' for k, (n, t, m) in loop['gc'].items()) or 'none'))
+    cpu = loop['cpu_per_sample']
+    print('CPU time per sample (ms): ' + ', '.join(f'{k} {v:.3f}' for k, v in cpu.items())
+          + f'; total {sum(cpu.values()):.3f} = {sum(cpu.values()) / period_mean:.2f} cores busy over the mean period')
     rm, rp, _ = _summary(ref['wall'])
     cm, _, _ = _summary(ref['cpu'])
     lm = _summary(rows['7 controller: compute()'])[0]

@@ -16,12 +16,12 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from tcsc_ros.env import apply_network_defaults  # noqa: E402
 
-apply_network_defaults(domain_id=90)
+apply_network_defaults(domain_id=90)   # before numpy: BLAS pinned to one thread (in-process rows)
+
+import numpy as np  # noqa: E402
 
 
 def in_process(duration: float, executor_kind: str, policy: str) -> dict:
@@ -38,7 +38,9 @@ def in_process(duration: float, executor_kind: str, policy: str) -> dict:
     rclpy.init(context=ctx)
     try:
         common = {'case': 'four_machine', 'fault_bus': 3, 'fault_cycles': 3.0, 'duration_s': duration}
-        sim = SimulatorNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in common.items()])
+        # as tcsc_scenario runs it: no PMU frames in an ideal-measurement run
+        sim = SimulatorNode(context=ctx, parameter_overrides=[
+            Parameter(k, value=v) for k, v in dict(common, pmu_frames='off').items()])
         ctrl = CoordinatedControllerNode(context=ctx, parameter_overrides=[
             Parameter(k, value=v) for k, v in dict(common, policy=policy).items()])
         ex = (EventsExecutor(context=ctx) if executor_kind == 'events' else SingleThreadedExecutor(context=ctx))
