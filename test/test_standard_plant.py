@@ -222,6 +222,27 @@ def test_kundur_fault_classical_and_full_are_physical(tmp_path):
         assert abs(runs[label].samples_extra[-1]['vt_pu_1'] - 1.03) < 0.03, label
 
 
+def test_round_off_members_shift_the_initial_angles(tmp_path):
+    """The round-off ensemble's angle members (routines.ensemble.Member.apply) start the plant
+    from offset rotor angles, as on the classical plant; a wrong number of offsets is refused."""
+    from tcsc_sim.routines.ensemble import ROUND_OFF
+
+    sim = load_case(kundur_full(tmp_path, KUNDUR_CONTROLS)).make_simulator()
+    nominal = np.asarray(sim.reset().rel_angles_rad)
+    member = next(m for m in ROUND_OFF if m.angle_offset_rad > 0.0)
+    member.apply(sim)
+    shifted = np.asarray(sim.reset().rel_angles_rad)
+    off = member.offsets(4)
+    expected = nominal + np.array([off[i] - off[sim.ref] for i in sim.others])
+    assert np.allclose(shifted, expected, rtol=0.0, atol=1e-15)
+    assert np.any(shifted != nominal)
+    s = sim.step(np.zeros(sim.n_tcsc))              # runs from there, still near equilibrium
+    assert np.allclose(s.rel_angles_rad, expected, atol=1e-7)
+    sim.angle_offset_rad = np.zeros(3)
+    with pytest.raises(ValueError, match='one offset per machine'):
+        sim.reset()
+
+
 def test_step_halving_error_kundur_fault(tmp_path):
     case = load_case(kundur_full(tmp_path, KUNDUR_CONTROLS))
     sc = Scenario.from_options(duration_s=3.0, **FAULT)

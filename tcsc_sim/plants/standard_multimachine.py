@@ -60,6 +60,7 @@ from tcsc_sim.grid.powerflow import build_ybus
 from tcsc_sim.plants.standard import (MODELS, ExciterInputs, Genrou, GovernorInputs,
                                       ModelDataError, PssInputs)
 from tcsc_sim.plants.standard.base import QuadraticSaturation
+from tcsc_sim.plants.timeline import integrate_interval
 from tcsc_sim.psse.errors import PsseFormatError
 from tcsc_sim.psse.model import Gencls as GenclsRecord
 from tcsc_sim.psse.model import PsseCase
@@ -67,7 +68,6 @@ from tcsc_sim.sample import Sample
 
 __all__ = ['StandardMultimachineCase', 'StandardMultimachineSimulator', 'stack_models']
 
-_TIME_TOL = 1e-9
 #: IEEEST input signal codes this plant feeds (PSS/E ICS)
 PSS_INPUTS = {1: 'rotor speed deviation', 3: 'electrical power (MBASE)',
               4: 'accelerating power (MBASE)', 5: 'terminal voltage'}
@@ -545,6 +545,10 @@ class StandardMultimachineSimulator:
         self._switch = [t for t, _ in timeline[1:]]
         self._epochs = [self._topo_key(topo) for _, topo in timeline[1:]]
         self._topo_initial = self._topo_key(timeline[0][1])
+        #: (t, topology key) from t = 0, for tcsc_sim.plants.timeline
+        self._timeline = [(0.0, self._topo_initial), *zip(self._switch, self._epochs)]
+        #: initial rotor-angle offsets (rad, per machine) added at reset (round-off ensembles)
+        self.angle_offset_rad = np.zeros(case.n_gen)
         self._Z: dict[tuple, tuple] = {}
         self._ybase: dict[tuple, np.ndarray] = {}
         idx = case.bus_index
@@ -763,6 +767,12 @@ class StandardMultimachineSimulator:
         self.t_s = 0.0
         self.clamped_commands = 0
         self._x = self.mach.x0.copy()
+        offsets = np.asarray(self.angle_offset_rad, dtype=float).reshape(-1)
+        if offsets.size != self.case.n_gen:
+            raise ValueError(f'angle_offset_rad: one offset per machine ({self.case.n_gen}), got '
+                             f'{offsets.size}')
+        if np.any(offsets):
+            self._set_angles(self._x, self.angles(self._x) + offsets)
         self._u = np.zeros(self.n_tcsc)
         self._topo = self._topo_initial
         self.lost_synchronism_at_s: float | None = None
@@ -779,11 +789,8 @@ class StandardMultimachineSimulator:
             self.clamped_commands += 1
         t_a = self.k * self.h_s
         t_b = (self.k + 1) * self.h_s
-        cuts = [t_a] + [t for t in self._switch if t_a + _TIME_TOL < t < t_b - _TIME_TOL] + [t_b]
-        for t0, t1 in zip(cuts[:-1], cuts[1:]):
-            topo = self.topology(0.5 * (t0 + t1))
-            self._integrate(topo, uc, t0, t1)
-            self._topo = topo
+        self._topo, _ = integrate_interval(
+            self._timeline, t_a, t_b, lambda topo, t0, t1: self._integrate(topo, uc, t0, t1))
         self._u = uc
         self.k += 1
         self.t_s = t_b
@@ -804,6 +811,16 @@ class StandardMultimachineSimulator:
         d[m.ir_a] = x[m.sl_r].reshape(6, m.nr)[5]
         d[m.ic_a] = x[m.sl_c].reshape(2, m.nc)[1]
         return d
+
+    def _set_angles(self, x: np.ndarray, d: np.ndarray) -> None:
+        """Write absolute rotor angles ``d`` (machine order) into the state vector ``x``."""
+        m = self.mach
+        xr = x[m.sl_r].reshape(6, m.nr)
+        xr[5] = d[m.ir_a]
+        x[m.sl_r] = xr.ravel()
+        xc = x[m.sl_c].reshape(2, m.nc)
+        xc[1] = d[m.ic_a]
+        x[m.sl_c] = xc.ravel()
 
     def speeds(self, x=None) -> np.ndarray:
         """Per-unit speed deviations Δω in machine order."""

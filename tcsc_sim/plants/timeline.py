@@ -1,4 +1,5 @@
-"""Piecewise-constant network configurations over time, shared by the detailed plants.
+"""Piecewise-constant network configurations over time, shared by the detailed plants and the
+standard-model plant.
 
 A timeline is a list of (t_s, configuration) in increasing time, the first at t = 0: the
 configuration (faulted buses, tripped lines) holds from its time until the next entry. A control
@@ -31,14 +32,14 @@ def breakpoints(timeline: Sequence[tuple[float, C]], t0: float, t1: float) -> li
 
 def integrate_interval(timeline: Sequence[tuple[float, C]], t0: float, t1: float,
                        integrate: Callable[[C, float, float], None],
-                       faulted: Callable[[C], bool]) -> tuple[C, bool]:
+                       faulted: Callable[[C], bool] | None = None) -> tuple[C, bool]:
     """Call ``integrate(cfg, ta, tb)`` on each piece of [t0, t1]; returns the last configuration
-    and whether any piece had a fault on."""
+    and whether any piece had a fault on (always False without ``faulted``)."""
     cuts = [t0] + breakpoints(timeline, t0, t1) + [t1]
     cfg = config_at(timeline, t0)
     fault_seen = False
     for ta, tb in zip(cuts[:-1], cuts[1:]):
         cfg = config_at(timeline, ta)
-        fault_seen = fault_seen or faulted(cfg)
+        fault_seen = fault_seen or (faulted is not None and faulted(cfg))
         integrate(cfg, ta, tb)
     return cfg, fault_seen
