@@ -3,9 +3,11 @@
 Why ``selectors`` and not asyncio: the server is fed from a ROS executor thread (a subscription
 callback calls :meth:`PmuServer.publish`), so it needs its own thread either way; a selector loop
 over non-blocking sockets keeps every buffer explicit (bounded per-client queues with counted
-drops — asyncio transports buffer writes without bound unless flow control is added by hand),
-needs no event loop shared with rclpy, and a publication is one ``deque.append`` plus a wake-up
-byte (no coroutine scheduling per frame).
+drops — asyncio transports buffer writes without bound unless flow control is added by hand) and
+needs no event loop shared with rclpy.  A publication is sent at once from the publishing thread
+(non-blocking ``send`` to each client, under the server's lock); only what a socket does not take
+is queued for the I/O thread, so a frame costs no thread hand-off (the benchmark measured the
+hand-off as most of the latency).
 
 Protocol (C37.118.2-2011 clause 6 over TCP): a PDC connects and sends command frames; the server
 answers SEND_CFG2 (and SEND_CFG1) with the configuration, SEND_HEADER with a header frame, and
@@ -118,7 +120,6 @@ class PmuServer:
         self._config_time = config_time
         self._log_fn = log
         self._throttle: dict[str, float] = {}
-        self._inbox: collections.deque = collections.deque()
         self._clients: dict[int, _Client] = {}
         self._sel: Optional[selectors.DefaultSelector] = None
         self._listener: Optional[socket.socket] = None
@@ -165,8 +166,9 @@ class PmuServer:
         self._wake()
         if self._thread is not None:
             self._thread.join(timeout_s)
-        for c in list(self._clients.values()):
-            self._close(c, 'server stopped', count=None)
+        with self._lock:
+            for c in list(self._clients.values()):
+                self._close(c, 'server stopped', count=None)
         for s in (self._listener, self._wake_r, self._wake_w):
             if s is not None:
                 s.close()
@@ -178,9 +180,16 @@ class PmuServer:
         whose data are on.  ValueError if the frame does not fit the configuration."""
         t = time.perf_counter()
         data = encode_data(frame, self.config) if isinstance(frame, DataFrame) else bytes(frame)
-        self.counters['published'] += 1
-        self._inbox.append((data, t))
-        self._wake()
+        pending = False
+        with self._lock:
+            self.counters['published'] += 1
+            for c in list(self._clients.values()):
+                if c.data_on:
+                    self._enqueue(c, data, t, True)
+                    self._flush(c)
+                    pending = pending or c.current is not None or bool(c.queue)
+        if pending:
+            self._wake()                   # the I/O thread sends the rest when sockets drain
 
     def streaming_clients(self) -> int:
         """Clients whose data are on."""
@@ -221,33 +230,31 @@ class PmuServer:
         sel = self._sel
         while self._running.is_set():
             try:
-                events = sel.select(self._next_timeout())
+                events = sel.select(0.25)
             except OSError:                # pragma: no cover - closed under us at stop()
                 break
-            for key, mask in events:
-                if key.data == 'listen':
-                    self._accept()
-                elif key.data == 'wake':
-                    try:
-                        while self._wake_r.recv(4096):
-                            pass
-                    except (BlockingIOError, OSError):
-                        pass
-                else:
-                    c = self._clients.get(key.data)
-                    if c is None:
-                        continue
-                    if mask & selectors.EVENT_READ:
-                        self._read(c)
-                    if mask & selectors.EVENT_WRITE and key.data in self._clients:
-                        self._flush(c)
-            self._distribute()
-            self._check_timeouts()
+            with self._lock:
+                self._handle(events)
+                self._check_timeouts()
 
-    def _next_timeout(self) -> float:
-        if self._inbox:
-            return 0.0
-        return 0.25
+    def _handle(self, events) -> None:
+        for key, mask in events:
+            if key.data == 'listen':
+                self._accept()
+            elif key.data == 'wake':
+                try:
+                    while self._wake_r.recv(4096):
+                        pass
+                except (BlockingIOError, OSError):
+                    pass
+            else:
+                c = self._clients.get(key.data)
+                if c is None:
+                    continue
+                if mask & selectors.EVENT_READ:
+                    self._read(c)
+                if mask & selectors.EVENT_WRITE and key.data in self._clients:
+                    self._flush(c)
 
     def _accept(self) -> None:
         while True:
@@ -397,16 +404,6 @@ class PmuServer:
             self.counters['dropped'] += 1
             self._log('warning', f'drop {c.peer}', f'C37.118 server: client {c.peer} reads too '
                       f'slowly: oldest queued frame dropped ({c.drops} dropped for it)')
-
-    def _distribute(self) -> None:
-        while self._inbox:
-            data, t = self._inbox.popleft()
-            for c in list(self._clients.values()):
-                if c.data_on:
-                    self._enqueue(c, data, t, True)
-            for c in list(self._clients.values()):
-                if c.queue or c.current is not None:
-                    self._flush(c)
 
     def _flush(self, c: _Client) -> None:
         """Send as much of ``c``'s queue as its socket takes now; watch for writability if not all."""
