@@ -108,6 +108,23 @@ def test_server_counts_what_it_cannot_serve_and_a_missing_pmu_is_absent(pair, ex
     assert cl.counts['absent_blocks'] == 1
 
 
+def test_a_value_the_integer_format_cannot_carry_is_rejected_not_fatal(pair, executor, spin):
+    srv, cl, pub, got = pair(server={'phasor_format': 'int', 'freq_format': 'int'},
+                             client={'phasor_format': 'int', 'freq_format': 'int'})
+    assert spin(executor, lambda: srv.server.streaming_clients() == 1 and pub.get_subscription_count() > 0
+                and cl.pub.get_subscription_count() > 0, 10.0)
+    m = _messages(2)
+    arr = msg_defs.decode(msg_defs.PMU_FRAMES, m[0])
+    blocks = msg_defs.pmu_blocks(arr)
+    bus, head, cur = blocks[0]
+    blocks[0] = (bus, head[:3] + [500.0] + head[4:], cur)     # ROCOF 500 Hz/s: beyond +-327.67
+    pub.publish(msg_defs.encode_pmu_frames(arr.t_s, arr.sample, blocks))
+    assert spin(executor, lambda: srv.counts['rejected'] == 1, 10.0)
+    pub.publish(m[1])                                          # and the next one is served
+    assert spin(executor, lambda: len(got) == 1, 10.0)
+    assert msg_defs.decode(msg_defs.PMU_FRAMES, got[0]).sample == 1
+
+
 def test_client_refuses_a_stream_that_does_not_match_its_case(pair, executor, spin):
     srv, cl, pub, got = pair(client={'pmu_rate_fps': 30.0})
     assert spin(executor, lambda: cl.client.counters['config_refused'] >= 1, 10.0)

@@ -186,7 +186,11 @@ class PmuServerNode(Node):
         if self.guard.policy.engaged(self.guard.suspicious, False):
             self.counts['withheld'] += 1       # an unlisted publisher on the served topic
             return
-        self.server.publish(frame)
+        try:
+            self.server.publish(frame)
+        except ValueError as exc:              # a value the configured format cannot carry
+            self._reject(f'{exc} (FORMAT {self.layout.format})')
+            return
         self.counts['served'] += 1
 
     def _on_alarm(self, alarm) -> None:
