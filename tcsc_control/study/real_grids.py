@@ -10,6 +10,11 @@ Faults (bolted, three-phase, at t = 0 from the pre-fault equilibrium):
 * kundur_two_area: faults at the tie-corridor buses 7 and 9, cleared by opening one of the two
   parallel 7-8 / 8-9 circuits that carry no TCSC (circuit 2).
 
+``dynamics``: ``classical`` (default; the bundled cases' model) or ``full`` — the same case, its
+RAW/DYR run on the standard-model plant (GENROU; tcsc_sim.plants.standard_multimachine), the
+controllers designed on the classical model of the same case as always (``--dynamics full``;
+docs/standard-models.md has the table).
+
 A run is stable if it stays inside the case's region Omega_x (speed band, angle test) for
 ``duration_s``; the CCT is the one bisection of ``tcsc_sim.routines.cct`` on the clearing time.
 Claims are made over the round-off ensemble's *angle* members (``ROUND_OFF`` without the
@@ -21,6 +26,7 @@ fragile (or false) with the spreads. docs/real-grids.md has the table, the figur
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import time
 from typing import Any, Sequence
@@ -66,15 +72,41 @@ def _stable(case: str, bus: int, trip, controller: str, params: dict, member: Me
                                  trip_line=trip, duration_s=duration_s, member=member)
 
 
-def cct_one(task: tuple) -> dict[str, Any]:
-    """One CCT: task = (case, fault name, controller, params, member name, tolerance, duration,
-    t_max). Returns the CCT (s, None if unstable at 0), the bracket hit and the wall time."""
-    case, fault, controller, params, member_name, tol, duration_s, t_max = task
+DYNAMICS = ('classical', 'full')
+
+
+@functools.lru_cache(maxsize=None)
+def study_case(case: str, dynamics: str = 'classical'):
+    """The loaded case of the study: the bundled ``case`` with ``dynamics`` (classical: as
+    bundled; full: its RAW/DYR on the standard-model plant). Cached per process."""
+    import os
+    import tempfile
+
+    import yaml
+
     from tcsc_sim.case import load_case
 
+    if dynamics not in DYNAMICS:
+        raise ValueError(f'dynamics must be one of {list(DYNAMICS)}, got {dynamics!r}')
+    if dynamics == 'classical':
+        return load_case(case)
+    FAULTS_FOR(case)                                 # a case with a fault table, or KeyError
+    with tempfile.TemporaryDirectory(prefix='tcsc_real_grids_') as folder:
+        path = os.path.join(folder, f'{case}.yaml')
+        with open(path, 'w', encoding='utf-8') as fh:
+            yaml.safe_dump({'base_case': case, 'name': case, 'dynamics': dynamics}, fh)
+        return load_case(path)
+
+
+def cct_one(task: tuple) -> dict[str, Any]:
+    """One CCT: task = (case, fault name, controller, params, member name, tolerance, duration,
+    t_max[, dynamics]). Returns the CCT (s, None if unstable at 0), the bracket hit and the wall
+    time."""
+    case, fault, controller, params, member_name, tol, duration_s, t_max = task[:8]
+    dynamics = task[8] if len(task) > 8 else 'classical'
     bus, trip = FAULTS_FOR(case)[fault]
     member = next(m for m in ROUND_OFF if m.name == member_name)
-    c = load_case(case)
+    c = study_case(case, dynamics)
     t0 = time.perf_counter()
     res = bisect_clearing_time(
         lambda t: _stable(c, bus, trip, controller, params, member, duration_s, t),
@@ -94,17 +126,20 @@ def FAULTS_FOR(case: str) -> dict[str, tuple[int, tuple | None]]:
 def cct_runs(case: str = 'ieee39', faults: Sequence[str] | None = None,
              controllers: Sequence[str] = CONTROLLERS, members: Sequence[Member] = ANGLE_MEMBERS,
              *, tolerance_s: float = 2e-3, duration_s: float = 3.0, t_max_s: float = 0.5,
-             params: dict[str, dict] | None = None, workers: int = 1, progress=None) -> dict[str, Any]:
+             params: dict[str, dict] | None = None, workers: int = 1, progress=None,
+             dynamics: str = 'classical') -> dict[str, Any]:
     """Raw CCTs: runs[fault][controller] = list aligned with ``members`` (cct_s, None = unstable at
-    zero clearing time; ``t_max_s`` = still stable at the bracket's top)."""
+    zero clearing time; ``t_max_s`` = still stable at the bracket's top). ``dynamics``: the
+    plant (``study_case``)."""
     table = FAULTS_FOR(case)
     faults = list(DEFAULT_FAULTS[case] if faults is None else faults)
     for f in faults:
         if f not in table:
             raise KeyError(f'unknown fault {f!r} for {case}; faults: {sorted(table)}')
     params = params or {}
-    tasks = [(case, f, c, dict(params.get(c, {})), m.name, tolerance_s, duration_s, t_max_s)
-             for f in faults for c in controllers for m in members]
+    study_case(case, dynamics)                     # bad data / set points reported before the runs
+    tasks = [(case, f, c, dict(params.get(c, {})), m.name, tolerance_s, duration_s, t_max_s,
+              dynamics) for f in faults for c in controllers for m in members]
     if workers > 1:
         from tcsc_control.study.engine import Engine
 
@@ -126,7 +161,8 @@ def cct_runs(case: str = 'ieee39', faults: Sequence[str] | None = None,
             runs[f][c] = {'cct_s': [r['cct_s'] for r in rs],
                           'bracket_hit': [r['bracket_hit'] for r in rs],
                           'wall_s': [r['wall_s'] for r in rs]}
-    return {'study': f'{case}-cct', 'case': case, 'members': [m.name for m in members],
+    return {'study': f'{case}-cct', 'case': case, 'dynamics': dynamics,
+            'members': [m.name for m in members],
             'controllers': list(controllers), 'faults': {f: {'bus': table[f][0],
                                                             'trip_line': _line_str(table[f][1])}
                                                         for f in faults},
@@ -179,8 +215,9 @@ def markdown(raw: dict[str, Any]) -> str:
     ctrls = raw['controllers']
     head = ('| fault | bus | line opened | ' + ' | '.join(f'CCT {c} (cyc)' for c in ctrls)
             + ' | coordinated > none | coordinated > lqr |')
-    lines = [f'CCT on {raw["case"]} ({len(raw["members"])} angle members: {", ".join(raw["members"])}; '
-             f'tolerance {raw["tolerance_s"] * 1e3:g} ms, {raw["duration_s"]:g} s runs, '
+    dyn = raw.get('dynamics', 'classical')
+    lines = [f'CCT on {raw["case"]} ({dyn} dynamics; {len(raw["members"])} angle members: '
+             f'{", ".join(raw["members"])}; tolerance {raw["tolerance_s"] * 1e3:g} ms, {raw["duration_s"]:g} s runs, '
              f'bracket [0, {raw["t_max_s"]:g}] s)', '', head,
              '|' + '---|' * (len(ctrls) + 5)]
     for fault, row in s.items():
@@ -224,7 +261,8 @@ def figure(raw: dict[str, Any], path: str) -> str:
     ax.set_xticks(x)
     ax.set_xticklabels(faults, rotation=30, ha='right', fontsize=8)
     ax.set_ylabel('CCT (cycles of 60 Hz)')
-    ax.set_title(f'{raw["case"]}: critical clearing time, bundled TCSCs')
+    ax.set_title(f'{raw["case"]} ({raw.get("dynamics", "classical")} dynamics): critical '
+                 f'clearing time, bundled TCSCs')
     ax.axhline(raw['t_max_s'] * 60.0, color='0.6', lw=0.8, ls=':')
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -266,13 +304,14 @@ def _run(case: str):
         faults = args.faults.split(',') if args.faults else None
         raw = cct_runs(case, faults, members=ANGLE_MEMBERS if args.members == 'angles' else
                        ROUND_OFF[:1], tolerance_s=args.tolerance, duration_s=args.duration,
-                       t_max_s=args.t_max, workers=args.workers,
+                       t_max_s=args.t_max, workers=args.workers, dynamics=args.dynamics,
                        progress=(lambda s: print(s, file=sys.stderr)) if args.verbose else None)
         fig = None
         if not args.no_figures:
             import os
             os.makedirs(args.out, exist_ok=True)
-            fig = figure(raw, os.path.join(args.out, f'{case}_cct.png'))
+            tag = '' if args.dynamics == 'classical' else f'_{args.dynamics}'
+            fig = figure(raw, os.path.join(args.out, f'{case}{tag}_cct.png'))
         result = {**raw, 'summary': summarize(raw), 'figure': fig}
         print_result(result, args.json, lambda r: markdown(r), None, allow_nan=False, default=float)
         return 0
@@ -290,6 +329,9 @@ def _add(subparsers, name: str, case: str, what: str) -> None:
     p.add_argument('--duration', type=float, default=3.0, help='run length in s (default 3)')
     p.add_argument('--t-max', type=float, default=0.5, help='top of the bisection bracket in s (default 0.5)')
     p.add_argument('--workers', type=int, default=1, help='processes (default 1)')
+    p.add_argument('--dynamics', choices=DYNAMICS, default='classical',
+                   help='plant: classical (default, as bundled) or full (the RAW/DYR standard '
+                        'models: GENROU ...; controllers still designed on the classical model)')
     p.add_argument('--out', default=f'./{case}_figures', help='directory for the PNG figure')
     p.add_argument('--no-figures', action='store_true', help='do not write the figure')
     p.add_argument('--verbose', action='store_true', help='progress on stderr')
