@@ -18,6 +18,7 @@ import numpy as np
 
 from tcsc_control.interface import ControllerConfigError
 from tcsc_control.multimachine.design_model import AbsorbedLQR, DesignModel, DesignModelError
+from tcsc_sim.grid.woodbury import capacitance_matrix, incidence_columns, small_inverse
 
 
 @dataclass(frozen=True)
@@ -389,70 +390,69 @@ class FastObjective:
         return rows
 
 
-def _rank_one_columns(F: np.ndarray) -> np.ndarray | None:
-    """A (nT × m) with F_l = a_l a_lᵀ (entries ±1, or one entry for a grounded end), else None."""
-    m, nT, _ = F.shape
-    A = np.zeros((nT, m))
-    for l in range(m):
-        nz = np.nonzero(np.diag(F[l]))[0]
-        if nz.size:
-            A[nz[0], l] = 1.0
-            if nz.size > 1:
-                A[nz[1], l] = F[l][nz[0], nz[1]]
-    if not np.array_equal(np.einsum('il,jl->lij', A, A), F):
-        return None
-    return A
-
-
 class FastObjectiveM:
-    """J(u) and ∇J for one sample with m TCSCs (any m, any number of machines): numpy, forward
-    sensitivities, the TCSC bus phasors eliminated in closed form (Woodbury).
+    """J(u) and ∇J for one sample with m TCSCs (any m, any number of machines): numpy, reverse
+    mode (the co-state recursion (4.36)-(4.39), as ``FastObjective``), the TCSC bus phasors
+    eliminated in closed form (Woodbury, ``tcsc_sim.grid.woodbury``).
 
-    Same model as ``DesignModel``: with F_l = a_l a_lᵀ and A = [a_1 … a_m],
-    Yr4(u) = Yr4(0) + A diag(ju) Aᵀ, so the effective internal-node admittance is
-    Yeff(u) = Y1 - Y2 Yr4(u)⁻¹ Yr3 = Y0 + P S(u) Q with S(u) = T(u) diag(ju),
-    T(u) = (I + diag(ju) C)⁻¹, P = Y2 Yr4(0)⁻¹ A, Q = Aᵀ Yr4(0)⁻¹ Yr3, C = Aᵀ Yr4(0)⁻¹ A —
-    exact (the direct solve of (4.21)-(4.22)), one m × m solve per predicted step instead of an
-    nT × nT one, and ∂Yeff/∂u_l = j (P T)_{:,l} ((I - C S) Q)_{l,:} (rank one). With
-    K = z ⊙ conj(Yeff ⊙ zᵀ) (z = E e^{jδ}): Pe = Re Σ_q K_iq, ∂Pe_i/∂δ_q = Im K_iq - [q = i] Im Σ_r K_ir.
-
-    The gradient is (4.23)-(4.28) in forward mode (Λ over the horizon, n × Mm), with the absorbed
-    LQR and the saturations exactly as ``DesignModel.sensitivities`` (``AbsorbedLQR.command``).
-    Per-TCSC ρ (``Weights.rho`` a tuple) supported. Call ``set_state`` once per sample, then
-    ``__call__(u)``. Tested equal to ``Criterion`` to round-off (test_real_grid_control.py).
+    Same model as ``DesignModel``: Yr4(u) = Yr4(0) + A diag(ju) Aᵀ, so the effective
+    internal-node admittance is Yeff(u) = Y1 - Y2 Yr4(u)⁻¹ Yr3 = Y0 + P S(u) Q with
+    S(u) = T(u) diag(ju), T(u) = (I + diag(ju) C)⁻¹, P = Y2 Yr4(0)⁻¹ A, Q = Aᵀ Yr4(0)⁻¹ Yr3,
+    C = Aᵀ Yr4(0)⁻¹ A — exact (the direct solve of (4.21)-(4.22)), one m × m inverse per predicted
+    step. With z = E e^{jδ} (reference first), w = conj(z) of the controlled machines and the rows
+    scaled by κ (Yk = κ Yeff), κPe = Re(w ⊙ Yk z), and every derivative the gradient needs is a
+    vector–matrix product — no n × n Jacobian is formed:
+        λᵀ ∂(κPe)/∂δ = λ ⊙ Im(w ⊙ Yk z) - Im(z ⊙ (ℓᵀ Yk)),   ℓ = λ ⊙ w,
+        λᵀ ∂(κPe)/∂u = -Im(β ⊙ (ℓᵀ κP T)),   β = (Q - C S Q) z   (∂Yeff/∂u_l = j (PT)_l ((I - CS)Q)_l).
+    The absorbed LQR and every saturation are as ``DesignModel.sensitivities``
+    (``AbsorbedLQR.command``): a saturated LQR element does not feed back the predicted angles,
+    a clipped total has no sensitivity to uN. Per-TCSC ρ (``Weights.rho`` a tuple) supported.
+    Call ``set_state`` once per sample, then ``__call__(u)``. Tested equal to ``Criterion`` to
+    round-off and to central differences (test_real_grid_control.py).
     """
 
     def __init__(self, model: DesignModel, weights: Weights, lqr: AbsorbedLQR | None = None) -> None:
         if len(weights.v) != model.n:
             raise ControllerConfigError(f'weights cover {len(weights.v)} machines, model has {model.n}')
-        A = _rank_one_columns(np.asarray(model.F, float))
+        A = incidence_columns(model.F)
         if A is None:
             raise ControllerConfigError('FastObjectiveM needs rank-one TCSC incidences F_l = a aᵀ')
         Y4i = np.linalg.inv(model.Y4_0)
-        self.Y0 = model.Y1 - model.Y2 @ Y4i @ model.Y3
-        self.P = model.Y2 @ Y4i @ A
+        Y0 = model.Y1 - model.Y2 @ Y4i @ model.Y3
+        P = model.Y2 @ Y4i @ A
         self.Q = A.T @ Y4i @ model.Y3
         self.C = A.T @ Y4i @ A
+        self._C_list = self.C.tolist()
         self.model = model
         self.n, self.m = model.n, model.m
+        kap = np.asarray(model.kappa, float)[:, None]
+        self.Y0k = kap * Y0[1:]                    # κ-scaled rows of the controlled machines
+        self.P1k = kap * P[1:]
+        # the columns of the controlled machines (the reverse sweep needs only those)
+        self._Qc = np.ascontiguousarray(self.Q[:, 1:])
+        # stacked for one product each: [κY0; Q] z, [κP; C] r, ℓᵀ [κP, κY0 (controlled columns)]
+        self._YQ = np.vstack([self.Y0k, self.Q])
+        self._PC = np.vstack([self.P1k, self.C])
+        self._PY = np.hstack([self.P1k, self.Y0k[:, 1:]])
         self.E = np.asarray(model.E, float)
         self.v = np.asarray(weights.v, float)
         self.w = np.asarray(weights.w, float)
         self.rho = weights.rho_vector(model.m)
         self.a1, self.a2 = np.asarray(model.a1), np.asarray(model.a2)
-        self.kap, self.cc = np.asarray(model.kappa), np.asarray(model.c)
+        self.cc = np.asarray(model.c)
         self.lqr = lqr
-        self._eye = np.eye(self.m)
-        self._C_list = self.C.tolist()
-        self.P1 = self.P[1:]
-        self._zfull = np.zeros(self.n + 1)
-        self._diag_idx = (np.arange(self.n), np.arange(self.n))
-        self._diag_a1 = np.diag(self.a1)
-        self._kap_col = self.kap[:, None]
-        self._a2_col = self.a2[:, None]
-        self.Y0r = self.Y0[1:]
-        self._ones = np.ones(self.m)
-        self._unit_cache: dict[int, list[np.ndarray]] = {}
+        if lqr is not None:
+            n = self.n
+            # u_L = -[Fa Fb] [δ_t - δs; δ_{t-1} - δs], and its transpose for the reverse sweep
+            self._F = -np.hstack([np.asarray(lqr.Fa, float), np.asarray(lqr.Fb, float)])
+            self._FT = np.ascontiguousarray(self._F.T)
+            self._ys = np.asarray(lqr.ys, float).reshape(-1)
+            self._dx = np.empty(2 * n)
+            self._dx_now, self._dx_prev = self._dx[:n], self._dx[n:]
+            self._limits = None if lqr.u_min is None else \
+                (np.asarray(lqr.u_min, float).tolist(), np.asarray(lqr.u_max, float).tolist())
+            self._totals = None if lqr.total_min is None else \
+                (np.asarray(lqr.total_min, float).tolist(), np.asarray(lqr.total_max, float).tolist())
         self.evaluations = 0
         self.dk = np.zeros(self.n)
         self.dkm1 = np.zeros(self.n)
@@ -464,79 +464,30 @@ class FastObjectiveM:
         self.dkm1 = np.asarray(delta_km1, float).reshape(-1)
         self.ref = np.asarray(reference, float)
 
-    def _inverse(self, ju: np.ndarray) -> np.ndarray:
-        """T = (I + diag(ju) C)⁻¹: closed form (adjugate, Python complex scalars) for m ≤ 3 — a
-        LAPACK call costs more than the arithmetic —, numpy beyond."""
-        m = self.m
-        Cl = self._C_list
-        jl = ju.tolist()
-        if m > 3:
-            try:
-                return np.linalg.inv(self._eye + ju[:, None] * self.C)
-            except np.linalg.LinAlgError as exc:
-                raise DesignModelError(f'I + diag(ju) C singular: {exc}') from exc
-        a = [[(1.0 if i == j else 0.0) + jl[i] * Cl[i][j] for j in range(m)] for i in range(m)]
-        if m == 1:
-            det = a[0][0]
-            adj = [[1.0]]
-        elif m == 2:
-            (p, q), (r, t) = a
-            det = p * t - q * r
-            adj = [[t, -q], [-r, p]]
-        else:
-            (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = a
-            k00, k01, k02 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
-            det = a0 * k00 + a1 * k01 + a2 * k02
-            adj = [[k00, a2 * c1 - a1 * c2, a1 * b2 - a2 * b1],
-                   [k01, a0 * c2 - a2 * c0, a2 * b0 - a0 * b2],
-                   [k02, a1 * c0 - a0 * c1, a0 * b1 - a1 * b0]]
-        if det == 0:
-            raise DesignModelError(f'I + diag(ju) C singular at u = {(-1j * ju).real.tolist()}')
-        inv = 1.0 / det
-        return np.array([[x * inv for x in row] for row in adj])
-
-    def _step(self, d: np.ndarray, u: np.ndarray):
-        """(κ Pe, Φ, Ψ) at δ_t = d, u_t = u (rows: the controlled machines)."""
-        z = self._zfull
-        z[1:] = d
-        z = self.E * np.exp(1j * z)
-        zc = z[1:, None]
-        if u.any():
-            ju = 1j * u
-            T = self._inverse(ju)
-            SQ = (T * ju) @ self.Q
-            Y = self.Y0r + self.P1 @ SQ
-            PT = self.P1 @ T
-            beta = (self.Q - self.C @ SQ) @ z
-        else:
-            PT = self.P1
-            Y = self.Y0r
-            beta = self.Q @ z
-        Kc = zc * np.conj(Y * z)
-        rows = Kc.sum(axis=1)
-        dPe = Kc[:, 1:].imag
-        dPe[self._diag_idx] -= rows.imag
-        dPu = (zc * np.conj(PT * (1j * beta))).real
-        kap = self._kap_col
-        return self.kap * rows.real, self._diag_a1 - kap * dPe, -kap * dPu
-
-    def _lqr_command(self, uN: np.ndarray, d: np.ndarray, prev: np.ndarray):
-        """``AbsorbedLQR.command`` (same arithmetic: uL = -Fa(d - ys) - Fb(prev - ys), then the
-        limits) with the masks as float arrays."""
-        lqr = self.lqr
-        uL = -lqr.Fa @ (d - lqr.ys) - lqr.Fb @ (prev - lqr.ys)
-        if lqr.u_min is None:
-            fb = self._ones
-        else:
-            uLc = np.minimum(np.maximum(uL, lqr.u_min), lqr.u_max)
-            fb = (uLc == uL).astype(float)
-            uL = uLc
-        u = uN + uL
-        if lqr.total_min is None:
-            return u, fb, self._ones
-        uc = np.minimum(np.maximum(u, lqr.total_min), lqr.total_max)
-        through = (uc == u).astype(float)
-        return uc, fb * through, through
+    def _command(self, uN: list[float], d: np.ndarray, prev: np.ndarray
+                 ) -> tuple[list[float], list[bool], list[bool]]:
+        """``AbsorbedLQR.command`` in scalars: (u, feedback, through) per TCSC."""
+        np.subtract(d, self._ys, out=self._dx_now)
+        np.subtract(prev, self._ys, out=self._dx_prev)
+        uL = self._F.dot(self._dx).tolist()
+        u, fb, through = [], [], []
+        lim, tot = self._limits, self._totals
+        for l, x in enumerate(uL):
+            f = True
+            if lim is not None:
+                xc = min(max(x, lim[0][l]), lim[1][l])
+                f = xc == x
+                x = xc
+            t = uN[l] + x
+            th = True
+            if tot is not None:
+                tc = min(max(t, tot[0][l]), tot[1][l])
+                th = tc == t
+                t = tc
+            u.append(t)
+            fb.append(f and th)
+            through.append(th)
+        return u, fb, through
 
     def __call__(self, u_seq) -> tuple[float, np.ndarray]:
         self.evaluations += 1
@@ -545,45 +496,83 @@ class FastObjectiveM:
         Mh = U.shape[0]
         if Mh != self.ref.shape[0]:
             raise ValueError(f'control sequence has {Mh} steps, horizon is {self.ref.shape[0]}')
-        lqr = self.lqr
-        nc = Mh * m
-        units = self._units(Mh)
-        Lam_prev = np.zeros((n, nc))
-        Lam = Lam_prev
-        prev, d = self.dkm1, self.dk
-        a1, a2, cc = self.a1, self.a2, self.cc
-        a2c = self._a2_col
-        v, w = self.v, self.w
-        J = 0.5 * float(np.dot(self.rho, (U * U).sum(axis=0)))
-        g = (self.rho * U).reshape(-1)
+        lqr = self.lqr is not None
+        Ul = U.tolist()
+        a1, a2, cc, E = self.a1, self.a2, self.cc, self.E
+        Cl = self._C_list
+        YQ, PC, PY, Qc = self._YQ, self._PC, self._PY, self._Qc
+        rm = range(m)
+        Xz = np.zeros((Mh + 2, n + 1))              # Xz[t + 1] = [0, δ_{k+t}] (reference first)
+        X = Xz[:, 1:]
+        X[0] = self.dkm1
+        X[1] = self.dk
+        steps = []
+        # ---- forward: the predictions, and what the reverse sweep needs
         for t in range(Mh):
-            du = units[t]
-            uN = U[t]
-            if lqr is not None:
-                u, fb, through = self._lqr_command(uN, d, prev)
-                du = du * through[:, None] - (lqr.Fa @ Lam + lqr.Fb @ Lam_prev) * fb[:, None]
+            d, prev = X[t + 1], X[t]
+            if lqr:
+                u, fb, through = self._command(Ul[t], d, prev)
             else:
-                u = uN
-            kpe, Phi, Psi = self._step(d, u)
-            nxt = a1 * d + a2 * prev + cc - kpe
-            Lam_next = Phi @ Lam + a2c * Lam_prev + Psi @ du
-            e = nxt - self.ref[t]
-            de = nxt - d
-            ve, wde = v * e, w * de
-            J += 0.5 * float(np.dot(ve, e) + np.dot(wde, de))
-            g += (ve + wde) @ Lam_next - wde @ Lam
-            prev, d = d, nxt
-            Lam_prev, Lam = Lam, Lam_next
-        return J, g
+                u, fb, through = Ul[t], None, None
+            z = E * np.exp(1j * Xz[t + 1])
+            z1 = z[1:]
+            w = z1.conj()
+            if any(u):
+                ju = [1j * x for x in u]
+                T = small_inverse(capacitance_matrix(ju, Cl))
+                if T is None:
+                    raise DesignModelError(f'I + diag(ju) C singular at u = {u}')
+                TS = np.array([row + [x * y for x, y in zip(row, ju)] for row in T])   # [T | S]
+                yq = YQ.dot(z)
+                q = yq[n:]
+                pc = PC.dot(TS[:, m:].dot(q))
+                Ykz = yq[:n] + pc[:n]
+                beta = q - pc[n:]
+            else:
+                TS = None
+                yq = YQ.dot(z)
+                Ykz, beta = yq[:n], yq[n:]
+            wY = w * Ykz
+            np.subtract(a1 * d + a2 * prev + cc, wY.real, out=X[t + 2])
+            steps.append((z1, w, a1 - wY.imag, TS, beta, fb, through))
+        # ---- the cost (4.19), and its direct gradient with respect to each predicted δ
+        e = X[2:] - self.ref
+        de = X[2:] - X[1:-1]
+        ve, wde = self.v * e, self.w * de
+        rho = self.rho
+        J = 0.5 * float((ve * e).sum() + (wde * de).sum() + rho.dot((U * U).sum(axis=0)))
+        lam = np.empty((Mh + 1, n))                 # lam[s] = dJ/dδ_{k+s}, s = 1..Mh
+        lam[1:] = ve + wde
+        lam[1:-1] -= wde[1:]
+        g = (rho * U).reshape(-1).tolist()
+        # ---- reverse sweep: step t maps (δ_{k+t}, δ_{k+t-1}, uN_t) to δ_{k+t+1}
+        FT = self._FT if lqr else None
+        for t in range(Mh - 1, -1, -1):
+            z1, w, phi_d, TS, beta, fb, through = steps[t]
+            lt = lam[t + 1]
+            ay = (lt * w).dot(PY)                   # [ℓᵀκP, ℓᵀκY0]
+            if TS is None:
+                yl = ay[m:]
+                gu = (beta * ay[:m]).imag.tolist()               # dJ/du_t
+            else:
+                ats = ay[:m].dot(TS)                # [ℓᵀκP T, ℓᵀκP S]
+                yl = ay[m:] + ats[m:].dot(Qc)
+                gu = (beta * ats[:m]).imag.tolist()
+            base = t * m
+            for l in rm:
+                if through is None or through[l]:
+                    g[base + l] += gu[l]
+            if t == 0:
+                continue
+            dlt = lt * phi_d + (z1 * yl).imag
+            if fb is not None and any(fb):
+                back = FT.dot([x if f else 0.0 for x, f in zip(gu, fb)])
+                dlt += back[:n]
+                if t >= 2:
+                    lam[t - 1] += a2 * lt + back[n:]
+            elif t >= 2:
+                lam[t - 1] += a2 * lt
+            lam[t] += dlt
+        return J, np.array(g)
 
-    def _units(self, Mh: int) -> list[np.ndarray]:
-        """∂uN_t/∂(uN stacked) = [0 … I … 0] for t < Mh (cached per horizon)."""
-        u = self._unit_cache.get(Mh)
-        if u is None:
-            u = []
-            for t in range(Mh):
-                x = np.zeros((self.m, Mh * self.m))
-                x[:, t * self.m:(t + 1) * self.m] = self._eye
-                u.append(x)
-            self._unit_cache[Mh] = u
-        return u
+

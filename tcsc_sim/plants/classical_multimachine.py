@@ -37,6 +37,7 @@ from tcsc_sim.events import (Fault, MechanicalPowerModulation, ParameterOverride
 from tcsc_sim.plants.integrators import FusedClassicalRK, classical_advance, get_tableau
 from tcsc_sim.grid.network import (NetworkError, PSPNetwork, build_psp_network, line_admittance_of,
                               operating_conditions)
+from tcsc_sim.grid.woodbury import capacitance_matrix, incidence_columns, small_inverse
 from tcsc_sim.sample import Sample
 
 if TYPE_CHECKING:
@@ -365,23 +366,11 @@ class ClassicalMultimachineSimulator:
 
 
 def _small_inverse(a: list[list[complex]]) -> np.ndarray:
-    """Inverse of a 2 x 2 or 3 x 3 complex matrix by its adjugate (Python scalars: a LAPACK call
-    costs more than the arithmetic at this size)."""
-    if len(a) == 2:
-        (p, q), (r, t) = a
-        det = p * t - q * r
-        adj = [[t, -q], [-r, p]]
-    else:
-        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = a
-        k00, k01, k02 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
-        det = a0 * k00 + a1 * k01 + a2 * k02
-        adj = [[k00, a2 * c1 - a1 * c2, a1 * b2 - a2 * b1],
-               [k01, a0 * c2 - a2 * c0, a2 * b0 - a0 * b2],
-               [k02, a1 * c0 - a0 * c1, a0 * b1 - a1 * b0]]
-    if det == 0:
+    """``grid.woodbury.small_inverse`` as an array; a singular matrix is a NetworkError."""
+    inv = small_inverse(a)
+    if inv is None:
         raise NetworkError('I + diag(ju) C is singular (TCSC command at a series resonance)')
-    inv = 1.0 / det
-    return np.array([[x * inv for x in row] for row in adj])
+    return np.array(inv)
 
 
 class _TopologyModel:
@@ -407,15 +396,9 @@ class _TopologyModel:
             Z3 = np.linalg.solve(net.Yr4_0, net.Yr3)                    # Yr4^-1 Yr3
             self.Y0 = net.Yr1 - net.Yr2 @ Z3
             self.W0[ok] = -Z3[net.phasor_index[ok]]
-            A = np.zeros((nT, n_tcsc))
-            for k in range(n_tcsc):
-                # F_k = a a^T with entries +-1 (or one entry for a grounded end)
-                diag = np.diag(net.F[k])
-                nz = np.nonzero(diag)[0]
-                if nz.size:
-                    A[nz[0], k] = 1.0
-                    if nz.size > 1:
-                        A[nz[1], k] = net.F[k][nz[0], nz[1]]
+            A = incidence_columns(net.F)
+            if A is None:
+                raise NetworkError('a TCSC incidence of the PSP network is not of the form a aᵀ')
             R4 = np.linalg.solve(net.Yr4_0, A.astype(complex))           # Yr4^-1 A
             self.C = A.T @ R4
             self.P = net.Yr2 @ R4
@@ -438,10 +421,7 @@ class _TopologyModel:
         C = self._C_list
         if m == 1:
             return np.array([[ju[0] / (1.0 + ju[0] * C[0][0])]])
-        a = [[(1.0 if i == j else 0.0) + ju[i] * C[i][j] for j in range(m)] for i in range(m)]
-        if m <= 3:
-            return _small_inverse(a) * np.array(ju)
-        return np.linalg.solve(np.array(a), np.diag(ju))
+        return _small_inverse(capacitance_matrix(ju, C)) * np.array(ju)
 
     def at(self, u: np.ndarray) -> tuple:
         """(integrator parameters, Yred, W, Yred and W as lists (small systems) or None, [Yred; W])."""
