@@ -6,6 +6,7 @@ hand-written misbehaving servers.
 """
 from __future__ import annotations
 
+import os
 import socket
 import struct
 import threading
@@ -13,9 +14,9 @@ import time
 
 import pytest
 
-from tcsc_control.c37118 import (Command, CommandFrame, ConfigFrame, DataFrame, FrameReader,
-                                 FrameType, HeaderFrame, Timestamp, crc_ccitt, decode,
-                                 encode_command, encode_config, encode_data)
+from tcsc_control.c37118 import (Command, CommandFrame, ConfigFrame, DataFrame, FrameError,
+                                 FrameReader, FrameType, HeaderFrame, Timestamp, crc_ccitt, decode,
+                                 encode_command, encode_config, encode_data, parse_prefix)
 from tcsc_control.c37118.client import ClientOptions, PdcClient
 from tcsc_control.c37118.examples import example_config, example_data
 from tcsc_control.c37118.server import PmuServer, ServerOptions
@@ -436,3 +437,66 @@ def test_client_handshake_timeout_when_no_cfg2_comes():
     finally:
         cl.stop()
         fake.stop()
+
+
+# ------------------------------------------------------------------------------------- fuzz
+hypothesis = pytest.importorskip('hypothesis')
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_VALID_CMDS = [encode_command(CommandFrame(7, Timestamp(0), c)) for c in
+               (Command.SEND_CFG2, Command.SEND_HEADER, Command.TURN_ON, Command.TURN_OFF)]
+_chunks = st.lists(st.one_of(st.binary(max_size=40), st.sampled_from(_VALID_CMDS),
+                             st.sampled_from(_VALID_CMDS).map(lambda b: b[:-1] + bytes([b[-1] ^ 0x5A])),
+                             st.sampled_from(_VALID_CMDS).map(lambda b: b[:7])),
+                   min_size=1, max_size=6)
+
+
+def _only_command_frames(stream: bytes) -> bool:
+    pos = 0
+    while pos < len(stream):
+        try:
+            pre = parse_prefix(stream[pos:pos + 4], max_frame_size=1024)
+            if not isinstance(decode(stream[pos:pos + pre.size], max_frame_size=1024), CommandFrame):
+                return False
+        except FrameError:
+            return False
+        pos += pre.size
+    return True
+
+
+@pytest.fixture(scope='module')
+def fuzz_server():
+    srv = PmuServer(CFG, ServerOptions(port=0, max_clients=64, handshake_timeout_s=5.0))
+    srv.start()
+    yield srv
+    srv.stop()
+
+
+@settings(max_examples=int(os.environ.get('TCSC_WAC_FUZZ_EXAMPLES', '60')) // 2 or 1, deadline=None,
+          database=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(chunks=_chunks)
+def test_any_client_bytes_leave_the_server_serving(fuzz_server, chunks):
+    """Arbitrary bytes (and valid, corrupted and cut command frames) from a client: the server
+    answers, or closes that connection and counts it; it never stops serving a good client, and
+    a connection it keeps open has sent only valid commands."""
+    srv = fuzz_server
+    before = sum(srv.malformed.values())
+    p = RawPdc(srv.address[1])
+    try:
+        for c in chunks:
+            p.sock.sendall(c)
+        p.sock.shutdown(socket.SHUT_WR)
+        p.closed_by_peer(3.0)
+    except OSError:
+        pass                                      # reset by the server: also a closed connection
+    finally:
+        p.close()
+    assert wait_for(lambda: srv.stats()['clients'] == 0, 3.0)     # nothing left behind
+    # the byte-level oracle: the stream is malformed unless it is whole command frames only
+    expected = 0 if _only_command_frames(b''.join(chunks)) else 1
+    assert wait_for(lambda: sum(srv.malformed.values()) - before == expected, 3.0), dict(srv.malformed)
+    good = RawPdc(srv.address[1])
+    good.command(Command.SEND_CFG2)
+    assert decode(good.read_until(1)[0]) == CFG           # still serving
+    good.close()
