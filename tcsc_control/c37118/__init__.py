@@ -1,4 +1,6 @@
-"""IEEE C37.118.2-2011 synchrophasor frame codec (ROS-free): frames, CRC, stream framing.
+"""IEEE C37.118.2-2011 synchrophasors (ROS-free): frames, CRC, stream framing (this package's
+names); ``mapping`` (grid/pmu_frames <-> C37.118.2), ``server`` (PmuServer), ``client``
+(PdcClient) as submodules.
 
 See ``docs/c37118.md``.
 """
