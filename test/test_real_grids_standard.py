@@ -57,9 +57,12 @@ def test_kundur_full_dynamics_cct_claims_over_the_ensemble():
     controller and both far above no control, as on the classical plant; at bus 9 (8-9:2 opened)
     the coordinated controller is above both, and the LQR no longer doubles the CCT (28.6 vs 28.4
     cycles; not asserted: one lattice step). Each verdict in every angle member."""
-    v7 = _verdicts('bus7_trip7-8:2', 0.310546875)          # the LQR's CCT, 18.63 cycles
+    # clearing times between the CCTs (cycles: none 7.73, coordinated 16.88, LQR 18.63 at bus 7;
+    # none 28.36, LQR 28.59, coordinated 32.34 at bus 9), not on them: a margin of >= 0.5 cycles
+    # each side, so that a round-off-level change of a controller does not flip a verdict
+    v7 = _verdicts('bus7_trip7-8:2', 17.75 / 60.0)
     assert all(v7['lqr']) and not any(v7['coordinated']) and not any(v7['none']), v7
-    v7c = _verdicts('bus7_trip7-8:2', 0.28125)             # the coordinated's, 16.88 cycles
+    v7c = _verdicts('bus7_trip7-8:2', 12.0 / 60.0)
     assert all(v7c['coordinated']) and not any(v7c['none']), v7c
-    v9 = _verdicts('bus9_trip8-9:2', 0.5390625)            # the coordinated's, 32.34 cycles
+    v9 = _verdicts('bus9_trip8-9:2', 30.5 / 60.0)
     assert all(v9['coordinated']) and not any(v9['lqr']) and not any(v9['none']), v9
