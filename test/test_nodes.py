@@ -290,3 +290,22 @@ def test_scenario_runner_stops_its_nodes_on_sigterm(tmp_path):
     alive = [c for c in children if os.path.exists(f'/proc/{c}') and
              'Z' not in open(f'/proc/{c}/stat').read().split()[2]]
     assert not alive, f'node processes left running: {alive}'
+
+
+def test_run_node_freezes_the_startup_heap():
+    """Issue 21: run_node collects once and freezes what start-up built (imports, the node), so the
+    loop's collections do not traverse it (unfrozen, one full collection stalled a lockstep
+    sample of the simulator by ~100 ms, test/bench/bench_ros_breakdown.py)."""
+    code = ('import gc, rclpy\n'
+            'from tcsc_ros.runtime import run_node\n'
+            'seen = {}\n'
+            'def done(node):\n'
+            '    seen["frozen"] = gc.get_freeze_count()\n'
+            '    return True\n'
+            'code = run_node(lambda: rclpy.create_node("freeze_probe"), [], done=done)\n'
+            'print(code, seen["frozen"])\n')
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120,
+                          env=dict(os.environ))
+    assert proc.returncode == 0, proc.stderr
+    code, frozen = proc.stdout.split()[-2:]
+    assert code == '0' and int(frozen) > 10_000, proc.stdout
