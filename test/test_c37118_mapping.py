@@ -212,3 +212,16 @@ def test_float32_pi_comes_back_inside_the_topic_range(run):
     frame, _ = lay.data_frame(t_s, edge)
     _, _, back, _ = lay.bind(cfg).blocks(decode(encode_data(frame, cfg), cfg))
     assert abs(back[0][1][1]) <= math.pi and all(abs(c[3]) <= math.pi for c in back[0][2])
+
+
+def test_30_fps_stream_keeps_the_sample_index(run):
+    sim, pl, frames = run
+    lay = StreamLayout.from_case(sim.case, pl, rate_fps=30, h_s=sim.h_s)
+    cfg = lay.config()
+    assert cfg.data_rate == 30
+    b = lay.bind(decode(encode_config(cfg)))
+    for k, t_s, blocks in frames[::2]:                 # the 30 fps reporting instants
+        frame, _ = lay.data_frame(t_s, blocks, cfg)
+        assert b.blocks(decode(encode_data(frame, cfg), cfg))[:2] == (k, k * sim.h_s)
+    with pytest.raises(ConfigMismatch, match='DATA_RATE 30, the case expects 60'):
+        layout(sim, pl).bind(cfg)
