@@ -46,7 +46,8 @@ from tcsc_sim.routines.latency import StepTimer
 from tcsc_sim.sample import Sample
 
 #: The nodes of the package that publish what the estimator consumes (the default allow-list).
-DEFAULT_PUBLISHERS = ('tcsc_simulator', 'tcsc_channel', 'tcsc_coordinated_controller', 'tcsc_stc_controller')
+DEFAULT_PUBLISHERS = ('tcsc_simulator', 'tcsc_channel', 'tcsc_pdc_client', 'tcsc_coordinated_controller',
+                      'tcsc_stc_controller')
 NETWORK_MODELS = ('psp', 'full', 'off')
 
 
