@@ -28,6 +28,11 @@ dissertation Sec. 4.7, used by the Chapter 3, 4 and 5 predictive controllers.
   the search on the current face has converged, or earlier when its multiplier dominates the free
   gradient (|L_r| ≥ ‖g_free‖∞, a standard anti-stalling rule; the text does not say when).
 
+Objective: ``fun(u) -> (f, gradient)``. If ``fun`` also has ``value(u) -> f`` (the same f), the
+line-search trials call it first and ask for the gradient only where (4.62) accepts: most
+rejected trials then cost one forward prediction instead of a prediction and its gradient (the
+iterates, and the evaluation count, are the same).
+
 Stopping: converged when ‖d‖∞ ≤ tol or ‖σ‖∞ ≤ tol (Algorithm 4.2 step 7) and no multiplier is
 negative (status 'converged'); also when even the steepest-descent step cannot decrease f
 because the predicted decrease -gᵀd is below 1e-12·max(1, |f|), i.e. f's round-off
@@ -226,6 +231,7 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
     if H0 is not None:
         fresh_identity = False
 
+    value = getattr(fun, 'value', None)      # optional f-only evaluation (module doc)
     # Active-set bookkeeping in plain Python: state[i] = 0 free, 1 at lower, 2 at upper.
     state = [0] * m
     n_active = 0
@@ -349,8 +355,13 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
                 sigma = u_new - u
             gs = float(g @ sigma)
             if gs < 0.0:
-                trial = _evaluate(fun, u_new, m)
                 evaluations += 1
+                if value is None:
+                    trial = _evaluate(fun, u_new, m)
+                else:   # f alone first; the gradient only where (4.62) accepts
+                    fv = float(value(u_new))
+                    trial = _evaluate(fun, u_new, m) \
+                        if math.isfinite(fv) and (fv - f) / gs >= mu else None
                 if trial is not None and (trial[0] - f) / gs >= mu:
                     accepted = True
                     break
@@ -394,8 +405,8 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
             # H += c σσᵀ - (σ hgᵀ + hg σᵀ)/γᵀσ, written with two outer products.
             v = hg / gam_sig
             w = sigma * ((1.0 + ghg / gam_sig) / gam_sig) - v
-            H += np.outer(sigma, w)
-            H -= np.outer(v, sigma)
+            H += sigma[:, None] * w          # np.outer's products, without its call overhead
+            H -= v[:, None] * sigma
             if n_active:  # keep the projection exact against round-off
                 for i, st in enumerate(state):
                     if st:

@@ -457,12 +457,14 @@ class FastObjectiveM:
         self.dk = np.zeros(self.n)
         self.dkm1 = np.zeros(self.n)
         self.ref = np.zeros((1, self.n))
+        self._last: tuple | None = None
 
     def set_state(self, delta_k, delta_km1, reference: np.ndarray) -> None:
         """Measured δ_k, δ_{k-1} and the (M, n) reference for this sample."""
-        self.dk = np.asarray(delta_k, float).reshape(-1)
-        self.dkm1 = np.asarray(delta_km1, float).reshape(-1)
-        self.ref = np.asarray(reference, float)
+        self.dk = np.array(delta_k, float).reshape(-1)
+        self.dkm1 = np.array(delta_km1, float).reshape(-1)
+        self.ref = np.array(reference, float)
+        self._last = None
 
     def _command(self, uN: list[float], d: np.ndarray, prev: np.ndarray
                  ) -> tuple[list[float], list[bool], list[bool]]:
@@ -489,10 +491,28 @@ class FastObjectiveM:
             through.append(th)
         return u, fb, through
 
+    def value(self, u_seq) -> float:
+        """J(u) alone (the forward pass, kept: a following ``__call__`` at the same u only adds
+        the reverse sweep) — for line-search trials, most of which are rejected."""
+        return self._forward(u_seq)[0]
+
     def __call__(self, u_seq) -> tuple[float, np.ndarray]:
         self.evaluations += 1
+        J, U, X, lam, steps = self._forward(u_seq)
+        return J, self._gradient(U, X, lam, steps)
+
+    def _forward(self, u_seq) -> tuple:
+        U = np.array(u_seq, float).reshape(-1, self.m)
+        key = U.tobytes()
+        if self._last is not None and self._last[0] == key and self._last[1] is self.ref:
+            return self._last[2]
+        out = self._predict(U)
+        self._last = (key, self.ref, out)
+        return out
+
+    def _predict(self, U: np.ndarray) -> tuple:
+        """(J, U, the predicted angles, the direct gradient dJ/dδ, per-step data)."""
         n, m = self.n, self.m
-        U = np.asarray(u_seq, float).reshape(-1, m)
         Mh = U.shape[0]
         if Mh != self.ref.shape[0]:
             raise ValueError(f'control sequence has {Mh} steps, horizon is {self.ref.shape[0]}')
@@ -500,8 +520,7 @@ class FastObjectiveM:
         Ul = U.tolist()
         a1, a2, cc, E = self.a1, self.a2, self.cc, self.E
         Cl = self._C_list
-        YQ, PC, PY, Qc = self._YQ, self._PC, self._PY, self._Qc
-        rm = range(m)
+        YQ, PC = self._YQ, self._PC
         Xz = np.zeros((Mh + 2, n + 1))              # Xz[t + 1] = [0, δ_{k+t}] (reference first)
         X = Xz[:, 1:]
         X[0] = self.dkm1
@@ -534,7 +553,7 @@ class FastObjectiveM:
                 Ykz, beta = yq[:n], yq[n:]
             wY = w * Ykz
             np.subtract(a1 * d + a2 * prev + cc, wY.real, out=X[t + 2])
-            steps.append((z1, w, a1 - wY.imag, TS, beta, fb, through))
+            steps.append((z1, w, wY, TS, beta, fb, through))
         # ---- the cost (4.19), and its direct gradient with respect to each predicted δ
         e = X[2:] - self.ref
         de = X[2:] - X[1:-1]
@@ -544,11 +563,21 @@ class FastObjectiveM:
         lam = np.empty((Mh + 1, n))                 # lam[s] = dJ/dδ_{k+s}, s = 1..Mh
         lam[1:] = ve + wde
         lam[1:-1] -= wde[1:]
-        g = (rho * U).reshape(-1).tolist()
+        return J, U, X, lam, steps
+
+    def _gradient(self, U: np.ndarray, X: np.ndarray, lam_direct: np.ndarray, steps: list
+                  ) -> np.ndarray:
+        """∇J by the reverse sweep over the forward pass's data."""
+        n, m = self.n, self.m
+        Mh = U.shape[0]
+        a1, a2, PY, Qc = self.a1, self.a2, self._PY, self._Qc
+        rm = range(m)
+        lam = lam_direct.copy()
+        g = (self.rho * U).reshape(-1).tolist()
         # ---- reverse sweep: step t maps (δ_{k+t}, δ_{k+t-1}, uN_t) to δ_{k+t+1}
-        FT = self._FT if lqr else None
+        FT = self._FT if self.lqr is not None else None
         for t in range(Mh - 1, -1, -1):
-            z1, w, phi_d, TS, beta, fb, through = steps[t]
+            z1, w, wY, TS, beta, fb, through = steps[t]
             lt = lam[t + 1]
             ay = (lt * w).dot(PY)                   # [ℓᵀκP, ℓᵀκY0]
             if TS is None:
@@ -564,7 +593,7 @@ class FastObjectiveM:
                     g[base + l] += gu[l]
             if t == 0:
                 continue
-            dlt = lt * phi_d + (z1 * yl).imag
+            dlt = lt * (a1 - wY.imag) + (z1 * yl).imag     # Φᵀλ: a1 λ - λᵀ∂(κPe)/∂δ
             if fb is not None and any(fb):
                 back = FT.dot([x if f else 0.0 for x, f in zip(gu, fb)])
                 dlt += back[:n]
@@ -573,6 +602,6 @@ class FastObjectiveM:
             elif t >= 2:
                 lam[t - 1] += a2 * lt
             lam[t] += dlt
-        return J, np.array(g)
+        return np.array(g)
 
 

@@ -70,10 +70,14 @@ class ExponentialReference:
 
 
 def _scaled(fun, scale: np.ndarray):
-    """The objective of x = u / scale: (J(x scale), scale ⊙ ∇J)."""
+    """The objective of x = u / scale: (J(x scale), scale ⊙ ∇J) (and its ``value`` alone when the
+    objective has one, see ``minimize_cdfp``)."""
     def f(x):
         J, g = fun(x * scale)
         return J, g * scale
+    value = getattr(fun, 'value', None)
+    if value is not None:
+        f.value = lambda x: value(x * scale)
     return f
 
 

@@ -64,3 +64,4 @@ def capacitance_matrix(ju: list[complex], C: list[list[complex]]) -> list[list[c
     """I + diag(ju) C (nested lists)."""
     m = len(ju)
     return [[(1.0 if i == j else 0.0) + ju[i] * C[i][j] for j in range(m)] for i in range(m)]
+

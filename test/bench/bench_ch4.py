@@ -24,83 +24,24 @@ import os
 import sys
 import time
 import timeit
+from pathlib import Path
 
 import numpy as np
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
-from tcsc_control.minimizer import MinimizeResult  # noqa: E402
-from tcsc_control.multimachine.coordinated import build_setup  # noqa: E402
 from tcsc_control.multimachine.criterion import Criterion, FastObjective, check_reference  # noqa: E402
-from tcsc_control.multimachine.nmpc import PredictiveController  # noqa: E402
-from tcsc_sim.events import Fault, Scenario  # noqa: E402
-from tcsc_sim.simulator import make_simulator, run_closed_loop  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_common import controller_run, scipy_solver  # noqa: E402
 
 TRANSIENT_S = 3.0
 
 
-def scipy_solver(method: str):
-    import scipy.optimize
-
-    def solve(fun, u0, *, lower=None, upper=None, max_iter=10, tol=1e-8, H0=None):
-        bounds = None if lower is None else list(zip(lower, upper))
-        r = scipy.optimize.minimize(fun, u0, jac=True, method=method, bounds=bounds,
-                                    options={'maxiter': 100})
-        z = np.zeros(len(u0), bool)
-        return MinimizeResult(u=np.asarray(r.x), f=float(r.fun), grad=np.asarray(r.jac),
-                              iterations=int(r.nit), evaluations=int(r.nfev), converged=bool(r.success),
-                              restarts=0, active_lower=z, active_upper=z, releases=0,
-                              status=str(r.message)[:40])
-    return solve
-
-
-def closed_loop_cost(traj, ds, weights) -> float:
-    Y = traj.rel_angles_rad
-    v, w = np.asarray(weights.v), np.asarray(weights.w)
-    e, de = Y[1:] - ds, Y[1:] - Y[:-1]
-    u = traj.u_pu[:-1, 0]
-    return float(0.5 * np.sum(v * e * e) + 0.5 * np.sum(w * de * de) + 0.5 * weights.rho * np.sum(u * u))
-
-
 def run(horizon: int, solver=None, duration=10.0, absorb=True, **kw):
-    sim = make_simulator('four_machine', Scenario(events=(Fault.cycles(3, 3),), duration_s=duration))
-    st = build_setup(sim)
-    ctrl = PredictiveController(st.model, st.weights, delta_s=st.delta_s, u_min=st.u_min,
-                                u_max=st.u_max, lqr=st.lqr, absorb_lqr=absorb, horizon=horizon,
-                                solver=solver, **kw)
-    cpu: list[float] = []
-
-    class CpuTimed:
-        """compute() timed by thread CPU time too (excludes descheduling on a loaded box)."""
-
-        def reset(self):
-            ctrl.reset()
-
-        def compute(self, sample):
-            c0 = time.thread_time()
-            u = ctrl.compute(sample)
-            cpu.append((time.thread_time() - c0) * 1e3)
-            return u
-
-        def diagnostics(self):
-            return ctrl.diagnostics()
-
-    tr = run_closed_loop(sim, CpuTimed(), duration)
-    t = np.array([d['solve_time_ms'] for d in tr.diagnostics])
-    it = np.array([d['iterations'] for d in tr.diagnostics])
-    J = np.array([d['cost'] for d in tr.diagnostics])
-    # the transient window (first 3 s after the fault): the quiet tail needs few iterations and
-    # pulls the whole-run median down
-    ts = np.asarray(tr.t_s[:t.size])
-    win = ts < TRANSIENT_S
-    cpu_a = np.asarray(cpu[:t.size])
-    return {'median': np.median(t), 'p99': np.percentile(t, 99), 'mean_it': it.mean(),
-            'tr_median': np.median(t[win]), 'tr_cpu_median': np.median(cpu_a[win]),
-            'tr_cpu_p99': np.percentile(cpu_a[win], 99), 'tr_it': it[win].mean(),
-            'cpu_median': np.median(cpu), 'cpu_p99': np.percentile(cpu, 99), 'cpu_max': np.max(cpu),
-            'stable': tr.stable, 'cl_cost': closed_loop_cost(tr, st.delta_s, st.weights),
-            'mean_J': float(np.nanmean(J))}, st
+    """gen3_3c on the four-machine case (bench_common.controller_run)."""
+    return controller_run('four_machine', (3, 3), duration, absorb=absorb, horizon=horizon,
+                          solver=solver, transient_s=TRANSIENT_S, **kw)
 
 
 def main() -> int:
@@ -129,7 +70,7 @@ def main() -> int:
         lq = st.lqr.absorbed(st.u_min, st.u_max)
         t_np = timeit.timeit(lambda: crit.cost_and_gradient(dk, dk - 0.01, u, ds, lq), number=20) / 20 * 1e6
         print(f'{M:7d} {r["median"]:10.3f} {r["p99"]:8.3f} {r["cpu_median"]:8.3f} {r["cpu_p99"]:8.3f} '
-              f'{r["cpu_max"]:8.3f} {r["mean_it"]:6.1f} {r["tr_median"]:9.3f} '
+              f'{r["cpu_max"]:8.3f} {r["it"]:6.1f} {r["tr_median"]:9.3f} '
               f'{r["tr_cpu_median"]:13.3f} {r["tr_cpu_p99"]:13.3f} {r["tr_it"]:8.1f} '
               f'{str(r["stable"]):>6s} {t_fast:13.1f} {t_np:14.1f}')
     print('\n## same closed loop (horizon 4), per-sample problem solved by different solvers')
@@ -144,7 +85,7 @@ def main() -> int:
         rows.append((method, r))
     for name, r in rows:
         print(f'{name:>10s} {r["median"]:10.3f} {r["p99"]:8.3f} {r["median"] / base["median"]:6.2f} '
-              f'{r["mean_it"]:6.1f} {str(r["stable"]):>6s} {r["cl_cost"]:17.6f} {r["mean_J"]:10.3e}')
+              f'{r["it"]:6.1f} {str(r["stable"]):>6s} {r["cost"]:17.6f} {r["mean_J"]:10.3e}')
     return 0
 
 

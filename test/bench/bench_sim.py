@@ -19,7 +19,6 @@ os.environ.setdefault('OMP_NUM_THREADS', '1')
 
 import argparse  # noqa: E402
 import sys  # noqa: E402
-import statistics  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -30,39 +29,9 @@ from tcsc_sim.events import Fault, Scenario  # noqa: E402
 from tcsc_sim.simulator import make_simulator, run_closed_loop  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the test fixtures
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_common import Dither, timed_plant  # noqa: E402
 from fixtures.ring_case import ring_case  # noqa: E402
-
-
-class Dither:
-    """u_k = 0.1 u_max sin(0.7 k): a new command every sample."""
-
-    def __init__(self, sim):
-        self.sim = sim
-        self.k = 0
-
-    def reset(self):
-        self.k = 0
-
-    def compute(self, sample):
-        self.k += 1
-        return 0.1 * self.sim.u_max * np.sin(0.7 * self.k + np.arange(self.sim.n_tcsc))
-
-    def diagnostics(self):
-        return {}
-
-
-def timed(case, scen, repeat, controller=None, **opts):
-    """(best wall s, median wall s, best CPU s of this process, last trajectory)."""
-    walls, cpus = [], []
-    tr = None
-    for _ in range(repeat):
-        sim = make_simulator(case, scen, **opts)
-        ctrl = controller(sim) if controller else None
-        c0 = time.process_time()
-        tr = run_closed_loop(sim, ctrl)
-        cpus.append(time.process_time() - c0)
-        walls.append(tr.wall_time_s)
-    return min(walls), statistics.median(walls), min(cpus), tr
 
 
 def main() -> None:
@@ -74,7 +43,7 @@ def main() -> None:
     case = load_case('four_machine')
     scen = Scenario((Fault.cycles(2, 20),), 10.0)
     print('Four-machine, 20-cycle fault at gen 2, 10 s at h = 1/60 s (600 samples)')
-    print('(wall = run_closed_loop wall time; cpu = process CPU time, less sensitive to other load)')
+    print('(wall = run_closed_loop wall time; cpu = thread CPU time, less sensitive to other load)')
     print(f'{"integrator":<22} {"best ms":>8} {"median ms":>10} {"cpu ms":>7} {"x real time":>12} '
           f'{"halving err rad":>16}')
     for label, opts, finer in [('rk6 x1 (default)', {}, {'substeps': 2}),
@@ -82,14 +51,12 @@ def main() -> None:
                                 {'method': 'rk4', 'substeps': 4}),
                                ('rk6 x1 numpy backend', {'backend': 'numpy'},
                                 {'backend': 'numpy', 'substeps': 2})]:
-        best, med, cpu, tr = timed(case, scen, args.repeat, **opts)
+        best, med, cpu, tr = timed_plant(case, scen, args.repeat, **opts)
         ref = run_closed_loop(make_simulator(case, scen, **finer))
         err = float(np.max(np.abs(tr.rel_angles_rad - ref.rel_angles_rad)))
-        print(f'{label:<22} {best * 1e3:8.2f} {med * 1e3:10.2f} {cpu * 1e3:7.2f} {10.0 / best:12.0f} '
-              f'{err:16.2e}')
-    best, med, cpu, _ = timed(case, scen, args.repeat, controller=Dither)
-    print(f'{"rk6 x1, new u/sample":<22} {best * 1e3:8.2f} {med * 1e3:10.2f} {cpu * 1e3:7.2f} '
-          f'{10.0 / best:12.0f}')
+        print(f'{label:<22} {best:8.2f} {med:10.2f} {cpu:7.2f} {1e4 / best:12.0f} {err:16.2e}')
+    best, med, cpu, _ = timed_plant(case, scen, args.repeat, controller=Dither)
+    print(f'{"rk6 x1, new u/sample":<22} {best:8.2f} {med:10.2f} {cpu:7.2f} {1e4 / best:12.0f}')
 
     print('\nSynthetic ring, 5-cycle fault at bus 2, 2 s simulated: ms per simulated second '
           '(wall / cpu)')
@@ -103,10 +70,10 @@ def main() -> None:
             sim = make_simulator(c, sc)
             setup = time.perf_counter() - t0
             rep = max(1, args.repeat // (1 if N < 64 else 2))
-            b_fix, _, c_fix, _ = timed(c, sc, rep)
-            b_dit, _, c_dit, _ = timed(c, sc, rep, controller=Dither)
-            print(f'{N:>4} {m:>5} {sim.backend:>8} {b_fix / 2 * 1e3:7.2f}/{c_fix / 2 * 1e3:7.2f} '
-                  f'{b_dit / 2 * 1e3:7.2f}/{c_dit / 2 * 1e3:7.2f} {setup * 1e3:9.1f}')
+            b_fix, _, c_fix, _ = timed_plant(c, sc, rep)
+            b_dit, _, c_dit, _ = timed_plant(c, sc, rep, controller=Dither)
+            print(f'{N:>4} {m:>5} {sim.backend:>8} {b_fix / 2:7.2f}/{c_fix / 2:7.2f} '
+                  f'{b_dit / 2:7.2f}/{c_dit / 2:7.2f} {setup * 1e3:9.1f}')
 
 
 if __name__ == '__main__':
