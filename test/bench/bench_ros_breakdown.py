@@ -375,6 +375,10 @@ def pingpong(n: int, env: dict, tmp: Path) -> dict[str, Any]:
         'pong_turnaround': [(q0[k] - qcb[k]) * NS for k in ks],
         'pong_publish': [(q1[k] - q0[k]) * NS for k in ks],
         'deliver_back': [(pcb[k] - q1[k]) * NS for k in ks],
+        # publish() may return after the peer's callback ran (synchronous delivery): the sums are
+        # the well-defined figures
+        'ping_publish+deliver_there': [(qcb[k] - p0[k]) * NS for k in ks],
+        'pong_publish+deliver_back': [(pcb[k] - q0[k]) * NS for k in ks],
     }
 
 
@@ -461,6 +465,8 @@ def closed_loop(args: argparse.Namespace, env: dict, tmp: Path) -> dict[str, Any
         add('9 controller: command publish()', C['ctrl_pub0'], j, C['ctrl_pub1'], j)
         add('10 delivery controller -> sim callback', C['ctrl_pub1'], j, cmd, j)
         rows.setdefault('period', []).append((cmd[j] - cmd[j - 1]) * NS)
+        add('4+5 angles publish() + delivery', S['sim_pub_angles0'], j, C['ctrl_cb0'], j)
+        add('9+10 command publish() + delivery', C['ctrl_pub0'], j, cmd, j)
         add('p sim: publishing after angles', S['sim_pub_angles1'], j, S['sim_sample1'], j)
         add('p sim: whole sample publish', S['sim_sample0'], j, S['sim_sample1'], j)
         if j in S.get('sim_pub_clock1', {}):
@@ -600,16 +606,20 @@ def main() -> int:
     print(f'\n## floor: bare two-process rclpy ping-pong ({floor["n"]} round trips, angle-sized ping '
           f'{mic["bytes"]} B CDR, command-sized reply)')
     print(f'{"interval":44s} {"median ms":>10s} {"p90 ms":>8s} {"mean ms":>8s}')
-    for key in ('ping_publish', 'deliver_there', 'pong_turnaround', 'pong_publish', 'deliver_back', 'rtt'):
+    for key in ('ping_publish', 'deliver_there', 'pong_turnaround', 'pong_publish', 'deliver_back',
+                'ping_publish+deliver_there', 'pong_publish+deliver_back', 'rtt'):
         m, p, a = _summary(floor[key])
         print(f'{key:44s} {m:10.3f} {p:8.3f} {a:8.3f}')
     print(f'\n## loop: lockstep, {"3 processes + recorder" if args.record else "2 processes"}, coordinated, '
           f'{loop["n"]} samples, {loop["x_realtime"]:.1f}× real time ({loop["wall_s"]:.2f} s wall)')
+    print('(a publish() may return after the peer\'s callback ran: rows 4+5 and 9+10 are the well-defined sums)')
     print(f'{"interval (consecutive; 1-10 add up to the period)":52s} {"median ms":>10s} {"p90 ms":>8s} '
           f'{"mean ms":>8s} {"share":>6s}')
     rows = loop['rows']
     period_mean = _summary(rows['period'])[2]
-    order = sorted((k for k in rows if k[0].isdigit()), key=lambda s: (int(s.split()[0].rstrip('ab')), s))
+    order = sorted((k for k in rows if k[0].isdigit() and '+' not in k.split()[0]),
+                   key=lambda s: (int(s.split()[0].rstrip('ab')), s))
+    order += sorted(k for k in rows if '+' in k.split()[0])
     for key in order + ['period'] + sorted(k for k in rows if k.startswith('p ')):
         m, p, a = _summary(rows[key])
         share = f'{a / period_mean * 100:5.1f}%' if key[0].isdigit() and key.split()[0].isdigit() else ''
