@@ -294,7 +294,7 @@ class ClassicalMultimachineSimulator:
         d = self._d
         dref = d[self.ref]
         rel_l = [d[i] - dref for i in self.others]
-        _, _, _, Yl, Wl, YW = self._reduced(self._topo, self._u)
+        _, Y, W, Yl, Wl = self._reduced(self._topo, self._u)
         if Yl is not None:          # small systems: plain complex arithmetic beats numpy calls
             rect = cmath.rect
             e = [rect(Ei, di) for Ei, di in zip(self._E_list, d)]
@@ -313,10 +313,8 @@ class ClassicalMultimachineSimulator:
                 V.append(acc)
         else:
             ea = self.E * np.exp(1j * np.array(d))
-            yw = np.dot(YW, ea)
-            nG = len(d)
-            pe = (np.conj(ea) * yw[:nG]).real
-            V = yw[nG:].tolist()
+            pe = (np.conj(ea) * Y.dot(ea)).real
+            V = W.dot(ea).tolist()
         extra: dict[str, float] = {}
         rows = []
         u = self._u.tolist()
@@ -410,30 +408,27 @@ class _TopologyModel:
             self.Y0 = net.Yr1.copy()
             self.active = False
         self._C_list = self.C.tolist() if self.active else []
-        # Yred and W stacked: one product per new command
-        self.YW0 = np.vstack([self.Y0, self.W0])
-        self.PR = np.vstack([self.P, self.R]) if self.active else None
 
     def _woodbury_factor(self, u: list[float]) -> np.ndarray:
         """S(u) = (I + diag(ju) C)^-1 diag(ju)."""
-        m = self.m
+        if self.m == 1:        # numpy scalars (their complex division, as the first version)
+            ju = 1j * np.float64(u[0])
+            return np.array([[ju / (1.0 + ju * self.C[0, 0])]])
         ju = [1j * x for x in u]
-        C = self._C_list
-        if m == 1:
-            return np.array([[ju[0] / (1.0 + ju[0] * C[0][0])]])
-        return _small_inverse(capacitance_matrix(ju, C)) * np.array(ju)
+        return _small_inverse(capacitance_matrix(ju, self._C_list)) * np.array(ju)
 
     def at(self, u: np.ndarray) -> tuple:
-        """(integrator parameters, Yred, W, Yred and W as lists (small systems) or None, [Yred; W])."""
+        """(integrator parameters, Yred, W, Yred and W as lists (small systems) or None)."""
         ul = u.tolist()
         if self.active and any(ul):
-            YW = self.YW0 + self.PR @ (self._woodbury_factor(ul) @ self.Q)
-            Y, W = YW[:self.nG], YW[self.nG:]
+            SQ = self._woodbury_factor(ul) @ self.Q
+            Y = self.Y0 + self.P @ SQ
+            W = self.W0 + self.R @ SQ
         else:
-            YW, Y, W = self.YW0, self.Y0, self.W0
+            Y, W = self.Y0, self.W0
         if self.nG < _LIST_OUTPUT_MAX_GEN:     # plain-Python copies for the per-sample outputs
-            return self.params(Y), Y, W, Y.tolist(), W.tolist(), YW
-        return self.params(Y), Y, W, None, None, YW
+            return self.params(Y), Y, W, Y.tolist(), W.tolist()
+        return self.params(Y), Y, W, None, None
 
 
 def _python_parameters(E, Pm, D, M, omega_b: float):
