@@ -260,3 +260,42 @@ def test_round_off_multiplier_does_not_release():
     res = minimize_cdfp(fun, np.zeros(2), lower=0.0, upper=1.0, max_iter=20, tol=1e-10)
     assert res.converged and res.active_lower[0] and res.releases == 1
     assert res.u[1] == pytest.approx(0.3, abs=1e-9)
+
+
+class _CountingObjective:
+    """rosenbrock with an f-only ``value``; counts the gradient calls and where they were made."""
+
+    def __init__(self, with_value: bool):
+        self.grad_points: list[np.ndarray] = []
+        self.values = 0
+        if with_value:
+            self.value = self._value
+
+    def _value(self, x):
+        self.values += 1
+        return rosenbrock(x)[0]
+
+    def __call__(self, x):
+        self.grad_points.append(np.array(x))
+        return rosenbrock(x)
+
+
+@pytest.mark.parametrize('bounded', [False, True])
+def test_f_only_value_for_line_search_trials_changes_nothing_but_the_gradient_calls(bounded):
+    """With ``fun.value`` the iterates, H, statuses and the evaluation count are bit-identical; the
+    gradient is asked only at the start and at accepted points (rejected trials cost f alone)."""
+    rng = np.random.default_rng(11)
+    kw = {'lower': -0.5, 'upper': 0.8} if bounded else {}
+    rejected_somewhere = False
+    for _ in range(8):
+        x0 = rng.normal(size=5)
+        plain, lazy = _CountingObjective(False), _CountingObjective(True)
+        a = minimize_cdfp(plain, x0, max_iter=25, tol=1e-8, **kw)
+        b = minimize_cdfp(lazy, x0, max_iter=25, tol=1e-8, **kw)
+        assert np.array_equal(a.u, b.u) and a.f == b.f and np.array_equal(a.H, b.H)
+        assert (a.status, a.iterations, a.evaluations) == (b.status, b.iterations, b.evaluations)
+        assert len(plain.grad_points) == a.evaluations
+        assert lazy.values + 1 == b.evaluations               # every trial, and the start
+        assert len(lazy.grad_points) <= b.iterations + 1
+        rejected_somewhere |= len(lazy.grad_points) < len(plain.grad_points)
+    assert rejected_somewhere

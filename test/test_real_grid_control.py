@@ -178,6 +178,34 @@ def test_fast_objective_m_gradient_by_differences(case, setups):
     assert np.allclose(g, fd, rtol=1e-5, atol=1e-9 * np.max(np.abs(g)))
 
 
+def test_fast_objective_m_value_and_its_kept_forward_pass(setups):
+    """``value(u)`` is J of ``__call__(u)``; the forward pass it keeps serves only the same u and
+    the same sample (a new set_state or another u recomputes)."""
+    st = setups['ieee39']
+    lqr = st.lqr.absorbed(st.u_min, st.u_max)
+    dk = st.delta_s + 0.02 * np.cos(np.arange(st.model.n))
+    ref = np.tile(st.delta_s, (4, 1))
+    U = np.tile(0.004 * (st.u_max - st.u_min), 4)
+    fresh = FastObjectiveM(st.model, st.weights, lqr)
+    fresh.set_state(dk, dk - 0.002, ref)
+    J0, g0 = fresh(U)
+    f = FastObjectiveM(st.model, st.weights, lqr)
+    f.set_state(dk, dk - 0.002, ref)
+    assert f.value(U) == J0
+    J1, g1 = f(U)
+    assert J1 == J0 and np.array_equal(g1, g0)
+    assert f.value(1.1 * U) != J0
+    f.set_state(dk + 0.01, dk - 0.002, ref)                 # another sample, the same u
+    J2, _ = f(U)
+    other = FastObjectiveM(st.model, st.weights, lqr)
+    other.set_state(dk + 0.01, dk - 0.002, ref)
+    assert J2 == other(U)[0] and J2 != J0
+    U2 = U.copy()
+    assert f.value(U2) == J2
+    U2[0] *= 2.0                                            # the caller reuses its array
+    assert f(U2)[0] == other(U2)[0]
+
+
 # ----------------------------------------------------------------------------- closed loops
 @pytest.mark.parametrize('case', GRIDS)
 @pytest.mark.parametrize('name', ['lqr', 'nmpc', 'coordinated', 'coordinated-switch'])
