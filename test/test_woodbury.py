@@ -42,3 +42,19 @@ def test_incidence_columns():
     bad = F.copy()
     bad[0][0, 1] = bad[0][1, 0] = 0.5                # not of the form a aᵀ
     assert incidence_columns(bad) is None
+
+
+@pytest.mark.parametrize('m', [1, 2, 3, 4])
+def test_woodbury_factors(m):
+    from tcsc_sim.grid.woodbury import woodbury_factors
+    rng = np.random.default_rng(10 + m)
+    C = 0.1 * (rng.normal(size=(m, m)) + 1j * rng.normal(size=(m, m)))
+    u = rng.uniform(-30.0, 50.0, size=m).tolist()
+    TS = woodbury_factors(u, C.tolist())
+    ju = 1j * np.array(u)
+    T = np.linalg.inv(np.eye(m) + ju[:, None] * C)
+    assert TS.shape == (m, 2 * m)
+    assert np.allclose(TS[:, :m], T, rtol=0, atol=1e-13 * np.abs(T).max())
+    assert np.allclose(TS[:, m:], T * ju, rtol=0, atol=1e-13 * np.abs(T * ju).max())
+    # at a series resonance: None (C = -I/(j u) makes I + diag(ju) C zero)
+    assert woodbury_factors([1.0] * m, (-np.eye(m) / 1j).tolist()) is None

@@ -18,7 +18,7 @@ import numpy as np
 
 from tcsc_control.interface import ControllerConfigError
 from tcsc_control.multimachine.design_model import AbsorbedLQR, DesignModel, DesignModelError
-from tcsc_sim.grid.woodbury import capacitance_matrix, incidence_columns, small_inverse
+from tcsc_sim.grid.woodbury import incidence_columns, woodbury_factors
 
 
 @dataclass(frozen=True)
@@ -537,11 +537,9 @@ class FastObjectiveM:
             z1 = z[1:]
             w = z1.conj()
             if any(u):
-                ju = [1j * x for x in u]
-                T = small_inverse(capacitance_matrix(ju, Cl))
-                if T is None:
+                TS = woodbury_factors(u, Cl)                    # [T | S]
+                if TS is None:
                     raise DesignModelError(f'I + diag(ju) C singular at u = {u}')
-                TS = np.array([row + [x * y for x, y in zip(row, ju)] for row in T])   # [T | S]
                 yq = YQ.dot(z)
                 q = yq[n:]
                 pc = PC.dot(TS[:, m:].dot(q))

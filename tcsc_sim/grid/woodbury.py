@@ -65,3 +65,43 @@ def capacitance_matrix(ju: list[complex], C: list[list[complex]]) -> list[list[c
     m = len(ju)
     return [[(1.0 if i == j else 0.0) + ju[i] * C[i][j] for j in range(m)] for i in range(m)]
 
+
+
+def woodbury_factors(u: list[float], C: list[list[complex]]) -> np.ndarray | None:
+    """[T | S] (m × 2m): T = (I + diag(ju) C)⁻¹ and S = T diag(ju) at the command u (p.u.), or
+    None at a series resonance. m ≤ 3 unrolled in Python complex scalars (the arithmetic of
+    ``small_inverse``, without building lists), numpy beyond."""
+    m = len(u)
+    if m == 3:
+        j0, j1, j2 = 1j * u[0], 1j * u[1], 1j * u[2]
+        (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = C
+        a0, a1, a2 = 1.0 + j0 * c00, j0 * c01, j0 * c02
+        b0, b1, b2 = j1 * c10, 1.0 + j1 * c11, j1 * c12
+        e0, e1, e2 = j2 * c20, j2 * c21, 1.0 + j2 * c22
+        k00, k01, k02 = b1 * e2 - b2 * e1, b2 * e0 - b0 * e2, b0 * e1 - b1 * e0
+        det = a0 * k00 + a1 * k01 + a2 * k02
+        if det == 0:
+            return None
+        r = 1.0 / det
+        t00, t01, t02 = k00 * r, (a2 * e1 - a1 * e2) * r, (a1 * b2 - a2 * b1) * r
+        t10, t11, t12 = k01 * r, (a0 * e2 - a2 * e0) * r, (a2 * b0 - a0 * b2) * r
+        t20, t21, t22 = k02 * r, (a1 * e0 - a0 * e1) * r, (a0 * b1 - a1 * b0) * r
+        return np.array([t00, t01, t02, t00 * j0, t01 * j1, t02 * j2,
+                         t10, t11, t12, t10 * j0, t11 * j1, t12 * j2,
+                         t20, t21, t22, t20 * j0, t21 * j1, t22 * j2]).reshape(3, 6)
+    if m == 2:
+        j0, j1 = 1j * u[0], 1j * u[1]
+        (c00, c01), (c10, c11) = C
+        p, q, s, t = 1.0 + j0 * c00, j0 * c01, j1 * c10, 1.0 + j1 * c11
+        det = p * t - q * s
+        if det == 0:
+            return None
+        r = 1.0 / det
+        t00, t01, t10, t11 = t * r, -q * r, -s * r, p * r
+        return np.array([t00, t01, t00 * j0, t01 * j1,
+                         t10, t11, t10 * j0, t11 * j1]).reshape(2, 4)
+    ju = [1j * x for x in u]
+    T = small_inverse(capacitance_matrix(ju, C))
+    if T is None:
+        return None
+    return np.array([row + [x * y for x, y in zip(row, ju)] for row in T])
