@@ -43,7 +43,6 @@ design on the classical model and act on this plant.
 """
 from __future__ import annotations
 
-import bisect
 import cmath
 import math
 from dataclasses import dataclass, fields
@@ -60,7 +59,7 @@ from tcsc_sim.grid.powerflow import build_ybus
 from tcsc_sim.plants.standard import (MODELS, ExciterInputs, Genrou, GovernorInputs,
                                       ModelDataError, PssInputs)
 from tcsc_sim.plants.standard.base import QuadraticSaturation
-from tcsc_sim.plants.timeline import integrate_interval
+from tcsc_sim.plants.timeline import config_at, integrate_interval
 from tcsc_sim.psse.errors import PsseFormatError
 from tcsc_sim.psse.model import Gencls as GenclsRecord
 from tcsc_sim.psse.model import PsseCase
@@ -542,11 +541,10 @@ class StandardMultimachineSimulator:
         self.omega_b = case.omega_b
         self._validate_scenario()
         timeline = self.scenario.topology_timeline()
-        self._switch = [t for t, _ in timeline[1:]]
-        self._epochs = [self._topo_key(topo) for _, topo in timeline[1:]]
         self._topo_initial = self._topo_key(timeline[0][1])
         #: (t, topology key) from t = 0, for tcsc_sim.plants.timeline
-        self._timeline = [(0.0, self._topo_initial), *zip(self._switch, self._epochs)]
+        self._timeline = [(0.0, self._topo_initial),
+                          *((t, self._topo_key(topo)) for t, topo in timeline[1:])]
         #: initial rotor-angle offsets (rad, per machine) added at reset (round-off ensembles)
         self.angle_offset_rad = np.zeros(case.n_gen)
         self._Z: dict[tuple, tuple] = {}
@@ -597,8 +595,8 @@ class StandardMultimachineSimulator:
         return tuple(sorted(topo.faulted)), tuple(sorted(out))
 
     def topology(self, t: float) -> tuple:
-        i = bisect.bisect_right(self._switch, t) - 1
-        return self._topo_initial if i < 0 else self._epochs[i]
+        """The topology key in force at time ``t`` (a switching at exactly ``t`` counts)."""
+        return config_at(self._timeline, t)
 
     def _network(self, topo, u: np.ndarray) -> tuple:
         """(Z_G, Z_T) of a topology and held u: machine-bus and TCSC-bus voltages per unit of
