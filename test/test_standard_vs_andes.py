@@ -23,7 +23,7 @@ What is adjusted, and why (docs/standard-models.md, "Against ANDES"):
 
 Measured (2026-12-17): max |d delta| 0.29 deg over 10 s at ANDES's 2 ms step, 0.17 deg at 1 ms
 (ours converged: 8 RK4 steps per cycle, 0.002 deg from 16); ANDES as shipped (its EXDC2, its
-swing equation, TR = 0.02 s) against ours on the unmodified file: 3.0 deg.
+swing equation, TR = 0.02 s) against ours on the unmodified file: 2.85 deg (fault only).
 """
 from __future__ import annotations
 
