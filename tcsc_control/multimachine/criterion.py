@@ -7,7 +7,8 @@
 reference implementation through the forward sensitivities Λ of (4.23); ``FastObjective`` is the
 hot path: the same J and the same gradient computed in reverse mode — the co-state recursion
 (4.36)-(4.39) — with plain Python floats (O(M) instead of O(M²) per evaluation; for four-machine
-sized vectors, scalar code beats numpy call overhead).
+sized vectors, scalar code beats numpy call overhead). ``FastObjectiveM``: the same reverse mode
+for m TCSCs and any number of machines, in numpy.
 """
 from __future__ import annotations
 
@@ -407,8 +408,9 @@ class FastObjectiveM:
     The absorbed LQR and every saturation are as ``DesignModel.sensitivities``
     (``AbsorbedLQR.command``): a saturated LQR element does not feed back the predicted angles,
     a clipped total has no sensitivity to uN. Per-TCSC ρ (``Weights.rho`` a tuple) supported.
-    Call ``set_state`` once per sample, then ``__call__(u)``. Tested equal to ``Criterion`` to
-    round-off and to central differences (test_real_grid_control.py).
+    Call ``set_state`` once per sample, then ``__call__(u)`` -> (J, ∇J) or ``value(u)`` -> J.
+    Tested equal to ``Criterion`` to round-off and to central differences
+    (test_real_grid_control.py).
     """
 
     def __init__(self, model: DesignModel, weights: Weights, lqr: AbsorbedLQR | None = None) -> None:
@@ -498,8 +500,8 @@ class FastObjectiveM:
 
     def __call__(self, u_seq) -> tuple[float, np.ndarray]:
         self.evaluations += 1
-        J, U, X, lam, steps = self._forward(u_seq)
-        return J, self._gradient(U, X, lam, steps)
+        J, U, _, lam, steps = self._forward(u_seq)
+        return J, self._gradient(U, lam, steps)
 
     def _forward(self, u_seq) -> tuple:
         U = np.array(u_seq, float).reshape(-1, self.m)
@@ -563,8 +565,7 @@ class FastObjectiveM:
         lam[1:-1] -= wde[1:]
         return J, U, X, lam, steps
 
-    def _gradient(self, U: np.ndarray, X: np.ndarray, lam_direct: np.ndarray, steps: list
-                  ) -> np.ndarray:
+    def _gradient(self, U: np.ndarray, lam_direct: np.ndarray, steps: list) -> np.ndarray:
         """∇J by the reverse sweep over the forward pass's data."""
         n, m = self.n, self.m
         Mh = U.shape[0]
