@@ -252,7 +252,7 @@ class ClassicalMultimachineSimulator:
         self._d = (self.delta0 + self.angle_offset_rad).tolist()
         self._s = [0.0] * self.case.n_gen
         self._u = np.zeros(self.n_tcsc)
-        self._cmd_in: list[float] | None = None    # the last command given, clamped, as an array
+        self._cmd_in: list[float] | None = None    # the last command given (clamped: self._cmd)
         self._topo = self._topo_initial
         self.lost_synchronism_at_s: float | None = None
         self._rel0 = [self._d[i] - self._d[self.ref] for i in self.others]
