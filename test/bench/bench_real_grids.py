@@ -19,7 +19,8 @@ Baseline in the same session: the same script against another commit's code,
    thread-CPU median / p99, mean iterations and objective evaluations; side by side the same
    closed loop with the per-sample problem solved by scipy SLSQP (jac from the same objective,
    the same scaled variables, scipy's stopping rules, maxiter 100) and by CDFP with 50
-   iterations and tol 1e-8 (converged), with each run's closed-loop cost
+   iterations and tol 1e-8 (converged) and by CDFP warm-started with the previous sample's H
+   (``reuse_hessian=True``, CDFP+H; not the default), with each run's closed-loop cost
    Σ_k ½|Y_k - Ys|²_V + ½|Y_k - Y_{k-1}|²_W + ½ Σ_l ρ_l u_l,k²: the solvers compared at (close
    to) equal closed-loop cost. Growth rows: the coordinated controller on kundur_two_area
    (2 TCSCs, 6 cycles at bus 7) and four_machine (gen3_3c, 1 TCSC, the scalar objective).
@@ -95,6 +96,8 @@ def controller_table(duration: float) -> None:
     for name, absorb in (('coordinated', True), ('nmpc', False)):
         base, _ = controller_run('ieee39', (33, 10), duration, absorb=absorb)
         _row('ieee39', name, 'CDFP', base, base['cost'])
+        r, _ = controller_run('ieee39', (33, 10), duration, absorb=absorb, reuse_hessian=True)
+        _row('ieee39', name, 'CDFP+H', r, base['cost'])
         r, _ = controller_run('ieee39', (33, 10), duration, absorb=absorb, max_iter=50, tol=1e-8)
         _row('ieee39', name, 'CDFP50', r, base['cost'])
         r, _ = controller_run('ieee39', (33, 10), duration, absorb=absorb,
