@@ -7,9 +7,13 @@ step-time statistics, a figure and ``summary.json``; prints the summary (``--jso
 ``--measurement pmu`` closes the loop on PMU estimates (issue 18): the simulator publishes
 ``grid/pmu_frames`` (``--pmu-rate``, ``--pmu-class``), the ``tcsc_state_estimator`` node turns them into
 ``est/grid/rotor_angles`` / ``est/grid/rotor_speeds``, and the controller's measurement topics are
-remapped to those (the controller itself runs unchanged). Otherwise no PMU frames are published
-(``--pmu-frames on`` records them anyway). The controller runs on the wall clock (no /clock
-subscription); the simulator and the recorder stamp with simulation time.
+remapped to those (the controller itself runs unchanged). ``--transport c37118`` carries those frames
+over IEEE C37.118.2 instead of the topic (issue 19): simulator -> ``sim/pmu_frames`` ->
+``tcsc_pmu_server`` -> TCP on 127.0.0.1 -> ``tcsc_pdc_client`` -> ``grid/pmu_frames`` -> estimator.
+Otherwise no PMU frames are published (``--pmu-frames on`` records them anyway). ``--dynamics
+full|classical`` chooses the models of a PSS/E-backed case (``tcsc_sim.case.with_dynamics``).
+The controller runs on the wall clock (no /clock subscription); the simulator and the recorder
+stamp with simulation time. Bad options exit with code 2 (``ScenarioUsageError``).
 Network defaults: localhost discovery and a private domain id unless the user has set them.
 """
 from __future__ import annotations
@@ -17,10 +21,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
+import socket
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +53,14 @@ def coordinated_policies() -> tuple[str, ...]:
 
 class ScenarioRunError(RuntimeError):
     """A node process failed or the scenario did not finish."""
+
+
+class ScenarioUsageError(ScenarioRunError):
+    """Options that do not fit together or do not fit the case (exit code 2)."""
+
+
+TRANSPORTS = ('ros', 'c37118')
+DYNAMICS = ('full', 'classical')
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,6 +91,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--pmu-class', choices=('none', 'P', 'M'), default='none',
                     help='PMU errors within the C37.118.1 class limits (seeded, --pmu-seed)')
     ap.add_argument('--pmu-seed', type=int, default=0, help='seed of the PMU error draws')
+    ap.add_argument('--transport', choices=TRANSPORTS, default='ros',
+                    help='how the PMU frames reach the estimator (--measurement pmu): ros = the '
+                         'grid/pmu_frames topic; c37118 = tcsc_pmu_server -> IEEE C37.118.2 over TCP on '
+                         '127.0.0.1 -> tcsc_pdc_client')
+    ap.add_argument('--c37118-port', type=int, default=0, metavar='PORT',
+                    help='--transport c37118: the TCP port of tcsc_pmu_server (0 = a free one)')
+    ap.add_argument('--dynamics', choices=DYNAMICS, default=None,
+                    help='a PSS/E-backed case (kundur_two_area, ieee39, a YAML with psse:): the DYR '
+                         'standard models (full) or the classical reduction; default: the case\'s own')
     ap.add_argument('--pmu-frames', choices=('auto', 'on', 'off'), default='auto',
                     help='publish grid/pmu_frames: auto (default) = only when the run consumes them '
                          '(--measurement pmu); on = also in an ideal-measurement run (recorded in the bag)')
@@ -317,17 +341,92 @@ def plot_run(trajectory: dict, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
-    out = Path(args.out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    for stale in ('trajectory.json', 'controller_stats.json', 'estimator_stats.json', 'summary.json'):
-        (out / stale).unlink(missing_ok=True)
-    env = dict(os.environ)
-    if args.domain_id is not None:
-        env['ROS_DOMAIN_ID'] = str(args.domain_id)
-    apply_network_defaults(domain_id=private_domain_id(), env=env)
+def check_options(args: argparse.Namespace) -> None:
+    """Options that do not fit together (ScenarioUsageError: exit code 2)."""
+    if args.transport == 'c37118' and args.measurement != 'pmu':
+        raise ScenarioUsageError('--transport c37118 carries the PMU frames to the state estimator: it needs '
+                                 f'--measurement pmu (got --measurement {args.measurement})')
+    if not 0 <= args.c37118_port <= 65535:
+        raise ScenarioUsageError(f'--c37118-port must be a TCP port in 0..65535 (0 = a free one), '
+                                 f'got {args.c37118_port}')
+
+
+def resolve_dynamics(args: argparse.Namespace, out: Path) -> str:
+    """The case the nodes load: ``args.case``, or with ``--dynamics`` a case YAML in ``out`` that
+    chooses the models (``tcsc_sim.case.with_dynamics``), loaded here once so that a case without
+    PSS/E data or bad DYR data is a usage error before any process starts."""
+    if args.dynamics is None:
+        return args.case
+    from tcsc_sim.case import load_case, with_dynamics
+
+    path = with_dynamics(args.case, args.dynamics, directory=str(out))
+    try:
+        load_case(path)
+    except ValueError as exc:      # CaseError, PsseError, the models' data and set-point errors
+        Path(path).unlink()
+        raise ScenarioUsageError(f'--dynamics {args.dynamics} --case {args.case}: {exc} (--dynamics '
+                                 'applies to PSS/E-backed cases: kundur_two_area, ieee39, a YAML with '
+                                 'psse:)') from None
+    return path
+
+
+PMU_SERVER, PDC_CLIENT = 'tcsc_pmu_server', 'tcsc_pdc_client'
+#: --transport c37118: the simulator publishes its frames here, for the server only (the client
+#: publishes grid/pmu_frames, which the estimator reads; one topic for both would loop). Not
+#: ``sim/grid/pmu_frames``: the bag holds both ends, and its reader takes any ``*/grid/pmu_frames``
+#: for the contract topic (one namespace per bag).
+SIM_FRAMES_TOPIC = 'sim/pmu_frames'
+#: the client's marker that the stream is bound to the case (TURN_ON follows at once)
+CLIENT_READY = re.compile(r'configuration accepted')
+
+
+def free_port(host: str = '127.0.0.1') -> int:
+    """A TCP port nothing listens on now (the kernel's choice)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def _c37118_params(args: argparse.Namespace, out: Path, est: dict, port: int) -> tuple[dict, dict]:
+    """(tcsc_pmu_server, tcsc_pdc_client) parameters: the estimator's grid and PMU parameters
+    (one stream layout on both ends), the server on 127.0.0.1:``port`` reading the simulator's
+    frames, the client publishing grid/pmu_frames with the run's tags."""
+    keep = set(_SIM_OPTIONS) | {'pmu_rate_fps', 'pmu_class', 'pmu_seed', 'pmu_placement', 'pmu_drop'}
+    stream = {k: v for k, v in est.items() if k in keep}
+    server = dict(stream, frames_topic=SIM_FRAMES_TOPIC, bind_address='127.0.0.1', port=port,
+                  allowed_publishers=['tcsc_simulator'], on_intrusion=args.on_intrusion,
+                  stats_out=str(out / 'pmu_server_stats.json'))
+    # the session opens before the simulator has started (up to its start_timeout_s and more on a
+    # loaded machine): no reconnect for a quiet stream before sample 0
+    client = dict(stream, host='127.0.0.1', port=port, backoff_initial_s=0.05, backoff_max_s=0.5,
+                  data_timeout_s=60.0, stats_out=str(out / 'pdc_client_stats.json'))
+    for key in ('auth_key_file', 'auth_nonce'):
+        if key in est:
+            server[key] = client[key] = est[key]
+    return server, client
+
+
+@dataclass
+class NodeSpec:
+    """One node process of the run: its node name, module, parameters, remappings and enclave."""
+
+    name: str
+    module: str
+    params: dict
+    remap: tuple[str, ...] = ()
+    enclave: str = ''
+
+
+def plan_nodes(args: argparse.Namespace, out: Path) -> dict[str, NodeSpec]:
+    """The node processes of the run, by role (recorder, estimator, pmu_server, pdc_client,
+    controller, simulator), in start order; no process is started."""
+    from msg_defs import PMU_FRAMES
+
+    check_options(args)
     extra = apply_params_file(args)
+    node_case = resolve_dynamics(args, out)
     sim_p, ctrl_p, rec_p = _node_params(args, out)
+    ctrl_p['case'] = sim_p['case'] = node_case
     sim_p.update(extra.get('tcsc_simulator', {}))
     ctrl_p.update(extra.get('tcsc_stc_controller' if args.controller in STC_POLICIES
                             else 'tcsc_coordinated_controller', {}))
@@ -339,56 +438,121 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     sim_p.update(sec_sim)
     ctrl_p.update(sec_ctrl)
     pmu = args.measurement == 'pmu'
-    est_p: dict = {}
+    c37118 = args.transport == 'c37118'
+    enclave = {'recorder': '', 'controller': '', 'simulator': ''}
+    if args.keystore:
+        from tcsc_ros.keystore import ENCLAVE_ROOT
+        enclave = {'recorder': f'{ENCLAVE_ROOT}/tcsc_recorder', 'controller': f'{ENCLAVE_ROOT}/{ctrl_name}',
+                   'simulator': f'{ENCLAVE_ROOT}/tcsc_simulator'}
+    record = not args.no_record and _recorder_available()
+    # The simulator publishes sample 0 only when the controller and the recorder have matched.
+    if record:  # (with any nodes a --params-file names)
+        sim_p['wait_for_nodes'] = sorted({n for n in sim_p.get('wait_for_nodes', []) if n} | {'tcsc_recorder'})
+    plan: dict[str, NodeSpec] = {}
+    if record:
+        if c37118 and not (rec_p.get('topics') or rec_p.get('regex')):
+            # the default selection and the simulator's end of the hop: the simulator's start
+            # condition wants the recorder on every topic it publishes
+            from msg_defs.contract import CLOCK_TOPIC, DIAGNOSTICS_TOPIC, TOPICS
+            rec_p['topics'] = [*TOPICS, CLOCK_TOPIC, DIAGNOSTICS_TOPIC, SIM_FRAMES_TOPIC]
+        plan['recorder'] = NodeSpec('tcsc_recorder', 'tcsc_control.bag.recorder_node', rec_p,
+                                    enclave=enclave['recorder'])
+    sim_remap: tuple[str, ...] = ()
     if pmu:
         common = {k: v for k, v in ctrl_p.items() if k in _SIM_OPTIONS and k != 'mode'}
         sim_pmu, est_p = _pmu_params(args, out, common, sec_ctrl, ctrl_name)
         sim_p.update(sim_pmu)
         est_p.update(extra.get(ESTIMATOR, {}))
         ctrl_p['allowed_publishers'] = sorted(set(ctrl_p['allowed_publishers']) | {ESTIMATOR})
-    enclaves = {'recorder': '', 'controller': '', 'simulator': ''}
+        if c37118:
+            server_p, client_p = _c37118_params(args, out, est_p, args.c37118_port or free_port())
+            server_p.update(extra.get(PMU_SERVER, {}))
+            client_p.update(extra.get(PDC_CLIENT, {}))
+            est_p['allowed_publishers'] = sorted(set(est_p['allowed_publishers']) | {PDC_CLIENT})
+            sim_p['relay_nodes'] = sorted(set(sim_p['relay_nodes']) | {PMU_SERVER})
+            sim_remap = (f'{PMU_FRAMES.name}:={SIM_FRAMES_TOPIC}',)
+            plan['pmu_server'] = NodeSpec(PMU_SERVER, 'tcsc_control.nodes.pmu_server_node', server_p)
+            plan['pdc_client'] = NodeSpec(PDC_CLIENT, 'tcsc_control.nodes.pdc_client_node', client_p)
+        plan['estimator'] = NodeSpec(ESTIMATOR, 'tcsc_control.nodes.estimator_node', est_p)
+    plan['controller'] = NodeSpec(ctrl_name, ctrl_module, ctrl_p, ESTIMATE_REMAP if pmu else (),
+                                  enclave['controller'])
+    plan['simulator'] = NodeSpec('tcsc_simulator', 'tcsc_sim.nodes.simulator_node', sim_p, sim_remap,
+                                 enclave['simulator'])
+    return plan
+
+
+def _wait_for_log(log: Path, pattern: re.Pattern, procs: dict[str, subprocess.Popen], out: Path,
+                  timeout_s: float) -> None:
+    """Wait until ``log`` has a line matching ``pattern`` (ScenarioRunError if a process exits or
+    ``timeout_s`` passes first)."""
+    deadline = time.monotonic() + timeout_s
+    while not (log.exists() and pattern.search(log.read_text(errors='replace'))):
+        for name, proc in procs.items():
+            if proc.poll() is not None:
+                raise exited_early(name, proc.returncode, out)
+        if time.monotonic() > deadline:
+            raise ScenarioRunError(f'no {pattern.pattern!r} in {log} within {timeout_s:g} s')
+        time.sleep(0.05)
+
+
+def exited_early(role: str, code: int, out: Path) -> ScenarioRunError:
+    """The error of a node process that ended before the run did: code 2 (the node refused its
+    parameters, tcsc_ros.runtime.run_node) is a usage error, with the node's message."""
+    log = out / f'{role}.log'
+    if code == 2:
+        lines = log.read_text(errors='replace').strip().splitlines() if log.exists() else []
+        return ScenarioUsageError(f'{role}: {lines[-1] if lines else "parameters refused"} (see {log})')
+    return ScenarioRunError(f'{role} exited early with code {code}; see {log}')
+
+
+#: the order in which the processes are stopped: the relays' client before their server (no
+#: reconnect counted), the simulator last
+STOP_ORDER = ('controller', 'estimator', 'pdc_client', 'pmu_server', 'recorder', 'simulator')
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in ('trajectory.json', 'controller_stats.json', 'estimator_stats.json', 'summary.json',
+                  'pmu_server_stats.json', 'pdc_client_stats.json'):
+        (out / stale).unlink(missing_ok=True)
+    env = dict(os.environ)
+    if args.domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(args.domain_id)
+    apply_network_defaults(domain_id=private_domain_id(), env=env)
+    plan = plan_nodes(args, out)
     if args.keystore:
-        from tcsc_ros.keystore import ENCLAVE_ROOT
         env.update(ROS_SECURITY_KEYSTORE=str(Path(args.keystore).resolve()), ROS_SECURITY_ENABLE='true',
                    ROS_SECURITY_STRATEGY='Enforce')
-        enclaves = {'recorder': f'{ENCLAVE_ROOT}/tcsc_recorder', 'controller': f'{ENCLAVE_ROOT}/{ctrl_name}',
-                    'simulator': f'{ENCLAVE_ROOT}/tcsc_simulator'}
     procs: dict[str, subprocess.Popen] = {}
-    record = not args.no_record and _recorder_available()
-    # The simulator publishes sample 0 only when the controller and the recorder have matched.
-    if record:  # (with any nodes a --params-file names)
-        sim_p['wait_for_nodes'] = sorted({n for n in sim_p.get('wait_for_nodes', []) if n} | {'tcsc_recorder'})
+
+    def spawn(role: str) -> None:
+        spec = plan[role]
+        procs[role] = _spawn(spec.module, _write_params(out / f'{role}.yaml', spec.name, spec.params),
+                             env, out / f'{role}.log', spec.enclave, spec.remap)
+
     t0 = time.monotonic()
     try:
-        if record:
-            procs['recorder'] = _spawn('tcsc_control.bag.recorder_node',
-                                       _write_params(out / 'recorder.yaml', 'tcsc_recorder', rec_p),
-                                       env, out / 'recorder.log', enclaves['recorder'])
-        if pmu:
-            procs['estimator'] = _spawn('tcsc_control.nodes.estimator_node',
-                                        _write_params(out / 'estimator.yaml', ESTIMATOR, est_p),
-                                        env, out / 'estimator.log')
-        procs['controller'] = _spawn(ctrl_module, _write_params(out / 'controller.yaml', ctrl_name, ctrl_p),
-                                     env, out / 'controller.log', enclaves['controller'],
-                                     remap=ESTIMATE_REMAP if pmu else ())
-        procs['simulator'] = _spawn('tcsc_sim.nodes.simulator_node',
-                                    _write_params(out / 'simulator.yaml', 'tcsc_simulator', sim_p),
-                                    env, out / 'simulator.log', enclaves['simulator'])
+        for role in plan:
+            if role == 'simulator':
+                continue
+            spawn(role)
+        if 'pdc_client' in procs:   # the TCP session streams before sample 0 is published
+            _wait_for_log(out / 'pdc_client.log', CLIENT_READY, procs, out, min(60.0, args.timeout))
+        spawn('simulator')
         deadline = t0 + args.timeout
         while procs['simulator'].poll() is None:
-            for name in ('estimator', 'controller', 'recorder'):
+            for name in STOP_ORDER[:-1]:
                 if name in procs and procs[name].poll() is not None:
-                    raise ScenarioRunError(f'{name} exited early with code {procs[name].returncode}; '
-                                           f'see {out / (name + ".log")}')
+                    raise exited_early(name, procs[name].returncode, out)
             if time.monotonic() > deadline:
                 raise ScenarioRunError(f'scenario did not finish within {args.timeout} s')
             time.sleep(0.05)
         if procs['simulator'].returncode != 0:
-            raise ScenarioRunError(f'simulator exited with code {procs["simulator"].returncode}; '
-                                   f'see {out / "simulator.log"}')
+            raise exited_early('simulator', procs['simulator'].returncode, out)
         time.sleep(0.3)  # let the last command/diagnostics reach the recorder
     finally:
-        for name in ('controller', 'estimator', 'recorder', 'simulator'):
+        for name in STOP_ORDER:
             if name in procs:
                 _stop(procs[name])
     wall = time.monotonic() - t0
@@ -398,19 +562,49 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     trajectory = json.loads(traj_path.read_text())
     stats_path = out / 'controller_stats.json'
     stats = json.loads(stats_path.read_text()) if stats_path.exists() else None
+    record = 'recorder' in plan
     bag = str(out / 'bag') if record and (out / 'bag').exists() else None
     summary = summarize(trajectory, stats, bag, wall)
     summary.update({'case': args.case, 'controller': args.controller, 'mode': args.mode,
                     'fault_bus': args.fault_bus, 'fault_cycles': args.fault_cycles,
-                    'out': str(out), 'figure': str(out / 'run.png'), 'measurement': args.measurement})
-    if pmu:
+                    'out': str(out), 'figure': str(out / 'run.png'), 'measurement': args.measurement,
+                    'dynamics': args.dynamics, 'transport': args.transport})
+    if args.measurement == 'pmu':
         summary['estimator'] = estimator_summary(out / 'estimator_stats.json', trajectory)
+    if 'pmu_server' in plan:
+        summary['c37118'] = c37118_summary(out, plan['pmu_server'].params['port'])
     plot_run(trajectory, out / 'run.png',
              f'{args.case}: {args.fault_cycles:g}-cycle fault at bus {args.fault_bus}, {args.controller}, {args.mode}')
     if bag:
         summary['bag_analysis'] = _analyze_bag(bag, out)
     (out / 'summary.json').write_text(json.dumps(summary, indent=2))
     return summary
+
+
+#: The C37.118 counters the summary reports: the server's (tcsc_control.c37118.server and the
+#: node's) and the client's (the node's, and PdcClient's with the prefix client_).
+C37118_SERVER_KEYS = ('messages', 'served', 'rejected', 'unknown_pmus', 'withheld', 'frames_sent', 'dropped',
+                      'malformed', 'accepted', 'refused', 'handshake_timeouts', 'idle_timeouts',
+                      'latency_median_ms', 'latency_p99_ms', 'latency_max_ms')
+C37118_CLIENT_KEYS = ('data_frames', 'published', 'off_grid', 'absent_blocks', 'duplicates', 'unpublishable',
+                      'client_connects', 'client_connect_failures', 'client_malformed',
+                      'client_config_refused', 'client_sessions_malformed', 'client_peer_closed')
+
+
+def c37118_summary(out: Path, port: int) -> dict[str, Any]:
+    """The C37.118 hop: frames sent, dropped, malformed (both ends), reconnects (sessions after the
+    first), and the two nodes' counters (their ``stats_out`` files)."""
+    ends = {}
+    for end, keys in (('server', C37118_SERVER_KEYS), ('client', C37118_CLIENT_KEYS)):
+        path = out / f'{"pmu_server" if end == "server" else "pdc_client"}_stats.json'
+        if not path.exists():
+            return {'port': port, 'error': f'the {end} node wrote no statistics ({path.name}); see its log'}
+        c = json.loads(path.read_text()).get('counters', {})
+        ends[end] = {k: c.get(k, 0) for k in keys}
+    server, client = ends['server'], ends['client']
+    return {'port': port, 'frames_sent': server['frames_sent'], 'frames_published': client['published'],
+            'dropped': server['dropped'], 'malformed': server['malformed'] + client['client_malformed'],
+            'reconnects': max(client['client_connects'] - 1, 0), **ends}
 
 
 #: The estimator counters the summary reports (tcsc_control.estimation.session, RotorAngleEstimator).
@@ -507,6 +701,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print('interrupted: node processes stopped', file=sys.stderr)
         return 130
+    except ScenarioUsageError as exc:
+        print(f'tcsc_scenario: error: {exc}', file=sys.stderr)
+        return 2
     except ScenarioRunError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 1

@@ -10,7 +10,8 @@ A case file may start from another with ``base_case:`` (its top-level keys repla
 from PSS/E data with ``psse: {raw: FILE, dyr: FILE}`` (paths relative to the YAML; the file's other
 top-level keys, e.g. ``tcscs``, ``stability_region``, ``reference_machine``, overlay the converted
 ``multimachine_classical`` case, ``tcsc_sim.psse.convert``). ``psse_case_file(raw, dyr)`` writes
-such a YAML for a RAW/DYR pair given on a command line.
+such a YAML for a RAW/DYR pair given on a command line, ``with_dynamics(case, dynamics)`` one
+that chooses a ``psse:`` case's models (``--dynamics full|classical``).
 The models: ``multimachine_classical`` (``tcsc_sim.grid.multimachine_case``, Sec. 2.5 and Appendix B),
 ``smib_classical`` (Sec. 2.4), ``smib_detailed`` (Sec. 2.2), ``multimachine_detailed`` (Sec. 2.3),
 ``multimachine_standard`` (a ``psse:`` case with ``dynamics: full``: the DYR standard models,
@@ -159,6 +160,39 @@ def psse_case_file(raw: str, dyr: str, directory: str | None = None) -> str:
     with open(out, 'w', encoding='utf-8') as fh:
         yaml.safe_dump({'name': name, 'psse': {'raw': os.path.abspath(raw),
                                                 'dyr': os.path.abspath(dyr)}}, fh)
+    return out
+
+
+def with_dynamics(case: str, dynamics: str | None, directory: str | None = None) -> str:
+    """``case`` (a bundled name or a YAML path) with the models of a ``psse:`` case chosen:
+    ``full`` (the DYR standard models) or ``classical`` (the classical reduction); ``None`` =
+    the case's own, ``case`` unchanged.
+
+    Writes a case YAML ``{base_case: CASE, name, dynamics}`` and returns its path, so that the
+    choice travels with the case path (to workers and nodes). ``directory`` default: a temporary
+    folder removed at interpreter exit. A case without ``psse:`` data is refused when it is loaded
+    (CaseError, ``case_from_dict``); a value other than full/classical here (CaseError).
+    """
+    if dynamics is None:
+        return case
+    import atexit
+    import shutil
+    import tempfile
+
+    import yaml
+
+    from tcsc_sim.psse.convert import DYNAMICS
+
+    if dynamics not in DYNAMICS:
+        raise CaseError(f'dynamics must be one of {list(DYNAMICS)}, got {dynamics!r}')
+    if directory is None:
+        directory = tempfile.mkdtemp(prefix='tcsc_dynamics_')
+        atexit.register(shutil.rmtree, directory, True)
+    base = os.path.abspath(case) if os.path.isfile(case) else case
+    name = os.path.splitext(os.path.basename(case))[0]
+    out = os.path.join(directory, f'{name}.dynamics-{dynamics}.yaml')
+    with open(out, 'w', encoding='utf-8') as fh:
+        yaml.safe_dump({'base_case': base, 'name': name, 'dynamics': dynamics}, fh)
     return out
 
 

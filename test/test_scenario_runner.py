@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -112,3 +113,81 @@ def test_scenario_publishes_what_the_run_consumes(tmp_path):
     args, _ = params('--measurement', 'pmu', '--pmu-frames', 'off')
     with pytest.raises(ScenarioRunError, match='pmu-frames off'):
         _pmu_params(args, tmp_path, {}, {}, 'tcsc_coordinated_controller')
+
+
+def _plan(tmp_path, *argv):
+    from tcsc_control.scenario_runner import build_parser, plan_nodes
+
+    args = build_parser().parse_args(['--out', str(tmp_path), *argv])
+    return args, plan_nodes(args, tmp_path)
+
+
+def test_dynamics_full_reaches_the_nodes_as_the_standard_model_plant(tmp_path):
+    """``--dynamics full`` on kundur_two_area (issue 22): the simulator and the controller load the
+    standard-model case (``tcsc_sim.case.with_dynamics``); ``classical`` the classical reduction;
+    no option the case as named. (No processes: the parameters the runner hands the nodes.)"""
+    from tcsc_sim.case import load_case
+    from tcsc_sim.events import Scenario
+    from tcsc_sim.grid.multimachine_case import ClassicalMultimachineCase
+    from tcsc_sim.plants.standard_multimachine import (StandardMultimachineCase,
+                                                       StandardMultimachineSimulator)
+
+    args, plan = _plan(tmp_path, '--case', 'kundur_two_area', '--dynamics', 'full')
+    case = plan['simulator'].params['case']
+    assert plan['controller'].params['case'] == case and Path(case).parent == tmp_path
+    c = load_case(case)
+    assert isinstance(c, StandardMultimachineCase) and c.name == 'kundur_two_area'
+    assert isinstance(c.make_simulator(Scenario(duration_s=0.1)), StandardMultimachineSimulator)
+    assert args.case == 'kundur_two_area'                      # the summary names the case asked for
+    _, plan = _plan(tmp_path, '--case', 'kundur_two_area', '--dynamics', 'classical')
+    assert type(load_case(plan['simulator'].params['case'])) is ClassicalMultimachineCase
+    _, plan = _plan(tmp_path, '--case', 'kundur_two_area')
+    assert plan['simulator'].params['case'] == 'kundur_two_area'
+
+
+def test_bad_dynamics_and_transport_options_exit_2(tmp_path, capsys):
+    from tcsc_control.scenario_runner import main
+
+    out = ['--out', str(tmp_path / 'x')]
+    assert main(['--case', 'four_machine', '--dynamics', 'full', *out]) == 2
+    err = capsys.readouterr().err
+    assert '--dynamics full --case four_machine' in err and 'no psse: data' in err and 'PSS/E-backed' in err
+    assert not list((tmp_path / 'x').glob('*.yaml'))          # refused before any node file
+    with pytest.raises(SystemExit) as exc:
+        main(['--case', 'kundur_two_area', '--dynamics', 'fast', *out])
+    assert exc.value.code == 2 and "invalid choice: 'fast'" in capsys.readouterr().err
+    assert main(['--transport', 'c37118', *out]) == 2
+    assert 'needs --measurement pmu' in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(['--transport', 'udp', '--measurement', 'pmu', *out])
+    assert exc.value.code == 2
+    assert main(['--transport', 'c37118', '--measurement', 'pmu', '--c37118-port', '70000', *out]) == 2
+    assert '--c37118-port' in capsys.readouterr().err
+
+
+def test_dynamics_full_runs_the_standard_plant_over_ros(tmp_path):
+    """One short run (1 s of the Kundur bus-8 fault): the trajectory over ROS is the in-process
+    loop on the standard-model plant, not on the classical one."""
+    from tcsc_control.registry import make_controller
+    from tcsc_sim.case import load_case, with_dynamics
+    from tcsc_sim.events import Fault, Scenario
+    from tcsc_sim.simulator import run_closed_loop
+
+    out = tmp_path / 'run'
+    domain = str(int(os.environ['ROS_DOMAIN_ID']) % 100 + 1)
+    proc = subprocess.run([sys.executable, '-m', 'tcsc_control.scenario_runner', '--case', 'kundur_two_area',
+                           '--dynamics', 'full', '--fault-bus', '8', '--fault-cycles', '6', '--trip-line', '8-9:2',
+                           '--duration', '1', '--no-record', '--out', str(out), '--json', '--domain-id', domain],
+                          capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    s = json.loads(proc.stdout)
+    assert s['dynamics'] == 'full' and s['case'] == 'kundur_two_area' and s['missed'] == 0
+    got = np.asarray([r['rel_angles_rad'] for r in json.loads((out / 'trajectory.json').read_text())['samples']])
+    scen = Scenario(events=(Fault(bus=8, t_s=0.0, duration_s=0.1, trip_line=(8, 9, '2')),), duration_s=1.0)
+    refs = {}
+    for dyn in ('full', 'classical'):
+        sim = load_case(with_dynamics('kundur_two_area', dyn, str(tmp_path))).make_simulator(scen)
+        refs[dyn] = np.asarray(run_closed_loop(sim, make_controller('coordinated', sim), duration_s=1.0).rel_angles_rad)
+    assert got.shape == refs['full'].shape
+    np.testing.assert_allclose(got, refs['full'], rtol=0.0, atol=1e-9)
+    assert np.abs(got - refs['classical']).max() > 1e-3

@@ -55,7 +55,7 @@ def _load(args):
 def case_argument(args) -> str:
     """``args.case``, or the path of a case YAML for ``--raw FILE --dyr FILE`` (both needed;
     not together with an explicit ``--case``)."""
-    from tcsc_sim.case import psse_case_file
+    from tcsc_sim.case import psse_case_file, with_dynamics
 
     raw, dyr = getattr(args, 'raw', None), getattr(args, 'dyr', None)
     if raw is None and dyr is None:
@@ -66,31 +66,11 @@ def case_argument(args) -> str:
         raise UsageError('give either --case or --raw/--dyr, not both')
     else:
         case = psse_case_file(raw, dyr)
-    return _with_dynamics(args, case)
-
-
-def _with_dynamics(args, case: str) -> str:
-    """``--dynamics full|classical``: a case YAML ``{base_case: CASE, dynamics: ...}`` (in a
-    temporary folder), so that the choice travels with the case path (to workers and nodes)."""
     dynamics = getattr(args, 'dynamics', None)
-    if dynamics is None:
-        return case
-    import atexit
-    import os
-    import shutil
-    import tempfile
-
-    import yaml
-
-    folder = tempfile.mkdtemp(prefix='tcsc_dynamics_')
-    atexit.register(shutil.rmtree, folder, True)
-    base = os.path.abspath(case) if os.path.isfile(case) else case
-    name = os.path.splitext(os.path.basename(case))[0]
-    out = os.path.join(folder, f'{name}.yaml')
-    with open(out, 'w', encoding='utf-8') as fh:
-        yaml.safe_dump({'base_case': base, 'name': name, 'dynamics': dynamics}, fh)
-    args.case, args.dynamics = out, None    # applied once
-    return out
+    if dynamics is not None:         # --dynamics full|classical: applied once
+        case = with_dynamics(case, dynamics)
+        args.case, args.dynamics = case, None
+    return case
 
 
 def _need_multimachine(case, command: str):
