@@ -18,7 +18,11 @@ services; besides that
 * ``tcsc_simulator`` publishes ``grid/*`` and ``/clock`` and subscribes to ``tcsc/susceptance_cmd``;
 * a controller (``tcsc_coordinated_controller``, ``tcsc_stc_controller``) publishes the command and
   ``grid/events`` (its intrusion alarms) and subscribes to the measurements and ``/clock``;
-* ``tcsc_recorder`` only subscribes (the contract topics, ``/clock``, ``/diagnostics``).
+* ``tcsc_recorder`` only subscribes (the contract topics, ``/clock``, ``/diagnostics``);
+* ``tcsc_state_estimator`` turns ``grid/pmu_frames`` (and the command) into ``est/grid/*``;
+* ``tcsc_pmu_server`` only subscribes to ``grid/pmu_frames`` (what it serves over C37.118.2 is
+  TCP, outside DDS), ``tcsc_pdc_client`` only publishes ``grid/pmu_frames`` (what it receives):
+  the server on the PMU side, the client on the control side of the TCP link.
 
 Documents are signed as S/MIME (PKCS#7 signed data, detached, text) by the permissions CA, with
 the ``cryptography`` package, as SROS2 does. Run a node in its enclave with
@@ -70,6 +74,9 @@ POLICIES: dict[str, NodePolicy] = {p.name: p for p in (
     NodePolicy('tcsc_recorder', (), MEASUREMENTS + (PMU_FRAMES, COMMAND, EVENTS, CLOCK, DIAGNOSTICS)),
     NodePolicy('tcsc_state_estimator', ('est/grid/rotor_angles', 'est/grid/rotor_speeds', EVENTS),
                (PMU_FRAMES, COMMAND, CLOCK)),
+    # the C37.118.2 ends: ROS topic -> TCP (the server), TCP -> ROS topic (the client)
+    NodePolicy('tcsc_pmu_server', (), (PMU_FRAMES,)),
+    NodePolicy('tcsc_pdc_client', (PMU_FRAMES,), ()),
     # the wide-area relay: plant-side measurements out to remote/, the remote command back in
     NodePolicy('tcsc_channel', tuple('remote/' + t for t in MEASUREMENTS[:3]) + (COMMAND, EVENTS),
                MEASUREMENTS[:3] + ('remote/' + COMMAND,)),

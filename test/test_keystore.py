@@ -119,6 +119,29 @@ def test_permissions_are_least_privilege(keystore):
     assert 'rt/area1/grid/rotor_angles' in pub and 'rt/clock' in pub
 
 
+def test_c37118_enclaves_are_least_privilege(keystore):
+    """tcsc_pmu_server reads the PMU topic it serves over TCP and publishes nothing on the bus but
+    what every node does; tcsc_pdc_client publishes the PMU topic and reads nothing."""
+    infrastructure = {'rt/rosout', 'rt/parameter_events', 'rt/diagnostics', 'ros_discovery_info'}
+    for node, publish, subscribe in (('tcsc_pmu_server', set(), {'rt/grid/pmu_frames'}),
+                                     ('tcsc_pdc_client', {'rt/grid/pmu_frames'}, set())):
+        perm = _enclave(keystore, node) / 'permissions.xml'
+        pub, sub = _topics(perm, 'publish'), _topics(perm, 'subscribe')
+        services = f'/{node}/'
+        assert {t for t in pub if not t.startswith('rr')} == publish | infrastructure, node
+        assert {t for t in sub if not t.startswith('rq')} == subscribe | {'ros_discovery_info'}, node
+        assert all(services in t and t.endswith('Reply') for t in pub if t.startswith('rr')), node
+        assert all(services in t and t.endswith('Request') for t in sub if t.startswith('rq')), node
+        assert ET.parse(perm).getroot().findtext('.//grant/default') == 'DENY'
+    # neither may command the TCSC, nor publish what the simulator or the estimator publish
+    for node in ('tcsc_pmu_server', 'tcsc_pdc_client'):
+        pub = _topics(_enclave(keystore, node) / 'permissions.xml', 'publish')
+        assert not pub & {'rt/tcsc/susceptance_cmd', 'rt/grid/rotor_angles', 'rt/est/grid/rotor_angles',
+                          'rt/grid/events', 'rt/clock'}
+    pub, _ = dds_topics(POLICIES['tcsc_pdc_client'], '/area1')
+    assert 'rt/area1/grid/pmu_frames' in pub and 'rt/grid/pmu_frames' not in pub
+
+
 def _smime_verify(signed: Path, ca: Path) -> subprocess.CompletedProcess:
     return subprocess.run([OPENSSL, 'smime', '-verify', '-in', str(signed), '-CAfile', str(ca), '-text'],
                           capture_output=True, timeout=30)
@@ -199,15 +222,13 @@ def _probe_security(keystore: Path) -> str | None:
     return (lines[-1] if lines else r.stderr.strip().splitlines()[-1]).strip()
 
 
-@pytest.mark.parametrize('module,node', NODES)
-def test_every_node_passes_its_enclave_to_rcl(keystore, tmp_path, module, node):
+def _enclave_reaches_rcl(keystore: Path, tmp_path: Path, module: str, node: str, params: str) -> None:
     """``--ros-args --enclave`` reaches rcl: an enclave the keystore lacks is refused by name; the
     node's own enclave is found (``Found security directory``)."""
     env = _secure_env(keystore)
-    params = tmp_path / 'p.yaml'
-    params.write_text(f'{node}:\n  ros__parameters:\n    output: {tmp_path / "bag"}\n' if 'recorder' in module
-                      else f'{node}:\n  ros__parameters: {{}}\n')
-    base = [sys.executable, '-m', module, '--ros-args', '--params-file', str(params), '--enclave']
+    params_file = tmp_path / 'p.yaml'
+    params_file.write_text(f'{node}:\n  ros__parameters: {params}\n')
+    base = [sys.executable, '-m', module, '--ros-args', '--params-file', str(params_file), '--enclave']
     missing = subprocess.run(base + ['/tcsc_wac/nobody'], env=env, capture_output=True, text=True, timeout=60)
     assert missing.returncode == 2, missing.stdout + missing.stderr
     assert "tcsc_wac/nobody' does not exist" in missing.stderr and 'Traceback' not in missing.stderr
@@ -226,6 +247,23 @@ def test_every_node_passes_its_enclave_to_rcl(keystore, tmp_path, module, node):
                 own.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 own.kill()
+
+
+@pytest.mark.parametrize('module,node', NODES)
+def test_every_node_passes_its_enclave_to_rcl(keystore, tmp_path, module, node):
+    """``--ros-args --enclave`` reaches rcl: an enclave the keystore lacks is refused by name; the
+    node's own enclave is found (``Found security directory``)."""
+    _enclave_reaches_rcl(keystore, tmp_path, module, node,
+                         f'\n    output: {tmp_path / "bag"}' if 'recorder' in module else '{}')
+
+
+@pytest.mark.parametrize('module,node,params', [
+    ('tcsc_control.nodes.pmu_server_node', 'tcsc_pmu_server', '{port: 0}'),
+    ('tcsc_control.nodes.pdc_client_node', 'tcsc_pdc_client', '{port: 47139, backoff_initial_s: 5.0}')])
+def test_c37118_nodes_pass_their_enclave_to_rcl(keystore, tmp_path, module, node, params):
+    """The same for the C37.118.2 nodes (the server on an ephemeral port, the client towards a
+    port of this suite's range that nothing serves)."""
+    _enclave_reaches_rcl(keystore, tmp_path, module, node, params)
 
 
 def test_sros2_enforcement(keystore, tmp_path):
