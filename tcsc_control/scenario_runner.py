@@ -645,7 +645,9 @@ def format_summary(s: dict[str, Any]) -> str:
         return ('n/a' if v is None else f'{v:.3f}')
     lines = [
         f"case {s['case']}, {s['fault_cycles']:g}-cycle fault at bus {s['fault_bus']}, "
-        f"controller {s['controller']}, {s['mode']}",
+        f"controller {s['controller']}, {s['mode']}"
+        + (f", {s['dynamics']} dynamics" if s.get('dynamics') else '')
+        + (f", PMU frames over {s['transport']}" if s.get('measurement') == 'pmu' else ''),
         f"  stable: {s['stable']}" + ('' if s['stable'] else f" (lost synchronism at {s['lost_synchronism_at_s']:.3f} s)"),
         '  relative rotor angles (deg): max ' + ', '.join(f'{v:.1f}' for v in s['rel_angle_deg']['max'])
         + '; min ' + ', '.join(f'{v:.1f}' for v in s['rel_angle_deg']['min'])
@@ -673,6 +675,13 @@ def format_summary(s: dict[str, Any]) -> str:
                      f"{est.get('est_error_rms_deg', float('nan')):.3g}°, max {est.get('est_error_max_deg', float('nan')):.3g}°")
     elif est:
         lines.insert(-1, f"  estimator: {est}")
+    hop = s.get('c37118')
+    if isinstance(hop, dict) and 'frames_sent' in hop:
+        lines.insert(-1, f"  C37.118.2 on 127.0.0.1:{hop['port']}: {hop['frames_sent']} frames sent, "
+                     f"{hop['frames_published']} published by the PDC client; dropped {hop['dropped']}, "
+                     f"malformed {hop['malformed']}, reconnects {hop['reconnects']}")
+    elif hop:
+        lines.insert(-1, f'  C37.118.2: {hop}')
     bag = s.get('bag_analysis')
     if isinstance(bag, dict) and bag.get('runs'):
         modes = bag['runs'][0].get('modes') or []
