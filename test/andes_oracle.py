@@ -4,6 +4,11 @@ Runs in ANDES's own interpreter (a venv outside the project's; ANDES is a test o
 dependency), so it imports nothing from the project. Usage::
 
     $TCSC_WAC_ANDES_PYTHON test/andes_oracle.py spec.json out.json
+    $TCSC_WAC_ANDES_PYTHON test/andes_oracle.py --sheets kundur/kundur_sexs.xlsx:SEXS,GENROU ...
+
+(the second prints, as JSON ``{case: {sheet: rows}}``, the named sheets of ANDES's own xlsx
+cases: the data of models its DYR files do not use, e.g. SEXS and IEEEST, for the test to write
+DYR records from).
 
 ``spec.json``: ``{"raw", "dyr", "t_end", "h", "faults": [{"bus", "tf", "tc", "xf", "rf"}],
 "trips": [{"from", "to", "ckt", "t"}], "tol", "rename": {"EXDC2": "ESDC2A"}, "psse_swing": true}``.
@@ -17,7 +22,9 @@ Two options bring ANDES's definitions to PSS/E's where ANDES's model of the same
   power), ANDES's ``M dw/dt = TM - Te - D dw`` (a torque); adding PMECH0 to ANDES's D makes
   ANDES's the linearization of PSS/E's in dw (residual ``(PMECH - PMECH0) dw`` and ``dw^2`` terms). ``out.json``: ``{"t": [...], "delta": {"BUS": [...]}
 (rotor angles, rad, of the GENROU / GENCLS machine at each bus), "omega", "vf" (field voltage),
-"tm" (mechanical torque), "v" (terminal voltage): {...}, "version"}``.
+"tm" (mechanical torque), "v" (terminal voltage): {...}, "version", "devices": {MODEL: count}, "limits": {MODEL: {BLOCK:
+[lower, upper]}}}``; ``limits`` names the bound each exciter's anti-windup limiter enforces (ANDES
+2.0.0's IEEEX1 declares the bounds VRMAX*v but its limiter keeps the constant VRMAX, VRMIN).
 
 Loads are made constant-impedance in the simulation (``PQ.config``: p2z = q2z = 1, and no
 voltage-dependent PQ -> Z switching during the power flow), the integration is ANDES's implicit
@@ -42,6 +49,38 @@ def _line_index(ss, bus1: int, bus2: int, ckt: str) -> str:
         raise SystemExit(f'andes_oracle: no circuit {ckt} between buses {bus1} and {bus2} '
                          f'(ANDES lines there: {found})')
     return found[k]
+
+
+def sheets(case: str, names: list[str]) -> dict:
+    """The named sheets of ANDES's xlsx case ``case`` (as ``andes.get_case`` finds it), as rows."""
+    import andes
+    import pandas as pd
+
+    book = pd.read_excel(andes.get_case(case), sheet_name=None)
+    missing = [n for n in names if n not in book]
+    if missing:
+        raise SystemExit(f'andes_oracle: {case} has no sheet {missing} (sheets: {list(book)})')
+    return {n: json.loads(book[n].to_json(orient='records')) for n in names}
+
+
+def limiter_bounds(ss) -> dict:
+    """{model: {block: [lower, upper]}}: the bounds each exciter's anti-windup limiter reads."""
+    from andes.core.block import LagAntiWindup
+
+    out = {}
+    for name in ss.Exciter.models:
+        model = getattr(ss, name)
+        if not model.n:
+            continue
+        out[name] = {b.name: [b.lim.lower.name, b.lim.upper.name]
+                     for b in model.blocks.values() if isinstance(b, LagAntiWindup)}
+    return out
+
+
+def devices(ss) -> dict:
+    """{model: number of devices} of the machine, exciter, governor and stabilizer models used."""
+    return {name: int(model.n) for group in ('SynGen', 'Exciter', 'TurbineGov', 'PSS')
+            for name, model in getattr(ss, group).models.items() if model.n}
 
 
 def main(spec_path: str, out_path: str) -> None:
@@ -95,7 +134,8 @@ def main(spec_path: str, out_path: str) -> None:
                          f'{ss.exit_code})')
     ts = ss.dae.ts
     out = {'t': [float(x) for x in ts.t], 'delta': {}, 'omega': {}, 'vf': {}, 'tm': {}, 'v': {},
-           'version': andes.__version__}
+           'version': andes.__version__, 'limits': limiter_bounds(ss),
+           'devices': devices(ss)}
     for model in (ss.GENROU, ss.GENCLS):
         for k, bus in enumerate(model.bus.v):
             key = str(int(bus))
@@ -109,6 +149,12 @@ def main(spec_path: str, out_path: str) -> None:
 
 
 if __name__ == '__main__':
-    if len(sys.argv) != 3:
-        raise SystemExit('usage: andes_oracle.py spec.json out.json')
-    main(sys.argv[1], sys.argv[2])
+    if len(sys.argv) >= 3 and sys.argv[1] == '--sheets':
+        print(json.dumps({arg.partition(':')[0]: sheets(arg.partition(':')[0],
+                                                        arg.partition(':')[2].split(','))
+                          for arg in sys.argv[2:]}))
+    elif len(sys.argv) == 3:
+        main(sys.argv[1], sys.argv[2])
+    else:
+        raise SystemExit('usage: andes_oracle.py spec.json out.json | '
+                         'andes_oracle.py --sheets CASE.xlsx:SHEET,SHEET ...')
