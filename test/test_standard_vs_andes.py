@@ -99,7 +99,8 @@ def test_prepare_dyr_drops_toggle_and_zeroes_tr():
 
 
 def _our_run(raw: str, dyr: Path, tmp_path: Path, name: str, substeps: int = 8):
-    """The standard-model plant on RAW + DYR: the case, sample times and relative angles (rad)."""
+    """The standard-model plant on RAW + DYR: the case, sample times, relative angles (rad) and
+    the samples' extra channels (``efd_pu_<i>``, ...)."""
     case_yaml = tmp_path / f'{name}.yaml'
     case_yaml.write_text(yaml.safe_dump({'psse': {'raw': raw, 'dyr': str(dyr)},
                                          'dynamics': 'full', 'name': name}))
@@ -110,7 +111,7 @@ def _our_run(raw: str, dyr: Path, tmp_path: Path, name: str, substeps: int = 8):
     sim = case.make_simulator(scenario, h_s=1 / 60, substeps=substeps)
     traj = run_closed_loop(sim, duration_s=T_END)
     assert traj.stable
-    return case, np.asarray(traj.t_s), np.asarray(traj.rel_angles_rad)
+    return case, np.asarray(traj.t_s), np.asarray(traj.rel_angles_rad), traj.extra
 
 
 def _andes_spec(raw: str, dyr: Path, **options) -> dict:
@@ -164,7 +165,7 @@ def test_kundur_agrees_with_andes_within_half_a_degree(tmp_path):
 
     # ANDES in its own process while ours runs
     proc = _start_andes(py, _andes_spec(raw, dyr, rename={'EXDC2': 'ESDC2A'}), tmp_path / 'andes')
-    case, t, ours = _our_run(raw, dyr, tmp_path, 'andes_kundur')
+    case, t, ours, _ = _our_run(raw, dyr, tmp_path, 'andes_kundur')
     ref = _andes_result(proc, tmp_path / 'andes')
 
     # the same machines in the same order, angles relative to the reference (the swing bus 1)
@@ -180,10 +181,9 @@ def test_kundur_agrees_with_andes_within_half_a_degree(tmp_path):
 # ANDES's DYR files use none of them, so each set's DYR is written from ANDES's kundur_full.dyr
 # (GENROU, TGOV1 and the EXDC2 data as they are) and, for SEXS and IEEEST, from the data of
 # ANDES's own xlsx cases of the same system (kundur_sexs.xlsx, kundur_ieeest.xlsx), read by the
-# oracle in ANDES's interpreter. The only choice of ours is where the stabilizer sits: ANDES's
-# IEEEST record (machine 1) and the same record on machine 3, one per area.
-
-IEEEST_COPY_BUS = 3
+# oracle in ANDES's interpreter: SEXS on every machine, IEEEST where ANDES puts it (machine 1;
+# the same record on machine 3 as well halves its effect on the relative angles, 0.19 deg
+# against 0.42 deg).
 
 
 def parse_record(rec: str) -> tuple[int | str, str, str, list[str]]:
@@ -219,8 +219,8 @@ def _bus_of(rows: list[dict], idx, what: str) -> int:
 
 def sexs_ieeest_dyr(text: str, tables: dict) -> str:
     """kundur_full.dyr with each EXDC2 record replaced by the SEXS of ANDES's kundur_sexs.xlsx
-    (same machine), plus the IEEEST records of ANDES's kundur_ieeest.xlsx at their machines and
-    a copy of the first on machine ``IEEEST_COPY_BUS``; no Toggle.
+    (same machine), plus the IEEEST records of ANDES's kundur_ieeest.xlsx at their machines; no
+    Toggle.
 
     ``tables``: {'sexs': {'SEXS': rows, 'GENROU': rows}, 'ieeest': {'IEEEST', 'EXDC2', 'GENROU'}}
     (the oracle's ``--sheets`` output)."""
@@ -229,7 +229,6 @@ def sexs_ieeest_dyr(text: str, tables: dict) -> str:
     exc_syn = {str(r['idx']): r['syn'] for r in tables['ieeest']['EXDC2']}
     pss = {_bus_of(tables['ieeest']['GENROU'], exc_syn[str(r['avr'])], f"IEEEST {r['idx']}"): r
            for r in tables['ieeest']['IEEEST']}
-    pss.setdefault(IEEEST_COPY_BUS, next(iter(pss.values())))
     out, ids = [], {}
     for rec in dyr_records(text):
         bus, model, gid, _ = parse_record(rec)
@@ -287,12 +286,12 @@ def test_sexs_ieeest_dyr_from_andes_tables():
               'ieeest': {'IEEEST': pss, 'EXDC2': [{'idx': 'E1', 'syn': 'G1'}], 'GENROU': gen}}
     got = [parse_record(r) for r in dyr_records(sexs_ieeest_dyr(text, tables))]
     assert [(b, m) for b, m, _, _ in got] == [(1, 'GENROU'), (1, 'SEXS'), (3, 'GENROU'),
-                                              (3, 'SEXS'), (1, 'IEEEST'), (3, 'IEEEST')]
+                                              (3, 'SEXS'), (1, 'IEEEST')]
     assert got[1][3] == ['0.5', '6', '30', '0.5', '-1', '4']          # machine 1's own row
     assert got[3][3] == ['0.4', '5', '20', '0.83', '0', '5']
     want = ['1', '0', '1', '2', '3', '4', '5', '6', '11', '12', '13', '14', '15', '16', '2', '0.2',
             '-0.2', '1.2', '0.8']
-    assert got[4][3] == want and got[5][3] == want
+    assert got[4][3] == want
     with pytest.raises(ValueError, match='no SEXS for the machine at bus 3'):
         sexs_ieeest_dyr(text, {**tables, 'sexs': {'SEXS': sexs[1:], 'GENROU': gen}})
 
@@ -308,7 +307,7 @@ def _model_set_dyr(name: str, py: str, dyr_text: str) -> str:
 # what ANDES must have loaded from each set's DYR (a record it skipped would compare nothing)
 MODEL_SETS = {
     'ieeex1': {'GENROU': 4, 'IEEEX1': 4, 'TGOV1': 4},
-    'sexs_ieeest': {'GENROU': 4, 'SEXS': 4, 'TGOV1': 4, 'IEEEST': 2},
+    'sexs_ieeest': {'GENROU': 4, 'SEXS': 4, 'TGOV1': 4, 'IEEEST': 1},
 }
 
 
@@ -339,7 +338,7 @@ def test_other_model_sets_agree_with_andes_within_half_a_degree(andes_model_sets
     diagrams (docs/standard-models.md, "Against ANDES")."""
     raw, dyr, proc, folder = andes_model_sets[name]
     # 4 RK4 steps per cycle: 0.0014 deg (IEEEX1), 1e-6 deg (SEXS) from 8
-    case, t, ours = _our_run(raw, dyr, tmp_path, f'andes_kundur_{name}', substeps=4)
+    case, t, ours, extra = _our_run(raw, dyr, tmp_path, f'andes_kundur_{name}', substeps=4)
     ref = _andes_result(proc, folder)
     assert ref['devices'] == MODEL_SETS[name], ref['devices']
     if name == 'ieeex1':
@@ -350,5 +349,9 @@ def test_other_model_sets_agree_with_andes_within_half_a_degree(andes_model_sets
     dev = _deviations(case, t, ours, ref)
     print(f'{name}: max |d delta| per machine (deg):', {b: round(d, 4) for b, d in dev.items()},
           file=sys.stderr)
+    efd = {str(g.bus): np.asarray(extra[f'efd_pu_{k + 1}']) for k, g in enumerate(case.generators)}
+    print(f'{name}: max |d EFD| per machine (p.u.):',
+          {b: round(float(np.abs(e - np.interp(t, np.asarray(ref['t']), ref['vf'][b])).max()), 5)
+           for b, e in efd.items()}, file=sys.stderr)
     assert np.degrees(np.ptp(ours[:, -1])) > 30.0
     assert max(dev.values()) < 0.5, dev
