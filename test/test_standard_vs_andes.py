@@ -24,6 +24,12 @@ What is adjusted, and why (docs/standard-models.md, "Against ANDES"):
 Measured (2026-12-17): max |d delta| 0.29 deg over 10 s at ANDES's 2 ms step, 0.17 deg at 1 ms
 (ours converged: 8 RK4 steps per cycle, 0.002 deg from 16); ANDES as shipped (its EXDC2, its
 swing equation, TR = 0.02 s) against ours on the unmodified file: 2.85 deg (fault only).
+
+The other models ANDES also has (``test_other_model_sets_agree_with_andes_within_half_a_degree``;
+DYRs derived from kundur_full.dyr and ANDES's kundur_sexs.xlsx / kundur_ieeest.xlsx; only the
+swing equation bridged): GENROU + IEEEX1 + TGOV1 0.157 deg (0.104 at 1 ms), GENROU + SEXS +
+TGOV1 + IEEEST 0.080 deg. ANDES 2.0.0's IEEEX1 declares VRMAX*v bounds but its limiter enforces
+the constant VRMAX, VRMIN (PSS/E's IEEEX1, DC1A); the test asserts that from the oracle's report.
 """
 from __future__ import annotations
 
