@@ -48,6 +48,35 @@ def test_placement_from_dict_and_validation(case):
         PmuPlacement.from_dict([{'bus': 2, 'generators': [1]}], case)
 
 
+def test_placement_as_case_data(tmp_path):
+    """A case's ``pmus:`` rows are its default placement (what the simulator, the estimator and
+    the C37.118 nodes use); bad rows are a CaseError naming the row and field, at load time."""
+    import yaml
+
+    from tcsc_sim.case import CaseError, load_case
+
+    def case_with(rows):
+        path = tmp_path / 'c.yaml'
+        path.write_text(yaml.safe_dump({'base_case': 'four_machine', 'pmus': rows}))
+        return load_case(str(path))
+
+    c = case_with([{'bus': 7, 'name': 'tie', 'branches': ['6-7', '3-7:1']}, {'bus': 3, 'generators': [3]}])
+    pl = default_placement(c)
+    assert pl.names == ('tie', 'pmu3')
+    assert pl.pmus[0].branches == ((6, 7, '1'), (3, 7, '1')) and pl.pmus[1].generators == (3,)
+    sim = make_simulator(c)
+    assert [f.pmu for f in PmuModel(sim).frames(sim.reset())] == ['tie', 'pmu3']
+    assert [p.bus for p in default_placement(case_with([])).pmus] == [1, 2, 3, 4, 7]
+    for rows, match in (([{'bus': 9}], r'pmus\[0\]\.bus: unknown bus 9'),
+                        ([{'bus': 3, 'branches': ['6-7']}], r'pmus\[0\]\.branches\[0\]: circuit 6-7:1 is not at bus 3'),
+                        ([{'bus': 3, 'branches': ['3-8']}], r'pmus\[0\]\.branches\[0\].*no line 3-8'),
+                        ([{'bus': 2, 'generators': [1]}], r'pmus\[0\]\.generators\[0\]: machine 1 is not connected at bus 2'),
+                        ([{'bus': 2, 'meters': []}], r'pmus\[0\]: unknown field'),
+                        ([{'bus': 2}, {'bus': 2}], r"pmus\[1\]\.name: 'pmu2' is already")):
+        with pytest.raises(CaseError, match=match):
+            case_with(rows)
+
+
 def test_frames_agree_with_the_plant_network():
     """TCSC-bus phasors and electrical powers from the full network equal the plant's PSP values
     (through a fault and under a varying command); the left-limit topology is the plant's."""

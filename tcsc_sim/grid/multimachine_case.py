@@ -182,6 +182,9 @@ class ClassicalMultimachineCase:
     model: str = 'multimachine_classical'
     shunts: list[Shunt] = field(default_factory=list)
     slack_angle_deg: float = 0.0
+    #: PMU placement as case data (``pmus:`` rows, ``measurement.pmu.PmuPlacement.from_dict``);
+    #: empty = the default placement (generator terminals and TCSC buses)
+    pmus: list[dict] = field(default_factory=list)
 
     # ---- derived helpers
     @property
@@ -260,7 +263,7 @@ class ClassicalMultimachineCase:
         top_req = {'model', 'buses', 'lines', 'generators'}
         top_opt = {'name', 'description', 'loads', 'tcscs', 'reference_machine', 'slack_bus',
                    'powerflow', 'initialization', 'omega_b', 'f_hz', 'stability_region', 'shunts',
-                   'slack_angle_deg', 'source_notes'}
+                   'slack_angle_deg', 'source_notes', 'pmus'}
         _keys(source, 'case', data, top_req, top_opt)
         if data['model'] != 'multimachine_classical':
             raise CaseError(f'{source}: model: expected multimachine_classical, got {data["model"]!r}')
@@ -386,7 +389,46 @@ class ClassicalMultimachineCase:
                    source=source, shunts=shunts,
                    slack_angle_deg=_num(source, 'slack_angle_deg', data.get('slack_angle_deg', 0.0)))
         case._validate()
+        case.pmus = case._pmu_rows(data.get('pmus'))
         return case
+
+    def _pmu_rows(self, rows: Any) -> list[dict]:
+        """The ``pmus:`` rows checked against the network and put in canonical form
+        (``{name, bus, branches: ['a-b:ckt', ...], generators: [i, ...]}``; CaseError naming
+        ``pmus[i].field``). A branch ``F-T`` without a circuit meters every circuit between F and T;
+        each metered circuit and machine must be at the PMU's bus."""
+        s = self.source
+        out: list[dict] = []
+        for i, r in enumerate(_list(s, 'pmus', rows, allow_empty=True)):
+            w = f'pmus[{i}]'
+            _keys(s, w, r, {'bus'}, {'name', 'branches', 'generators'})
+            bus = _int(s, f'{w}.bus', r['bus'])
+            if bus not in self.bus_index:
+                raise CaseError(f'{s}: {w}.bus: unknown bus {bus}; buses: {self.bus_numbers}')
+            name = str(r.get('name', f'pmu{bus}'))
+            if any(o['name'] == name for o in out):
+                raise CaseError(f'{s}: {w}.name: {name!r} is already a PMU of this case (names are unique)')
+            branches: list[str] = []
+            for j, text in enumerate(_list(s, f'{w}.branches', r.get('branches'), allow_empty=True)):
+                try:
+                    keys = self.circuit_keys(parse_line(text) if isinstance(text, str) else text)
+                except (ScenarioError, CaseError, TypeError, ValueError, IndexError) as exc:
+                    raise CaseError(f'{s}: {w}.branches[{j}]: {text!r}: {exc} (allowed: "F-T" or '
+                                    f'"F-T:CKT", a circuit at bus {bus})') from None
+                for a, b, c in keys:
+                    if bus not in (a, b):
+                        raise CaseError(f'{s}: {w}.branches[{j}]: circuit {a}-{b}:{c} is not at bus {bus}')
+                    branches.append(f'{a}-{b}:{c}')
+            gens: list[int] = []
+            for j, g in enumerate(_list(s, f'{w}.generators', r.get('generators'), allow_empty=True)):
+                g = _int(s, f'{w}.generators[{j}]', g)
+                if not 1 <= g <= self.n_gen or self.generators[g - 1].bus != bus:
+                    at = [k + 1 for k, gen in enumerate(self.generators) if gen.bus == bus]
+                    raise CaseError(f'{s}: {w}.generators[{j}]: machine {g} is not connected at bus '
+                                    f'{bus} (machines there: {at or "none"})')
+                gens.append(g)
+            out.append({'name': name, 'bus': bus, 'branches': branches, 'generators': gens})
+        return out
 
     def _validate(self) -> None:
         s = self.source

@@ -161,9 +161,12 @@ def tcsc_placement(case, *, all_branches: bool = False) -> PmuPlacement:
 
 
 def default_placement(case) -> PmuPlacement:
-    """The default of a bundled case: generator terminals (generator current metered) and the
-    TCSC buses (TCSC circuit current metered), merged per bus, in bus order of first appearance
-    (generators first). Four-machine case: PMUs at buses 1, 2, 3 (gen 3 + circuit 3-7), 4 and 7."""
+    """The case's own placement (its ``pmus:`` rows) when it has one; else generator terminals
+    (generator current metered) and the TCSC buses (TCSC circuit current metered), merged per bus,
+    in bus order of first appearance (generators first). Four-machine case: PMUs at buses 1, 2,
+    3 (gen 3 + circuit 3-7), 4 and 7."""
+    if getattr(case, 'pmus', None):
+        return PmuPlacement.from_dict(case.pmus, case)
     merged: dict[int, PmuSpec] = {}
     for p in terminal_placement(case).pmus + tcsc_placement(case).pmus:
         q = merged.get(p.bus)

@@ -66,7 +66,7 @@ def declare_pmu_parameters(node) -> None:
     declare the same names, so that one parameter file configures both ends of grid/pmu_frames)."""
     d = ParameterDescriptor
     node.declare_parameter('pmu_placement', '', d(
-        description="'' or default (generator terminals + TCSC buses) | terminals | tcsc | a YAML/JSON "
+        description="'' or default (the case's pmus: rows, else generator terminals + TCSC buses) | terminals | tcsc | a YAML/JSON "
                     "file or text {'pmus': [{bus, branches: ['F-T[:CKT]'], generators: [i]}]}"))
     node.declare_parameter('pmu_drop', [''], d(description='names of PMUs left out of the placement'))
     node.declare_parameter('pmu_rate_fps', 0.0, float_param(
