@@ -79,12 +79,9 @@ DYNAMICS = ('classical', 'full')
 def study_case(case: str, dynamics: str = 'classical'):
     """The loaded case of the study: the bundled ``case`` with ``dynamics`` (classical: as
     bundled; full: its RAW/DYR on the standard-model plant). Cached per process."""
-    import os
     import tempfile
 
-    import yaml
-
-    from tcsc_sim.case import load_case
+    from tcsc_sim.case import load_case, with_dynamics
 
     if dynamics not in DYNAMICS:
         raise ValueError(f'dynamics must be one of {list(DYNAMICS)}, got {dynamics!r}')
@@ -92,10 +89,7 @@ def study_case(case: str, dynamics: str = 'classical'):
         return load_case(case)
     FAULTS_FOR(case)                                 # a case with a fault table, or KeyError
     with tempfile.TemporaryDirectory(prefix='tcsc_real_grids_') as folder:
-        path = os.path.join(folder, f'{case}.yaml')
-        with open(path, 'w', encoding='utf-8') as fh:
-            yaml.safe_dump({'base_case': case, 'name': case, 'dynamics': dynamics}, fh)
-        return load_case(path)
+        return load_case(with_dynamics(case, dynamics, folder))
 
 
 def cct_one(task: tuple) -> dict[str, Any]:
