@@ -33,8 +33,8 @@ from tcsc_control.c37118.frames import (MAX_FRAME_SIZE, SYNC_BYTE, Command, Comm
                                         ConfigFrame, DataFrame, FrameError, FrameType,
                                         HeaderFrame, Reason, Timestamp, decode, encode_command,
                                         parse_prefix)
+from tcsc_control.c37118.throttle import LogFn, ThrottledLog
 
-LogFn = Callable[[str, str], None]
 
 
 @dataclass
@@ -86,8 +86,6 @@ class PdcClient:
         options.check()
         self.options = options
         self.on_data, self.on_config, self.on_header = on_data, on_config, on_header
-        self._log_fn = log
-        self._throttle: dict[str, float] = {}
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
         self._sock: Optional[socket.socket] = None
@@ -97,6 +95,7 @@ class PdcClient:
         self.last_error = ''
         self.backoff_s = options.backoff_initial_s
         self.counters: dict[str, int] = collections.Counter()
+        self._log = ThrottledLog(log, self.options.log_period_s, self.counters)
         self.malformed: dict[str, int] = collections.Counter()
         self.connected = threading.Event()  # set while a session streams
 
@@ -126,15 +125,6 @@ class PdcClient:
         return out
 
     # ------------------------------------------------------------------ thread
-    def _log(self, level: str, key: str, text: str) -> None:
-        now = time.monotonic()
-        if now - self._throttle.get(key, -1e18) < self.options.log_period_s:
-            self.counters['log_suppressed'] += 1
-            return
-        self._throttle[key] = now
-        if self._log_fn is not None:
-            self._log_fn(level, text)
-
     def _run(self) -> None:
         o = self.options
         while not self._stop.is_set():

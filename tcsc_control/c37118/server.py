@@ -39,9 +39,9 @@ from tcsc_control.c37118.frames import (MIN_FRAME_SIZE, SYNC_BYTE, Command, Comm
                                         Timestamp,
                                         decode, encode_config, encode_data, encode_header_frame,
                                         parse_prefix)
+from tcsc_control.c37118.throttle import LogFn, ThrottledLog
 from tcsc_sim.routines.latency import StepTimer
 
-LogFn = Callable[[str, str], None]          # (level 'info' | 'warning' | 'error', text)
 #: Counters always present in :meth:`PmuServer.stats` (others appear when they first count).
 COUNTERS = ('published', 'frames_sent', 'dropped', 'accepted', 'refused', 'closed',
             'closed_malformed', 'closed_timeout', 'closed_error', 'handshake_timeouts',
@@ -118,8 +118,6 @@ class PmuServer:
         self.config = config
         self.header = header
         self._config_time = config_time
-        self._log_fn = log
-        self._throttle: dict[str, float] = {}
         self._clients: dict[int, _Client] = {}
         self._sel: Optional[selectors.DefaultSelector] = None
         self._listener: Optional[socket.socket] = None
@@ -131,6 +129,7 @@ class PmuServer:
         self.address: Optional[tuple[str, int]] = None
         self.latency = StepTimer()          # publish() -> last byte accepted by the socket (ms)
         self.counters: dict[str, int] = collections.Counter({k: 0 for k in COUNTERS})
+        self._log = ThrottledLog(log, self.options.log_period_s, self.counters)
         self.malformed: dict[str, int] = collections.Counter()
 
     # ------------------------------------------------------------------ public, any thread
@@ -215,16 +214,6 @@ class PmuServer:
                 self._wake_w.send(b'\0')
         except (BlockingIOError, OSError):
             pass                           # a wake-up is pending already (or we are closing)
-
-    def _log(self, level: str, key: str, text: str) -> None:
-        """Log ``text`` at most once per ``log_period_s`` per ``key`` (suppressed ones counted)."""
-        now = time.monotonic()
-        if now - self._throttle.get(key, -1e18) < self.options.log_period_s:
-            self.counters['log_suppressed'] += 1
-            return
-        self._throttle[key] = now
-        if self._log_fn is not None:
-            self._log_fn(level, text)
 
     def _run(self) -> None:
         sel = self._sel
