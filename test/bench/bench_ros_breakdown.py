@@ -102,6 +102,7 @@ def role_sim(probe_out: str, ros_args: list[str]) -> int:
 
     probe = Probe()
     _watch_gc(probe, 'sim')
+    clock_last = os.environ.get('TCSC_WAC_BENCH_CLOCK_LAST') == '1'
     sn.encode = _timed(probe, 'sim_encode_', sn.encode, lambda a, kw, out: int(a[2]), lambda a: a[0].kind)
     sn.encode_pmu_frames = _timed(probe, 'sim_encode_pmu_frames', sn.encode_pmu_frames,
                                   lambda a, kw, out: int(a[1]))
@@ -126,7 +127,17 @@ def role_sim(probe_out: str, ros_args: list[str]) -> int:
         def _publish_sample(self, s) -> None:
             probe.mark('sim_cpu', s.k, time.process_time_ns())
             probe.mark('sim_sample0', s.k)
-            super()._publish_sample(s)
+            if clock_last:   # variant: /clock after the measurements (held, then published)
+                held, publish = [], self.pub_clock.publish
+                self.pub_clock.publish = held.append
+                try:
+                    super()._publish_sample(s)
+                finally:
+                    self.pub_clock.publish = publish
+                for msg in held:
+                    publish(msg)
+            else:
+                super()._publish_sample(s)
             probe.mark('sim_sample1', s.k)
 
         def close(self) -> None:
@@ -250,6 +261,34 @@ def role_pong(probe_out: str, n: int) -> int:
     return 0
 
 
+def role_listen(probe_out: str, n: int) -> int:
+    """A third reader of the floor, like the recorder: raw subscriptions (CDR bytes, nothing
+    deserialized) to the ping and the pong with the recorder's QoS; runs until SIGINT."""
+    import rclpy
+    from std_msgs.msg import Float64MultiArray
+
+    from tcsc_ros.qos import RECORDER_QOS
+    from tcsc_ros.runtime import make_executor
+
+    rclpy.init()
+    node = rclpy.create_node('bench_listen')
+    got = [0]
+
+    def on_raw(data) -> None:
+        got[0] += 1
+    for topic in ('bench/ping', 'bench/pong'):
+        node.create_subscription(Float64MultiArray, topic, on_raw, RECORDER_QOS, raw=True)
+    ex = make_executor()
+    ex.add_node(node)
+    try:
+        while rclpy.ok():
+            ex.spin_once(timeout_sec=0.05)
+    except KeyboardInterrupt:
+        pass
+    Path(probe_out).write_text(json.dumps({'received': got[0]}))
+    return 0
+
+
 def role_ping(probe_out: str, n: int) -> int:
     """Send ping k when the reply to k - 1 came (the first once both ends are matched)."""
     import rclpy
@@ -287,7 +326,9 @@ def role_ping(probe_out: str, n: int) -> int:
     ex = make_executor()
     ex.add_node(node)
     deadline = time.monotonic() + 30
-    while not (pub.get_subscription_count() and sub.get_publisher_count()) and time.monotonic() < deadline:
+    readers = int(os.environ.get('TCSC_WAC_BENCH_READERS', '1'))   # the pong (+ the listener)
+    while not (pub.get_subscription_count() >= readers and sub.get_publisher_count()) \
+            and time.monotonic() < deadline:
         ex.spin_once(timeout_sec=0.05)
     settle = time.monotonic() + 0.3
     while time.monotonic() < settle:
@@ -353,7 +394,11 @@ def _summary(values_ms: list[float]) -> tuple[float, float, float]:
     return float(np.median(v)), float(np.percentile(v, 90)), float(v.mean())
 
 
-def pingpong(n: int, env: dict, tmp: Path) -> dict[str, Any]:
+def pingpong(n: int, env: dict, tmp: Path, listener: bool = False) -> dict[str, Any]:
+    """The floor; ``listener``: with a third process reading both topics raw (the recorder's part)."""
+    tmp.mkdir(parents=True, exist_ok=True)
+    env = dict(env, TCSC_WAC_BENCH_READERS='2' if listener else '1')
+    listen = _child('listen', tmp / 'listen.json', env, tmp / 'listen.log', []) if listener else None
     pong = _child('pong', tmp / 'pong.json', env, tmp / 'pong.log', ['--n', str(n)])
     ping = _child('ping', tmp / 'ping.json', env, tmp / 'ping.log', ['--n', str(n)])
     try:
@@ -362,6 +407,8 @@ def pingpong(n: int, env: dict, tmp: Path) -> dict[str, Any]:
         _stop(ping)
         pong.wait(timeout=30) if pong.poll() is None else None
         _stop(pong)
+        if listen is not None:
+            _stop(listen)
     a = json.loads((tmp / 'ping.json').read_text())
     b = json.loads((tmp / 'pong.json').read_text())
     p0, p1, pcb = _by_k(a, 'ping_pub0'), _by_k(a, 'ping_pub1'), _by_k(a, 'ping_cb')
@@ -535,7 +582,54 @@ def in_process_step(duration: float) -> dict[str, list[float]]:
             return ctrl.diagnostics()
 
     run_closed_loop(sim, Timed(), duration)
-    return {'wall': wall, 'cpu': cpu}
+    return {'wall': wall, 'cpu': cpu, 'plant': PlantDescription.from_simulator(sim)}
+
+
+def replay_step(plant, duration: float, gap_ms: float, reps: int = 3) -> dict[str, list[float]]:
+    """compute() of a fresh controller on the in-process run's samples, back to back and with
+    ``gap_ms`` between calls (sleeping, and busy-waiting), interleaved ``reps`` times: what the
+    loop's idle time between samples alone does to the step (cache and predictor state), no ROS."""
+    from tcsc_control.registry import make_controller
+    from tcsc_sim.events import Fault, Scenario
+    from tcsc_sim.simulator import make_simulator, run_closed_loop
+
+    sim = make_simulator('four_machine', Scenario(events=(Fault.cycles(3, 3),), duration_s=duration))
+    ctrl = make_controller('coordinated', plant)
+    samples = []
+
+    class Recorded:
+        def reset(self):
+            ctrl.reset()
+
+        def compute(self, sample):
+            samples.append(sample)
+            return ctrl.compute(sample)
+
+        def diagnostics(self):
+            return ctrl.diagnostics()
+    run_closed_loop(sim, Recorded(), duration)
+    gap = gap_ms * 1e-3
+
+    def spin() -> None:
+        end = time.perf_counter() + gap
+        while time.perf_counter() < end:
+            pass
+    waits = {'back to back': None, f'{gap_ms:g} ms sleep between calls': lambda: time.sleep(gap),
+             f'{gap_ms:g} ms busy-wait between calls': spin}
+    out: dict[str, list[float]] = {name: [] for name in waits}
+    for _ in range(reps):
+        for name, wait in waits.items():
+            c = make_controller('coordinated', plant)
+            c.reset()
+            wall = []
+            for sample in samples:
+                if wait is not None:
+                    wait()
+                t0 = time.perf_counter_ns()
+                c.compute(sample)
+                wall.append((time.perf_counter_ns() - t0) * NS)
+            out[name].append(float(np.median(wall)))
+    return out
 
 
 def micro() -> dict[str, float]:
@@ -564,7 +658,7 @@ def micro() -> dict[str, float]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--role', choices=('sim', 'ctrl', 'ping', 'pong'), help=argparse.SUPPRESS)
+    ap.add_argument('--role', choices=('sim', 'ctrl', 'ping', 'pong', 'listen'), help=argparse.SUPPRESS)
     ap.add_argument('--probe-out', help=argparse.SUPPRESS)
     ap.add_argument('--n', type=int, default=3000, help=argparse.SUPPRESS)
     ap.add_argument('--duration', type=float, default=10.0, help='simulated seconds of the loop')
@@ -572,6 +666,8 @@ def main() -> int:
     ap.add_argument('--pingpong', type=int, default=3000, help='round trips of the floor')
     ap.add_argument('--keep', default='', help='keep the probes, logs and trajectory in this folder')
     ap.add_argument('--rec-nice', type=int, default=0, help='start the recorder with this nice increment')
+    ap.add_argument('--clock-last', action='store_true',
+                    help='variant: the simulator publishes /clock after the measurements (not before the angles)')
     ap.add_argument('--pin', default='', metavar='sim=0,ctrl=1,rec=0',
                     help='CPU placement of the loop processes (sched_setaffinity)')
     for who in ('sim', 'ctrl', 'rec'):
@@ -586,6 +682,8 @@ def main() -> int:
         return role_ping(args.probe_out, args.n)
     if args.role == 'pong':
         return role_pong(args.probe_out, args.n)
+    if args.role == 'listen':
+        return role_listen(args.probe_out, args.n)
 
     for item in filter(None, args.pin.split(',')):
         who, _, cpus = item.partition('=')
@@ -597,8 +695,13 @@ def main() -> int:
         tmp.mkdir(parents=True, exist_ok=True)
         (tmp / 'pp').mkdir(exist_ok=True)
         floor = pingpong(args.pingpong, env, tmp / 'pp')
+        floor3 = pingpong(args.pingpong, env, tmp / 'pp3', listener=True)
+        if args.clock_last:
+            env['TCSC_WAC_BENCH_CLOCK_LAST'] = '1'
         loop = closed_loop(args, env, tmp)
     ref = in_process_step(args.duration)
+    period_med = _summary(loop['rows']['period'])[0]
+    replay = replay_step(ref['plant'], args.duration, gap_ms=round(period_med, 1))
     mic = micro()
 
     print(f'# bench_ros_breakdown: {time.strftime("%Y-%m-%d %H:%M")}, ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}, '
@@ -610,7 +713,14 @@ def main() -> int:
                 'ping_publish+deliver_there', 'pong_publish+deliver_back', 'rtt'):
         m, p, a = _summary(floor[key])
         print(f'{key:44s} {m:10.3f} {p:8.3f} {a:8.3f}')
+    print(f'\n## floor with a third process reading both topics raw (the recorder\'s part, RECORDER_QOS; '
+          f'{floor3["n"]} round trips)')
+    print(f'{"interval":44s} {"median ms":>10s} {"p90 ms":>8s} {"mean ms":>8s} {"2-proc med":>10s}')
+    for key in ('ping_publish', 'pong_publish', 'ping_publish+deliver_there', 'pong_publish+deliver_back', 'rtt'):
+        m, p, a = _summary(floor3[key])
+        print(f'{key:44s} {m:10.3f} {p:8.3f} {a:8.3f} {_summary(floor[key])[0]:10.3f}')
     print(f'\n## loop: lockstep, {"3 processes + recorder" if args.record else "2 processes"}, coordinated, '
+          f'{"/clock after the measurements, " if args.clock_last else ""}'
           f'{loop["n"]} samples, {loop["x_realtime"]:.1f}× real time ({loop["wall_s"]:.2f} s wall)')
     print('(a publish() may return after the peer\'s callback ran: rows 4+5 and 9+10 are the well-defined sums)')
     print(f'{"interval (consecutive; 1-10 add up to the period)":52s} {"median ms":>10s} {"p90 ms":>8s} '
@@ -637,10 +747,19 @@ def main() -> int:
     print(f'compute() in run_closed_loop (bench_ch4): median {rm:.3f} ms, p90 {rp:.3f} ms, CPU median {cm:.3f} ms; '
           f'in the loop {lm:.3f} ms = {lm / rm:.2f}×')
     print('µs per call: ' + ', '.join(f'{k} {v:.1f}' for k, v in mic.items() if k != 'bytes'))
+    print('compute() replayed on the in-process samples, fresh controller, no ROS (median ms per pass; passes '
+          'interleaved):')
+    for name, meds in replay.items():
+        print(f'  {name:34s} {float(np.median(meds)):.3f}   passes ' + ' '.join(f'{m:.3f}' for m in meds))
     rtt = _summary(floor['rtt'])[0]
     per = _summary(rows['period'])[0]
     print(f'\nloop period median {per:.3f} ms vs floor round trip {rtt:.3f} ms + in-process step {rm:.3f} ms '
           f'= {rtt + rm:.3f} ms: ratio {per / (rtt + rm):.2f} (target ≤ 1.3)')
+    rtt3 = _summary(floor3['rtt'])[0]
+    gap_key = next(k for k in replay if 'sleep' in k)
+    cold = float(np.median(replay[gap_key]))
+    print(f'against the floor with the raw reader {rtt3:.3f} ms + the step replayed with the loop\'s idle gap '
+          f'{cold:.3f} ms = {rtt3 + cold:.3f} ms: ratio {per / (rtt3 + cold):.2f}')
     return 0
 
 
