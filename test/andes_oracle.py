@@ -11,7 +11,9 @@ cases: the data of models its DYR files do not use, e.g. SEXS and IEEEST, for th
 DYR records from).
 
 ``spec.json``: ``{"raw", "dyr", "t_end", "h", "faults": [{"bus", "tf", "tc", "xf", "rf"}],
-"trips": [{"from", "to", "ckt", "t"}], "tol", "rename": {"EXDC2": "ESDC2A"}, "psse_swing": true}``.
+"trips": [{"from", "to", "ckt", "t"}], "tol", "rename": {"EXDC2": "ESDC2A"}, "psse_swing": true,
+"powerflow_only": false}`` (``powerflow_only``: stop after the power flow; ``out.json`` then has
+only ``pflow``, ``version`` and ``devices``).
 
 Two options bring ANDES's definitions to PSS/E's where ANDES's model of the same name differs:
 
@@ -22,7 +24,8 @@ Two options bring ANDES's definitions to PSS/E's where ANDES's model of the same
   power), ANDES's ``M dw/dt = TM - Te - D dw`` (a torque); adding PMECH0 to ANDES's D makes
   ANDES's the linearization of PSS/E's in dw (residual ``(PMECH - PMECH0) dw`` and ``dw^2`` terms). ``out.json``: ``{"t": [...], "delta": {"BUS": [...]}
 (rotor angles, rad, of the GENROU / GENCLS machine at each bus), "omega", "vf" (field voltage),
-"tm" (mechanical torque), "v" (terminal voltage): {...}, "version", "devices": {MODEL: count}, "limits": {MODEL: {BLOCK:
+"tm" (mechanical torque), "v" (terminal voltage): {...}, "pflow": {"BUS": [|V| p.u., angle rad]}
+(the solved power flow), "version", "devices": {MODEL: count}, "limits": {MODEL: {BLOCK:
 [lower, upper]}}}``; ``limits`` names the bound each exciter's anti-windup limiter enforces (ANDES
 2.0.0's IEEEX1 declares the bounds VRMAX*v but its limiter keeps the constant VRMAX, VRMIN).
 
@@ -117,6 +120,12 @@ def main(spec_path: str, out_path: str) -> None:
     ss.PFlow.config.tol = 1e-12
     if not ss.PFlow.run():
         raise SystemExit('andes_oracle: ANDES power flow did not converge')
+    pflow = {str(int(b)): [float(v), float(a)]
+             for b, v, a in zip(ss.Bus.idx.v, ss.Bus.v.v, ss.Bus.a.v)}
+    if spec.get('powerflow_only'):
+        with open(out_path, 'w', encoding='utf-8') as fh:
+            json.dump({'pflow': pflow, 'version': andes.__version__, 'devices': devices(ss)}, fh)
+        return
     ss.TDS.config.tf = float(spec['t_end'])
     ss.TDS.config.tstep = float(spec['h'])
     ss.TDS.config.fixt = 1
@@ -135,7 +144,7 @@ def main(spec_path: str, out_path: str) -> None:
     ts = ss.dae.ts
     out = {'t': [float(x) for x in ts.t], 'delta': {}, 'omega': {}, 'vf': {}, 'tm': {}, 'v': {},
            'version': andes.__version__, 'limits': limiter_bounds(ss),
-           'devices': devices(ss)}
+           'devices': devices(ss), 'pflow': pflow}
     for model in (ss.GENROU, ss.GENCLS):
         for k, bus in enumerate(model.bus.v):
             key = str(int(bus))

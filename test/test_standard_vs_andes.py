@@ -56,8 +56,11 @@ TRIP = (7, 8, '1')                                 # cleared by opening one of t
 T_END = 10.0
 
 
-def _andes() -> tuple[str, dict]:
-    """ANDES's interpreter and the paths of its Kundur files (one probe), or a skip saying why."""
+def _andes(cases: dict | None = None) -> tuple[str, dict]:
+    """ANDES's interpreter and the paths of its case files (one probe), or a skip saying why.
+
+    ``cases``: {key: ANDES case name}; default the Kundur pair as ``raw`` and ``dyr``."""
+    cases = cases or {'raw': 'kundur/kundur.raw', 'dyr': 'kundur/kundur_full.dyr'}
     default = os.path.join(os.environ.get('TMPDIR', '/tmp'), 'andes_venv', 'bin', 'python')
     py = os.environ.get('TCSC_WAC_ANDES_PYTHON', default)
     if not os.access(py, os.X_OK):
@@ -65,8 +68,7 @@ def _andes() -> tuple[str, dict]:
                     f'project venv (python3 -m venv {os.path.dirname(os.path.dirname(py))} && '
                     f'.../bin/pip install andes==2.0.0) or set TCSC_WAC_ANDES_PYTHON')
     code = ("import andes, json; print(json.dumps({'version': andes.__version__, "
-            "'raw': andes.get_case('kundur/kundur.raw'), "
-            "'dyr': andes.get_case('kundur/kundur_full.dyr')}))")
+            + ''.join(f"{k!r}: andes.get_case({v!r}), " for k, v in cases.items()) + "}))")
     probe = subprocess.run([py, '-c', code], check=False, capture_output=True, text=True,
                            timeout=120)
     if probe.returncode != 0:
@@ -104,27 +106,32 @@ def test_prepare_dyr_drops_toggle_and_zeroes_tr():
     assert got[1].startswith("2 'TGOV1' 1 0.05 0.49")
 
 
-def _our_run(raw: str, dyr: Path, tmp_path: Path, name: str, substeps: int = 8):
+def _our_run(raw: str, dyr: Path, tmp_path: Path, name: str, substeps: int = 8,
+             fault: tuple = (FAULT_BUS, T_FAULT, FAULT_S, TRIP), t_end: float = T_END):
     """The standard-model plant on RAW + DYR: the case, sample times, relative angles (rad) and
-    the samples' extra channels (``efd_pu_<i>``, ...)."""
+    the samples' extra channels (``efd_pu_<i>``, ...). ``fault``: (bus, t, duration, trip)."""
     case_yaml = tmp_path / f'{name}.yaml'
     case_yaml.write_text(yaml.safe_dump({'psse': {'raw': raw, 'dyr': str(dyr)},
                                          'dynamics': 'full', 'name': name}))
     case = load_case(str(case_yaml))
     assert isinstance(case, StandardMultimachineCase)
-    scenario = Scenario(events=(Fault(bus=FAULT_BUS, t_s=T_FAULT, duration_s=FAULT_S,
-                                      trip_line=TRIP),), duration_s=T_END)
+    bus, t_f, dur, trip = fault
+    scenario = Scenario(events=(Fault(bus=bus, t_s=t_f, duration_s=dur, trip_line=trip),),
+                        duration_s=t_end)
     sim = case.make_simulator(scenario, h_s=1 / 60, substeps=substeps)
-    traj = run_closed_loop(sim, duration_s=T_END)
+    traj = run_closed_loop(sim, duration_s=t_end)
     assert traj.stable
     return case, np.asarray(traj.t_s), np.asarray(traj.rel_angles_rad), traj.extra
 
 
-def _andes_spec(raw: str, dyr: Path, **options) -> dict:
-    """The oracle's spec for the scenario of this file (options: rename, ...)."""
-    return {'raw': raw, 'dyr': str(dyr), 't_end': T_END, 'h': 0.002, 'tol': 1e-8,
-            'faults': [{'bus': FAULT_BUS, 'tf': T_FAULT, 'tc': T_FAULT + FAULT_S, 'xf': 1e-4}],
-            'trips': [{'from': TRIP[0], 'to': TRIP[1], 'ckt': TRIP[2], 't': T_FAULT + FAULT_S}],
+def _andes_spec(raw: str, dyr: Path, fault: tuple = (FAULT_BUS, T_FAULT, FAULT_S, TRIP),
+                t_end: float = T_END, **options) -> dict:
+    """The oracle's spec for the scenario (default this file's; ``fault`` as in
+    :func:`_our_run`; options: rename, h, ...)."""
+    bus, t_f, dur, trip = fault
+    return {'raw': raw, 'dyr': str(dyr), 't_end': t_end, 'h': 0.002, 'tol': 1e-8,
+            'faults': [{'bus': bus, 'tf': t_f, 'tc': t_f + dur, 'xf': 1e-4}],
+            'trips': [{'from': trip[0], 'to': trip[1], 'ckt': trip[2], 't': t_f + dur}],
             'psse_swing': True, **options}
 
 
@@ -143,12 +150,13 @@ def _andes_result(proc: subprocess.Popen, folder: Path) -> dict:
     return json.loads((folder / 'out.json').read_text())
 
 
-def _deviations(case, t, ours, ref) -> dict:
-    """Max |d delta| (deg) over the run per machine bus, angles relative to the swing bus 1."""
+def _deviations(case, t, ours, ref, swing_bus: int = 1) -> dict:
+    """Max |d delta| (deg) over the run per machine bus, angles relative to the swing bus
+    (``swing_bus``, the RAW's: 1 in ANDES's Kundur file)."""
     ta = np.asarray(ref['t'])
     buses = [g.bus for g in case.generators]
     ref_bus = buses[case.reference]
-    assert ref_bus == 1                                   # the RAW's swing bus
+    assert ref_bus == swing_bus                           # the RAW's swing bus
     others = [b for b in buses if b != ref_bus]
     dev = {}
     for j, bus in enumerate(others):
