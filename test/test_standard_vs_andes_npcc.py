@@ -1,16 +1,25 @@
 """The standard-model plant against ANDES 2.0.0 on ANDES's NPCC 140-bus, 48-machine files.
 
 ``andes/cases/npcc/npcc.raw`` (PSS/E v32, CURENT's NPCC testbed) + ``npcc_full.dyr`` (GENCLS,
-GENROU, IEEEX1, TGOV1): a grid the project did not write, bigger than Kundur. One bridge is
-needed before either simulator reads it (docs/standard-models.md, "Against ANDES"):
+GENROU, IEEEX1, TGOV1): a grid the project did not write, bigger than Kundur. Three bridges are
+needed before our plant reads it (docs/standard-models.md, "Against ANDES"); both simulators run
+the same bridged pair of files (:func:`bridge`):
 
-* bus 23 carries two in-service generators (IDs '1' and '2'); valid PSS/E, but the case schema
-  holds one machine per bus (``convert.case_data`` refuses it, naming the RAW line). For the
-  comparison, generator 23:2 moves to a new bus (``NEW_BUS``) joined to bus 23 by a branch of
-  X = ``TIE_X`` p.u.; both simulators run the same bridged pair of files.
+* buses 23 and 54 carry two in-service generators each; valid PSS/E, but the case schema holds
+  one machine per bus (``convert.case_data`` refuses it, naming the RAW line). The second
+  generator of each moves to a new bus (``SPLITS``) joined to its bus by a branch of X =
+  ``TIE_X`` p.u.;
+* ZSORCE ZX != X''d on the GENROU machines (our plant refuses it): ZX := X''d (ANDES's GENROU
+  reads no ZX, so nothing changes for ANDES);
+* TGOV1 on two GENCLS machines (our plant runs controls on GENROU machines only): dropped.
 
 Otherwise the bridges are the Kundur test's: PSS/E's swing equation in ANDES (``psse_swing``),
 constant-impedance loads in ANDES, its fault reactance 1e-4 p.u. (ours bolted).
+
+Measured (2026-12-17): power flow against ANDES on the unmodified files 1.7e-7 p.u., 2.5e-5 deg;
+rotor angles (fault at bus 1 for 5 cycles, 1-2 opened, 3 s) max |d delta| 0.245 deg (GENROU,
+machine 23:2) and 0.108 deg (GENCLS); the same over 10 s; 0.255 / 0.114 deg at ANDES's 1 ms step;
+0.058 / 0.023 deg against ANDES extrapolated to a bolted fault (xf 1e-4 and 2e-4).
 """
 from __future__ import annotations
 
