@@ -1,7 +1,7 @@
 """The standard-model plant against ANDES 2.0.0 on ANDES's NPCC 140-bus, 48-machine files.
 
 ``andes/cases/npcc/npcc.raw`` (PSS/E v32, CURENT's NPCC testbed) + ``npcc_full.dyr`` (GENCLS,
-GENROU, IEEEX1, TGOV1): a grid the project did not write, bigger than Kundur. Three bridges are
+GENROU, IEEEX1, TGOV1): a grid the project did not write, bigger than Kundur. Two bridges are
 needed before our plant reads it (docs/standard-models.md, "Against ANDES"); both simulators run
 the same bridged pair of files (:func:`bridge`):
 
@@ -10,8 +10,9 @@ the same bridged pair of files (:func:`bridge`):
   generator of each moves to a new bus (``SPLITS``) joined to its bus by a branch of X =
   ``TIE_X`` p.u.;
 * ZSORCE ZX != X''d on the GENROU machines (our plant refuses it): ZX := X''d (ANDES's GENROU
-  reads no ZX, so nothing changes for ANDES);
-* TGOV1 on two GENCLS machines (our plant runs controls on GENROU machines only): dropped.
+  reads no ZX, so nothing changes for ANDES).
+
+(TGOV1 on two GENCLS machines, refused by our plant before, now runs on both sides.)
 
 Otherwise the bridges are the Kundur test's: PSS/E's swing equation in ANDES (``psse_swing``),
 constant-impedance loads in ANDES, its fault reactance 1e-4 p.u. (ours bolted).
@@ -126,22 +127,9 @@ def zsorce_as_xdpp(raw: str, dyr: str) -> str:
     return '\n'.join(out) + '\n'
 
 
-def drop_gencls_controls(dyr: str) -> str:
-    """The DYR text without the exciter / governor / stabilizer records of GENCLS machines.
-
-    npcc_full.dyr has TGOV1 on some GENCLS machines; our plant runs controls on GENROU machines
-    only (an open item, docs/standard-models.md), ANDES runs them. Dropped for both simulators:
-    those machines keep a constant PMECH on both sides."""
-    recs = [parse_record(r) + (r,) for r in dyr_records(dyr)]
-    gencls = {(b, g.strip("'").strip()) for b, m, g, _, _ in recs if m == 'GENCLS'}
-    keep = [r for b, m, g, _, r in recs if m == 'GENCLS' or m == 'GENROU'
-            or (b, g.strip("'").strip()) not in gencls]
-    return '\n'.join(keep) + '\n'
-
-
 def bridge(raw: str, dyr: str) -> tuple[str, str]:
-    """npcc.raw + npcc_full.dyr as both simulators run them (the three bridges above)."""
-    dyr = drop_gencls_controls(split_dyr(dyr))
+    """npcc.raw + npcc_full.dyr as both simulators run them (the two bridges above)."""
+    dyr = split_dyr(dyr)
     return zsorce_as_xdpp(split_raw(raw), dyr), dyr
 
 
@@ -179,14 +167,14 @@ def test_bridges_give_one_machine_per_bus_and_zx_xdpp():
                                          'bus 2'):
         case_data(parse_case(RAW, DYR, raw_file='a.raw'))
     splits = ((2, '2', 3),)
-    dyr = drop_gencls_controls(split_dyr(DYR, splits))
+    dyr = split_dyr(DYR, splits)
     case = parse_case(zsorce_as_xdpp(split_raw(RAW, splits), dyr), dyr)
     gens = [(g.i, g.id.strip(), g.zx, g.pg) for g in case.generators]
     assert gens == [(1, '1', 0.2, 0.0), (2, '1', 0.25, 50.0), (3, '2', 0.16, 40.0)]
     assert [(b.i, b.ide, b.baskv, b.vm, b.va) for b in case.buses][-1] == (3, 2, 20.0, 1.02, 5.0)
     ties = [(br.i, br.j, br.r, br.x, br.b) for br in case.branches]
     assert ties == [(1, 2, 1e-3, 0.1, 0.0), (2, 3, 0.0, TIE_X, 0.0)]
-    assert [(r.bus, r.model) for r in case.controls] == [(3, 'TGOV1')]   # GENCLS's TGOV1 gone
+    assert [(r.bus, r.model) for r in case.controls] == [(1, 'TGOV1'), (3, 'TGOV1')]
     case_data(case)                                                       # one machine per bus
     with pytest.raises(ValueError, match=r"no generator\(s\) \[\(2, '3'\)\]"):
         split_raw(RAW, splits=((2, '3', 3),))
@@ -247,7 +235,7 @@ def test_npcc_rotor_angles_agree_with_andes(npcc_files, tmp_path):
     case, t, ours, _ = _our_run(str(raw), dyr, tmp_path, 'npcc', substeps=4, fault=FAULT,
                                 t_end=T_END)
     ref = _andes_result(proc, tmp_path / 'a')
-    assert ref['devices'] == {'GENCLS': 21, 'GENROU': 27, 'IEEEX1': 24, 'TGOV1': 27}
+    assert ref['devices'] == {'GENCLS': 21, 'GENROU': 27, 'IEEEX1': 24, 'TGOV1': 29}
     swing = case.generators[case.reference].bus
     assert swing == 78
     dev = _deviations(case, t, ours, ref, swing_bus=swing)

@@ -359,7 +359,10 @@ class _Machines:
     def _controls(self, case, gens) -> None:
         pc = case.psse
         pos_r = {m: k for k, m in enumerate(self.ir)}
-        by_kind: dict[str, dict[tuple, list]] = {'stabilizer': {}, 'exciter': {}, 'governor': {}}
+        pos_c = {m: k for k, m in enumerate(self.ic)}
+        # 'governor_c': governors of GENCLS machines (members index the GENCLS machines)
+        by_kind: dict[str, dict[tuple, list]] = {'stabilizer': {}, 'exciter': {}, 'governor': {},
+                                                 'governor_c': {}}
         v0 = self.v0
         has_exc = set()
         for i, g in enumerate(gens):
@@ -367,10 +370,17 @@ class _Machines:
             for kind, rec in ctl.items():
                 model = MODELS[rec.model].from_cons(rec.cons, bus=rec.bus, id=rec.id,
                                                     file=rec.file, line=rec.line)
+                if i not in pos_r and kind == 'governor':
+                    kc = pos_c[i]
+                    gi = model.initialize(self.gencls_pm[kc])
+                    by_kind['governor_c'].setdefault(_group_key(model), []).append(
+                        (model, kc, i, gi.x, gi.pref, None))
+                    continue
                 if i not in pos_r:
                     raise ModelDataError(model.record, 'ID', f'a {kind} on a GENCLS machine; the '
-                                         f'standard-model plant runs exciters, governors and '
-                                         f'stabilizers on GENROU machines')
+                                         f'standard-model plant runs exciters and stabilizers on '
+                                         f'GENROU machines (a GENCLS E\' is constant), governors '
+                                         f'on both')
                 k = pos_r[i]
                 vt0 = abs(v0[i])
                 if kind == 'exciter':
@@ -410,7 +420,7 @@ class _Machines:
                 g.singles = models
                 out.append(g)
             self.groups[kind] = out
-        self.all_groups = [g for kind in ('stabilizer', 'exciter', 'governor')
+        self.all_groups = [g for kind in ('stabilizer', 'exciter', 'governor', 'governor_c')
                            for g in self.groups[kind]]
         # state layout: GENROU (6, nr) | GENCLS (2, nc) | groups
         a = 6 * self.nr
@@ -667,13 +677,23 @@ class StandardMultimachineSimulator:
         return xr, I, V
 
     def _controls_out(self, x, xr, I, V):
-        """EFD, PMECH (MBASE) of the GENROU machines and the control inputs."""
+        """EFD, PMECH (MBASE) of the GENROU machines, PMECH of the GENCLS machines and the
+        control inputs."""
         m = self.mach
         efd = m.efd0.copy()
         pm = m.pm0.copy()
         vmag = np.abs(V)
         vss = np.zeros(m.nr)
         inputs = {}
+        pm_c = m.gencls_pm
+        if m.groups['governor_c']:
+            pm_c = pm_c.copy()
+            dw_c = x[m.sl_c].reshape(2, m.nc)[0]
+            for g in m.groups['governor_c']:
+                xg = x[g.sl].reshape(g.x0.shape)
+                inp = GovernorInputs(dw_c[g.members], g.ref)
+                inputs[id(g)] = inp
+                pm_c[g.members] = g.model.output(xg, inp)
         if m.groups['stabilizer']:
             vr = V[m.ir_a]
             pe_m = (vr * np.conj(I[m.ir_a] - m.y_sys[m.ir_a] * vr)).real * m.sbase / m.mbase[m.ir_a]
@@ -697,13 +717,13 @@ class StandardMultimachineSimulator:
             inp = ExciterInputs(vt, g.ref, vss[g.members], vt)
             inputs[id(g)] = inp
             efd[g.members] = g.model.output(xg, inp)
-        return efd, pm, inputs
+        return efd, pm, pm_c, inputs
 
     def _rhs(self, x: np.ndarray, ZG: np.ndarray) -> np.ndarray:
         m = self.mach
         xr, I, V = self._algebra(x, ZG)
         dx = np.empty_like(x)
-        efd, pm, inputs = self._controls_out(x, xr, I, V)
+        efd, pm, pm_c, inputs = self._controls_out(x, xr, I, V)
         if m.nr:
             psi_d, e_d, rot, e2 = self._inter
             m.gr.rhs(xr, psi_d, e_d, rot, e2, V if m.nc == 0 else V[m.ir_a], efd, pm,
@@ -713,7 +733,7 @@ class StandardMultimachineSimulator:
             pe = (m.gencls_mag * np.exp(1j * xc[1]) * np.conj(
                 (m.gencls_mag * np.exp(1j * xc[1]) - V[m.ic_a]) / m.zs[m.ic_a])).real
             dw = xc[0]
-            dx[m.sl_c] = np.concatenate([((m.gencls_pm - m.gencls_d * dw) / (1.0 + dw) - pe)
+            dx[m.sl_c] = np.concatenate([((pm_c - m.gencls_d * dw) / (1.0 + dw) - pe)
                                          / (2.0 * m.gencls_h), self.omega_b * dw])
         for g in m.all_groups:
             xg = x[g.sl].reshape(g.x0.shape)
@@ -734,7 +754,7 @@ class StandardMultimachineSimulator:
         inputs = None
         if self._needs_inputs_to_project:
             xr, I, V = self._algebra(x, ZG)
-            inputs = self._controls_out(x, xr, I, V)[2]
+            inputs = self._controls_out(x, xr, I, V)[3]
         for g in m.all_groups:
             xg = x[g.sl].reshape(g.x0.shape)
             if getattr(g.model, 'LIMITS_TIMES_VT', False):
@@ -834,7 +854,7 @@ class StandardMultimachineSimulator:
         ZG, ZT = self._network(self._topo, self._u)
         x = self._x
         xr, I, V = self._algebra(x, ZG)
-        efd, pm, _ = self._controls_out(x, xr, I, V)
+        efd, pm, pm_c, _ = self._controls_out(x, xr, I, V)
         d = self.angles()
         dref = d[self.ref]
         rel = np.array([d[i] - dref for i in self.others])
@@ -853,6 +873,8 @@ class StandardMultimachineSimulator:
         for j, i in enumerate(m.ir):
             extra[f'efd_pu_{i + 1}'] = float(efd[j])
             extra[f'pm_pu_{i + 1}'] = float(pm[j])
+        for j in (g for grp in m.groups['governor_c'] for g in grp.members):
+            extra[f'pm_pu_{m.ic[j] + 1}'] = float(pm_c[j])
         for i in range(m.n):
             extra[f'vt_pu_{i + 1}'] = float(abs(V[i]))
         speeds = 1.0 + self.speeds()
