@@ -666,6 +666,7 @@ def main() -> int:
     ap.add_argument('--pingpong', type=int, default=3000, help='round trips of the floor')
     ap.add_argument('--keep', default='', help='keep the probes, logs and trajectory in this folder')
     ap.add_argument('--rec-nice', type=int, default=0, help='start the recorder with this nice increment')
+    ap.add_argument('--floor-only', action='store_true', help='the two floors only (no loop, no references)')
     ap.add_argument('--clock-last', action='store_true',
                     help='variant: the simulator publishes /clock after the measurements (not before the angles)')
     ap.add_argument('--pin', default='', metavar='sim=0,ctrl=1,rec=0',
@@ -696,6 +697,13 @@ def main() -> int:
         (tmp / 'pp').mkdir(exist_ok=True)
         floor = pingpong(args.pingpong, env, tmp / 'pp')
         floor3 = pingpong(args.pingpong, env, tmp / 'pp3', listener=True)
+        if args.floor_only:
+            print(f'# floors: rmw {os.environ.get("RMW_IMPLEMENTATION", "default")}, '
+                  + ', '.join(f'{k}={v}' for k, v in sorted(os.environ.items()) if k.startswith(('FASTDDS', 'RMW_FASTRTPS'))))
+            print(f'{"interval":44s} {"2-proc med":>10s} {"+reader med":>11s}')
+            for key in ('ping_publish', 'pong_publish', 'ping_publish+deliver_there', 'pong_publish+deliver_back', 'rtt'):
+                print(f'{key:44s} {_summary(floor[key])[0]:10.3f} {_summary(floor3[key])[0]:11.3f}')
+            return 0
         if args.clock_last:
             env['TCSC_WAC_BENCH_CLOCK_LAST'] = '1'
         loop = closed_loop(args, env, tmp)
