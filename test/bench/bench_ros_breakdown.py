@@ -1,12 +1,15 @@
 """Benchmark: where one lockstep sample's time goes across processes, beside the floor of rclpy.
 
     .venv/bin/python test/bench/bench_ros_breakdown.py [--duration 10] [--no-record] [--pingpong 3000]
+        [--floor-only] [--clock-last] [--pin sim=0,ctrl=1,rec=0] [--rec-nice 10]
 
 In one run:
 
 1. **floor**: a bare two-process rclpy ping-pong (the node runtime's executor, the contract's
    measurement/command QoS, messages built by ``msg_defs.encode`` of the same sizes as a rotor-angle
    sample and a command of the four-machine case): round trip and the two one-way deliveries.
+   Then the same with a third process reading both topics raw with the recorder's QoS (what the
+   recorder adds to every publish of the loop).
 2. **loop**: the README main job's lockstep run (simulator, coordinated controller and, unless
    ``--no-record``, the recorder as separate processes, with the parameters ``tcsc_scenario``
    writes), the simulator and the controller instrumented from outside (subclasses and wrappers in
@@ -20,7 +23,9 @@ In one run:
    parallel with the controller and is listed apart.
 3. **in-process references**: the same controller's compute() in ``run_closed_loop`` (what
    ``bench_ch4.py`` measures) and micro-benchmarks of encode/serialize/deserialize/decode of the
-   rotor-angle message.
+   rotor-angle message; and the controller's compute() replayed without ROS on the in-process
+   samples, back to back and with the loop's median period between calls (sleeping, busy-waiting):
+   the step's dependence on the idle time before it alone, the fair reference for row 7.
 
 Time stamps are CLOCK_MONOTONIC (``time.monotonic_ns``, one clock for every process of the host).
 Wake-up and DDS delivery cannot be told apart from Python (both happen inside the C++ executor
