@@ -417,6 +417,26 @@ class Scenario:
                 out.append(('LineTrip', ev.from_bus, ev.to_bus, ev.circuit))
         return out
 
+    def check_line_trips(self, case, plant: str) -> None:
+        """ScenarioError for a line opening the multimachine ``case`` cannot do: no such line, no
+        such circuit, or a circuit that carries a TCSC (``plant`` names who refuses it)."""
+        tlines = {t.circuit_key for t in case.tcscs}
+        lines = sorted({ln.key for ln in case.lines})
+        for where, a, b, circuit in self.line_trips():
+            what = f'{a}-{b}' if circuit is None else f'{a}-{b}:{circuit}'
+            if not case.circuits(a, b):
+                raise ScenarioError(f'{where}: trip of line {what}: no such line in {case.name}; '
+                                    f'lines: {lines}')
+            try:
+                keys = case.circuit_keys((a, b) if circuit is None else (a, b, circuit))
+            except ValueError:
+                raise ScenarioError(f'{where}: trip of line {what}: {case.name} has no circuit '
+                                    f'{circuit!r} between {a} and {b}; circuits: '
+                                    f'{[ln.ckt for ln in case.circuits(a, b)]}') from None
+            if tlines & set(keys):
+                raise ScenarioError(f'{where}: line {what} carries a TCSC; tripping it is not '
+                                    f'supported by the {plant}')
+
     def topology_timeline(self) -> list[tuple[float, 'Topology']]:
         """The piecewise-constant network topology of the scenario.
 

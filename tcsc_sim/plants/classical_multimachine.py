@@ -148,7 +148,6 @@ class ClassicalMultimachineSimulator:
     def _validate_scenario(self) -> None:
         case = self.case
         buses = set(case.bus_numbers)
-        tlines = {t.circuit_key for t in case.tcscs}
         for ev in self.scenario.events:
             if isinstance(ev, VoltageModulation):
                 raise ScenarioError('voltage_modulation needs an infinite bus; the multimachine '
@@ -161,21 +160,7 @@ class ClassicalMultimachineSimulator:
                     and not 1 <= ev.machine <= case.n_gen:
                 raise ScenarioError(f'mechanical_power_modulation machine {ev.machine} not in '
                                     f'1..{case.n_gen}')
-        lines = sorted({ln.key for ln in case.lines})
-        for where, a, b, circuit in self.scenario.line_trips():
-            what = f'{a}-{b}' if circuit is None else f'{a}-{b}:{circuit}'
-            if not case.circuits(a, b):
-                raise ScenarioError(f'{where}: trip of line {what}: no such line in {case.name}; '
-                                    f'lines: {lines}')
-            try:
-                keys = case.circuit_keys((a, b) if circuit is None else (a, b, circuit))
-            except ValueError:
-                raise ScenarioError(f'{where}: trip of line {what}: {case.name} has no circuit '
-                                    f'{circuit!r} between {a} and {b}; circuits: '
-                                    f'{[ln.ckt for ln in case.circuits(a, b)]}') from None
-            if tlines & set(keys):
-                raise ScenarioError(f'{where}: line {what} carries a TCSC; tripping it is not '
-                                    'supported by the classical PSP plant')
+        self.scenario.check_line_trips(case, 'classical PSP plant')
 
     # ------------------------------------------------------------------ topology
     def topology(self, t: float) -> tuple[tuple[int, ...], tuple[tuple[int, int], ...]]:

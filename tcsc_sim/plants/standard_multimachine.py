@@ -575,7 +575,6 @@ class StandardMultimachineSimulator:
     def _validate_scenario(self) -> None:
         case = self.case
         buses = set(case.bus_numbers)
-        tlines = {t.circuit_key for t in case.tcscs}
         for ev in self.scenario.events:
             if isinstance(ev, (VoltageModulation, MechanicalPowerModulation, ParameterOverride)):
                 raise ScenarioError(f'{type(ev).__name__} is not supported by the standard-model '
@@ -583,20 +582,7 @@ class StandardMultimachineSimulator:
             if isinstance(ev, Fault) and ev.bus not in buses:
                 raise ScenarioError(f'fault bus {ev.bus} is not a bus of {case.name}; buses: '
                                     f'{sorted(buses)}')
-        lines = sorted({ln.key for ln in case.lines})
-        for where, a, b, circuit in self.scenario.line_trips():
-            what = f'{a}-{b}' if circuit is None else f'{a}-{b}:{circuit}'
-            if not case.circuits(a, b):
-                raise ScenarioError(f'{where}: trip of line {what}: no such line in {case.name}; '
-                                    f'lines: {lines}')
-            try:
-                keys = case.circuit_keys((a, b) if circuit is None else (a, b, circuit))
-            except ValueError:
-                raise ScenarioError(f'{where}: trip of line {what}: {case.name} has no circuit '
-                                    f'{circuit!r} between {a} and {b}') from None
-            if tlines & set(keys):
-                raise ScenarioError(f'{where}: line {what} carries a TCSC; tripping it is not '
-                                    'supported')
+        self.scenario.check_line_trips(case, 'standard-model plant')
 
     def _topo_key(self, topo: Topology) -> tuple:
         out: set[tuple[int, int, str]] = set()
