@@ -176,6 +176,18 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def write_stats(path: str, data: dict[str, Any]) -> None:
+    """Write a node's end-of-run counters (its ``stats_out`` parameter) as JSON; '' = nowhere."""
+    if not path:
+        return
+    import json
+    from pathlib import Path
+
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(data, default=str))
+
+
 def check_choice(name: str, value: str, allowed: Iterable[str]) -> str:
     allowed = list(allowed)
     if value not in allowed:

@@ -27,10 +27,8 @@ the same case/scenario parameters as the simulator's; the plant state only ever 
 """
 from __future__ import annotations
 
-import json
 import math
 import time
-from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -45,7 +43,7 @@ from msg_defs.auth import AuthenticationError, Tagger, Verifier
 from tcsc_ros.guard import NodeGuard, declare_security_parameters, load_auth
 from tcsc_ros.intrusion import Alarm
 from tcsc_ros.qos import COMMAND_PUB_QOS, DIAGNOSTICS_QOS, EVENT_QOS, MEASUREMENT_QOS
-from tcsc_ros.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array
+from tcsc_ros.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array, write_stats
 from tcsc_sim.routines.latency import StepTimer
 from tcsc_control.sample_assembly import SampleAssembler
 from tcsc_sim.sample import Sample
@@ -323,7 +321,4 @@ class ControllerNode(Node):
                                                level_error=error, message=message))
 
     def close(self) -> None:
-        if self.stats_out:
-            path = Path(self.stats_out)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps({'counters': self.counters(), 'step_times_ms': self.timer.values()}))
+        write_stats(self.stats_out, {'counters': self.counters(), 'step_times_ms': self.timer.values()})

@@ -21,10 +21,8 @@ watchdog then applies nominal compensation.
 """
 from __future__ import annotations
 
-import json
 import math
 import time
-from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -39,7 +37,7 @@ from msg_defs.auth import AuthenticationError, Tagger, Verifier
 from tcsc_ros.guard import NodeGuard, declare_security_parameters, load_auth
 from tcsc_ros.intrusion import Alarm
 from tcsc_ros.qos import COMMAND_QOS, DIAGNOSTICS_QOS, EVENT_QOS, MEASUREMENT_PUB_QOS, MEASUREMENT_QOS
-from tcsc_ros.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array, run_node
+from tcsc_ros.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array, run_node, write_stats
 from tcsc_sim.nodes.grid_params import (declare_grid_parameters, declare_pmu_parameters, float_param,
                                         plant_from_parameters, pmu_options_from_parameters)
 from tcsc_sim.routines.latency import StepTimer
@@ -222,10 +220,7 @@ class StateEstimatorNode(Node):
                                                level_error=error, message=message))
 
     def close(self) -> None:
-        if self.stats_out:
-            path = Path(self.stats_out)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps({'counters': self.counters()}, default=str))
+        write_stats(self.stats_out, {'counters': self.counters()})
 
 
 def main(args: list[str] | None = None) -> int:

@@ -18,9 +18,7 @@ C37.118.2 stream cannot carry: it must be given).
 """
 from __future__ import annotations
 
-import json
 import threading
-from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -32,7 +30,7 @@ import msg_defs
 from msg_defs import MalformedMessage, encode_pmu_frames
 from tcsc_control.nodes.pmu_server_node import declare_stream_parameters, layout_from_parameters
 from tcsc_ros.qos import DIAGNOSTICS_QOS, MEASUREMENT_PUB_QOS
-from tcsc_ros.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array, run_node
+from tcsc_ros.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array, run_node, write_stats
 from tcsc_sim.nodes.grid_params import (declare_grid_parameters, declare_pmu_parameters,
                                         float_param, int_param, plant_from_parameters)
 
@@ -191,10 +189,7 @@ class PdcClientNode(Node):
 
     def close(self) -> None:
         self.client.stop()
-        if self.stats_out:
-            path = Path(self.stats_out)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps({'counters': self.counters()}, default=str))
+        write_stats(self.stats_out, {'counters': self.counters()})
 
     def destroy_node(self) -> None:
         self.client.stop()

@@ -16,8 +16,6 @@ tunnel (docs/c37118.md).
 from __future__ import annotations
 
 import ipaddress
-import json
-from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -30,7 +28,7 @@ from msg_defs import MalformedMessage, decode, pmu_blocks
 from msg_defs.auth import AuthenticationError, Verifier
 from tcsc_ros.guard import NodeGuard, declare_security_parameters, load_auth
 from tcsc_ros.qos import DIAGNOSTICS_QOS, MEASUREMENT_QOS
-from tcsc_ros.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array, run_node
+from tcsc_ros.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array, run_node, write_stats
 from tcsc_sim.nodes.grid_params import (declare_grid_parameters, declare_pmu_parameters,
                                         float_param, int_param, plant_from_parameters,
                                         pmu_options_from_parameters)
@@ -213,10 +211,7 @@ class PmuServerNode(Node):
 
     def close(self) -> None:
         self.server.stop()
-        if self.stats_out:
-            path = Path(self.stats_out)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps({'counters': self.counters()}, default=str))
+        write_stats(self.stats_out, {'counters': self.counters()})
 
     def destroy_node(self) -> None:
         self.server.stop()
