@@ -259,3 +259,37 @@ def test_grounded_bus_reports_zero_voltage():
     f3 = [f for f in pm.frames(s) if f.bus == 3][0]
     assert s.fault_on and f3.v_pu == 0.0 and f3.freq_hz == 60.0 and f3.finite()
     assert f3.current('generator', (3,)) != 0
+
+
+def test_pmus_rows_fuzzed_never_crash():
+    """Any ``pmus:`` value (nested lists, mappings, numbers, strings, None) loads or raises a
+    CaseError; never another exception (derandomized, so CI explores the developer's examples)."""
+    pytest.importorskip('hypothesis')
+    from hypothesis import HealthCheck, given, settings, strategies as st
+
+    from importlib.resources import files
+
+    import yaml
+
+    from tcsc_sim.case import CaseError, case_from_dict
+
+    data = yaml.safe_load(files('tcsc_sim.cases').joinpath('four_machine.yaml').read_text())
+    scalars = st.one_of(st.none(), st.booleans(), st.integers(-3, 12), st.floats(allow_nan=True),
+                        st.sampled_from(['3-7', '3-7:1', '6-7', '7-3:2', 'x', '', 'pmu3', '1']))
+    values = st.recursive(scalars, lambda c: st.one_of(
+        st.lists(c, max_size=3),
+        st.dictionaries(st.sampled_from(['bus', 'name', 'branches', 'generators', 'meters']), c, max_size=4)),
+        max_leaves=8)
+
+    @settings(max_examples=200, deadline=None, derandomize=True,
+              suppress_health_check=[HealthCheck.too_slow])
+    @given(values)
+    def check(rows):
+        try:
+            case = case_from_dict(dict(data, pmus=rows), '<fuzz>')
+        except CaseError:
+            return
+        pl = default_placement(case)
+        assert all(p.bus in case.bus_numbers for p in pl.pmus)
+
+    check()
