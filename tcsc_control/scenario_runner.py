@@ -469,6 +469,8 @@ def plan_nodes(args: argparse.Namespace, out: Path) -> dict[str, NodeSpec]:
             server_p.update(extra.get(PMU_SERVER, {}))
             client_p.update(extra.get(PDC_CLIENT, {}))
             est_p['allowed_publishers'] = sorted(set(est_p['allowed_publishers']) | {PDC_CLIENT})
+            # the client's frames, like the simulator's, go out only to a matched audience
+            client_p.setdefault('wait_for_nodes', sorted({ESTIMATOR} | ({'tcsc_recorder'} if record else set())))
             sim_p['relay_nodes'] = sorted(set(sim_p['relay_nodes']) | {PMU_SERVER})
             sim_remap = (f'{PMU_FRAMES.name}:={SIM_FRAMES_TOPIC}',)
             plan['pmu_server'] = NodeSpec(PMU_SERVER, 'tcsc_control.nodes.pmu_server_node', server_p)

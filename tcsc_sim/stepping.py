@@ -420,6 +420,14 @@ class SteppingSession:
                 'scenario': self.sim.scenario.to_dict(), 'samples': self.history}
 
 
+def audience_ready(listener_names: set[str], discovered: int, matched: int,
+                   wait_for_nodes: set[str]) -> bool:
+    """Whether a publisher may send its first sample: each of its ``discovered`` listeners is
+    matched (a RELIABLE writer delivers nothing to a reader it has not matched yet) and every node
+    of ``wait_for_nodes`` is among them (``listener_names``)."""
+    return matched >= discovered and wait_for_nodes <= listener_names
+
+
 def ready_to_start(command_publishers: list[tuple[str, str]], matched_command_publishers: int,
                    allows: Callable[[str, str], bool], topics: list[tuple[set, int, bool]],
                    wait_for_nodes: set[str], relays: set[str] = frozenset(),
@@ -445,14 +453,12 @@ def ready_to_start(command_publishers: list[tuple[str, str]], matched_command_pu
     listening: set = set()
     relays_listening: set[str] = set()
     for listeners, matched, is_event in topics:
-        if matched < len(listeners):
-            return False  # discovered but not matched yet
         names = {n for _, n in listeners}
+        if not audience_ready(names, len(listeners), matched, wait_for_nodes):
+            return False
         if not is_event:
             listening |= commanders & listeners
             relays_listening |= relays & names
-        if not wait_for_nodes <= names:
-            return False
     if not relays <= relays_listening:
         return False
     inputs = commander_inputs or {}

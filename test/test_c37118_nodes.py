@@ -91,6 +91,30 @@ def test_frames_survive_the_c37118_hop(pair, executor, spin):
     assert cl.client.header.text.startswith("tcsc_wac four_machine PMUs pmu1,pmu2,pmu3,pmu4,pmu7")
 
 
+def test_client_turns_data_on_only_for_a_matched_audience(pair, ros_context, executor, spin):
+    """wait_for_nodes: no data-on (so no frame lost to a reader that matched late) until the named
+    listener is matched; after start_timeout_s data goes on anyway, with a warning."""
+    import time
+
+    import rclpy
+
+    srv, cl, pub, got = pair(client={'wait_for_nodes': ['late_listener'], 'start_timeout_s': 30.0})
+    t_end = time.monotonic() + 1.5
+    spin(executor, lambda: time.monotonic() > t_end, 3.0)
+    assert cl.client.state == 'configuring' and srv.server.streaming_clients() == 0
+    late = rclpy.create_node('late_listener', context=ros_context)
+    try:
+        late.create_subscription(Float64MultiArray, msg_defs.PMU_FRAMES.name, lambda m: None, MEASUREMENT_QOS)
+        executor.add_node(late)
+        assert spin(executor, lambda: srv.server.streaming_clients() == 1, 10.0), cl.client.state
+        assert cl.pub.get_subscription_count() == 2
+    finally:
+        executor.remove_node(late)
+        late.destroy_node()
+    srv2, cl2, _, _ = pair(client={'wait_for_nodes': ['nobody'], 'start_timeout_s': 0.3})
+    assert spin(executor, lambda: srv2.server.streaming_clients() == 1, 10.0), cl2.client.state
+
+
 def test_server_counts_what_it_cannot_serve_and_a_missing_pmu_is_absent(pair, executor, spin):
     srv, cl, pub, got = pair()
     assert spin(executor, lambda: srv.server.streaming_clients() == 1 and pub.get_subscription_count() > 0

@@ -10,7 +10,9 @@ mismatches (logged as an error, counted, retried after the back-off).  Each data
 one ``grid/pmu_frames`` message on ``frames_topic`` with the sample index of its time stamp
 (``soc_epoch``): the estimator and the controllers run on it unchanged.  Blocks flagged absent or
 with non-finite values are left out (the estimator counts the PMU missing); frames off the
-control-sample grid are counted and dropped.
+control-sample grid are counted and dropped.  Data is turned on only once the publisher has
+matched its listeners and the ``wait_for_nodes`` (the recorder, the estimator) among them, up to
+``start_timeout_s``; the log line ``configuration accepted`` follows that wait.
 
 Publishing happens in the client's I/O thread (rclpy publishers may be used from any thread).
 With ``auth_key_file`` the messages are tagged with ``auth_nonce`` (the run's nonce, which the
@@ -19,6 +21,7 @@ C37.118.2 stream cannot carry: it must be given).
 from __future__ import annotations
 
 import threading
+import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -33,6 +36,7 @@ from tcsc_ros.qos import DIAGNOSTICS_QOS, MEASUREMENT_PUB_QOS
 from tcsc_ros.runtime import NodeConfigError, Throttle, check_choice, diagnostic_array, run_node, write_stats
 from tcsc_sim.nodes.grid_params import (declare_grid_parameters, declare_pmu_parameters,
                                         float_param, int_param, plant_from_parameters)
+from tcsc_sim.stepping import audience_ready
 
 
 def parse_station_map(entries: list[str]) -> dict[str, str]:
@@ -77,6 +81,11 @@ class PdcClientNode(Node):
         self.declare_parameter('auth_key_file', '', d(description='tag the published frames (HMAC key file)'))
         self.declare_parameter('auth_nonce', 0, int_param('the run nonce for the tags (required with a key)',
                                                           0, 2**53 - 1))
+        self.declare_parameter('wait_for_nodes', [''], d(
+            description="turn data on only once these nodes (e.g. tcsc_recorder) and every "
+                        "discovered listener of frames_topic are matched; [''] = none"))
+        self.declare_parameter('start_timeout_s', 30.0, float_param(
+            'after this long waiting for wait_for_nodes, turn data on anyway (s)', 0.0, 3600.0))
         self.declare_parameter('stats_out', '', d(description='write the counters (JSON) here on close'))
         p = lambda name: self.get_parameter(name).value  # noqa: E731
         self.tagger = None
@@ -91,6 +100,9 @@ class PdcClientNode(Node):
             except KeyFileError as exc:
                 raise NodeConfigError(str(exc)) from exc
         self.stats_out = p('stats_out')
+        self.wait_for_nodes = {n.strip().lstrip('/') for n in p('wait_for_nodes') if n.strip()}
+        self.start_timeout_s = float(p('start_timeout_s'))
+        self._closing = threading.Event()
         self.plant = plant_from_parameters(self)
         self.layout = layout_from_parameters(self, self.plant)
         self.station_map = parse_station_map(list(p('station_map')))
@@ -134,11 +146,33 @@ class PdcClientNode(Node):
         binding = self.layout.bind(cfg, self.station_map, self.match_by)   # ConfigMismatch: refused
         with self._lock:
             self.binding = binding
+        self._wait_for_audience()
         msg = (f'configuration accepted: stream IDCODE {cfg.idcode}, '
                f'{[f"{s.name}<-{cfg.pmus[i].station_name}" for s, i, _ in binding.slots]}')
         if binding.ignored:
             msg += f'; remote blocks not in the case, ignored: {list(binding.ignored)}'
         self.get_logger().info(msg)
+
+    def _wait_for_audience(self) -> None:
+        """Hold data-on (the client's thread returns from ``on_config`` only then) until the frames
+        publisher has matched every discovered listener and ``wait_for_nodes`` listen
+        (``tcsc_sim.stepping.audience_ready``): a RELIABLE VOLATILE writer sends a late-matching
+        reader nothing of what came before, so a recorder that matched late lost the first frames."""
+        deadline = time.monotonic() + self.start_timeout_s
+        while not self._closing.is_set():
+            try:
+                infos = self.get_subscriptions_info_by_topic(self.pub.topic_name)
+                names = {i.node_name for i in infos}
+                if audience_ready(names, len(infos), self.pub.get_subscription_count(), self.wait_for_nodes):
+                    return
+            except Exception:  # noqa: BLE001 - the node is shutting down
+                return
+            if time.monotonic() > deadline:
+                self.get_logger().warning(
+                    f'turning data on without {sorted(self.wait_for_nodes - names)} matched on '
+                    f'{self.pub.topic_name} after start_timeout_s {self.start_timeout_s:g} s')
+                return
+            time.sleep(0.02)
 
     def _on_data(self, frame, cfg) -> None:
         from tcsc_control.c37118.mapping import MappingError
@@ -188,10 +222,12 @@ class PdcClientNode(Node):
                                                if self.client.last_error else self.client.state))
 
     def close(self) -> None:
+        self._closing.set()
         self.client.stop()
         write_stats(self.stats_out, {'counters': self.counters()})
 
     def destroy_node(self) -> None:
+        self._closing.set()
         self.client.stop()
         super().destroy_node()
 
