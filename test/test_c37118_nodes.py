@@ -84,6 +84,7 @@ def test_frames_survive_the_c37118_hop(pair, executor, spin):
             for u, v in zip(cx, cy):
                 assert v[1] == pytest.approx(u[1], rel=1e-6, abs=1e-7)
                 assert abs(math.remainder(v[2] - u[2], 2 * math.pi)) < 1e-6
+    assert spin(executor, lambda: cl.client.header is not None, 5.0)   # requested after the first frame
     c, s = cl.counters(), srv.counters()
     assert s['served'] == 30 and s['rejected'] == 0 and s['frames_sent'] == 30 and s['dropped'] == 0
     assert c['published'] == 30 and c['off_grid'] == 0 and c['client_malformed'] == 0

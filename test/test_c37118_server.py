@@ -299,6 +299,8 @@ def test_client_streams_from_the_server(server):
             srv.publish(d)
         assert wait_for(lambda: len(got) == 20)
         assert [encode_data(f, CFG) for f in got] == [encode_data(d, CFG) for d in sent]
+        # the header is requested after the first data frame: its answer may follow the burst
+        assert wait_for(lambda: cl.header is not None)
         assert cl.config == CFG and cl.header.text == 'test PMU' and cl.state == 'streaming'
     finally:
         cl.stop()
