@@ -10,7 +10,14 @@ import pytest
 # Before anything can import rclpy: stay on loopback, in the suite's own domain (never the
 # user's: TCSC_WAC_TEST_DOMAIN_ID chooses it, default 87).
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-TEST_DOMAIN_ID = os.environ.get('TCSC_WAC_TEST_DOMAIN_ID', '87')
+# Under pytest-xdist each worker (gw0, gw1, ...) gets a domain 10 lower: the tests derive their
+# private domains as (domain % 100) + 1..7, so up to 4 workers never share one (lower, not higher:
+# the RTPS ports of domains above ~100 fall into the kernel's ephemeral range).
+_WORKER = int(os.environ.get('PYTEST_XDIST_WORKER', 'gw0')[2:] or 0)
+TEST_DOMAIN_ID = str(int(os.environ.get('TCSC_WAC_TEST_DOMAIN_ID', '87')) - 10 * _WORKER)
+if _WORKER > 3 or int(TEST_DOMAIN_ID) < 0:
+    raise pytest.UsageError(f'xdist worker {_WORKER} has no ROS domain block of its own (at most 4 '
+                            'workers, TCSC_WAC_TEST_DOMAIN_ID >= 30)')
 os.environ['ROS_DOMAIN_ID'] = TEST_DOMAIN_ID
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 os.environ.setdefault('MPLBACKEND', 'Agg')
