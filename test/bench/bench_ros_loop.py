@@ -4,7 +4,10 @@
 
 Rows: lockstep in one process (SingleThreadedExecutor, EventsExecutor), lockstep across processes
 (scenario runner, with and without the recorder), and realtime mode at 60 Hz across processes
-(missed samples, sample-period error p99, measurement-to-command latency).
+(missed samples, sample-period error p99, measurement-to-command latency). The bare 60 Hz sleep
+loop (no ROS) it is compared with runs twice: alone for up to 60 s before (the target's floor), and
+in its own process during the realtime run, for as long (the same host stalls; it also shares the
+cores with the nodes, so it is the weaker floor).
 """
 from __future__ import annotations
 
@@ -81,11 +84,15 @@ def across_processes(duration: float, record: bool, mode: str = 'lockstep', poli
            'latency_median_ms': c['latency_median_ms'], 'latency_p99_ms': c['latency_p99_ms'],
            'total_wall_s': summary['wall_time_s']}
     if mode == 'realtime':
-        h_ms = 1000.0 / 60.0
         row['late'] = c['late']
-        row['period_p99_err_ms'] = max(abs(c['period_p99_ms'] - h_ms), abs(h_ms - c['period_median_ms']))
+        row['period_p99_err_ms'] = period_error_ms(c['period_p99_ms'], c['period_median_ms'])
         row['period_max_ms'] = c['period_max_ms']
     return row
+
+
+def period_error_ms(p99_ms: float, median_ms: float, h_ms: float = 1000.0 / 60.0) -> float:
+    """The sample-period error the issue bounds: max(|p99 - h|, |h - median|) (ms)."""
+    return max(abs(p99_ms - h_ms), abs(h_ms - median_ms))
 
 
 def sleep_loop_baseline(seconds: float, h: float = 1 / 60) -> dict:
@@ -112,16 +119,26 @@ def main() -> None:
     ap.add_argument('--realtime-seconds', type=float, default=60.0,
                     help='length of the realtime run (the issue asks for 600)')
     ap.add_argument('--skip-realtime', action='store_true')
+    ap.add_argument('--sleep-loop', type=float, metavar='SECONDS',
+                    help='only the bare sleep loop, as JSON (the realtime row runs it beside itself)')
     args = ap.parse_args()
+    if args.sleep_loop is not None:
+        print(json.dumps(sleep_loop_baseline(args.sleep_loop)))
+        return
     rows = [in_process(args.duration, 'single', 'coordinated'),
             in_process(args.duration, 'events', 'coordinated'),
             in_process(args.duration, 'single', 'none'),
             across_processes(args.duration, record=False),
             across_processes(args.duration, record=True)]
-    baseline = None
+    baseline = beside = None
     if not args.skip_realtime:
+        import subprocess
+
         baseline = sleep_loop_baseline(min(args.realtime_seconds, 60.0))
+        side = subprocess.Popen([sys.executable, __file__, '--sleep-loop', str(args.realtime_seconds)],
+                                stdout=subprocess.PIPE, text=True)
         rows.append(across_processes(args.realtime_seconds, record=True, mode='realtime'))
+        beside = json.loads(side.communicate(timeout=args.realtime_seconds + 60)[0])
     print(f'{"configuration":52s} {"loop wall s":>11s} {"× real time":>11s} {"missed":>6s} '
           f'{"ctrl step ms":>12s} {"latency med/p99 ms":>19s} {"extra":s}')
     for r in rows:
@@ -132,10 +149,17 @@ def main() -> None:
             extra = f'incl. process start-up {r["total_wall_s"]:.1f} s'
         print(f'{r["row"]:52s} {r["wall_s"]:11.2f} {r["x_realtime"]:11.1f} {r["missed"]:6d} '
               f'{(r["step_median_ms"] or 0):12.3f} {r["latency_median_ms"]:8.3f} / {r["latency_p99_ms"]:8.3f} {extra}')
+    for name, b in (('alone, before the realtime run', baseline), ('beside the realtime run', beside)):
+        if b:
+            err = period_error_ms(b['p99_ms'], b['median_ms'])
+            print(f"\nbare 60 Hz sleep loop, no ROS, {name} ({b['n']} periods): median {b['median_ms']:.2f} ms, "
+                  f"p99 {b['p99_ms']:.2f} ms (error {err:.2f} ms), max {b['max_ms']:.1f} ms, "
+                  f"{b['late_periods']} periods > 1.5 h")
     if baseline:
-        print(f"\nbare 60 Hz sleep loop, no ROS ({baseline['n']} periods): median {baseline['median_ms']:.2f} ms, "
-              f"p99 {baseline['p99_ms']:.2f} ms, max {baseline['max_ms']:.1f} ms, "
-              f"{baseline['late_periods']} periods > 1.5 h")
+        err = period_error_ms(baseline['p99_ms'], baseline['median_ms'])
+        rt = rows[-1]
+        print(f"issue 21 target: 0 missed (got {rt['missed']}), period error p99 <= {err:.2f} + 1 ms "
+              f"(got {rt['period_p99_err_ms']:.2f} ms)")
     print(f'\nmachine load average: {os.getloadavg()}')
     _ = np
 
