@@ -152,7 +152,7 @@ def resolve_params_file(name: str) -> str:
     shipped = files('tcsc_control').joinpath('params', name if name.endswith('.yaml') else name + '.yaml')
     if shipped.is_file():
         return str(shipped)
-    raise ScenarioRunError(f'parameter file {name!r} is neither a file nor a shipped parameter set '
+    raise ScenarioUsageError(f'parameter file {name!r} is neither a file nor a shipped parameter set '
                            f'(see tcsc_control/params/)')
 
 
@@ -205,7 +205,7 @@ def _security_params(args: argparse.Namespace, ctrl_name: str) -> tuple[dict, di
         try:
             load_key_file(path)
         except KeyFileError as exc:
-            raise ScenarioRunError(str(exc)) from exc
+            raise ScenarioUsageError(str(exc)) from exc
         nonce = new_nonce()
         for p in (sim, ctrl):
             p.update(auth_key_file=path, auth_nonce=nonce)
@@ -221,13 +221,13 @@ def _pmu_params(args: argparse.Namespace, out: Path, common: dict, sec_ctrl: dic
                 ctrl_name: str) -> tuple[dict, dict]:
     """(simulator additions, estimator parameters) of a --measurement pmu run."""
     if getattr(args, 'pmu_frames', 'auto') == 'off':
-        raise ScenarioRunError('--measurement pmu needs the PMU frames: not with --pmu-frames off')
+        raise ScenarioUsageError('--measurement pmu needs the PMU frames: not with --pmu-frames off')
     if args.controller in STC_POLICIES:
-        raise ScenarioRunError('--measurement pmu: the STC controller reads speeds and armature currents '
+        raise ScenarioUsageError('--measurement pmu: the STC controller reads speeds and armature currents '
                                'of the detailed plant, which the PMU estimator does not provide')
     if args.keystore:
-        raise ScenarioRunError('--measurement pmu with --keystore: the keystore (tcsc_ros.keystore) has no '
-                               f'enclave for {ESTIMATOR} and no grid/pmu_frames permissions yet')
+        raise ScenarioUsageError('--measurement pmu with --keystore: the runner does not yet start the '
+                                 f'{ESTIMATOR} (nor the C37.118 nodes) in their keystore enclaves')
     pmu = {'pmu_rate_fps': float(args.pmu_rate), 'pmu_class': args.pmu_class, 'pmu_seed': int(args.pmu_seed)}
     sim = dict(pmu, pmu_frames='on', relay_nodes=[ESTIMATOR])
     est = dict(common, **pmu, use_sim_time=True, stats_out=str(out / 'estimator_stats.json'),

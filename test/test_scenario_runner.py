@@ -91,7 +91,7 @@ def test_scenario_refuses_pmu_measurement_for_the_stc(tmp_path):
     proc = subprocess.run([sys.executable, '-m', 'tcsc_control.scenario_runner', '--case', 'smib_detailed',
                            '--controller', 'stc', '--measurement', 'pmu', '--out', str(tmp_path / 'x')],
                           capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 1 and 'pmu' in proc.stderr
+    assert proc.returncode == 2 and 'pmu' in proc.stderr        # a usage error
 
 
 def test_scenario_publishes_what_the_run_consumes(tmp_path):
@@ -191,3 +191,18 @@ def test_dynamics_full_runs_the_standard_plant_over_ros(tmp_path):
     assert got.shape == refs['full'].shape
     np.testing.assert_allclose(got, refs['full'], rtol=0.0, atol=1e-9)
     assert np.abs(got - refs['classical']).max() > 1e-3
+
+
+@pytest.mark.parametrize('extra,needle', [
+    (['--params-file', 'no_such_parameter_set'], 'neither a file nor a shipped parameter set'),
+    (['--auth-key-file', '/nonexistent/psk'], 'psk'),
+    (['--measurement', 'pmu', '--pmu-frames', 'off'], 'pmu-frames off'),
+])
+def test_option_refusals_are_usage_errors(tmp_path, capsys, extra, needle):
+    """Options that do not fit: exit code 2 with one line naming the problem, no process started."""
+    from tcsc_control.scenario_runner import main
+
+    assert main(['--out', str(tmp_path / 'x'), *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith('tcsc_scenario: error:') and needle in err, err
+    assert not (tmp_path / 'x' / 'simulator.log').exists()
