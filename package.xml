@@ -19,6 +19,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <!-- rosbags (bag writing/reading) is not a rosdep key: it is a pip dependency, see requirements.txt. -->
 
   <test_depend>python3-pytest</test_depend>

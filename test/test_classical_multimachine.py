@@ -79,9 +79,9 @@ def test_event_inside_a_control_interval_is_exact(case):
     assert np.max(np.abs(coarse.rel_angles_rad - fine.rel_angles_rad[::10])) < 1e-8
 
 
-def test_python_and_numpy_backends_agree(case):
+def test_python_and_compiled_backends_agree(case):
     a = run(case, [Fault.cycles(3, 2)], duration=3.0, backend='python')
-    b = run(case, [Fault.cycles(3, 2)], duration=3.0, backend='numpy')
+    b = run(case, [Fault.cycles(3, 2)], duration=3.0, backend='compiled')
     assert np.max(np.abs(a.rel_angles_rad - b.rel_angles_rad)) < 1e-11
 
 
@@ -214,7 +214,7 @@ def test_against_an_independent_reference_solution(case):
         assert np.max(np.abs(tr.rel_angles_rad[-1] - (ref[1:] - ref[0]))) < tol
 
 
-# ----------------------------------------------------------------------------- ieee39 (numpy backend)
+# -------------------------------------------------------------------------- ieee39 (compiled backend)
 class _Dither:
     """u_k = 0.1 u_max sin(0.7 k + l): a new command at every sample (as bench_real_grids)."""
 
@@ -233,14 +233,14 @@ class _Dither:
 
 
 def test_ieee39_default_backend_converged_with_u_changing_every_sample():
-    """The benchmark's setting (ieee39, 10 s at 1-cycle sampling, default RK6 x1, the numpy backend):
+    """The benchmark's setting (ieee39, 10 s at 1-cycle sampling, default RK6 x1, the compiled backend):
     halving the step changes the angles by < 1e-6 rad, with u fixed and with u changing."""
     scen = Scenario((Fault.cycles(16, 4),), 10.0)
     for ctrl in (None, _Dither):
         runs = []
         for substeps in (1, 2):
             sim = make_simulator('ieee39', scen, substeps=substeps)
-            assert sim.backend == 'numpy'
+            assert sim.backend == 'compiled'
             runs.append(run_closed_loop(sim, ctrl(sim) if ctrl else None))
         assert runs[0].stable
         assert np.max(np.abs(runs[0].rel_angles_rad - runs[1].rel_angles_rad)) < 1e-6
@@ -248,8 +248,8 @@ def test_ieee39_default_backend_converged_with_u_changing_every_sample():
 
 def test_ieee39_with_u_changing_against_an_independent_integration():
     """Full augmented network solved at every RHS call (u held per interval) + scipy DOP853 vs the
-    default simulator (PSP / Woodbury per command / fused numpy RK6), a fault and a new u per sample;
-    and the numpy and Python backends agree to round-off."""
+    default simulator (PSP / Woodbury per command / compiled RK6), a fault and a new u per sample;
+    and the compiled and Python backends agree to round-off."""
     from scipy.integrate import solve_ivp
 
     from tcsc_sim.grid.network import full_bus_voltages, operating_conditions

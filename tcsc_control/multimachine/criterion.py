@@ -19,7 +19,7 @@ import numpy as np
 
 from tcsc_control.interface import ControllerConfigError
 from tcsc_control.multimachine.design_model import AbsorbedLQR, DesignModel, DesignModelError
-from tcsc_sim.grid.woodbury import incidence_columns, woodbury_factors
+from tcsc_sim.grid.woodbury import incidence_columns
 
 
 @dataclass(frozen=True)
@@ -443,22 +443,29 @@ class FastObjectiveM:
         self.a1, self.a2 = np.asarray(model.a1), np.asarray(model.a2)
         self.cc = np.asarray(model.c)
         self.lqr = lqr
+        n, m = self.n, self.m
+        inf = np.full(m, np.inf)
+        self._lim = (-inf, inf)
+        self._tot = (-inf, inf)
         if lqr is not None:
-            n = self.n
             # u_L = -[Fa Fb] [δ_t - δs; δ_{t-1} - δs], and its transpose for the reverse sweep
             self._F = -np.hstack([np.asarray(lqr.Fa, float), np.asarray(lqr.Fb, float)])
-            self._FT = np.ascontiguousarray(self._F.T)
             self._ys = np.asarray(lqr.ys, float).reshape(-1)
-            self._dx = np.empty(2 * n)
-            self._dx_now, self._dx_prev = self._dx[:n], self._dx[n:]
-            self._limits = None if lqr.u_min is None else \
-                (np.asarray(lqr.u_min, float).tolist(), np.asarray(lqr.u_max, float).tolist())
-            self._totals = None if lqr.total_min is None else \
-                (np.asarray(lqr.total_min, float).tolist(), np.asarray(lqr.total_max, float).tolist())
+            if lqr.u_min is not None:
+                self._lim = (np.asarray(lqr.u_min, float).reshape(-1), np.asarray(lqr.u_max, float).reshape(-1))
+            if lqr.total_min is not None:
+                self._tot = (np.asarray(lqr.total_min, float).reshape(-1),
+                             np.asarray(lqr.total_max, float).reshape(-1))
+        else:
+            self._F = np.zeros((m, 2 * n))
+            self._ys = np.zeros(n)
+        self._FT = np.ascontiguousarray(self._F.T)
+        self._C = np.ascontiguousarray(self.C)
         self.evaluations = 0
         self.dk = np.zeros(self.n)
         self.dkm1 = np.zeros(self.n)
         self.ref = np.zeros((1, self.n))
+        self._work: tuple | None = None
         self._last: tuple | None = None
 
     def set_state(self, delta_k, delta_km1, reference: np.ndarray) -> None:
@@ -468,31 +475,6 @@ class FastObjectiveM:
         self.ref = np.array(reference, float)
         self._last = None
 
-    def _command(self, uN: list[float], d: np.ndarray, prev: np.ndarray
-                 ) -> tuple[list[float], list[bool], list[bool]]:
-        """``AbsorbedLQR.command`` in scalars: (u, feedback, through) per TCSC."""
-        np.subtract(d, self._ys, out=self._dx_now)
-        np.subtract(prev, self._ys, out=self._dx_prev)
-        uL = self._F.dot(self._dx).tolist()
-        u, fb, through = [], [], []
-        lim, tot = self._limits, self._totals
-        for l, x in enumerate(uL):
-            f = True
-            if lim is not None:
-                xc = min(max(x, lim[0][l]), lim[1][l])
-                f = xc == x
-                x = xc
-            t = uN[l] + x
-            th = True
-            if tot is not None:
-                tc = min(max(t, tot[0][l]), tot[1][l])
-                th = tc == t
-                t = tc
-            u.append(t)
-            fb.append(f and th)
-            through.append(th)
-        return u, fb, through
-
     def value(self, u_seq) -> float:
         """J(u) alone (the forward pass, kept: a following ``__call__`` at the same u only adds
         the reverse sweep) — for line-search trials, most of which are rejected."""
@@ -500,107 +482,48 @@ class FastObjectiveM:
 
     def __call__(self, u_seq) -> tuple[float, np.ndarray]:
         self.evaluations += 1
-        J, U, _, lam, steps = self._forward(u_seq)
-        return J, self._gradient(U, lam, steps)
+        J, U = self._forward(u_seq)
+        g = np.empty(U.size)
+        wk = self._work
+        _kernel().gradient(U, self.rho, self.a1, self.a2, self._PY, self._Qc, self.lqr is not None,
+                           self._FT, *wk[1:], g)
+        return J, g
 
-    def _forward(self, u_seq) -> tuple:
+    def _workspace(self, Mh: int) -> tuple:
+        """Work arrays of one horizon: X, Z, WY, TS, BETA, FB, TH, HAS_TS, LAM (the kernel's)."""
+        wk = self._work
+        if wk is None or wk[0].shape[0] != Mh + 2:
+            n, m = self.n, self.m
+            cz = np.complex128
+            wk = (np.zeros((Mh + 2, n)), np.zeros((Mh, n), cz), np.zeros((Mh, n), cz),
+                  np.zeros((Mh, m, 2 * m), cz), np.zeros((Mh, m), cz), np.zeros((Mh, m), bool),
+                  np.zeros((Mh, m), bool), np.zeros(Mh, bool), np.zeros((Mh + 1, n)))
+            self._work = wk
+        return wk
+
+    def _forward(self, u_seq) -> tuple[float, np.ndarray]:
+        """(J, U) with the work arrays holding this U's forward pass (kept for the last U)."""
         U = np.array(u_seq, float).reshape(-1, self.m)
         key = U.tobytes()
         if self._last is not None and self._last[0] == key and self._last[1] is self.ref:
             return self._last[2]
-        out = self._predict(U)
-        self._last = (key, self.ref, out)
-        return out
-
-    def _predict(self, U: np.ndarray) -> tuple:
-        """(J, U, the predicted angles, the direct gradient dJ/dδ, per-step data)."""
-        n, m = self.n, self.m
         Mh = U.shape[0]
         if Mh != self.ref.shape[0]:
             raise ValueError(f'control sequence has {Mh} steps, horizon is {self.ref.shape[0]}')
-        lqr = self.lqr is not None
-        Ul = U.tolist()
-        a1, a2, cc, E = self.a1, self.a2, self.cc, self.E
-        Cl = self._C_list
-        YQ, PC = self._YQ, self._PC
-        Xz = np.zeros((Mh + 2, n + 1))              # Xz[t + 1] = [0, δ_{k+t}] (reference first)
-        X = Xz[:, 1:]
-        X[0] = self.dkm1
-        X[1] = self.dk
-        steps = []
-        # ---- forward: the predictions, and what the reverse sweep needs
-        for t in range(Mh):
-            d, prev = X[t + 1], X[t]
-            if lqr:
-                u, fb, through = self._command(Ul[t], d, prev)
-            else:
-                u, fb, through = Ul[t], None, None
-            z = E * np.exp(1j * Xz[t + 1])
-            z1 = z[1:]
-            w = z1.conj()
-            if any(u):
-                TS = woodbury_factors(u, Cl)                    # [T | S]
-                if TS is None:
-                    raise DesignModelError(f'I + diag(ju) C singular at u = {u}')
-                yq = YQ.dot(z)
-                q = yq[n:]
-                pc = PC.dot(TS[:, m:].dot(q))
-                Ykz = yq[:n] + pc[:n]
-                beta = q - pc[n:]
-            else:
-                TS = None
-                yq = YQ.dot(z)
-                Ykz, beta = yq[:n], yq[n:]
-            wY = w * Ykz
-            np.subtract(a1 * d + a2 * prev + cc, wY.real, out=X[t + 2])
-            steps.append((z1, w, wY, TS, beta, fb, through))
-        # ---- the cost (4.19), and its direct gradient with respect to each predicted δ
-        e = X[2:] - self.ref
-        de = X[2:] - X[1:-1]
-        ve, wde = self.v * e, self.w * de
-        rho = self.rho
-        J = 0.5 * float((ve * e).sum() + (wde * de).sum() + rho.dot((U * U).sum(axis=0)))
-        lam = np.empty((Mh + 1, n))                 # lam[s] = dJ/dδ_{k+s}, s = 1..Mh
-        lam[1:] = ve + wde
-        lam[1:-1] -= wde[1:]
-        return J, U, X, lam, steps
-
-    def _gradient(self, U: np.ndarray, lam_direct: np.ndarray, steps: list) -> np.ndarray:
-        """∇J by the reverse sweep over the forward pass's data."""
-        n, m = self.n, self.m
-        Mh = U.shape[0]
-        a1, a2, PY, Qc = self.a1, self.a2, self._PY, self._Qc
-        rm = range(m)
-        lam = lam_direct.copy()
-        g = (self.rho * U).reshape(-1).tolist()
-        # ---- reverse sweep: step t maps (δ_{k+t}, δ_{k+t-1}, uN_t) to δ_{k+t+1}
-        FT = self._FT if self.lqr is not None else None
-        for t in range(Mh - 1, -1, -1):
-            z1, w, wY, TS, beta, fb, through = steps[t]
-            lt = lam[t + 1]
-            ay = (lt * w).dot(PY)                   # [ℓᵀκP, ℓᵀκY0]
-            if TS is None:
-                yl = ay[m:]
-                gu = (beta * ay[:m]).imag.tolist()               # dJ/du_t
-            else:
-                ats = ay[:m].dot(TS)                # [ℓᵀκP T, ℓᵀκP S]
-                yl = ay[m:] + ats[m:].dot(Qc)
-                gu = (beta * ats[:m]).imag.tolist()
-            base = t * m
-            for l in rm:
-                if through is None or through[l]:
-                    g[base + l] += gu[l]
-            if t == 0:
-                continue
-            dlt = lt * (a1 - wY.imag) + (z1 * yl).imag     # Φᵀλ: a1 λ - λᵀ∂(κPe)/∂δ
-            if fb is not None and any(fb):
-                back = FT.dot([x if f else 0.0 for x, f in zip(gu, fb)])
-                dlt += back[:n]
-                if t >= 2:
-                    lam[t - 1] += a2 * lt + back[n:]
-            elif t >= 2:
-                lam[t - 1] += a2 * lt
-            lam[t] += dlt
-        return np.array(g)
+        J, ok = _kernel().forward(
+            U, self.dkm1, self.dk, self.ref, self.E, self.a1, self.a2, self.cc, self.v, self.w,
+            self.rho, self._YQ, self._PC, self._C, self.lqr is not None, self._F, self._ys,
+            self._lim[0], self._lim[1], self._tot[0], self._tot[1], *self._workspace(Mh))
+        if not ok:
+            self._last = None
+            raise DesignModelError('I + diag(ju) C singular at a predicted command')
+        out = (J, U)
+        self._last = (key, self.ref, out)
+        return out
 
 
+def _kernel():
+    """The compiled passes (imported on first use: numba's import and the cache load cost about
+    half a second, which only the m-TCSC objective needs)."""
+    from tcsc_control.multimachine import objective_kernel
+    return objective_kernel

@@ -34,7 +34,7 @@ import numpy as np
 
 from tcsc_sim.events import (Fault, MechanicalPowerModulation, ParameterOverride, Scenario,
                              ScenarioError, Topology, VoltageModulation)
-from tcsc_sim.plants.integrators import FusedClassicalRK, classical_advance, get_tableau
+from tcsc_sim.plants.integrators import CompiledClassicalRK, classical_advance, get_tableau
 from tcsc_sim.grid.network import (NetworkError, PSPNetwork, build_psp_network, line_admittance_of,
                               operating_conditions)
 from tcsc_sim.grid.woodbury import capacitance_matrix, incidence_columns, small_inverse
@@ -60,7 +60,7 @@ class ClassicalMultimachineSimulator:
     * ``substeps``: integration steps per control interval (default 1; an interval split by an
       event gets proportionally many per segment, at least one);
     * ``method``: 'rk6' (default, Butcher's 7-stage 6th order) or 'rk4';
-    * ``backend``: 'auto' (plain Python up to 7 machines, else numpy), 'python' or 'numpy';
+    * ``backend``: 'auto' (plain Python up to 7 machines, else compiled), 'python' or 'compiled';
     * ``transconductances``: True; False zeroes every G of the plant network (design-model
       studies) and takes Pm from that network so that the start is still an equilibrium.
     """
@@ -72,8 +72,8 @@ class ClassicalMultimachineSimulator:
             raise ValueError(f'h_s must be a positive number of seconds, got {h_s!r}')
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f'substeps must be an integer >= 1, got {substeps!r}')
-        if backend not in ('auto', 'python', 'numpy'):
-            raise ValueError(f"backend must be 'auto', 'python' or 'numpy', got {backend!r}")
+        if backend not in ('auto', 'python', 'compiled'):
+            raise ValueError(f"backend must be 'auto', 'python' or 'compiled', got {backend!r}")
         self.case = case
         self.scenario = scenario if scenario is not None else Scenario()
         self.h_s = float(h_s)
@@ -107,14 +107,14 @@ class ClassicalMultimachineSimulator:
         n = case.n_gen
         self._pm_mods = self.scenario.of_type(MechanicalPowerModulation)
         if backend == 'auto':
-            backend = 'python' if n <= _PY_BACKEND_MAX_GEN else 'numpy'
+            backend = 'python' if n <= _PY_BACKEND_MAX_GEN else 'compiled'
         if self._pm_mods:
-            backend = 'numpy'      # time-varying Pm inside an interval
+            backend = 'compiled'   # time-varying Pm inside an interval
         self.backend = backend
         if backend == 'python':
             self._advance = classical_advance(n, self.tableau.name)
         else:
-            self._stepper = FusedClassicalRK(self.tableau, self.omega_b, self.E, self.Pm0, self.D,
+            self._stepper = CompiledClassicalRK(self.tableau, self.omega_b, self.E, self.Pm0, self.D,
                                              self.M)
         timeline = self.scenario.topology_timeline()
         self._switch = [t for t, _ in timeline[1:]]

@@ -6,7 +6,7 @@
   swing equations with a fixed reduced admittance (u held constant over a control interval, fixed
   topology). For 4-machine-sized systems plain floats beat numpy calls by a large factor; the
   generated function is cached per (number of machines, tableau).
-* ``FusedClassicalRK``: the same integration in numpy, six array calls per stage, for larger systems.
+* ``CompiledClassicalRK``: the same integration by a compiled kernel (``swing_kernel``), for larger systems.
 
 Swing equations integrated (every machine, the reference included; s = omega - 1):
     d delta_i/dt = omega_b s_i
@@ -155,101 +155,55 @@ def classical_advance(n_gen: int, tableau_name: str = 'rk4') -> Callable:
     return ns['advance']
 
 
-class FusedClassicalRK:
-    """Explicit RK integration of the swing equations with five numpy calls per stage (the numpy
-    backend: from about eight machines on it beats the generated Python integrator, and its cost
-    grows with the matrix products only).
-
-    State row X = [s; delta + pi/2; delta] (the shifted copy gives cos and sin in one call; it is
-    re-made from delta at every call). With the work vector w = [x; g; p] one stage is
-        x = [1, h a_s1, ..] . [X; k_1; ..]          (the stage state, one product)
-        b = sin(x[n:3n]) = [cos delta; sin delta]
-        g = (Mb b) * b,   Mb = diag(1/M, 1/M) [[G', -B'], [B', G']]
-        k = L w = [(Pm - Pe - D s)/M; wb s; wb s]
-    with G' + jB' = E_i E_j Yred_ij off the diagonal and p = (Pm - E_i^2 G_ii)/M; Pe is (2.56):
-    c_i sum_j (G'c_j - B's_j) + s_i sum_j (G's_j + B'c_j) = sum_j G' cos d_ij + B' sin d_ij.
-    Not re-entrant (one work space per instance).
+class CompiledClassicalRK:
+    """Explicit RK integration of the swing equations by the compiled kernel
+    (``swing_kernel.advance``): the backend of larger systems, where numpy's per-call cost on
+    short vectors and the generated Python's O(n²) statements both dominate. Pe is (2.56),
+    sum_j E_iE_j [G_ij cos d_ij + B_ij sin d_ij], with cos d_ij, sin d_ij from n sines and
+    cosines per stage.
     """
 
     def __init__(self, tableau: Tableau, omega_b: float, E: np.ndarray, Pm: np.ndarray,
                  D: np.ndarray, M: np.ndarray) -> None:
+        from tcsc_sim.plants import swing_kernel     # numba: imported only by the systems that use it
+        self._kernel = swing_kernel.advance
         n = len(M)
         self.n = n
         self.tableau = tableau
-        self.iM = iM = 1.0 / np.asarray(M, float)
-        eye = np.eye(n)
-        L = np.zeros((3 * n, 6 * n))                 # w columns: s, delta + pi/2, delta, g (2n), p
-        L[:n, :n] = -np.diag(np.asarray(D, float) * iM)
-        L[:n, 3 * n:4 * n] = -eye
-        L[:n, 4 * n:5 * n] = -eye
-        L[:n, 5 * n:] = eye
-        L[n:2 * n, :n] = float(omega_b) * eye
-        L[2 * n:, :n] = float(omega_b) * eye
-        self.L = L
         S = tableau.stages
-        K = self._K = np.zeros((S + 1, 3 * n))          # rows: X, k_1 .. k_S
-        w = self._w = np.zeros(6 * n)
-        self._b = np.empty(2 * n)
-        self._tmp = np.empty(3 * n)
-        self._rows: dict[float, tuple[list[np.ndarray], np.ndarray]] = {}
-        # views made once (a slice costs about as much as a small array operation)
-        self._stage_views = [(K[:st + 1], K[st + 1]) for st in range(S)]
-        self._wx, self._wt, self._wg, self._wp = w[:3 * n], w[n:3 * n], w[3 * n:5 * n], w[5 * n:]
-        self._Xs, self._Xc, self._Xd = K[0, :n], K[0, n:2 * n], K[0, 2 * n:]
-        # Mb from the interleaved (Re, Im) view of E_iE_j Yred_ij / M_i: [[G, -B], [B, G]]
+        self._a = np.zeros((S, S))
+        for st, row in enumerate(tableau.a):
+            self._a[st, :len(row)] = row
+        self._b = np.asarray(tableau.b, float)
+        self._c = np.asarray(tableau.c, float)
+        self.omega_b = float(omega_b)
+        self.iM = 1.0 / np.asarray(M, float)
+        self.D = np.asarray(D, float).copy()
         E = np.asarray(E, float)
-        self._EEoff = np.outer(E, E) * ~np.eye(n, dtype=bool) * iM[:, None]
-        self._E2iM = E * E * iM
-        self._PmiM = np.asarray(Pm, float) * iM
-        i, j = np.meshgrid(np.arange(n), np.arange(n), indexing='ij')
-        re, im = 2 * (i * n + j), 2 * (i * n + j) + 1
-        self._mb_index = np.block([[re, im], [im, re]])
-        one = np.ones((n, n))
-        self._mb_sign = np.block([[one, -one], [one, one]])
+        self._EE = np.outer(E, E)
+        self._E2iM = E * E * self.iM
+        self._PmiM = np.asarray(Pm, float) * self.iM
+        self._no_table = np.empty((0, S, n))
 
     def network(self, Yred: np.ndarray) -> tuple:
-        """The per-network data (Mb, p, E_i^2 G_ii / M_i) of a reduced admittance."""
-        Kv = (self._EEoff * Yred).view(float).reshape(-1)
+        """The per-network data (G', B', p, E_i^2 G_ii / M_i) of a reduced admittance."""
+        K = self._EE * Yred
         gd = Yred.diagonal().real * self._E2iM
-        return Kv[self._mb_index] * self._mb_sign, self._PmiM - gd, gd
-
-    def _coefficients(self, h: float) -> tuple[list[np.ndarray], np.ndarray]:
-        rows = self._rows.get(h)
-        if rows is None:
-            if len(self._rows) > 64:
-                self._rows.clear()
-            tab = self.tableau
-            st_rows = [np.concatenate([[1.0], np.asarray(a, float) * h]) for a in tab.a]
-            rows = (st_rows, np.concatenate([[1.0], np.asarray(tab.b) * h]))
-            self._rows[h] = rows
-        return rows
+        return np.ascontiguousarray(K.real), np.ascontiguousarray(K.imag), self._PmiM - gd, gd
 
     def advance(self, d, s, nsteps: int, h: float, net: tuple,
                 pm_of_t: Callable[[float], np.ndarray] | None = None,
                 t0: float = 0.0) -> tuple[list[float], list[float]]:
         """(delta, s) after nsteps steps of h from (d, s) on the network ``net`` (``network``);
-        ``pm_of_t``: time-varying mechanical power (then the p block is set at every stage)."""
-        Mb, p, gd = net
-        K, w, b, X = self._K, self._w, self._b, self._K[0]
-        self._Xd[:] = d
-        self._Xs[:] = s
-        np.add(self._Xd, 0.5 * np.pi, out=self._Xc)
-        wx, wt, wg, wp = self._wx, self._wt, self._wg, self._wp
-        wp[:] = p
-        st_rows, brow = self._coefficients(h)
-        stages = list(zip(st_rows, self._stage_views))
-        L, tmp = self.L, self._tmp
-        dot, sin, mul = np.dot, np.sin, np.multiply
-        c, iM = self.tableau.c, self.iM
-        for k in range(nsteps):
-            for st, (row, (prefix, out)) in enumerate(stages):
-                if pm_of_t is not None:
-                    wp[:] = pm_of_t(t0 + k * h + c[st] * h) * iM - gd
-                dot(row, prefix, out=wx)
-                sin(wt, out=b)
-                dot(Mb, b, out=wg)
-                mul(wg, b, out=wg)
-                dot(L, w, out=out)
-            dot(brow, K, out=tmp)
-            X[:] = tmp
-        return self._Xd.tolist(), self._Xs.tolist()
+        ``pm_of_t``: time-varying mechanical power (evaluated at every stage's time)."""
+        Gp, Bp, p, gd = net
+        table = self._no_table
+        if pm_of_t is not None:
+            c = self._c
+            table = np.array([[pm_of_t(t0 + k * h + c[st] * h) * self.iM - gd
+                               for st in range(len(c))] for k in range(nsteps)])
+        dv = np.array(d, float)
+        sv = np.array(s, float)
+        self._kernel(dv, sv, nsteps, h, self._a, self._b, self._c, Gp, Bp, p, self.iM, self.D,
+                     self.omega_b, table)
+        return dv.tolist(), sv.tolist()

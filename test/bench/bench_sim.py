@@ -49,8 +49,8 @@ def main() -> None:
     for label, opts, finer in [('rk6 x1 (default)', {}, {'substeps': 2}),
                                ('rk4 x2', {'method': 'rk4', 'substeps': 2},
                                 {'method': 'rk4', 'substeps': 4}),
-                               ('rk6 x1 numpy backend', {'backend': 'numpy'},
-                                {'backend': 'numpy', 'substeps': 2})]:
+                               ('rk6 x1 compiled backend', {'backend': 'compiled'},
+                                {'backend': 'compiled', 'substeps': 2})]:
         best, med, cpu, tr = timed_plant(case, scen, args.repeat, **opts)
         ref = run_closed_loop(make_simulator(case, scen, **finer))
         err = float(np.max(np.abs(tr.rel_angles_rad - ref.rel_angles_rad)))
