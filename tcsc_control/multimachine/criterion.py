@@ -460,13 +460,30 @@ class FastObjectiveM:
             self._F = np.zeros((m, 2 * n))
             self._ys = np.zeros(n)
         self._FT = np.ascontiguousarray(self._F.T)
-        self._C = np.ascontiguousarray(self.C)
+        kernel = _kernel()
+        self._forward_kernel, self._gradient_kernel = kernel.forward, kernel.gradient
+        # the arguments of every evaluation after (U, δ_{k-1}, δ_k, Yr) and before the work arrays
+        self._model_args = (self.E, self.a1, self.a2, self.cc, self.v, self.w, self.rho,
+                            self._YQ, self._PC, np.ascontiguousarray(self.C), lqr is not None,
+                            self._F, self._ys, *self._lim, *self._tot)
+        self._gradient_args = (self.rho, self.a1, self.a2, self._PY, self._Qc, lqr is not None,
+                               self._FT)
+        self.scale: np.ndarray | None = None
+        self._scale_h: np.ndarray | None = None
         self.evaluations = 0
         self.dk = np.zeros(self.n)
         self.dkm1 = np.zeros(self.n)
         self.ref = np.zeros((1, self.n))
         self._work: tuple | None = None
         self._last: tuple | None = None
+        self(np.zeros(m))           # compile (or load) the kernels now, not at the first sample
+        self.evaluations = 0
+
+    def set_scale(self, scale: np.ndarray | None) -> None:
+        """Work on x = u / scale (scale: one entry per TCSC): J(x ⊙ scale), scale ⊙ ∇J."""
+        self.scale = None if scale is None else np.asarray(scale, float).reshape(self.m)
+        self._scale_h = None
+        self._last = None
 
     def set_state(self, delta_k, delta_km1, reference: np.ndarray) -> None:
         """Measured δ_k, δ_{k-1} and the (M, n) reference for this sample."""
@@ -484,9 +501,9 @@ class FastObjectiveM:
         self.evaluations += 1
         J, U = self._forward(u_seq)
         g = np.empty(U.size)
-        wk = self._work
-        _kernel().gradient(U, self.rho, self.a1, self.a2, self._PY, self._Qc, self.lqr is not None,
-                           self._FT, *wk[1:], g)
+        self._gradient_kernel(U, *self._gradient_args, *self._work[1:], g)
+        if self._scale_h is not None:
+            g *= self._scale_h
         return J, g
 
     def _workspace(self, Mh: int) -> tuple:
@@ -503,17 +520,23 @@ class FastObjectiveM:
 
     def _forward(self, u_seq) -> tuple[float, np.ndarray]:
         """(J, U) with the work arrays holding this U's forward pass (kept for the last U)."""
-        U = np.array(u_seq, float).reshape(-1, self.m)
-        key = U.tobytes()
-        if self._last is not None and self._last[0] == key and self._last[1] is self.ref:
-            return self._last[2]
-        Mh = U.shape[0]
-        if Mh != self.ref.shape[0]:
-            raise ValueError(f'control sequence has {Mh} steps, horizon is {self.ref.shape[0]}')
-        J, ok = _kernel().forward(
-            U, self.dkm1, self.dk, self.ref, self.E, self.a1, self.a2, self.cc, self.v, self.w,
-            self.rho, self._YQ, self._PC, self._C, self.lqr is not None, self._F, self._ys,
-            self._lim[0], self._lim[1], self._tot[0], self._tot[1], *self._workspace(Mh))
+        x = np.array(u_seq, float).reshape(-1)
+        key = x.tobytes()
+        last = self._last
+        if last is not None and last[0] == key and last[1] is self.ref:
+            return last[2]
+        Mh = x.size // self.m
+        if Mh * self.m != x.size or Mh != self.ref.shape[0]:
+            raise ValueError(f'control sequence has {x.size} entries, expected '
+                             f'{self.ref.shape[0]} steps of {self.m}')
+        if self.scale is not None:
+            sh = self._scale_h
+            if sh is None or sh.size != x.size:
+                sh = self._scale_h = np.tile(self.scale, Mh)
+            x = x * sh
+        U = x.reshape(Mh, self.m)
+        J, ok = self._forward_kernel(U, self.dkm1, self.dk, self.ref, *self._model_args,
+                                     *self._workspace(Mh))
         if not ok:
             self._last = None
             raise DesignModelError('I + diag(ju) C singular at a predicted command')

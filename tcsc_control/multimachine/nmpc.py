@@ -155,6 +155,7 @@ class PredictiveController:
             # reference Criterion if an incidence is not rank one
             try:
                 self._fast = FastObjectiveM(model, weights, absorbed)
+                self._fast.set_scale(self._scale)
             except ControllerConfigError:
                 self._fast = None
         self.buffer = MeasurementBuffer(self.n)
@@ -245,7 +246,8 @@ class PredictiveController:
         if self._scale is not None:
             # m TCSCs: the minimizer works on x = u / (u_max - u_min) per TCSC (module doc)
             scale = np.tile(self._scale, Mk)
-            fun = _scaled(fun, scale)
+            if fun is not self._fast:        # FastObjectiveM scales inside (set_scale)
+                fun = _scaled(fun, scale)
             u0 = u0 / scale
             if lower is not None:
                 lower, upper = lower / scale, upper / scale
