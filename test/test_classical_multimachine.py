@@ -287,3 +287,30 @@ def test_ieee39_with_u_changing_against_an_independent_integration():
     assert err < 1e-7
     py = make_simulator(c, scen, backend='python')
     assert np.max(np.abs(run_closed_loop(py, _Dither(py)).rel_angles_rad - tr.rel_angles_rad)) < 1e-12
+
+
+def test_compiled_backend_with_a_mechanical_power_modulation_against_dop853(case):
+    """Pm varying inside the interval (the per-stage Pm table of the compiled RK) against scipy
+    DOP853 on the same reduced network with the same Pm(t): four machines, u = 0, 2 s."""
+    from scipy.integrate import solve_ivp
+
+    mod = MechanicalPowerModulation(0.05, 2 * np.pi * 1.3, machine=4)
+    sim = make_simulator(case, Scenario((mod,), 2.0))
+    assert sim.backend == 'compiled'                       # forced by the modulation
+    tr = run_closed_loop(sim)
+    Y = sim._reduced(sim._topo_initial, np.zeros(sim.n_tcsc))[1]
+    E, M, D, n = sim.E, sim.M, sim.D, case.n_gen
+
+    def f(t, x):
+        d, s = x[:n], x[n:]
+        z = E * np.exp(1j * d)
+        pe = (np.conj(z) * (Y @ z)).real
+        return np.concatenate([sim.omega_b * s, (sim._pm_of_t(t) - pe - D * s) / M])
+
+    x0 = np.concatenate([sim.delta0, np.zeros(n)])
+    sol = solve_ivp(f, (0.0, 2.0), x0, method='DOP853', rtol=1e-12, atol=1e-13, t_eval=tr.t_s)
+    d = sol.y[:n].T
+    others = [i for i in range(n) if i != case.reference]
+    rel = d[:, others] - d[:, [case.reference]]
+    assert np.ptp(tr.rel_angles_rad[:, 2]) > np.radians(0.5)      # the modulation moves it
+    assert np.max(np.abs(tr.rel_angles_rad - rel)) < 1e-8

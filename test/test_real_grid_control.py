@@ -369,3 +369,47 @@ def test_kundur_cct_claims_over_the_ensemble():
     assert all(v9['coordinated']) and not any(v9['lqr']) and not any(v9['none']), v9
     v7 = _verdicts('kundur_two_area', 'bus7_trip7-8:2', 0.33203125)       # 19.92 cycles
     assert all(v7['lqr']) and not any(v7['coordinated']) and not any(v7['none']), v7
+
+
+@pytest.mark.parametrize('m', [1, 2, 3, 4, 5])
+def test_compiled_woodbury_factors(m):
+    """The objective kernel's [T | S] (adjugate up to m = 3, Gauss–Jordan beyond) equals
+    woodbury.woodbury_factors and the numpy inverse; a singular I + diag(ju) C is reported."""
+    from tcsc_control.multimachine.objective_kernel import _factors
+    from tcsc_sim.grid.woodbury import woodbury_factors
+
+    rng = np.random.default_rng(m)
+    C = rng.normal(size=(m, m)) + 1j * rng.normal(size=(m, m))
+    u = rng.uniform(-0.5, 0.5, size=m)
+    out = np.zeros((m, 2 * m), complex)
+    assert _factors(u, C, out)
+    T = np.linalg.inv(np.eye(m) + np.diag(1j * u) @ C)
+    assert np.allclose(out[:, :m], T, rtol=0, atol=1e-13 * np.abs(T).max())
+    assert np.allclose(out[:, m:], T * (1j * u), rtol=0, atol=1e-13 * np.abs(T).max())
+    assert np.allclose(out, woodbury_factors(u.tolist(), C.tolist()), rtol=0, atol=1e-13 * np.abs(T).max())
+    # u with I + diag(ju) C singular: its first row zero (u_0 = 1 and C_00 = j, C_0k = 0)
+    C[0, :] = 0.0
+    C[0, 0] = 1j
+    u[0] = 1.0
+    assert not _factors(u, C, out)
+
+
+def test_fast_objective_m_scaled_variables(setups):
+    """set_scale: J(x ⊙ scale) and scale ⊙ ∇J, bit for bit the unscaled objective's."""
+    st = setups['kundur_two_area']
+    lqr = st.lqr.absorbed(st.u_min, st.u_max)
+    dk = st.delta_s + 0.02
+    ref = np.tile(st.delta_s, (4, 1))
+    scale = st.u_max - st.u_min
+    x = np.tile(0.003 * np.arange(1, st.model.m + 1), 4)
+    plain = FastObjectiveM(st.model, st.weights, lqr)
+    scaled = FastObjectiveM(st.model, st.weights, lqr)
+    scaled.set_scale(scale)
+    for f in (plain, scaled):
+        f.set_state(dk, dk - 0.002, ref)
+    J0, g0 = plain(x * np.tile(scale, 4))
+    assert scaled.value(x) == J0
+    J1, g1 = scaled(x)
+    assert J1 == J0 and np.array_equal(g1, g0 * np.tile(scale, 4))
+    with pytest.raises(ValueError, match='expected 4 steps'):
+        scaled(x[:-1])
