@@ -124,7 +124,7 @@ def objective_table() -> None:
             fo(u1)
             fo(u2)
         us = min(timeit.repeat(both, number=100, repeat=7)) / 200 * 1e6
-        print(f'{case:>15s} {st.model.n:3d} {st.model.m:3d} {'FastObjective':>15s} {us:8.1f}')
+        print(f'{case:>15s} {st.model.n:3d} {st.model.m:3d} {"FastObjective":>15s} {us:8.1f}')
 
 
 def _code_tree() -> str:
