@@ -314,3 +314,29 @@ def test_compiled_backend_with_a_mechanical_power_modulation_against_dop853(case
     rel = d[:, others] - d[:, [case.reference]]
     assert np.ptp(tr.rel_angles_rad[:, 2]) > np.radians(0.5)      # the modulation moves it
     assert np.max(np.abs(tr.rel_angles_rad - rel)) < 1e-8
+
+
+def test_compiled_kernels_run_where_numba_cannot_cache():
+    """No writable cache location (numba's only locator here is the zip-file one, which serves no
+    regular file; numba's njit(cache=True) then raises at decoration): the kernels compile
+    uncached instead of failing at import."""
+    import os
+    import subprocess
+    import sys
+
+    code = ('import numpy as np\n'
+            'from tcsc_sim.plants import swing_kernel\n'
+            'from tcsc_control.multimachine import objective_kernel\n'
+            'out = np.zeros((1, 2), complex)\n'
+            'assert objective_kernel._factors(np.array([0.1]), np.array([[0.5j]]), out)\n'
+            'd, s = np.zeros(2), np.array([0.0, 0.01])\n'
+            'swing_kernel.advance(d, s, 1, 0.01, np.zeros((1, 1)), np.ones(1), np.zeros(1), '
+            'np.zeros((2, 2)), np.zeros((2, 2)), np.zeros(2), np.ones(2), np.zeros(2), 1.0, '
+            'np.empty((0, 1, 2)))\n'
+            'assert d[1] > 0\n'
+            'print("ok")\n')
+    env = dict(os.environ, NUMBA_CACHE_LOCATOR_CLASSES='ZipCacheLocator')
+    env.pop('NUMBA_CACHE_DIR', None)
+    r = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == 'ok'

@@ -4,16 +4,16 @@ twenty numpy calls per predicted step, which is where the time went on ieee39-si
 
 The arithmetic is the one ``FastObjective`` documents (Woodbury elimination of the TCSC buses,
 ``tcsc_sim.grid.woodbury``; the absorbed LQR with its saturations as ``AbsorbedLQR.command``).
-Compiled by numba (no fast-math: IEEE operations in source order, so the result does not depend
-on the CPU's vector extensions); the compiled code is cached next to this file.
+Compiled by numba without fast-math (``tcsc_sim.compiled``: IEEE operations in source order, so the
+result does not depend on the CPU's vector extensions).
 """
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from tcsc_sim.compiled import compiled
 
 
-@njit(cache=True)
+@compiled
 def _factors(u, C, out):
     """[T | S] of ``woodbury.woodbury_factors`` at u into out (m × 2m); False when singular.
     m ≤ 3 by the adjugate (the same products as woodbury_factors), larger m by Gauss–Jordan."""
@@ -77,7 +77,7 @@ def _factors(u, C, out):
     return True
 
 
-@njit(cache=True)
+@compiled
 def forward(U, dkm1, dk, ref, E, a1, a2, cc, v, w, rho, YQ, PC, C,
             lqr, F, ys, lim_lo, lim_hi, tot_lo, tot_hi,
             X, Z, WY, TS, BETA, FB, TH, HAS_TS, LAM):
@@ -178,7 +178,7 @@ def forward(U, dkm1, dk, ref, E, a1, a2, cc, v, w, rho, YQ, PC, C,
     return 0.5 * J, True
 
 
-@njit(cache=True)
+@compiled
 def gradient(U, rho, a1, a2, PY, Qc, lqr, FT, Z, WY, TS, BETA, FB, TH, HAS_TS, LAM_direct, g):
     """∇J into g (Mh·m) by the reverse sweep over ``forward``'s work arrays."""
     Mh, m = U.shape

@@ -2,18 +2,18 @@
 interval: the backend of larger systems (``integrators.CompiledClassicalRK``), where the per-call
 cost of numpy on ten-element vectors dominated.
 
-Compiled by numba without fast-math (IEEE operations in source order, so a result does not depend
-on the CPU's vector extensions); the compiled code is cached next to this file.
+Compiled by numba without fast-math (``tcsc_sim.compiled``: IEEE operations in source order, so a
+result does not depend on the CPU's vector extensions).
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
-from numba import njit
+from tcsc_sim.compiled import compiled
 
 
-@njit(cache=True)
+@compiled
 def advance(d, s, nsteps, h, a, b, c, Gp, Bp, p, iM, D, wb, pm_table):
     """(δ, s) advanced in place by nsteps RK steps of h with the tableau (a, b, c):
         dδ_i/dt = ω_b s_i,
