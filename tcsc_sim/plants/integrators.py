@@ -184,6 +184,9 @@ class CompiledClassicalRK:
         self._E2iM = E * E * self.iM
         self._PmiM = np.asarray(Pm, float) * self.iM
         self._no_table = np.empty((0, S, n))
+        zn, znn = np.zeros(n), np.zeros((n, n))      # compile (or load) now, not at the first step
+        self._kernel(zn.copy(), zn.copy(), 0, 0.0, self._a, self._b, self._c, znn, znn, zn,
+                     self.iM, self.D, self.omega_b, self._no_table)
 
     def network(self, Yred: np.ndarray) -> tuple:
         """The per-network data (G', B', p, E_i^2 G_ii / M_i) of a reduced admittance."""
