@@ -287,6 +287,6 @@ class FastObjective:
 
 def _kernel():
     """The compiled passes (imported on first use: numba's import and the cache load cost about
-    half a second, which only the m-TCSC objective needs)."""
+    half a second, which only the processes that build a predictive controller need)."""
     from tcsc_control.multimachine import objective_kernel
     return objective_kernel

@@ -114,8 +114,8 @@ class ClassicalMultimachineSimulator:
         if backend == 'python':
             self._advance = classical_advance(n, self.tableau.name)
         else:
-            self._stepper = CompiledClassicalRK(self.tableau, self.omega_b, self.E, self.Pm0, self.D,
-                                             self.M)
+            self._stepper = CompiledClassicalRK(self.tableau, self.omega_b, self.E, self.Pm0,
+                                                self.D, self.M)
         timeline = self.scenario.topology_timeline()
         self._switch = [t for t, _ in timeline[1:]]
         self._epochs = [self._topo_key(topo) for _, topo in timeline[1:]]
