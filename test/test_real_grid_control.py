@@ -16,7 +16,7 @@ import pytest
 
 from tcsc_control.multimachine.coordinated import (DISSERTATION_U_SPAN, build_setup,
                                                    default_weights, resolve_weights)
-from tcsc_control.multimachine.criterion import (DISSERTATION_WEIGHTS, Criterion, FastObjective,
+from tcsc_control.multimachine.criterion import (DISSERTATION_WEIGHTS, Criterion, FastObjectiveM,
                                                  Weights)
 from tcsc_control.interface import ControllerConfigError
 from tcsc_control.registry import make_controller
@@ -147,7 +147,7 @@ def test_fast_objective_m_equals_criterion(case, variant):
         tot = (st.u_min, st.u_max) if variant == 'constrained' else (None, None)
         lqr = st.lqr.absorbed(st.u_min, st.u_max, total_min=tot[0], total_max=tot[1])
     crit = Criterion(st.model, st.weights)
-    fast = FastObjective(st.model, st.weights, lqr)
+    fast = FastObjectiveM(st.model, st.weights, lqr)
     rng = np.random.default_rng(7)
     n, m = st.model.n, st.model.m
     for _ in range(3):
@@ -167,7 +167,7 @@ def test_fast_objective_m_equals_criterion(case, variant):
 @pytest.mark.parametrize('case', GRIDS)
 def test_fast_objective_m_gradient_by_differences(case, setups):
     st = setups[case]
-    fast = FastObjective(st.model, st.weights)
+    fast = FastObjectiveM(st.model, st.weights)
     dk = st.delta_s + 0.03
     fast.set_state(dk, dk - 0.002, np.tile(st.delta_s, (3, 1)))
     U = np.tile(0.3 * st.u_max + 0.1 * st.u_min, 3)
@@ -186,10 +186,10 @@ def test_fast_objective_m_value_and_its_kept_forward_pass(setups):
     dk = st.delta_s + 0.02 * np.cos(np.arange(st.model.n))
     ref = np.tile(st.delta_s, (4, 1))
     U = np.tile(0.004 * (st.u_max - st.u_min), 4)
-    fresh = FastObjective(st.model, st.weights, lqr)
+    fresh = FastObjectiveM(st.model, st.weights, lqr)
     fresh.set_state(dk, dk - 0.002, ref)
     J0, g0 = fresh(U)
-    f = FastObjective(st.model, st.weights, lqr)
+    f = FastObjectiveM(st.model, st.weights, lqr)
     f.set_state(dk, dk - 0.002, ref)
     assert f.value(U) == J0
     J1, g1 = f(U)
@@ -197,7 +197,7 @@ def test_fast_objective_m_value_and_its_kept_forward_pass(setups):
     assert f.value(1.1 * U) != J0
     f.set_state(dk + 0.01, dk - 0.002, ref)                 # another sample, the same u
     J2, _ = f(U)
-    other = FastObjective(st.model, st.weights, lqr)
+    other = FastObjectiveM(st.model, st.weights, lqr)
     other.set_state(dk + 0.01, dk - 0.002, ref)
     assert J2 == other(U)[0] and J2 != J0
     U2 = U.copy()
@@ -402,8 +402,8 @@ def test_fast_objective_m_scaled_variables(setups):
     ref = np.tile(st.delta_s, (4, 1))
     scale = st.u_max - st.u_min
     x = np.tile(0.003 * np.arange(1, st.model.m + 1), 4)
-    plain = FastObjective(st.model, st.weights, lqr)
-    scaled = FastObjective(st.model, st.weights, lqr)
+    plain = FastObjectiveM(st.model, st.weights, lqr)
+    scaled = FastObjectiveM(st.model, st.weights, lqr)
     scaled.set_scale(scale)
     for f in (plain, scaled):
         f.set_state(dk, dk - 0.002, ref)

@@ -42,7 +42,8 @@ import numpy as np
 
 from tcsc_control.interface import ControllerConfigError
 from tcsc_control.minimizer import minimize_cdfp
-from tcsc_control.multimachine.criterion import Criterion, FastObjective, Weights, check_reference
+from tcsc_control.multimachine.criterion import (Criterion, FastObjective, FastObjectiveM,
+                                                 Weights, check_reference)
 from tcsc_control.multimachine.design_model import DesignModel
 from tcsc_control.multimachine.lqr import LQRDesign, check_bounds
 from tcsc_control.multimachine.measurement import MeasurementBuffer
@@ -147,13 +148,16 @@ class PredictiveController:
         self._criterion = Criterion(model, weights)
         # m > 1: decision variables scaled by each TCSC's range (None: in p.u., the text's)
         self._scale = None if self.m == 1 else (self.u_max - self.u_min)
-        # the compiled reverse-mode objective (equal to Criterion to round-off); the reference
-        # Criterion if a TCSC incidence is not rank one
-        try:
-            self._fast: FastObjective | None = FastObjective(model, weights, absorbed)
-            self._fast.set_scale(self._scale)
-        except ControllerConfigError:
-            self._fast = None
+        if self.m == 1:
+            self._fast: FastObjective | FastObjectiveM | None = FastObjective(model, weights, absorbed)
+        else:
+            # m TCSCs: the compiled Woodbury objective (equal to Criterion to round-off); the
+            # reference Criterion if an incidence is not rank one
+            try:
+                self._fast = FastObjectiveM(model, weights, absorbed)
+                self._fast.set_scale(self._scale)
+            except ControllerConfigError:
+                self._fast = None
         self.buffer = MeasurementBuffer(self.n)
         self.reset()
 
@@ -242,7 +246,7 @@ class PredictiveController:
         if self._scale is not None:
             # m TCSCs: the minimizer works on x = u / (u_max - u_min) per TCSC (module doc)
             scale = np.tile(self._scale, Mk)
-            if fun is not self._fast:        # FastObjective scales inside (set_scale)
+            if fun is not self._fast:        # FastObjectiveM scales inside (set_scale)
                 fun = _scaled(fun, scale)
             u0 = u0 / scale
             if lower is not None:

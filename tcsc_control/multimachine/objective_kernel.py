@@ -1,8 +1,8 @@
-"""Compiled forward and reverse passes of ``FastObjective`` (the criterion (4.19) and its
+"""Compiled forward and reverse passes of ``FastObjectiveM`` (the criterion (4.19) and its
 co-state gradient (4.36)-(4.39) for m TCSCs): one call each per evaluation instead of some
 twenty numpy calls per predicted step, which is where the time went on ieee39-sized problems.
 
-The arithmetic is the one ``FastObjective`` documents (Woodbury elimination of the TCSC buses,
+The arithmetic is the one ``FastObjectiveM`` documents (Woodbury elimination of the TCSC buses,
 ``tcsc_sim.grid.woodbury``; the absorbed LQR with its saturations as ``AbsorbedLQR.command``).
 Compiled by numba without fast-math (``tcsc_sim.compiled``: IEEE operations in source order, so the
 result does not depend on the CPU's vector extensions).

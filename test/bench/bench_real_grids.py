@@ -23,10 +23,11 @@ Baseline in the same session: the same script against another commit's code,
    (``reuse_hessian=True``, CDFP+H; not the default), with each run's closed-loop cost
    Σ_k ½|Y_k - Ys|²_V + ½|Y_k - Y_{k-1}|²_W + ½ Σ_l ρ_l u_l,k²: the solvers compared at (close
    to) equal closed-loop cost. Growth rows: the coordinated controller on kundur_two_area
-   (2 TCSCs, 6 cycles at bus 7) and four_machine (gen3_3c, 1 TCSC).
+   (2 TCSCs, 6 cycles at bus 7) and four_machine (gen3_3c, 1 TCSC, the scalar objective).
    Targets (ieee39 CDFP rows): median ≤ 2 ms, p99 ≤ 5 ms.
 3. One objective evaluation (J and ∇J, horizon 4, coordinated criterion with the absorbed LQR)
-   per case: µs (best of 7 × 200, two points alternated; the compiled FastObjective for every m).
+   per case: µs (best of 7 × 200, two points alternated; FastObjectiveM for m > 1, FastObjective
+   for m = 1).
 
 Timings on a shared 2-core box vary with the load of the other processes by factors of 2-5:
 read ratios within one run or between runs made back to back; the thread-CPU columns exclude
@@ -54,7 +55,7 @@ from bench_common import (Dither, controller_run, halving_error, scipy_solver,  
 
 import tcsc_sim  # noqa: E402
 from tcsc_control.multimachine.coordinated import build_setup  # noqa: E402
-from tcsc_control.multimachine.criterion import FastObjective, check_reference  # noqa: E402
+from tcsc_control.multimachine.criterion import FastObjective, FastObjectiveM, check_reference  # noqa: E402
 from tcsc_sim.events import Fault, Scenario  # noqa: E402
 from tcsc_sim.simulator import make_simulator  # noqa: E402
 
@@ -114,7 +115,8 @@ def objective_table() -> None:
     for case in ('four_machine', 'kundur_two_area', 'ieee39'):
         st = build_setup(make_simulator(case, Scenario(duration_s=1.0)))
         lqr = st.lqr.absorbed(st.u_min, st.u_max)
-        fo = FastObjective(st.model, st.weights, lqr)
+        cls = FastObjective if st.model.m == 1 else FastObjectiveM
+        fo = cls(st.model, st.weights, lqr)
         dk = st.delta_s + 0.05 * np.cos(np.arange(st.model.n))
         fo.set_state(dk, dk - 0.002, check_reference(st.delta_s, 4, st.model.n))
         u1 = np.tile(0.004 * (st.u_max - st.u_min), 4)
@@ -124,7 +126,7 @@ def objective_table() -> None:
             fo(u1)
             fo(u2)
         us = min(timeit.repeat(both, number=100, repeat=7)) / 200 * 1e6
-        print(f'{case:>15s} {st.model.n:3d} {st.model.m:3d} {"FastObjective":>15s} {us:8.1f}')
+        print(f'{case:>15s} {st.model.n:3d} {st.model.m:3d} {cls.__name__:>15s} {us:8.1f}')
 
 
 def _code_tree() -> str:
