@@ -393,8 +393,8 @@ class FastObjective:
 
 class FastObjectiveM:
     """J(u) and ∇J for one sample with m TCSCs (any m, any number of machines): reverse mode
-    (the co-state recursion (4.36)-(4.39), as ``FastObjective``) in a compiled kernel, the TCSC bus phasors
-    eliminated in closed form (Woodbury, ``tcsc_sim.grid.woodbury``).
+    (the co-state recursion (4.36)-(4.39), as ``FastObjective``) in a compiled kernel, the TCSC
+    bus phasors eliminated in closed form (Woodbury, ``tcsc_sim.grid.woodbury``).
 
     Same model as ``DesignModel``: Yr4(u) = Yr4(0) + A diag(ju) Aᵀ, so the effective
     internal-node admittance is Yeff(u) = Y1 - Y2 Yr4(u)⁻¹ Yr3 = Y0 + P S(u) Q with
@@ -424,7 +424,6 @@ class FastObjectiveM:
         P = model.Y2 @ Y4i @ A
         self.Q = A.T @ Y4i @ model.Y3
         self.C = A.T @ Y4i @ A
-        self._C_list = self.C.tolist()
         self.model = model
         self.n, self.m = model.n, model.m
         kap = np.asarray(model.kappa, float)[:, None]
