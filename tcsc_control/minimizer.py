@@ -120,6 +120,32 @@ def _evaluate(fun: ObjectiveFn, u: np.ndarray, m: int) -> tuple[float, np.ndarra
     return f, g
 
 
+def check_options(max_iter, max_backtracks, tol, mu, omega) -> tuple[float, float, float]:
+    """Validate the iteration options of :func:`minimize_cdfp`; returns (tol, mu, omega) as floats."""
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
+        raise MinimizerError(f'max_iter must be an integer >= 0, got {max_iter!r}')
+    if (isinstance(max_backtracks, bool) or not isinstance(max_backtracks, (int, np.integer))
+            or max_backtracks < 1):
+        raise MinimizerError(f'max_backtracks must be an integer >= 1, got {max_backtracks!r}')
+    return _check_positive('tol', tol), _check_positive('mu', mu, 1.0), _check_positive('omega', omega, 1.0)
+
+
+def initial_inverse_hessian(H0, m: int, check: bool = True) -> np.ndarray:
+    """A copy of the caller's ``H0`` (m × m), checked symmetric positive definite unless not ``check``."""
+    H = np.array(H0, dtype=float, copy=True)
+    if H.shape != (m, m):
+        raise MinimizerError(f'H0 must have shape ({m}, {m}), got {H.shape}')
+    if check:
+        scale = float(np.abs(H).max())
+        if not math.isfinite(scale) or float(np.abs(H - H.T).max()) > 1e-10 * scale + 1e-300:
+            raise MinimizerError('H0 must be finite and symmetric')
+        try:
+            np.linalg.cholesky(H)
+        except np.linalg.LinAlgError as exc:
+            raise MinimizerError('H0 must be positive definite') from exc
+    return H
+
+
 def _add_constraint(H: np.ndarray, i: int) -> None:
     """(4.66) with c = ±e_i: H ← H - H e_i e_iᵀ H / H_ii, in place; row/column i become zero."""
     hii = H[i, i]
@@ -196,14 +222,7 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
     if not np.isfinite(u).all():
         raise MinimizerError('u0 must be finite')
     m = u.size
-    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
-        raise MinimizerError(f'max_iter must be an integer >= 0, got {max_iter!r}')
-    if (isinstance(max_backtracks, bool) or not isinstance(max_backtracks, (int, np.integer))
-            or max_backtracks < 1):
-        raise MinimizerError(f'max_backtracks must be an integer >= 1, got {max_backtracks!r}')
-    tol = _check_positive('tol', tol)
-    mu = _check_positive('mu', mu, 1.0)
-    omega = _check_positive('omega', omega, 1.0)
+    tol, mu, omega = check_options(max_iter, max_backtracks, tol, mu, omega)
     bounded = lower is not None or upper is not None
     if bounded:
         lo = _as_bound(lower, m, 'lower', -math.inf)
@@ -213,23 +232,8 @@ def minimize_cdfp(fun: ObjectiveFn, u0, *, lower=None, upper=None, max_iter: int
             raise MinimizerError(f'lower[{bad}] = {lo[bad]} > upper[{bad}] = {up[bad]}; '
                                  'need lower <= upper')
         bounded = bool(np.isfinite(lo).any() or np.isfinite(up).any())
-    if H0 is None:
-        H = np.eye(m)
-        fresh_identity = True
-    else:
-        H = np.array(H0, dtype=float, copy=True)
-        if H.shape != (m, m):
-            raise MinimizerError(f'H0 must have shape ({m}, {m}), got {H.shape}')
-    if H0 is not None and check_h0:
-        scale = float(np.abs(H).max())
-        if not math.isfinite(scale) or float(np.abs(H - H.T).max()) > 1e-10 * scale + 1e-300:
-            raise MinimizerError('H0 must be finite and symmetric')
-        try:
-            np.linalg.cholesky(H)
-        except np.linalg.LinAlgError as exc:
-            raise MinimizerError('H0 must be positive definite') from exc
-    if H0 is not None:
-        fresh_identity = False
+    fresh_identity = H0 is None
+    H = np.eye(m) if H0 is None else initial_inverse_hessian(H0, m, check_h0)
 
     value = getattr(fun, 'value', None)      # optional f-only evaluation (module doc)
     # Active-set bookkeeping in plain Python: state[i] = 0 free, 1 at lower, 2 at upper.

@@ -413,3 +413,43 @@ def test_fast_objective_m_scaled_variables(setups):
     assert J1 == J0 and np.array_equal(g1, g0 * np.tile(scale, 4))
     with pytest.raises(ValueError, match='expected 4 steps'):
         scaled(x[:-1])
+
+
+@pytest.mark.parametrize('case', GRIDS)
+def test_compiled_minimization_equals_minimize_cdfp(case, setups):
+    """FastObjectiveM.minimize (the unbounded CDFP in one compiled call) takes the iterates of
+    minimize_cdfp over the same objective: same iterations, evaluations, restarts and status, u and
+    f to round-off, from the identity and from a given H0, on 40 random states; its errors too."""
+    from tcsc_control.minimizer import MinimizerError, minimize_cdfp
+    from tcsc_control.multimachine.criterion import check_reference
+
+    st = setups[case]
+    fo = FastObjectiveM(st.model, st.weights, st.lqr.absorbed(st.u_min, st.u_max))
+    fo.set_scale(st.u_max - st.u_min)
+    rng = np.random.default_rng(7)
+    n, m = st.model.n, st.model.m
+    statuses = set()
+    worst = 0.0
+    for trial in range(40):
+        dk = st.delta_s + rng.normal(0, 0.3, n)
+        fo.set_state(dk, dk - rng.normal(0, 0.01, n), check_reference(st.delta_s, 4, n))
+        x0 = rng.normal(0, 0.05, 4 * m)
+        H0 = None if trial % 2 else np.diag(rng.uniform(0.2, 2.0, x0.size))
+        max_iter = (10, 3, 50)[trial % 3]
+        a = minimize_cdfp(fo, x0, max_iter=max_iter, tol=1e-5, H0=H0)
+        b = fo.minimize(x0, max_iter=max_iter, tol=1e-5, H0=H0)
+        assert ((a.iterations, a.evaluations, a.restarts, a.status, a.converged)
+                == (b.iterations, b.evaluations, b.restarts, b.status, b.converged)), (trial, a, b)
+        # round-off (the sums' order differs from numpy's BLAS), amplified over the iterations
+        du = np.abs(b.u - a.u).max()
+        worst = max(worst, du)
+        assert du <= 1e-2 * 1e-5 and math.isclose(b.f, a.f, rel_tol=1e-10), (trial, du, a.f, b.f)
+        statuses.add(b.status)
+    assert {'converged', 'max_iter'} <= statuses
+    print(f'{case}: largest |du| {worst:.2e}')
+    with pytest.raises(MinimizerError, match='positive definite'):
+        fo.minimize(x0, H0=-np.eye(x0.size))
+    with pytest.raises(MinimizerError, match='u0 must be finite'):
+        fo.minimize(np.full(x0.size, np.nan))
+    with pytest.raises(ValueError, match='expected 4 steps'):
+        fo.minimize(x0[:-1])

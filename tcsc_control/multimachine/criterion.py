@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tcsc_control.interface import ControllerConfigError
+from tcsc_control.minimizer import MinimizeResult, MinimizerError, check_options, initial_inverse_hessian
 from tcsc_control.multimachine.design_model import AbsorbedLQR, DesignModel, DesignModelError
 from tcsc_sim.grid.woodbury import incidence_columns
 
@@ -461,6 +462,7 @@ class FastObjectiveM:
         self._FT = np.ascontiguousarray(self._F.T)
         kernel = _kernel()
         self._forward_kernel, self._gradient_kernel = kernel.forward, kernel.gradient
+        self._cdfp_kernel = kernel.cdfp
         # the arguments of every evaluation after (U, δ_{k-1}, δ_k, Yr) and before the work arrays
         self._model_args = (self.E, self.a1, self.a2, self.cc, self.v, self.w, self.rho,
                             self._YQ, self._PC, np.ascontiguousarray(self.C), lqr is not None,
@@ -476,6 +478,7 @@ class FastObjectiveM:
         self._work: tuple | None = None
         self._last: tuple | None = None
         self(np.zeros(m))           # compile (or load) the kernels now, not at the first sample
+        self.minimize(np.zeros(m), max_iter=1)
         self.evaluations = 0
 
     def set_scale(self, scale: np.ndarray | None) -> None:
@@ -504,6 +507,43 @@ class FastObjectiveM:
         if self._scale_h is not None:
             g *= self._scale_h
         return J, g
+
+    def minimize(self, x0, *, max_iter: int = 10, tol: float = 1e-8, mu: float = 1e-4,
+                 omega: float = 0.1, max_backtracks: int = 30, H0=None) -> MinimizeResult:
+        """``minimize_cdfp(self, x0, ...)`` without bounds, in one compiled call
+        (``objective_kernel.cdfp``: the same iteration; tested to give the same iterates to
+        round-off). At the state of the last ``set_state``; raises as ``minimize_cdfp`` and, at a
+        series resonance, DesignModelError as ``__call__``."""
+        x = np.array(x0, dtype=float).reshape(-1)
+        N = x.size
+        Mh = N // self.m
+        if N == 0 or Mh * self.m != N or Mh != self.ref.shape[0]:
+            raise ValueError(f'control sequence has {N} entries, expected '
+                             f'{self.ref.shape[0]} steps of {self.m}')
+        if not np.isfinite(x).all():
+            raise MinimizerError('u0 must be finite')
+        tol, mu, omega = check_options(max_iter, max_backtracks, tol, mu, omega)
+        fresh = H0 is None
+        H = np.empty((N, N)) if fresh else initial_inverse_hessian(H0, N)
+        sh = np.ones(N) if self.scale is None else np.tile(self.scale, Mh)
+        g = np.empty(N)
+        self._last = None            # the kernel overwrites the work arrays
+        wk = self._workspace(Mh)
+        f, iterations, evaluations, gradients, restarts, code = self._cdfp_kernel(
+            x, H, fresh, sh, Mh, self.m, int(max_iter), tol, mu, omega, int(max_backtracks),
+            (self.dkm1, self.dk, self.ref, *self._model_args, *wk),
+            (*self._gradient_args, *wk[1:]), g)
+        self.evaluations += gradients
+        if code == -2:
+            raise DesignModelError('I + diag(ju) C singular at a predicted command')
+        if code == -1:
+            raise MinimizerError('fun is not finite at the (projected) starting point')
+        status = _kernel().CDFP_STATUS[code]
+        none = np.zeros(N, bool)
+        return MinimizeResult(u=x, f=f, grad=g, iterations=iterations, evaluations=evaluations,
+                              converged=status in ('converged', 'precision_limit'),
+                              restarts=restarts, active_lower=none, active_upper=none.copy(),
+                              releases=0, status=status, H=H)
 
     def _workspace(self, Mh: int) -> tuple:
         """Work arrays of one horizon: X, Z, WY, TS, BETA, FB, TH, HAS_TS, LAM (the kernel's)."""

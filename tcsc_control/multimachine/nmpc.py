@@ -23,7 +23,8 @@ Tolerance: ``tol`` = 1e-5 p.u. on the CDFP step/direction (Algorithm 4.2 step 7;
 no value) — far below any TCSC's resolution; 1e-8 roughly doubles the iterations
 for no visible change in the closed loop.
 
-Several TCSCs (m > 1, the real grids): the minimizer works on x_l = u_l / (u_max,l - u_min,l),
+Several TCSCs (m > 1, the real grids): unbounded, the same minimization runs compiled in one call
+(``FastObjectiveM.minimize``, tested equal to ``minimize_cdfp`` over it); the minimizer works on x_l = u_l / (u_max,l - u_min,l),
 each command as a fraction of its TCSC's range (same optimum; ``tol`` then applies to x). The
 ranges of real TCSCs in p.u. susceptance on the system base differ by large factors from the
 four-machine TCSC's (ieee39: 27-57 p.u. against 0.83), and an absolute 1e-5 p.u. tolerance on
@@ -254,10 +255,14 @@ class PredictiveController:
         fallback_reason = ''
         res = None
         try:
-            solve = self.solver if self.solver is not None else minimize_cdfp
-            kw = {'expand': True} if self.mode == 'constrained' and self.solver is None else {}
-            res = solve(fun, u0, lower=lower, upper=upper, max_iter=self.max_iter,
-                        tol=self.tol, H0=H0, **kw)
+            if self.solver is None and lower is None and isinstance(fun, FastObjectiveM):
+                # the same minimization in one compiled call (FastObjectiveM.minimize)
+                res = fun.minimize(u0, max_iter=self.max_iter, tol=self.tol, H0=H0)
+            else:
+                solve = self.solver if self.solver is not None else minimize_cdfp
+                kw = {'expand': True} if self.mode == 'constrained' and self.solver is None else {}
+                res = solve(fun, u0, lower=lower, upper=upper, max_iter=self.max_iter,
+                            tol=self.tol, H0=H0, **kw)
             if scale is not None:
                 res.u = res.u * scale
             if not (np.all(np.isfinite(res.u)) and math.isfinite(res.f)):

@@ -243,3 +243,170 @@ def gradient(U, rho, a1, a2, PY, Qc, lqr, FT, Z, WY, TS, BETA, FB, TH, HAS_TS, L
             elif t >= 2:
                 lam[t - 1, i] += a2[i] * lt
             lam[t, i] += dlt
+
+
+# -- the unbounded complementary DFP over the compiled objective ---------------------------------
+#: status codes of ``cdfp`` (``minimize_cdfp``'s statuses; negative: no minimization)
+CDFP_STATUS = {0: 'max_iter', 1: 'converged', 2: 'precision_limit', 3: 'line_search_failed',
+               -1: 'not finite at the start', -2: 'singular'}
+
+
+@compiled
+def _dot(a, b):
+    acc = 0.0
+    for i in range(a.size):
+        acc += a[i] * b[i]
+    return acc
+
+
+@compiled
+def _hv(H, x, out):
+    """out = H x."""
+    n = x.size
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += H[i, j] * x[j]
+        out[i] = acc
+
+
+@compiled
+def _value(x, sh, Mh, m, fargs):
+    """J at x (the forward pass, leaving its work arrays for ``_gradient``); ok False when singular."""
+    U = (x * sh).reshape(Mh, m)
+    J, ok = forward(U, *fargs)
+    return J, ok, U
+
+
+@compiled
+def _gradient(U, sh, gargs, g):
+    """∇J at the U of the last ``_value`` into g (the scaled variables); False if not finite."""
+    gradient(U, *gargs, g)
+    finite = True
+    for i in range(g.size):
+        g[i] *= sh[i]
+        if not np.isfinite(g[i]):
+            finite = False
+    return finite
+
+
+@compiled
+def cdfp(x, H, fresh, sh, Mh, m, max_iter, tol, mu, omega, max_backtracks, fargs, gargs, g):
+    """``minimize_cdfp`` without bounds on J(x ⊙ sh) (FastObjectiveM's scaled objective), in one
+    compiled call: the same iteration — d = -Hg, restart with H = I when dᵀg ≥ 0, the line search
+    (4.62) on λ = 1, ω, ω², … with J alone first and ∇J only where it accepts, the Shanno–Phua
+    scaling of the first update from the identity, the update (4.61), the same stopping rules.
+    ``x`` (start, then solution), ``H`` (start unless ``fresh``, then the final estimate) and ``g``
+    (final gradient) are written in place. Returns (f, iterations, evaluations, gradients,
+    restarts, status) with status a key of ``CDFP_STATUS``."""
+    N = x.size
+    J, ok, U = _value(x, sh, Mh, m, fargs)
+    if not ok:
+        return 0.0, 0, 1, 0, 0, -2
+    if not (np.isfinite(J) and _gradient(U, sh, gargs, g)):
+        return 0.0, 0, 1, 1, 0, -1
+    f = J
+    evaluations = 1
+    gradients = 1
+    iterations = 0
+    restarts = 0
+    status = 0
+    d = np.empty(N)
+    sigma = np.empty(N)
+    x_new = np.empty(N)
+    g_new = np.empty(N)
+    gamma = np.empty(N)
+    hg = np.empty(N)
+    v = np.empty(N)
+    w = np.empty(N)
+    if fresh:
+        H[:, :] = 0.0
+        for i in range(N):
+            H[i, i] = 1.0
+    while iterations < max_iter:
+        _hv(H, g, d)
+        dnorm = 0.0
+        for i in range(N):
+            d[i] = -d[i]
+            dnorm = max(dnorm, abs(d[i]))
+        if dnorm <= tol:
+            status = 1
+            break
+        gd = _dot(g, d)
+        if gd >= 0.0:
+            if fresh:
+                status = 1
+                break
+            H[:, :] = 0.0
+            for i in range(N):
+                H[i, i] = 1.0
+            fresh = True
+            restarts += 1
+            continue
+        lam = 1.0
+        accepted = False
+        f_new = 0.0
+        for _ in range(max_backtracks):
+            for i in range(N):
+                sigma[i] = d[i] * lam
+                x_new[i] = x[i] + sigma[i]
+            gs = _dot(g, sigma)
+            if gs < 0.0:
+                evaluations += 1
+                fv, ok, U = _value(x_new, sh, Mh, m, fargs)
+                if not ok:
+                    return f, iterations, evaluations, gradients, restarts, -2
+                if np.isfinite(fv) and (fv - f) / gs >= mu:
+                    gradients += 1
+                    if _gradient(U, sh, gargs, g_new):
+                        accepted = True
+                        f_new = fv
+                        break
+            lam *= omega
+        if not accepted:
+            if not fresh:
+                H[:, :] = 0.0
+                for i in range(N):
+                    H[i, i] = 1.0
+                fresh = True
+                restarts += 1
+                continue
+            status = 2 if -gd <= 1e-12 * max(1.0, abs(f)) else 3
+            break
+        for i in range(N):
+            gamma[i] = g_new[i] - g[i]
+            x[i] = x_new[i]
+            g[i] = g_new[i]
+        f = f_new
+        iterations += 1
+        gam_sig = _dot(gamma, sigma)
+        if gam_sig > 1e-300:
+            gg = _dot(gamma, gamma)
+            if fresh:
+                if gg > 0.0:
+                    H *= gam_sig / gg
+                fresh = False
+            _hv(H, gamma, hg)
+            ghg = _dot(gamma, hg)
+            c = (1.0 + ghg / gam_sig) / gam_sig
+            for i in range(N):
+                v[i] = hg[i] / gam_sig
+            for i in range(N):
+                w[i] = sigma[i] * c - v[i]
+            for i in range(N):       # H += σ wᵀ - v σᵀ, element by element as minimize_cdfp
+                for j in range(N):
+                    H[i, j] = (H[i, j] + sigma[i] * w[j]) - v[i] * sigma[j]
+        smax = 0.0
+        for i in range(N):
+            smax = max(smax, abs(sigma[i]))
+        if smax <= tol:
+            status = 1
+            break
+    if status == 0:
+        _hv(H, g, d)
+        dnorm = 0.0
+        for i in range(N):
+            dnorm = max(dnorm, abs(d[i]))
+        if dnorm <= tol:
+            status = 1
+    return f, iterations, evaluations, gradients, restarts, status

@@ -21,7 +21,7 @@ In one run:
    sample assembly, controller compute, clip + encode, the command ``publish()``, delivery back.
    The simulator's remaining publishing of the sample (speeds, phasors, PMU frames) runs in
    parallel with the controller and is listed apart.
-3. **in-process references**: the same controller's compute() in ``run_closed_loop`` (what
+3. **in-process references** (on the loop's case and scenario): the same controller's compute() in ``run_closed_loop`` (what
    ``bench_ch4.py`` measures) and micro-benchmarks of encode/serialize/deserialize/decode of the
    rotor-angle message; and the controller's compute() replayed without ROS on the in-process
    samples, back to back and with the loop's median period between calls (sleeping, busy-waiting):
@@ -556,18 +556,31 @@ def closed_loop(args: argparse.Namespace, env: dict, tmp: Path) -> dict[str, Any
     n_cb = len(c.get('ctrl_cb0', []))
     return {'rows': rows, 'n': len(ks), 'wall_s': traj['counters']['wall_time_s'], 'samples': n_samples,
             'clock_callbacks': n_clock, 'measurement_callbacks': n_cb, 'cpu_per_sample': cpu_per,
-            'gc': gc_pauses,
+            'gc': gc_pauses, 'grid': ctrl_p,
             'x_realtime': float(traj['counters']['sim_time_s']) / traj['counters']['wall_time_s']}
 
 
-def in_process_step(duration: float) -> dict[str, list[float]]:
-    """compute() of the node's controller in run_closed_loop (bench_ch4's measurement)."""
-    from tcsc_control.registry import make_controller
-    from tcsc_sim.events import Fault, Scenario
-    from tcsc_sim.plant import PlantDescription
-    from tcsc_sim.simulator import make_simulator, run_closed_loop
+def _reference_simulator(grid: dict[str, Any]):
+    """The in-process simulator of the loop's case and scenario (the controller's grid parameters)."""
+    from tcsc_sim.events import Scenario
+    from tcsc_sim.simulator import make_simulator
 
-    sim = make_simulator('four_machine', Scenario(events=(Fault.cycles(3, 3),), duration_s=duration))
+    scenario = Scenario.from_options(
+        scenario_file=grid.get('scenario_file', ''), fault_bus=grid.get('fault_bus', 0),
+        fault_cycles=grid.get('fault_cycles', 0.0), fault_at_s=grid.get('fault_at_s', 0.0),
+        trip_line=grid.get('trip_line', ''), duration_s=grid['duration_s'])
+    return make_simulator(grid.get('case', 'four_machine'), scenario)
+
+
+def in_process_step(grid: dict[str, Any]) -> dict[str, list[float]]:
+    """compute() of the node's controller in run_closed_loop (bench_ch4's measurement), on the
+    loop's case and scenario."""
+    from tcsc_control.registry import make_controller
+    from tcsc_sim.plant import PlantDescription
+    from tcsc_sim.simulator import run_closed_loop
+
+    sim = _reference_simulator(grid)
+    duration = float(grid['duration_s'])
     ctrl = make_controller('coordinated', PlantDescription.from_simulator(sim))
     wall: list[float] = []
     cpu: list[float] = []
@@ -590,15 +603,15 @@ def in_process_step(duration: float) -> dict[str, list[float]]:
     return {'wall': wall, 'cpu': cpu, 'plant': PlantDescription.from_simulator(sim)}
 
 
-def replay_step(plant, duration: float, gap_ms: float, reps: int = 3) -> dict[str, list[float]]:
+def replay_step(plant, grid: dict[str, Any], gap_ms: float, reps: int = 3) -> dict[str, list[float]]:
     """compute() of a fresh controller on the in-process run's samples, back to back and with
     ``gap_ms`` between calls (sleeping, and busy-waiting), interleaved ``reps`` times: what the
     loop's idle time between samples alone does to the step (cache and predictor state), no ROS."""
     from tcsc_control.registry import make_controller
-    from tcsc_sim.events import Fault, Scenario
-    from tcsc_sim.simulator import make_simulator, run_closed_loop
+    from tcsc_sim.simulator import run_closed_loop
 
-    sim = make_simulator('four_machine', Scenario(events=(Fault.cycles(3, 3),), duration_s=duration))
+    sim = _reference_simulator(grid)
+    duration = float(grid['duration_s'])
     ctrl = make_controller('coordinated', plant)
     samples = []
 
@@ -712,9 +725,9 @@ def main() -> int:
         if args.clock_last:
             env['TCSC_WAC_BENCH_CLOCK_LAST'] = '1'
         loop = closed_loop(args, env, tmp)
-    ref = in_process_step(args.duration)
+    ref = in_process_step(loop['grid'])
     period_med = _summary(loop['rows']['period'])[0]
-    replay = replay_step(ref['plant'], args.duration, gap_ms=round(period_med, 1))
+    replay = replay_step(ref['plant'], loop['grid'], gap_ms=round(period_med, 1))
     mic = micro()
 
     print(f'# bench_ros_breakdown: {time.strftime("%Y-%m-%d %H:%M")}, ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}, '
@@ -756,7 +769,7 @@ def main() -> int:
     rm, rp, _ = _summary(ref['wall'])
     cm, _, _ = _summary(ref['cpu'])
     lm = _summary(rows['7 controller: compute()'])[0]
-    print('\n## in-process references (this process, same run)')
+    print(f'\n## in-process references (this process, same run; case {loop["grid"].get("case")!r})')
     print(f'compute() in run_closed_loop (bench_ch4): median {rm:.3f} ms, p90 {rp:.3f} ms, CPU median {cm:.3f} ms; '
           f'in the loop {lm:.3f} ms = {lm / rm:.2f}×')
     print('µs per call: ' + ', '.join(f'{k} {v:.1f}' for k, v in mic.items() if k != 'bytes'))
