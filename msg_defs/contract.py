@@ -221,6 +221,43 @@ def encode(spec: TopicSpec, t_s: float, sample: int, values: Sequence[float] | n
     a node never publishes what its peers would reject. ``auth`` (a msg_defs.auth.Tagger) appends
     the authentication trailer. ``channels`` (topics with ``channel_labels`` only): per item a
     sequence of (channel name, value, ...) written after the item's fixed part.
+    """
+    label, data = _body(spec, t_s, sample, values, item_ids, channels, auth)
+    n = len(data)
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=label, size=n, stride=n)]
+    msg.layout.data_offset = 0
+    msg.data = array('d', data)
+    return msg
+
+
+def encode_serialized(spec: TopicSpec, t_s: float, sample: int, values: Sequence[float] | np.ndarray,
+                      item_ids: Sequence[int] | None = None, auth: Any = None,
+                      channels: Sequence[Sequence[Sequence[Any]]] | None = None) -> bytes:
+    """``encode``'s message serialized as on the wire (CDR, little endian; what
+    ``rclpy.serialization.serialize_message`` gives): for ``Publisher.publish``, which then skips
+    building and converting the Python message (the nodes' hot path, issue 21). Same checks."""
+    label, data = _body(spec, t_s, sample, values, item_ids, channels, auth)
+    return _cdr_prefix(label, len(data)) + struct.pack(f'<{len(data)}d', *data)
+
+
+@lru_cache(maxsize=1024)
+def _cdr_prefix(label: str, n: int) -> bytes:
+    """CDR (XCDR1, little endian) of a one-dimension Float64MultiArray up to its first double:
+    encapsulation header; layout.dim (sequence of 1: label string with its NUL, size, stride);
+    layout.data_offset = 0; the data sequence's length, then padding to 8 bytes (alignment counts
+    from the end of the 4-byte encapsulation header)."""
+    text = label.encode('utf-8') + b'\0'
+    body = struct.pack('<II', 1, len(text)) + text
+    body += b'\0' * (-len(body) % 4)
+    body += struct.pack('<IIII', n, n, 0, n)
+    body += b'\0' * (-len(body) % 8)
+    return b'\0\1\0\0' + body
+
+
+def _body(spec: TopicSpec, t_s: float, sample: int, values, item_ids, channels,
+          auth: Any) -> tuple[str, list[float]]:
+    """The layout label and the data of a message (encode's checks; the trailer when ``auth``).
 
     Hot path (every sample of every topic, issue 21): one numpy conversion, the finiteness check
     on the Python floats the message needs anyway, and the layout label from a cache.
@@ -239,33 +276,24 @@ def encode(spec: TopicSpec, t_s: float, sample: int, values: Sequence[float] | n
         raise MalformedMessage(f'{spec.name}: refusing to encode non-finite values')
     if spec.channel_labels or channels is not None:
         label, data = _channelled_body(spec, float(t_s), sample, flat, ids, channels)
-        return _message(spec, label, data, auth)
-    key = (spec.name, ids)
-    label = _ENCODED_LABELS.get(key)
-    if label is None:
-        label = LABEL_SEPARATOR.join(list(HEADER_LABELS) + spec.labels(ids))
-        if len(_ENCODED_LABELS) < 1024:
-            _ENCODED_LABELS[key] = label
-    data = [float(t_s), float(sample)]
-    data += body
-    return _message(spec, label, data, auth)
+    else:
+        key = (spec.name, ids)
+        label = _ENCODED_LABELS.get(key)
+        if label is None:
+            label = LABEL_SEPARATOR.join(list(HEADER_LABELS) + spec.labels(ids))
+            if len(_ENCODED_LABELS) < 1024:
+                _ENCODED_LABELS[key] = label
+        data = [float(t_s), float(sample)]
+        data += body
+    if auth is not None:  # msg_defs.auth.Tagger: the trailer goes in before the message is built
+        data += auth.trailer(spec.name, label, data)
+        label = label + AUTH_SUFFIX
+    return label, data
 
 
 def _all_finite(values: list[float]) -> bool:
     """All elements finite (plain Python: numpy's per-call cost dominates short messages)."""
     return all(map(math.isfinite, values)) if len(values) < 256 else bool(np.all(np.isfinite(values)))
-
-
-def _message(spec: TopicSpec, label: str, data: list[float], auth: Any) -> Float64MultiArray:
-    if auth is not None:  # msg_defs.auth.Tagger: the trailer goes in before the message is built
-        data += auth.trailer(spec.name, label, data)
-        label = label + AUTH_SUFFIX
-    n = len(data)
-    msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=label, size=n, stride=n)]
-    msg.layout.data_offset = 0
-    msg.data = array('d', data)
-    return msg
 
 
 #: Layout labels of channelled messages already built (and checked) by encode, keyed by the

@@ -147,6 +147,56 @@ def test_encode_fast_path_gives_the_plain_wire_bytes():
                                              blocks[1]])
 
 
+def _padding(label: str) -> set[int]:
+    """Byte offsets of the CDR alignment padding in a one-dimension Float64MultiArray (unspecified
+    content: rclpy's serializer leaves it as it finds it)."""
+    end_label = 4 + 8 + len(label.encode()) + 1
+    after_label = end_label + (-(end_label - 4) % 4)
+    start_data = after_label + 16
+    return set(range(end_label, after_label)) | set(range(start_data, start_data + (-(start_data - 4) % 8)))
+
+
+@pytest.mark.parametrize('spec,values,ids', CASES)
+@pytest.mark.parametrize('tagged', [False, True])
+def test_encode_serialized_is_the_wire_form_of_encode(spec, values, ids, tagged):
+    """encode_serialized gives serialize_message(encode(...)) byte for byte outside the alignment
+    padding, deserializes to the same message, and refuses what encode refuses."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from msg_defs.auth import Tagger
+
+    def tagger():
+        return Tagger(b'0123456789abcdef0123456789abcdef', 11) if tagged else None
+    msg = encode(spec, 1.25, 75, values, ids, auth=tagger())
+    ref = serialize_message(msg)
+    for _ in range(2):               # the uncached, then the cached layout
+        got = msg_defs.encode_serialized(spec, 1.25, 75, values, ids, auth=tagger())
+        assert len(got) == len(ref)
+        pad = _padding(msg.layout.dim[0].label)
+        assert [b for i, b in enumerate(got) if i not in pad] == [b for i, b in enumerate(ref) if i not in pad]
+        back = deserialize_message(got, Float64MultiArray)
+        assert back == msg
+        out = decode(spec, back, expected_items=len(ids))
+        assert (out.t_s, out.sample, out.item_ids) == (1.25, 75, ids)
+    bad = np.array(values, float).reshape(-1)
+    bad[0] = math.nan
+    with pytest.raises(MalformedMessage, match='non-finite'):
+        msg_defs.encode_serialized(spec, 1.25, 75, bad, ids)
+    with pytest.raises(MalformedMessage, match='item ids'):
+        msg_defs.encode_serialized(spec, 1.25, 75, values, ids + (99,))
+
+
+def test_encode_serialized_channelled():
+    """A grid/pmu_frames message (an item with channels) in its wire form."""
+    from rclpy.serialization import deserialize_message
+
+    args = (msg_defs.PMU_FRAMES, 1.0, 60, [0.98, -0.3, 59.9, 0.1, 0.0, 1.01, 0.2, 60.0, 0.0, 0.0], (3, 7))
+    channels = [[], [('gen2', 3.5, -0.1)]]
+    got = deserialize_message(msg_defs.encode_serialized(*args, channels=channels), Float64MultiArray)
+    assert got == encode(*args, channels=channels)
+    assert got.layout.dim[0].label.endswith(',pmu7_gen2_i_pu,pmu7_gen2_i_angle_rad')
+
+
 def test_topic_names_are_relative():
     for name in msg_defs.TOPICS:
         assert not name.startswith('/'), name

@@ -80,8 +80,8 @@ def _verdicts39(fault: str, clearing_s: float, controllers=('none', 'lqr', 'coor
 def test_ieee39_full_dynamics_cct_claims_over_the_ensemble():
     """On GENROU (constant EFD, PMECH) the classical study's gen30 conclusion survives (the
     coordinated controller above the LQR and no control: 18.16 vs 17.23 and 16.99 cycles), and
-    its gen39 one does not: the coordinated controller no longer lowers the CCT (20.39 vs 20.04
-    cycles without control; classical 27.77 vs 29.30). Clearing times between the CCTs."""
+    its gen39 one does not: the coordinated controller no longer lowers the CCT (20.27–20.39 vs 20.04
+    cycles without control; classical 27.66–27.77 vs 29.30). Clearing times between the CCTs."""
     v30 = _verdicts39('gen30', 17.7 / 60.0)
     assert all(v30['coordinated']) and not any(v30['lqr']) and not any(v30['none']), v30
     v39 = _verdicts39('gen39', 20.2 / 60.0, ('none', 'coordinated'))

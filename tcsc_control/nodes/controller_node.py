@@ -38,7 +38,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 import msg_defs
-from msg_defs import MalformedMessage, decode, encode
+from msg_defs import MalformedMessage, decode, encode, encode_serialized
 from msg_defs.auth import AuthenticationError, Tagger, Verifier
 from tcsc_ros.guard import NodeGuard, declare_security_parameters, load_auth
 from tcsc_ros.intrusion import Alarm
@@ -278,7 +278,7 @@ class ControllerNode(Node):
             self.overridden += 1
             u = self._hold_u.copy() if self.on_intrusion == 'hold' else np.zeros(self.n_tcsc)
         self.assembler.last_u = u
-        self.pub_cmd.publish(encode(msg_defs.SUSCEPTANCE_CMD, t_s, k, u, auth=self._tagger()))
+        self.pub_cmd.publish(encode_serialized(msg_defs.SUSCEPTANCE_CMD, t_s, k, u, auth=self._tagger()))
         self._diag_stale = True   # read when reported (1 Hz), not copied every sample (issue 21)
 
     def _controller_diagnostics(self) -> dict[str, Any]:

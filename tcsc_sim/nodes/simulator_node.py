@@ -22,7 +22,7 @@ from std_msgs.msg import Float64MultiArray
 from diagnostic_msgs.msg import DiagnosticArray
 
 import msg_defs
-from msg_defs import MalformedMessage, decode, encode, encode_pmu_frames
+from msg_defs import MalformedMessage, decode, encode, encode_pmu_frames, encode_serialized
 from msg_defs.auth import AuthenticationError
 from tcsc_ros.qos import CLOCK_PUB_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENT_QOS, MEASUREMENT_PUB_QOS
 from tcsc_ros.guard import NodeGuard, declare_security_parameters, load_auth
@@ -178,11 +178,12 @@ class SimulatorNode(Node):
         clock.clock.nanosec = min(int(round((t - sec) * 1e9)), 999_999_999)
         self.pub_clock.publish(clock)
         a = self.tagger
-        self.pub_angles.publish(encode(msg_defs.ROTOR_ANGLES, t, k, s.rel_angles_rad, self.angle_ids, auth=a))
-        self.pub_speeds.publish(encode(msg_defs.ROTOR_SPEEDS, t, k, s.speeds_pu, self.machine_ids, auth=a))
-        self.pub_phasors.publish(encode(msg_defs.TCSC_PHASORS, t, k, s.tcsc_phasors, self.tcsc_ids, auth=a))
+        wire = encode_serialized   # the CDR bytes: publish() skips building a Python message
+        self.pub_angles.publish(wire(msg_defs.ROTOR_ANGLES, t, k, s.rel_angles_rad, self.angle_ids, auth=a))
+        self.pub_speeds.publish(wire(msg_defs.ROTOR_SPEEDS, t, k, s.speeds_pu, self.machine_ids, auth=a))
+        self.pub_phasors.publish(wire(msg_defs.TCSC_PHASORS, t, k, s.tcsc_phasors, self.tcsc_ids, auth=a))
         if self.pub_currents is not None:
-            self.pub_currents.publish(encode(msg_defs.ARMATURE_CURRENTS, t, k, [
+            self.pub_currents.publish(wire(msg_defs.ARMATURE_CURRENTS, t, k, [
                 s.extra[key] for key in self.session.plant.armature_current_keys], self.machine_ids, auth=a))
         if self.pmu is not None:
             frames = self.pmu.frames(s)

@@ -94,7 +94,14 @@ def _timed(probe: Probe, name: str, fn, k_of, suffix=None):
 
 
 def _msg_k(msg) -> int:
+    """The sample index of a published message, or of its CDR bytes (msg_defs.encode_serialized)."""
     try:
+        if isinstance(msg, bytes):
+            import struct
+            end = 12 + struct.unpack_from('<I', msg, 8)[0]      # after the label and its NUL
+            start = end + (-(end - 4) % 4) + 16                 # size, stride, data_offset, length
+            start += -(start - 4) % 8
+            return int(struct.unpack_from('<d', msg, start + 8)[0])
         return int(msg.data[1])
     except Exception:  # noqa: BLE001
         return -1
@@ -109,6 +116,8 @@ def role_sim(probe_out: str, ros_args: list[str]) -> int:
     _watch_gc(probe, 'sim')
     clock_last = os.environ.get('TCSC_WAC_BENCH_CLOCK_LAST') == '1'
     sn.encode = _timed(probe, 'sim_encode_', sn.encode, lambda a, kw, out: int(a[2]), lambda a: a[0].kind)
+    sn.encode_serialized = _timed(probe, 'sim_encode_', sn.encode_serialized, lambda a, kw, out: int(a[2]),
+                                  lambda a: a[0].kind)
     sn.encode_pmu_frames = _timed(probe, 'sim_encode_pmu_frames', sn.encode_pmu_frames,
                                   lambda a, kw, out: int(a[1]))
 
@@ -163,6 +172,7 @@ def role_ctrl(probe_out: str, ros_args: list[str]) -> int:
     _watch_gc(probe, 'ctrl')
     cn.decode = _timed(probe, 'ctrl_decode', cn.decode, lambda a, kw, out: out.sample)
     cn.encode = _timed(probe, 'ctrl_encode', cn.encode, lambda a, kw, out: int(a[2]))
+    cn.encode_serialized = _timed(probe, 'ctrl_encode', cn.encode_serialized, lambda a, kw, out: int(a[2]))
     clock_cb = TimeSource.clock_callback
 
     def counted_clock(self, msg):   # the /clock subscription of use_sim_time
