@@ -12,7 +12,9 @@ a counter and a log line. Classification of a publisher (one DDS writer, identif
 * a node name the graph does not know yet (``_NODE_NAME_UNKNOWN_``: discovery has matched the
   writer but not yet received its node's name): ``unidentified``. It counts as suspicious at
   once (the policy applies) and raises the alarm when it stays unknown for ``grace_s``, or as
-  soon as its name turns out not to be listed;
+  soon as its name turns out not to be listed. A writer already trusted under a listed name stays
+  trusted when its name turns unknown: that is its node shutting down (the graph drops the node's
+  name before its writers), and a GID is one writer;
 * any other node: ``intrusion``, an alarm at once.
 
 A publisher that disappears after an alarm gives an ``cleared`` alarm. :attr:`suspicious` is
@@ -160,6 +162,8 @@ class PublisherWatch:
                 continue
             kind = None
             if not e.identified:
+                if any(e.gid in gids for (t, _), gids in self._trusted.items() if t == topic):
+                    continue    # a trusted writer whose node is shutting down (name gone first)
                 suspects.add(e.gid)
                 if now - self._first_seen[(topic, e.gid)] >= self.grace_s:
                     kind = 'unidentified'

@@ -61,6 +61,22 @@ def test_unidentified_publisher_is_suspicious_at_once_and_alarms_after_the_grace
     assert w2.intrusions == 1          # the same publisher, now named
 
 
+def test_trusted_writer_whose_node_name_vanishes_at_shutdown_stays_trusted():
+    """At a node's shutdown the graph drops its name before its writers: the same GID, trusted
+    under a listed name, then reported as unknown, is no alarm (it was one at the end of a loaded
+    scenario run); a new unknown GID still alarms after the grace."""
+    w, clock = _watch(grace_s=0.5)
+    w.update(T, [CTRL])
+    clock.t = 2.0
+    going = (UNKNOWN_NAME, UNKNOWN_NAMESPACE, CTRL[2])
+    assert w.update(T, [going]) == [] and not w.suspicious and w.intrusions == 0
+    assert w.update(T, []) == []
+    stranger = (UNKNOWN_NAME, UNKNOWN_NAMESPACE, [1, 15, 5, 5])
+    assert w.update(T, [stranger]) == [] and w.suspicious
+    clock.t = 2.6
+    assert [a.kind for a in w.update(T, [stranger])] == ['unidentified']
+
+
 def test_own_node_and_wildcard_and_namespaces():
     w, _ = _watch()
     assert w.update(T, [('tcsc_simulator', '/', [4])]) == []

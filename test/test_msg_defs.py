@@ -107,6 +107,15 @@ def test_encode_refuses_bad_values():
         encode(msg_defs.TCSC_PHASORS, 0.0, 0, [1.0, 2.0, 3.0])
 
 
+def _padding(label: str) -> set[int]:
+    """Byte offsets of the CDR alignment padding in a one-dimension Float64MultiArray (unspecified
+    content: rclpy's serializer leaves it as it finds it)."""
+    end_label = 4 + 8 + len(label.encode()) + 1
+    after_label = end_label + (-(end_label - 4) % 4)
+    start_data = after_label + 16
+    return set(range(end_label, after_label)) | set(range(start_data, start_data + (-(start_data - 4) % 8)))
+
+
 def _plain_message(label: str, data: list[float]) -> Float64MultiArray:
     """The message built the obvious way (the reference for encode's fast path)."""
     msg = Float64MultiArray()
@@ -122,11 +131,16 @@ def test_encode_fast_path_gives_the_plain_wire_bytes():
     channelled; the cached channelled path still refuses bad channels (issue 21)."""
     from rclpy.serialization import serialize_message
 
+    def same_wire(a, b):    # outside the CDR alignment padding, whose content rclpy leaves as is
+        pad = _padding(a.layout.dim[0].label)
+        wa, wb = serialize_message(a), serialize_message(b)
+        return len(wa) == len(wb) and all(x == y for i, (x, y) in enumerate(zip(wa, wb)) if i not in pad)
+
     angles = np.array([0.25, -1.5, 3.0])
     for _ in range(2):
         got = encode(msg_defs.ROTOR_ANGLES, 0.05, 3, angles, (2, 3, 4))
         ref = _plain_message('t_s,sample,delta_2_rad,delta_3_rad,delta_4_rad', [0.05, 3, *angles])
-        assert serialize_message(got) == serialize_message(ref)
+        assert same_wire(got, ref)
     blocks = [(7, [1.01, 0.2, 60.0, 0.0, 0.0], [('generator', (2,), 3.5, -0.1)]),
               (3, [0.98, -0.3, 59.9, 0.1, 0.0], [])]
     label = ('t_s,sample,pmu3_v_pu,pmu3_v_angle_rad,pmu3_freq_hz,pmu3_rocof_hz_s,pmu3_stat,'
@@ -134,7 +148,7 @@ def test_encode_fast_path_gives_the_plain_wire_bytes():
     data = [1.0, 60, 0.98, -0.3, 59.9, 0.1, 0.0, 1.01, 0.2, 60.0, 0.0, 0.0, 3.5, -0.1]
     for _ in range(2):
         got = msg_defs.encode_pmu_frames(1.0, 60, blocks)
-        assert serialize_message(got) == serialize_message(_plain_message(label, data))
+        assert same_wire(got, _plain_message(label, data))
     bad = [(7, [1.01, 0.2, 60.0, 0.0, 0.0], [('generator', (2,), math.inf, -0.1)]), blocks[1]]
     with pytest.raises(MalformedMessage, match='non-finite'):
         msg_defs.encode_pmu_frames(1.0, 60, bad)
@@ -145,15 +159,6 @@ def test_encode_fast_path_gives_the_plain_wire_bytes():
     with pytest.raises(MalformedMessage, match='angle'):
         msg_defs.encode_pmu_frames(1.0, 60, [(7, [1.01, 4.0, 60.0, 0.0, 0.0], [('generator', (2,), 3.5, -0.1)]),
                                              blocks[1]])
-
-
-def _padding(label: str) -> set[int]:
-    """Byte offsets of the CDR alignment padding in a one-dimension Float64MultiArray (unspecified
-    content: rclpy's serializer leaves it as it finds it)."""
-    end_label = 4 + 8 + len(label.encode()) + 1
-    after_label = end_label + (-(end_label - 4) % 4)
-    start_data = after_label + 16
-    return set(range(end_label, after_label)) | set(range(start_data, start_data + (-(start_data - 4) % 8)))
 
 
 @pytest.mark.parametrize('spec,values,ids', CASES)
