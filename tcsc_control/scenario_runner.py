@@ -378,6 +378,9 @@ PMU_SERVER, PDC_CLIENT = 'tcsc_pmu_server', 'tcsc_pdc_client'
 SIM_FRAMES_TOPIC = 'sim/pmu_frames'
 #: the client's marker that the stream is bound to the case (TURN_ON follows at once)
 CLIENT_READY = re.compile(r'configuration accepted')
+#: the controller node's last line of construction (controller_node.ControllerNode.__init__): its
+#: controller is built (compiled kernels loaded, or compiled on a cold cache: up to ~20 s once)
+CONTROLLER_READY = re.compile(r"policy '[^']*' on case ")
 
 
 def free_port(host: str = '127.0.0.1') -> int:
@@ -541,6 +544,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             spawn(role)
         if 'pdc_client' in procs:   # the TCP session streams before sample 0 is published
             _wait_for_log(out / 'pdc_client.log', CLIENT_READY, procs, out, min(60.0, args.timeout))
+        # the simulator starts anyway after its start_timeout_s: not before the controller exists
+        _wait_for_log(out / 'controller.log', CONTROLLER_READY, procs, out, min(300.0, args.timeout))
         spawn('simulator')
         deadline = t0 + args.timeout
         while procs['simulator'].poll() is None:
