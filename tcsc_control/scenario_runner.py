@@ -172,7 +172,12 @@ def _node_params(args: argparse.Namespace, out: Path) -> tuple[dict, dict, dict]
     # publishes none unless asked (--pmu-frames on).
     pmu = getattr(args, 'pmu_frames', 'auto')
     frames = pmu if pmu != 'auto' else ('on' if getattr(args, 'measurement', 'ideal') == 'pmu' else 'off')
-    sim = dict(common, mode=args.mode, trajectory_out=str(out / 'trajectory.json'), pmu_frames=frames)
+    # The simulator starts once its controller listens (the nodes start together: one that joins a
+    # running participant is discovered about 3 s later here). Its own start_timeout_s (10 s)
+    # would start the run without a controller whose kernels compile on a cold numba cache
+    # (about 20 s once): the runner watches its processes, so it can wait longer.
+    sim = dict(common, mode=args.mode, trajectory_out=str(out / 'trajectory.json'), pmu_frames=frames,
+               start_timeout_s=float(min(120.0, args.timeout)))
     # The controller runs on the wall clock: its node clock only stamps /diagnostics (the bag
     # stamps them with simulation time anyway), and a /clock subscription would wake it twice per
     # sample, the first time on the critical path just before the measurement it waits for.
@@ -378,9 +383,6 @@ PMU_SERVER, PDC_CLIENT = 'tcsc_pmu_server', 'tcsc_pdc_client'
 SIM_FRAMES_TOPIC = 'sim/pmu_frames'
 #: the client's marker that the stream is bound to the case (TURN_ON follows at once)
 CLIENT_READY = re.compile(r'configuration accepted')
-#: the controller node's last line of construction (controller_node.ControllerNode.__init__): its
-#: controller is built (compiled kernels loaded, or compiled on a cold cache: up to ~20 s once)
-CONTROLLER_READY = re.compile(r"policy '[^']*' on case ")
 
 
 def free_port(host: str = '127.0.0.1') -> int:
@@ -544,8 +546,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             spawn(role)
         if 'pdc_client' in procs:   # the TCP session streams before sample 0 is published
             _wait_for_log(out / 'pdc_client.log', CLIENT_READY, procs, out, min(60.0, args.timeout))
-        # the simulator starts anyway after its start_timeout_s: not before the controller exists
-        _wait_for_log(out / 'controller.log', CONTROLLER_READY, procs, out, min(300.0, args.timeout))
         spawn('simulator')
         deadline = t0 + args.timeout
         while procs['simulator'].poll() is None:
