@@ -23,12 +23,13 @@ Tolerance: ``tol`` = 1e-5 p.u. on the CDFP step/direction (Algorithm 4.2 step 7;
 no value) — far below any TCSC's resolution; 1e-8 roughly doubles the iterations
 for no visible change in the closed loop.
 
-Several TCSCs (m > 1, the real grids): unbounded, the same minimization runs compiled in one
-call (``FastObjectiveM.minimize``, tested equal to ``minimize_cdfp`` over it); the minimizer works
-on x_l = u_l / (u_max,l - u_min,l), each command as a fraction of its TCSC's range (same
-optimum; ``tol`` then applies to x). The ranges of real TCSCs in p.u. susceptance on the system base differ by large factors from the
-four-machine TCSC's (ieee39: 27-57 p.u. against 0.83), and an absolute 1e-5 p.u. tolerance on
-tens of p.u. never stops within 10 iterations. One TCSC (m = 1): in p.u., as the text (unchanged).
+Several TCSCs (m > 1, the real grids): unbounded, the same minimization runs compiled in one call
+(``FastObjectiveM.minimize``, tested equal to ``minimize_cdfp`` over it); the minimizer works on
+x_l = u_l / (u_max,l - u_min,l), each command as a fraction of its TCSC's range (same optimum;
+``tol`` then applies to x). The ranges of real TCSCs in p.u. susceptance on the system base differ
+by large factors from the four-machine TCSC's (ieee39: 27-57 p.u. against 0.83), and an absolute
+1e-5 p.u. tolerance on tens of p.u. never stops within 10 iterations. One TCSC (m = 1): in p.u., as
+the text (unchanged).
 
 Fallback: if the minimizer raises or returns a non-finite control, the sample's command is the
 LQR command (or nominal u = 0 when no LQR is available) and diagnostics say so.
