@@ -271,6 +271,14 @@ def _hv(H, x, out):
 
 
 @compiled
+def _identity(H):
+    """H = I in place (the start and every restart of the inverse-Hessian estimate)."""
+    H[:, :] = 0.0
+    for i in range(H.shape[0]):
+        H[i, i] = 1.0
+
+
+@compiled
 def _value(x, sh, Mh, m, fargs):
     """J at x (the forward pass, leaving its work arrays for ``_gradient``); ok False when singular."""
     U = (x * sh).reshape(Mh, m)
@@ -320,9 +328,7 @@ def cdfp(x, H, fresh, sh, Mh, m, max_iter, tol, mu, omega, max_backtracks, fargs
     v = np.empty(N)
     w = np.empty(N)
     if fresh:
-        H[:, :] = 0.0
-        for i in range(N):
-            H[i, i] = 1.0
+        _identity(H)
     while iterations < max_iter:
         _hv(H, g, d)
         dnorm = 0.0
@@ -337,9 +343,7 @@ def cdfp(x, H, fresh, sh, Mh, m, max_iter, tol, mu, omega, max_backtracks, fargs
             if fresh:
                 status = 1
                 break
-            H[:, :] = 0.0
-            for i in range(N):
-                H[i, i] = 1.0
+            _identity(H)
             fresh = True
             restarts += 1
             continue
@@ -365,9 +369,7 @@ def cdfp(x, H, fresh, sh, Mh, m, max_iter, tol, mu, omega, max_backtracks, fargs
             lam *= omega
         if not accepted:
             if not fresh:
-                H[:, :] = 0.0
-                for i in range(N):
-                    H[i, i] = 1.0
+                _identity(H)
                 fresh = True
                 restarts += 1
                 continue
