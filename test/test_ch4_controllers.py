@@ -8,7 +8,7 @@ from tcsc_control.interface import Controller, ControllerConfigError, Controller
 from tcsc_control.minimizer import minimize_cdfp
 from tcsc_control.multimachine import nmpc as nmpc_module
 from tcsc_control.multimachine.coordinated import build_setup
-from tcsc_control.multimachine.criterion import FastObjectiveM, check_reference
+from tcsc_control.multimachine.criterion import FastObjective, check_reference
 from tcsc_control.multimachine.nmpc import PredictiveController
 from tcsc_control.registry import make_controller
 from tcsc_sim.events import Fault, Scenario
@@ -144,9 +144,7 @@ def test_minimizer_failure_falls_back_to_lqr(sim, setup, monkeypatch, name, sour
     def broken(*args, **kwargs):
         raise FloatingPointError('injected')
 
-    # the unbounded minimization runs compiled (FastObjectiveM.minimize); break either path
     monkeypatch.setattr(nmpc_module, 'minimize_cdfp', broken)
-    monkeypatch.setattr(ctrl._fast, 'minimize', broken)
     u = ctrl.compute(_sample(0, dk))
     d = ctrl.diagnostics()
     assert d['fallback'] is True and 'injected' in d['fallback_reason'] and d['source'] == source
@@ -158,14 +156,14 @@ def test_minimizer_failure_falls_back_to_lqr(sim, setup, monkeypatch, name, sour
 def test_non_finite_solution_falls_back_to_nominal_without_lqr(sim, setup, monkeypatch):
     ctrl = PredictiveController(setup.model, setup.weights, delta_s=setup.delta_s,
                                 u_min=-0.5, u_max=0.5)
-    real = ctrl._fast.minimize
+    real = nmpc_module.minimize_cdfp
 
     def nan_result(*args, **kwargs):
         res = real(*args, **kwargs)
         res.u[:] = np.nan
         return res
 
-    monkeypatch.setattr(ctrl._fast, 'minimize', nan_result)
+    monkeypatch.setattr(nmpc_module, 'minimize_cdfp', nan_result)
     u = ctrl.compute(_sample(0, setup.delta_s + 0.01))
     d = ctrl.diagnostics()
     assert d['fallback'] and d['source'] == 'nominal' and u[0] == 0.0
@@ -174,7 +172,7 @@ def test_non_finite_solution_falls_back_to_nominal_without_lqr(sim, setup, monke
 def test_constrained_minimization_stays_feasible_and_releases(setup):
     """Active-set projection (4.63)-(4.72) on the NMPC criterion: every evaluated iterate within
     the bounds, a bound activated and the most-negative-multiplier release exercised."""
-    fast = FastObjectiveM(setup.model, setup.weights)
+    fast = FastObjective(setup.model, setup.weights)
     ds = setup.delta_s
     dk = ds + np.array([0.3, 0.25, 0.4])
     fast.set_state(dk, dk - np.array([0.0, 0.01, 0.02]), check_reference(ds, 4, 3))

@@ -6,7 +6,7 @@ import pytest
 
 from test_ch4_support import D, M, appendix_b_network
 from tcsc_control.interface import ControllerConfigError
-from tcsc_control.multimachine.criterion import (DISSERTATION_WEIGHTS, Criterion, FastObjectiveM,
+from tcsc_control.multimachine.criterion import (DISSERTATION_WEIGHTS, Criterion, FastObjective,
                                                  Weights, check_reference, state_weight)
 from tcsc_control.multimachine.delay import (augmented_matrix, delayed_feedback_stability,
                                              split_gain_by_delay)
@@ -104,7 +104,7 @@ def test_gradient_matches_finite_differences(net, opts, with_lqr):
         fd = np.array([(crit.cost(dk, dkm1, u + eps * e, ds, lqr)
                         - crit.cost(dk, dkm1, u - eps * e, ds, lqr)) / (2 * eps) for e in np.eye(4)])
         assert np.max(np.abs(g - fd)) <= 1e-6 * np.max(np.abs(g)) + 1e-9
-        fast = FastObjectiveM(mdl, DISSERTATION_WEIGHTS, lqr)
+        fast = FastObjective(mdl, DISSERTATION_WEIGHTS, lqr)
         fast.set_state(dk, dkm1, check_reference(ds, 4, 3))
         f2, g2 = fast(u)
         assert f2 == pytest.approx(f, rel=1e-12)

@@ -415,7 +415,7 @@ def test_fast_objective_m_scaled_variables(setups):
         scaled(x[:-1])
 
 
-@pytest.mark.parametrize('case', GRIDS + ('four_machine',))
+@pytest.mark.parametrize('case', GRIDS)
 def test_compiled_minimization_equals_minimize_cdfp(case, setups):
     """FastObjectiveM.minimize (the unbounded CDFP in one compiled call) takes the iterates of
     minimize_cdfp over the same objective: same iterations, evaluations, restarts and status, u and
@@ -423,9 +423,9 @@ def test_compiled_minimization_equals_minimize_cdfp(case, setups):
     from tcsc_control.minimizer import MinimizerError, minimize_cdfp
     from tcsc_control.multimachine.criterion import check_reference
 
-    st = setups[case] if case in setups else build_setup(_sim(case))
+    st = setups[case]
     fo = FastObjectiveM(st.model, st.weights, st.lqr.absorbed(st.u_min, st.u_max))
-    fo.set_scale(st.u_max - st.u_min if st.model.m > 1 else None)   # as PredictiveController
+    fo.set_scale(st.u_max - st.u_min)
     rng = np.random.default_rng(7)
     n, m = st.model.n, st.model.m
     statuses = set()

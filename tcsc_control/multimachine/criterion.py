@@ -4,11 +4,11 @@
                      + ½(Y_{k+j} - Y_{k+j-1})ᵀ W (Y_{k+j} - Y_{k+j-1}) + (ρ/2)|u_{k+j-1}|²
 
 (the ½ factors as implied by (4.28); angles in rad). ``Criterion.cost_and_gradient`` is the
-reference implementation through the forward sensitivities Λ of (4.23); ``FastObjectiveM`` is the
-hot path for any number m ≥ 1 of TCSCs and of machines: the same J and the same gradient
-computed in reverse mode — the co-state recursion (4.36)-(4.39), O(M) instead of O(M²) per
-evaluation — in a compiled kernel (``objective_kernel``), with the unbounded minimization over it
-compiled too (``FastObjectiveM.minimize``).
+reference implementation through the forward sensitivities Λ of (4.23); ``FastObjective`` is the
+hot path: the same J and the same gradient computed in reverse mode — the co-state recursion
+(4.36)-(4.39) — with plain Python floats (O(M) instead of O(M²) per evaluation; for four-machine
+sized vectors, scalar code beats numpy call overhead). ``FastObjectiveM``: the same reverse mode
+for m TCSCs and any number of machines, in a compiled kernel (``objective_kernel``).
 """
 from __future__ import annotations
 
@@ -134,9 +134,267 @@ class Criterion:
         return self._cost(pred.delta, U, ref), g
 
 
+class FastObjective:
+    """J(u) and ∇J for one sample, scalar code, one TCSC (m = 1); reverse-mode (co-state) gradient.
+
+    Same model as ``DesignModel`` with the TCSC bus phasors eliminated in closed form: with
+    F = f fᵀ (rank one, f = [1, -1]) Sherman–Morrison gives the effective internal-node admittance
+    Yeff(u) = Y1 - Y2 Yr4(u)⁻¹ Yr3 = Yeff(0) + h(u) a bᵀ, h(u) = ju/(1 + jus), a = Y2 Y4⁻¹ f,
+    bᵀ = fᵀ Y4⁻¹ Yr3, s = fᵀ Y4⁻¹ f — the same direct linear solve of (4.21)-(4.22), done once
+    per design instead of once per predicted step. Then Pe_i = Σ_j E_i E_j [G_ij cos δ_ij +
+    B_ij sin δ_ij] and its exact derivatives need only n sines/cosines per step.
+
+    Call ``set_state(delta_k, delta_km1, reference)`` once per sample, then ``__call__(u)`` returns
+    (J, g) as the minimizer expects. Tested equal to ``Criterion`` to round-off.
+    """
+
+    def __init__(self, model: DesignModel, weights: Weights, lqr: AbsorbedLQR | None = None) -> None:
+        if model.m != 1:
+            raise ControllerConfigError('FastObjective supports one TCSC; use Criterion for m > 1')
+        if len(weights.v) != model.n:
+            raise ControllerConfigError(f'weights cover {len(weights.v)} machines, model has {model.n}')
+        F = model.F[0]
+        f = np.array([1.0, -1.0]) * np.sqrt(abs(F[0, 0]))
+        if not np.allclose(np.outer(f, f) * np.sign(F[0, 0]), F):
+            raise ControllerConfigError('FastObjective needs the series-branch incidence F = f fᵀ')
+        sgn = float(np.sign(F[0, 0]))
+        Y4i = np.linalg.inv(model.Y4_0)
+        Y0 = model.Y1 - model.Y2 @ Y4i @ model.Y3
+        a = model.Y2 @ Y4i @ f
+        b = f @ Y4i @ model.Y3
+        self.s = complex(sgn * (f @ Y4i @ f))
+        self.sgn = sgn
+        P = np.outer(a, b) * sgn
+        self.model = model
+        n = self.n = model.n
+        nG = n + 1
+        self.v = [float(x) for x in weights.v]
+        self.w = [float(x) for x in weights.w]
+        self.rho = weights.rho_scalar()
+        self.a1 = [float(x) for x in model.a1]
+        self.a2 = [float(x) for x in model.a2]
+        self.kap = [float(x) for x in model.kappa]
+        self.cc = [float(x) for x in model.c]
+        E = model.E
+        # rows: controlled machines i = 1..nG-1; columns: all machines j (reference j = 0)
+        self.Y0 = [[complex(Y0[i, j]) * E[i] * E[j] for j in range(nG)] for i in range(1, nG)]
+        self.P = [[complex(P[i, j]) * E[i] * E[j] for j in range(nG)] for i in range(1, nG)]
+        self.has_g = model.transconductances
+        # G = 0: Yeff = j(B0 + Im h(u) Pr) with real Pr and real 1 + jus = 1 + uσ
+        self.B0 = [[y.imag for y in row] for row in self.Y0]
+        self.Pr = [[p.real for p in row] for row in self.P]
+        self.G0 = [[y.real for y in row] for row in self.Y0]
+        self.Pim = [[p.imag for p in row] for row in self.P]
+        self.sigma = float((1j * self.s).real)
+        if lqr is not None:
+            self.Fa = [float(x) for x in np.asarray(lqr.Fa).reshape(-1)]
+            self.Fb = [float(x) for x in np.asarray(lqr.Fb).reshape(-1)]
+            self.ys = [float(x) for x in np.asarray(lqr.ys).reshape(-1)]
+            sat = lqr.u_min is not None
+            self.u_lo = float(np.asarray(lqr.u_min).reshape(-1)[0]) if sat else -math.inf
+            self.u_hi = float(np.asarray(lqr.u_max).reshape(-1)[0]) if sat else math.inf
+            tot = lqr.total_min is not None
+            self.t_lo = float(np.asarray(lqr.total_min).reshape(-1)[0]) if tot else -math.inf
+            self.t_hi = float(np.asarray(lqr.total_max).reshape(-1)[0]) if tot else math.inf
+        else:
+            self.Fa = self.Fb = self.ys = None
+            self.u_lo, self.u_hi = -math.inf, math.inf
+            self.t_lo, self.t_hi = -math.inf, math.inf
+        self.dk: list[float] = [0.0] * n
+        self.dkm1: list[float] = [0.0] * n
+        self.ref: list[list[float]] = []
+        self.evaluations = 0
+
+    def set_state(self, delta_k, delta_km1, reference: np.ndarray) -> None:
+        """Measured δ_k, δ_{k-1} and the (M, n) reference for this sample."""
+        self.dk = [float(x) for x in delta_k]
+        self.dkm1 = [float(x) for x in delta_km1]
+        self.ref = [[float(x) for x in row] for row in np.asarray(reference, float)]
+
+    def lqr_command(self, d: list[float], dp: list[float]) -> float:
+        """uL = -Fa(Y - Ys) - Fb(Y_prev - Ys) (4.55)."""
+        Fa, Fb, ys = self.Fa, self.Fb, self.ys
+        return -sum(Fa[i] * (d[i] - ys[i]) + Fb[i] * (dp[i] - ys[i]) for i in range(self.n))
+
+    def __call__(self, u_seq) -> tuple[float, np.ndarray]:
+        self.evaluations += 1
+        n = self.n
+        nG = n + 1
+        u_lo, u_hi = self.u_lo, self.u_hi
+        t_lo, t_hi = self.t_lo, self.t_hi
+        free: list[bool] = []       # the LQR part feeds back the predicted angles
+        through: list[bool] = []    # the total command is not clipped (∂u/∂uN = 1)
+        Mh = len(self.ref)
+        if len(u_seq) != Mh:
+            raise ValueError(f'control sequence has {len(u_seq)} entries, horizon is {Mh}')
+        a1, a2, kap, cc = self.a1, self.a2, self.kap, self.cc
+        v, w, rho = self.v, self.w, self.rho
+        has_g = self.has_g
+        lqr = self.Fa is not None
+        cos, sin = math.cos, math.sin
+        rng_n = range(n)
+        Fa_, Fb_, ys_ = self.Fa, self.Fb, self.ys
+        traj = [self.dkm1, self.dk]          # traj[t+1] = δ_{k+t}
+        Phis: list[list[list[float]]] = []
+        Psis: list[list[float]] = []
+        J = 0.0
+        for t in range(Mh):
+            d = traj[t + 1]
+            dp = traj[t]
+            uN = float(u_seq[t])
+            if lqr:
+                uL = 0.0
+                for i in rng_n:
+                    uL -= Fa_[i] * (d[i] - ys_[i]) + Fb_[i] * (dp[i] - ys_[i])
+                fb = True
+                if uL < u_lo or uL > u_hi:
+                    uL = u_lo if uL < u_lo else u_hi
+                    fb = False
+                u = uN + uL
+                if u < t_lo or u > t_hi:          # constrained mode: the total saturates
+                    u = t_lo if u < t_lo else t_hi
+                    free.append(False)
+                    through.append(False)
+                else:
+                    free.append(fb)
+                    through.append(True)
+            else:
+                u = uN
+                free.append(True)
+                through.append(True)
+            J += 0.5 * rho * uN * uN
+            C = [1.0] + [cos(x) for x in d]
+            S = [0.0] + [sin(x) for x in d]
+            nxt = [0.0] * n
+            Phi = []
+            Psi = [0.0] * n
+            ref = self.ref[t]
+            if has_g:
+                rows = self._rows_complex(u, C, S)
+            else:
+                den_r = 1.0 + u * self.sigma
+                hi = u / den_r
+                hpi = 1.0 / (den_r * den_r)
+                rows = []
+                for i in rng_n:
+                    ci, si = C[i + 1], S[i + 1]
+                    B0i, Pri = self.B0[i], self.Pr[i]
+                    pe = dpe_u = diag = 0.0
+                    row = [0.0] * n
+                    for j in range(nG):
+                        cij = ci * C[j] + si * S[j]
+                        sij = si * C[j] - ci * S[j]
+                        pr = Pri[j]
+                        B = B0i[j] + hi * pr
+                        pe += B * sij
+                        dpe_u += pr * sij
+                        if j != i + 1:
+                            dd = B * cij
+                            diag += dd
+                            if j:
+                                row[j - 1] = dd
+                    rows.append((pe, hpi * dpe_u, diag, row))
+            for i in rng_n:
+                pe, dpe_u, diag, row = rows[i]
+                ki = kap[i]
+                for q in rng_n:
+                    row[q] = ki * row[q]          # -∂Pe_i/∂δ_q = +E_iE_q B cos δ_iq (q ≠ i)
+                row[i] = a1[i] - ki * diag
+                Phi.append(row)
+                Psi[i] = -ki * dpe_u
+                x = a1[i] * d[i] + a2[i] * dp[i] + cc[i] - ki * pe
+                nxt[i] = x
+                e = x - ref[i]
+                de = x - d[i]
+                J += 0.5 * (v[i] * e * e + w[i] * de * de)
+            traj.append(nxt)
+            Phis.append(Phi)
+            Psis.append(Psi)
+        # ---- reverse sweep (co-state (4.36)-(4.39)): p[t] = dJ/dδ_{k+t}
+        p = [[0.0] * n for _ in range(Mh + 2)]
+        grad = np.empty(Mh)
+        Fa, Fb = self.Fa, self.Fb
+        for t in range(Mh, 0, -1):
+            d = traj[t + 1]
+            dprev = traj[t]
+            ref = self.ref[t - 1]
+            pt = p[t]
+            if t < Mh:
+                dn = traj[t + 2]
+                Phi = Phis[t]
+                p1 = p[t + 1]
+                for i in rng_n:
+                    pt[i] += v[i] * (d[i] - ref[i]) + w[i] * (2.0 * d[i] - dprev[i] - dn[i])
+                for r in rng_n:                          # += Φ_tᵀ p_{t+1}
+                    pr = p1[r]
+                    row = Phi[r]
+                    for i in rng_n:
+                        pt[i] += row[i] * pr
+                if t + 2 <= Mh:
+                    p2 = p[t + 2]
+                    for i in rng_n:
+                        pt[i] += a2[i] * p2[i]
+            else:
+                for i in rng_n:
+                    pt[i] += v[i] * (d[i] - ref[i]) + w[i] * (d[i] - dprev[i])
+            Psi = Psis[t - 1]
+            qt = 0.0                                     # dJ/du_{k+t-1} through the dynamics
+            for i in rng_n:
+                qt += Psi[i] * pt[i]
+            if lqr and free[t - 1]:                      # a saturated LQR part has no δ feedback
+                # u_{t-1} = uN - Fa(δ_{t-1} - δs) - Fb(δ_{t-2} - δs); δ_0, δ_{-1} are measured
+                if t >= 2:
+                    pm1 = p[t - 1]
+                    for i in rng_n:
+                        pm1[i] -= Fa[i] * qt
+                if t >= 3:
+                    pm2 = p[t - 2]
+                    for i in rng_n:
+                        pm2[i] -= Fb[i] * qt
+            grad[t - 1] = (qt if through[t - 1] else 0.0) + rho * float(u_seq[t - 1])
+        return J, grad
+
+    def _rows_complex(self, u: float, C: list[float], S: list[float]) -> list:
+        """Per controlled machine (Pe, ∂Pe/∂u, ∂Pe_i/∂δ_i, [-∂Pe_i/∂δ_q]) with transconductances,
+        in real arithmetic: Yeff = (G0 + jB0) + h (Pr + jPi), h = ju/(1 + jus)."""
+        n = self.n
+        den = 1.0 + 1j * u * self.s
+        h = 1j * u / den
+        hp = 1j / (den * den)
+        hr, hi, hpr, hpi = h.real, h.imag, hp.real, hp.imag
+        G0, B0, Pr, Pim = self.G0, self.B0, self.Pr, self.Pim
+        rows = []
+        for i in range(n):
+            ci, si = C[i + 1], S[i + 1]
+            G0i, B0i, Pri, Pii = G0[i], B0[i], Pr[i], Pim[i]
+            # with c = cos δij, s = sin δij: Pe = Σ t0 + hr Σ t1 + hi Σ t2 and
+            # ∂Pe_i/∂δ_j (j ≠ i) = -(t0' - hr t2 + hi t1), t0 = G0c + B0s, t0' = B0c - G0s,
+            # t1 = Pr c + Pim s, t2 = Pr s - Pim c
+            s0 = s1 = s2 = diag = 0.0
+            row = [0.0] * n
+            ii = i + 1
+            for j in range(n + 1):
+                Cj, Sj = C[j], S[j]
+                c = ci * Cj + si * Sj
+                sn = si * Cj - ci * Sj
+                g0, b0, pr, pim = G0i[j], B0i[j], Pri[j], Pii[j]
+                t1 = pr * c + pim * sn
+                t2 = pr * sn - pim * c
+                s0 += g0 * c + b0 * sn
+                s1 += t1
+                s2 += t2
+                if j != ii:
+                    dd = b0 * c - g0 * sn - hr * t2 + hi * t1
+                    diag += dd
+                    if j:
+                        row[j - 1] = dd
+            rows.append((s0 + hr * s1 + hi * s2, hpr * s1 + hpi * s2, diag, row))
+        return rows
+
+
 class FastObjectiveM:
     """J(u) and ∇J for one sample with m TCSCs (any m, any number of machines): reverse mode
-    (the co-state recursion (4.36)-(4.39)) in a compiled kernel, the TCSC
+    (the co-state recursion (4.36)-(4.39), as ``FastObjective``) in a compiled kernel, the TCSC
     bus phasors eliminated in closed form (Woodbury, ``tcsc_sim.grid.woodbury``).
 
     Same model as ``DesignModel``: Yr4(u) = Yr4(0) + A diag(ju) Aᵀ, so the effective

@@ -23,13 +23,13 @@ Tolerance: ``tol`` = 1e-5 p.u. on the CDFP step/direction (Algorithm 4.2 step 7;
 no value) — far below any TCSC's resolution; 1e-8 roughly doubles the iterations
 for no visible change in the closed loop.
 
-Unbounded (``mode='clip'``), the minimization runs compiled in one call
-(``FastObjectiveM.minimize``, tested equal to ``minimize_cdfp`` over the same objective). Several
-TCSCs (m > 1, the real grids): the minimizer works on x_l = u_l / (u_max,l - u_min,l), each command
-as a fraction of its TCSC's range (same optimum; ``tol`` then applies to x). The ranges of real
-TCSCs in p.u. susceptance on the system base differ by large factors from the four-machine TCSC's
-(ieee39: 27-57 p.u. against 0.83), and an absolute 1e-5 p.u. tolerance on tens of p.u. never stops
-within 10 iterations. One TCSC (m = 1): in p.u., as the text (unchanged).
+Several TCSCs (m > 1, the real grids): unbounded, the same minimization runs compiled in one call
+(``FastObjectiveM.minimize``, tested equal to ``minimize_cdfp`` over it); the minimizer works on
+x_l = u_l / (u_max,l - u_min,l), each command as a fraction of its TCSC's range (same optimum;
+``tol`` then applies to x). The ranges of real TCSCs in p.u. susceptance on the system base differ
+by large factors from the four-machine TCSC's (ieee39: 27-57 p.u. against 0.83), and an absolute
+1e-5 p.u. tolerance on tens of p.u. never stops within 10 iterations. One TCSC (m = 1): in p.u., as
+the text (unchanged).
 
 Fallback: if the minimizer raises or returns a non-finite control, the sample's command is the
 LQR command (or nominal u = 0 when no LQR is available) and diagnostics say so.
@@ -44,7 +44,8 @@ import numpy as np
 
 from tcsc_control.interface import ControllerConfigError
 from tcsc_control.minimizer import minimize_cdfp
-from tcsc_control.multimachine.criterion import Criterion, FastObjectiveM, Weights, check_reference
+from tcsc_control.multimachine.criterion import (Criterion, FastObjective, FastObjectiveM,
+                                                 Weights, check_reference)
 from tcsc_control.multimachine.design_model import DesignModel
 from tcsc_control.multimachine.lqr import LQRDesign, check_bounds
 from tcsc_control.multimachine.measurement import MeasurementBuffer
@@ -149,14 +150,16 @@ class PredictiveController:
         self._criterion = Criterion(model, weights)
         # m > 1: decision variables scaled by each TCSC's range (None: in p.u., the text's)
         self._scale = None if self.m == 1 else (self.u_max - self.u_min)
-        # the compiled Woodbury objective (equal to Criterion to round-off), any m; the reference
-        # Criterion if an incidence is not rank one
-        self._fast: FastObjectiveM | None
-        try:
-            self._fast = FastObjectiveM(model, weights, absorbed)
-            self._fast.set_scale(self._scale)
-        except ControllerConfigError:
-            self._fast = None
+        if self.m == 1:
+            self._fast: FastObjective | FastObjectiveM | None = FastObjective(model, weights, absorbed)
+        else:
+            # m TCSCs: the compiled Woodbury objective (equal to Criterion to round-off); the
+            # reference Criterion if an incidence is not rank one
+            try:
+                self._fast = FastObjectiveM(model, weights, absorbed)
+                self._fast.set_scale(self._scale)
+            except ControllerConfigError:
+                self._fast = None
         self.buffer = MeasurementBuffer(self.n)
         self.reset()
 

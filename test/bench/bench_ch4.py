@@ -4,9 +4,9 @@ Run: .venv/bin/python test/bench/bench_ch4.py [--quick]
 
 1. Closed loop gen3_3c (3-cycle fault at generator 3, 10 s), coordinated controller (Algorithm 4.4,
    CDFP ≤ 10 iterations, clipped): compute() wall time median / p99 for horizons 4, 8, 16, and the
-   cost of one criterion + gradient evaluation (FastObjectiveM vs the numpy reference Criterion).
+   cost of one criterion + gradient evaluation (FastObjective vs the numpy reference Criterion).
 2. The same closed-loop run with the per-sample problem solved by scipy L-BFGS-B and SLSQP
-   (jac supplied by the same FastObjectiveM; scipy's own stopping rules, maxiter 100): step-time
+   (jac supplied by the same FastObjective; scipy's own stopping rules, maxiter 100): step-time
    ratio to CDFP and the achieved closed-loop cost
    Σ_k ½|Y_k - Ys|²_V + ½|Y_k - Y_{k-1}|²_W + (ρ/2) u_k² over the run (and the mean optimal J).
    Rows: CDFP (the controller's default: ≤ 10 iterations, tol 1e-5, H = I each sample), CDFP+H
@@ -30,7 +30,7 @@ import numpy as np
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
-from tcsc_control.multimachine.criterion import Criterion, FastObjectiveM, check_reference  # noqa: E402
+from tcsc_control.multimachine.criterion import Criterion, FastObjective, check_reference  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import controller_run, scipy_solver  # noqa: E402
@@ -59,7 +59,7 @@ def main() -> int:
     st = None
     for M in (4, 8, 16):
         r, st = run(M, duration=dur)
-        fo = FastObjectiveM(st.model, st.weights, st.lqr.absorbed(st.u_min, st.u_max))
+        fo = FastObjective(st.model, st.weights, st.lqr.absorbed(st.u_min, st.u_max))
         ds = st.delta_s
         dk = ds + np.array([0.1, -0.05, 0.2])
         fo.set_state(dk, dk - 0.01, check_reference(ds, M, 3))

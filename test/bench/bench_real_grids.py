@@ -26,7 +26,8 @@ Baseline in the same session: the same script against another commit's code,
    (2 TCSCs, 6 cycles at bus 7) and four_machine (gen3_3c, 1 TCSC, the scalar objective).
    Targets (ieee39 CDFP rows): median ≤ 2 ms, p99 ≤ 5 ms.
 3. One objective evaluation (J and ∇J, horizon 4, coordinated criterion with the absorbed LQR)
-   per case: µs (best of 7 × 200, two points alternated; FastObjectiveM for every m).
+   per case: µs (best of 7 × 200, two points alternated; FastObjectiveM for m > 1, FastObjective
+   for m = 1).
 
 Timings on a shared 2-core box vary with the load of the other processes by factors of 2-5:
 read ratios within one run or between runs made back to back; the thread-CPU columns exclude
@@ -54,7 +55,7 @@ from bench_common import (Dither, controller_run, halving_error, scipy_solver,  
 
 import tcsc_sim  # noqa: E402
 from tcsc_control.multimachine.coordinated import build_setup  # noqa: E402
-from tcsc_control.multimachine.criterion import FastObjectiveM, check_reference  # noqa: E402
+from tcsc_control.multimachine.criterion import FastObjective, FastObjectiveM, check_reference  # noqa: E402
 from tcsc_sim.events import Fault, Scenario  # noqa: E402
 from tcsc_sim.simulator import make_simulator  # noqa: E402
 
@@ -114,7 +115,7 @@ def objective_table() -> None:
     for case in ('four_machine', 'kundur_two_area', 'ieee39'):
         st = build_setup(make_simulator(case, Scenario(duration_s=1.0)))
         lqr = st.lqr.absorbed(st.u_min, st.u_max)
-        cls = FastObjectiveM
+        cls = FastObjective if st.model.m == 1 else FastObjectiveM
         fo = cls(st.model, st.weights, lqr)
         dk = st.delta_s + 0.05 * np.cos(np.arange(st.model.n))
         fo.set_state(dk, dk - 0.002, check_reference(st.delta_s, 4, st.model.n))
