@@ -36,9 +36,9 @@ class QosSpec:
 MEASUREMENT_QOS = QosSpec(10, 'reliable', 'volatile')
 # Commands: the same, but 100 deep. With KEEP_LAST 10 the simulator's reader silently lost a
 # command now and then when two writers answered a sample at nearly the same instant (the
-# controller and a spoofer, test_security_attack.py): in about 5 of 8 loaded runs with the
-# compiled four-machine controller, never with rclpy's SingleThreadedExecutor (0 of 6) and 0 of 5
-# with a deeper reader queue; no message_lost event, and a direct take found nothing (rclpy's
+# controller and a spoofer, test_security_attack.py): in 5 of 8 loaded runs with a compiled,
+# 4x faster four-machine controller (tried, not kept), never with rclpy's SingleThreadedExecutor
+# (0 of 6), 0 of 8 at depth 100; no message_lost event, and a direct take found nothing (rclpy's
 # EventsExecutor and Fast DDS's unread-count bookkeeping; the mechanism is not pinned down). The
 # simulator rejects stale commands by their sample index, so depth costs no freshness here.
 COMMAND_QOS = QosSpec(100, 'reliable', 'volatile')
